@@ -1,0 +1,239 @@
+"""The hook-file contract: what a backbone adapter tells the memix core (adapter API v1).
+
+A backbone adopts MeMix by shipping one *hook file*: a :class:`BackboneAdapter` subclass.
+The adapter knows **where** things are in its model; the core (:class:`UpdateEngine`,
+implemented in :mod:`memix.session`) knows **what** to do with them. The model's own code
+never imports memix.
+
+Per frame, an attached adapter drives the engine in this order::
+
+    engine.begin_frame(FrameTokens(...))           # once, before the state decoder runs
+    engine.attention(layer, q, k, scale, ...)      # per state-decoder layer, only if
+                                                   #   engine.needs_attention
+    x_out = engine.layer(layer, x_in, x_out)       # per state-decoder layer, only if
+                                                   #   engine.writer == "per_layer"
+    new_state = engine.commit(prev_state, cand)    # once, at the backbone's commit point
+
+and hands ``new_state`` back to the model in place of the candidate state. With the
+``single`` writer ``commit`` returns ``G ⊙ Ŝ_t + (1 − G) ⊙ S_{t−1}`` with tokens where G = 0
+copied bit-exactly from ``S_{t−1}``; with ``per_layer`` the blending already happened inside
+the layers and ``commit`` returns the candidate unchanged (it still records diagnostics).
+The backbone's own masks (CUT3R: ``img_mask & update``, ``reset``) apply after ``commit``.
+
+Shapes: B batch, S state tokens, D state width, N image tokens, E encoder width,
+H heads, K attention keys (image-stream tokens, including any prefix tokens such as CUT3R's
+pose token), d_h head width.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, ClassVar, Literal, Protocol
+
+if TYPE_CHECKING:
+    import torch
+    from torch import nn
+
+ADAPTER_API_VERSION = 1
+"""Version of this contract. Adapters declare the version they implement in ``api_version``."""
+
+Lazy = Callable[[], "torch.Tensor"]
+"""A zero-argument callable returning a tensor; evaluated only if a component needs it."""
+
+
+@dataclass(frozen=True)
+class StateSpec:
+    """Static description of a backbone's recurrent token state.
+
+    Attributes:
+        num_tokens: S, number of state tokens (768 for the released CUT3R).
+        dim: D, channels per state token.
+        num_layers: L, number of state-decoder layers that rewrite the state each frame.
+        grid: ``(rows, cols)`` if the state tokens lie on a 2D grid in row-major token order
+            (CUT3R: ``(S // 28, 28)`` from its state positions); ``None`` if they have no 2D
+            layout. Used by the ``grid`` partition.
+        num_prefix_keys: number of non-image keys at the start of the image stream seen by
+            the state-stream cross-attention (CUT3R: 1, the pose token).
+    """
+
+    num_tokens: int
+    dim: int
+    num_layers: int
+    grid: tuple[int, int] | None = None
+    num_prefix_keys: int = 0
+
+
+@dataclass
+class FrameTokens:
+    """What the adapter exposes about one frame before the state decoder runs.
+
+    Every tensor source is lazy, so nothing is computed unless a component needs it.
+
+    Attributes:
+        first_frame: True on the first frame of a stream and on the first frame after a
+            reset (the frame whose pose query is the learned pose token in CUT3R).
+        prev_state: S_{t−1}, [B, S, D], the state the decoder reads this frame.
+        image_tokens: X_t, [B, N, D]: the image tokens projected to the decoder width
+            (CUT3R: ``decoder_embed(encoder output)``, no pose token).
+        decoded_tokens: Y_t, [B, N, D]: the decoded image-stream tokens after the final
+            norm, without prefix tokens. Only valid once the decoder has run (read at commit).
+        encoder_tokens: the raw encoder output, [B, N, E] (TTSA3R's observation change).
+    """
+
+    first_frame: bool
+    prev_state: torch.Tensor
+    image_tokens: Lazy
+    decoded_tokens: Lazy
+    encoder_tokens: Lazy
+
+
+class UpdateEngine(Protocol):
+    """The core side of the contract, implemented by :class:`memix.session.UpdateSession`."""
+
+    needs_attention: bool
+    """True when a component of the policy needs state→image cross-attention statistics.
+    When False the adapter must capture nothing."""
+
+    writer: Literal["single", "per_layer"]
+    """Where the blend happens; adapters install layer seams only for ``per_layer``."""
+
+    def begin_frame(self, tokens: FrameTokens) -> None:
+        """Start a frame. Called once per frame before the first state-decoder layer."""
+
+    def attention(
+        self,
+        layer: int,
+        q: torch.Tensor,
+        k: torch.Tensor,
+        scale: float,
+    ) -> None:
+        """Report one state-stream cross-attention.
+
+        Args:
+            layer: 0-based state-decoder layer index.
+            q: queries after any positional rotation, [B, H, S, d_h].
+            k: keys after any positional rotation, [B, H, K, d_h]; the first
+                ``StateSpec.num_prefix_keys`` keys are prefix (non-image) tokens.
+            scale: the softmax scale the model uses (usually d_h ** -0.5).
+
+        The engine reduces the logits ``scale · q kᵀ`` on the fly; the adapter keeps nothing.
+        """
+
+    def layer(self, layer: int, layer_input: torch.Tensor, layer_output: torch.Tensor) -> torch.Tensor:
+        """Per-layer write-back (only when ``writer == "per_layer"``).
+
+        Args:
+            layer: 0-based state-decoder layer index.
+            layer_input: the state entering the layer, [B, S, D].
+            layer_output: the state leaving it, [B, S, D]. For the last layer the adapter
+                passes the output *after* the backbone's final state norm (CUT3R:
+                ``dec_norm_state``), so the candidate Ŝ_t is what gets blended.
+
+        Returns:
+            The blended state, to be used by the model in place of ``layer_output``.
+        """
+        ...
+
+    def commit(self, prev_state: torch.Tensor, candidate: torch.Tensor) -> torch.Tensor:
+        """Frame-level write-back at the backbone's commit point.
+
+        Args:
+            prev_state: S_{t−1}, [B, S, D].
+            candidate: Ŝ_t, [B, S, D].
+
+        Returns:
+            The state to hand back to the model in place of ``candidate``, [B, S, D],
+            same dtype and device; ``candidate`` and ``prev_state`` are not mutated.
+        """
+        ...
+
+
+class Removable(Protocol):
+    """A handle that undoes one installed seam."""
+
+    def remove(self) -> None:
+        """Restore exactly what was there before the seam was installed."""
+
+
+@dataclass
+class FramePrediction:
+    """One frame's prediction, in the units and conventions every memix tool uses.
+
+    Attributes:
+        depth: [H, W] float32, metres up to the backbone's scale ambiguity; z of
+            ``pts3d_self``.
+        pts3d_self: [H, W, 3] float32, points in the frame's own camera coordinates
+            (OpenCV: x right, y down, z forward).
+        pts3d_world: [H, W, 3] float32, points in the world frame (the first frame's camera).
+        conf: [H, W] float32 confidence, ≥ 1 for CUT3R's ``1 + exp`` head.
+        camera_pose: [4, 4] float64, camera-to-world.
+        rgb: [H, W, 3] uint8, the image as the backbone saw it (after preprocessing).
+    """
+
+    depth: Any
+    pts3d_self: Any
+    pts3d_world: Any
+    conf: Any
+    camera_pose: Any
+    rgb: Any
+
+
+class StreamingBackbone(Protocol):
+    """A backbone that consumes frames one at a time with O(1) memory in stream length."""
+
+    def reset(self) -> None:
+        """Forget the stream: the next frame is a first frame."""
+
+    def step(self, image: Any) -> FramePrediction:
+        """Run one frame. ``image``: [H, W, 3] uint8 RGB (numpy). Preprocessing is the backbone's."""
+        ...
+
+    def state_tensors(self) -> dict[str, torch.Tensor]:
+        """The recurrent state (including policy state) as named tensors for safetensors."""
+        ...
+
+    def load_state_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
+        """Restore a snapshot from :meth:`state_tensors`; the run continues bit-identically."""
+
+
+class BackboneAdapter:
+    """Base class of every hook file. Subclass it, set ``name``, implement the methods.
+
+    Registered through the ``register_backbones`` hook with a lazy ``"module:attr"`` target,
+    so registering imports neither torch nor the model.
+    """
+
+    name: ClassVar[str] = ""
+    api_version: ClassVar[int] = ADAPTER_API_VERSION
+
+    def matches(self, model: nn.Module) -> bool:
+        """Return True if this adapter can attach to ``model`` (e.g. by class name)."""
+        raise NotImplementedError
+
+    def state_spec(self, model: nn.Module) -> StateSpec:
+        """Describe the model's state (sizes, grid, prefix keys)."""
+        raise NotImplementedError
+
+    def install(self, model: nn.Module, engine: UpdateEngine) -> Sequence[Removable]:
+        """Install the seams on this model *instance* and return their handles.
+
+        Must install attention capture only if ``engine.needs_attention`` and layer seams only
+        if ``engine.writer == "per_layer"``. Must not edit the model's class or source, and
+        must leave the model exactly as it was once every handle is removed.
+        """
+        raise NotImplementedError
+
+    # ---- optional: construction and streaming, used by `memix run/eval/demo/check` ----
+
+    def configs(self) -> Sequence[str]:
+        """Named configurations this backbone can build (e.g. ``"cut3r-224-linear"``)."""
+        return ()
+
+    def build(self, config: str | None = None, weights: str | None = None, **options: Any) -> nn.Module:
+        """Construct a model from a named configuration and optional weights file."""
+        raise NotImplementedError(f"backbone {self.name!r} does not support building models")
+
+    def streamer(self, model: nn.Module) -> StreamingBackbone:
+        """Wrap a model for frame-by-frame inference (see :class:`StreamingBackbone`)."""
+        raise NotImplementedError(f"backbone {self.name!r} does not support streaming")

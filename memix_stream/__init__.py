@@ -1,0 +1,1 @@
+"""memix_stream: MCAP-logged image streams replayed one frame per step."""
