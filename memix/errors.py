@@ -1,0 +1,90 @@
+"""Exception types shared by the memix core.
+
+Every error a user can cause through configuration (a policy file, a component name, a
+plugin) derives from :class:`MemixError`. Its ``str()`` is the complete user-facing message:
+what was expected, what was found and where, and what is valid. The ``memix`` CLI prints
+these messages without a traceback and exits with status 2.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+
+class MemixError(Exception):
+    """Base class of every user-facing memix error; ``str(err)`` is the message to show."""
+
+
+class UnknownComponentError(MemixError, LookupError):
+    """A component name that no registry entry has.
+
+    Attributes:
+        kind: the component kind, singular (``"score"``, ``"selector"``, ...).
+        name: the name that was asked for.
+        valid: the registered names of that kind, sorted.
+        suggestions: close matches of ``name`` among ``valid`` (``difflib``), best first.
+    """
+
+    def __init__(self, kind: str, name: str, valid: Iterable[str], suggestions: Iterable[str]):
+        self.kind = kind
+        self.name = name
+        self.valid = sorted(valid)
+        self.suggestions = list(suggestions)
+        super().__init__(unknown_name_message(kind, name, self.valid, self.suggestions))
+
+    def __reduce__(self):  # keep picklable with the custom __init__ signature
+        return (type(self), (self.kind, self.name, self.valid, self.suggestions))
+
+
+class DuplicateComponentError(MemixError, ValueError):
+    """Two plugins registered the same component name for one kind."""
+
+    def __init__(self, kind: str, name: str, first_plugin: str, second_plugin: str):
+        self.kind = kind
+        self.name = name
+        self.first_plugin = first_plugin
+        self.second_plugin = second_plugin
+        super().__init__(
+            f"{kind} {name!r} is registered by two plugins: {first_plugin!r} and "
+            f"{second_plugin!r}. Uninstall or disable one of them "
+            f"(MEMIX_DISABLE_PLUGINS={second_plugin}), or have one register a namespaced "
+            f"name such as '{second_plugin}/{name}'."
+        )
+
+    def __reduce__(self):
+        return (type(self), (self.kind, self.name, self.first_plugin, self.second_plugin))
+
+
+class ComponentImportError(MemixError, ImportError):
+    """A registered ``"module:attr"`` target could not be imported."""
+
+
+class PluginLoadError(MemixError, RuntimeError):
+    """A plugin failed to load (raised only in strict mode, ``MEMIX_STRICT_PLUGINS=1``)."""
+
+
+class PolicyError(MemixError, ValueError):
+    """A policy that cannot be loaded or validated.
+
+    ``str(err)`` is the full user-facing text (source, line, field path, what is valid).
+
+    Attributes:
+        source: where the policy came from: a file path, ``"preset 'name'"``,
+            ``"<string>"`` or ``"<override>"``.
+        issues: one :class:`PolicyIssue` per problem found.
+    """
+
+    def __init__(self, message: str, *, source: str = "<policy>", issues=()):
+        self.source = source
+        self.issues = list(issues)
+        super().__init__(message)
+
+
+def unknown_name_message(kind: str, name: str, valid: list[str], suggestions: list[str]) -> str:
+    """The shared wording for an unknown component name."""
+    hint = f" Did you mean {suggestions[0]!r}?" if suggestions else ""
+    listing = ", ".join(valid) if valid else "(none registered)"
+    return (
+        f"unknown {kind} {name!r}.{hint} Valid {kind}s: {listing}. "
+        "Run `memix plugins` to see what each installed plugin provides."
+    )

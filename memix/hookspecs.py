@@ -1,0 +1,147 @@
+"""The memix plugin contract: pluggy hook specifications (project name ``"memix"``).
+
+A plugin is a module (or object) whose functions are marked with :data:`memix.hookimpl`
+and whose distribution declares it in the ``memix`` entry-point group::
+
+    # pyproject.toml of memix-plugin-foo
+    [project.entry-points.memix]
+    foo = "memix_foo.plugin"
+
+    # memix_foo/plugin.py
+    import memix
+
+    @memix.hookimpl
+    def register_scores(register):
+        register("foo_score", "memix_foo.scores:FooScore")
+
+Rules that hold for every hook below:
+
+* **When.** ``register_*`` hooks are called once per process, the first time the registries
+  are needed (:func:`memix.registry.get_registries`), or once per
+  :meth:`memix.registry.Registries.from_plugin_manager` call. ``register_commands`` is called
+  once when the ``memix`` CLI builds its parser. Nothing goes through pluggy per frame.
+* **What to return.** Nothing (``None``). Register through the callback you are given.
+* **Ordering.** Never rely on it. Each plugin's implementation is called separately, in the
+  order the plugins were registered (built-ins first); a name two plugins register is a
+  conflict that neither wins (:class:`memix.errors.DuplicateComponentError` names both).
+* **Cheap.** Registration must not import torch or a backbone: pass a lazy
+  ``"package.module:Attr"`` string; it is imported on first use. A plugin module itself must
+  be cheap to import for the same reason (``memix plugins`` and ``memix policy validate``
+  must work on a machine where CUDA or a backbone is broken).
+* **Failures.** An exception raised inside a hook is reported as that plugin's failure
+  (``memix plugins`` lists it, a warning is emitted) and the plugin's other registrations
+  are kept; with ``MEMIX_STRICT_PLUGINS=1`` it is fatal.
+* **Arguments.** Implementations may accept a subset of the documented arguments. New
+  arguments are only ever added (specs evolve additively), so accept only what you use.
+
+The ``register`` callback has the signature of :class:`RegisterFn`. Component classes must
+follow ``notes/core_spec.md`` for their kind: a nested ``Params`` pydantic model
+(``extra="forbid"``) and ``__init__(self, params, spec: StateSpec)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any, Protocol
+
+import pluggy
+
+PROJECT_NAME = "memix"
+"""The pluggy project name; markers and the plugin manager must all use it."""
+
+hookspec = pluggy.HookspecMarker(PROJECT_NAME)
+"""Marker for hook specifications (used only in this module)."""
+
+hookimpl = pluggy.HookimplMarker(PROJECT_NAME)
+"""Marker for hook implementations in plugins; re-exported as :data:`memix.hookimpl`."""
+
+
+class RegisterFn(Protocol):
+    """The callback every ``register_*`` hook receives.
+
+    ``register(name, target)``:
+
+    Args:
+        name: the registry name, short lower_snake (``"bottom_k"``). A plugin that must
+            shadow a built-in namespaces it (``"myplugin/bottom_k"``).
+        target: a ``"package.module:Attr"`` string (preferred: imported lazily on first use)
+            or the object itself.
+
+    Raises:
+        DuplicateComponentError: the same plugin registered ``name`` twice for this kind.
+    """
+
+    def __call__(self, name: str, target: Any, /) -> None: ...
+
+
+@hookspec
+def register_backbones(register: RegisterFn) -> None:
+    """Register backbone adapters (:class:`memix.adapter.BackboneAdapter` subclasses).
+
+    Call ``register("name", "package.module:AdapterClass")`` once per backbone. The name is
+    what ``--backbone`` and policy files use; it should equal the adapter's ``name``.
+
+    .. versionadded:: 0.1
+    """
+
+
+@hookspec
+def register_scores(register: RegisterFn) -> None:
+    """Register score components: ``__call__(ctx: ScoreContext) -> Tensor[B, S]``.
+
+    Higher scores mean better aligned. The class sets ``needs_attention: bool``.
+
+    .. versionadded:: 0.1
+    """
+
+
+@hookspec
+def register_partitions(register: RegisterFn) -> None:
+    """Register partitions: ``__init__`` sets ``patch_of_token: LongTensor[S]`` and ``num_patches``.
+
+    .. versionadded:: 0.1
+    """
+
+
+@hookspec
+def register_selectors(register: RegisterFn) -> None:
+    """Register selectors: ``__call__(patch_scores: Tensor[B, P], generator) -> BoolTensor[B, P]``.
+
+    True means "write this patch". Randomness must come only from the passed generator.
+
+    .. versionadded:: 0.1
+    """
+
+
+@hookspec
+def register_gates(register: RegisterFn) -> None:
+    """Register gates: ``__call__(ctx: GateContext) -> Tensor[B, S] | None`` (None = all ones).
+
+    The class sets ``needs_attention`` and implements ``reset()``, ``state_tensors()`` and
+    ``load_state_tensors()`` for its per-stream memory.
+
+    .. versionadded:: 0.1
+    """
+
+
+@hookspec
+def register_writers(register: RegisterFn) -> None:
+    """Register write-back modes; the class sets ``mode: Literal["single", "per_layer"]``.
+
+    .. versionadded:: 0.1
+    """
+
+
+@hookspec
+def register_commands(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``memix`` CLI subcommands.
+
+    For each command: ``p = subparsers.add_parser("name", help="...")``, add arguments, then
+    ``p.set_defaults(func=run)`` where ``run(args: argparse.Namespace) -> int`` returns the
+    exit status. Import heavy modules (torch, a backbone) inside ``run``, never at
+    registration. Raise a :class:`memix.errors.MemixError` subclass for user errors: the CLI
+    prints its message without a traceback and exits with status 2. A command name that is
+    already taken is reported as this plugin's failure and the command is skipped.
+
+    .. versionadded:: 0.1
+    """
