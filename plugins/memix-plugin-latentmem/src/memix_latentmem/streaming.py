@@ -1,0 +1,83 @@
+"""Building LatentMem models and streaming frames through them for memix tools."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from memix.adapter import FramePrediction
+from torch import nn
+
+
+def build_model(config: str | None = None, weights: str | None = None, **options: Any) -> nn.Module:
+    """Construct a LatentMem in eval mode.
+
+    Args:
+        config: a name from :data:`latentmem.CONFIGS` (default ``"latentmem-tiny"``).
+        weights: optional path of a safetensors file holding the model's state dict.
+        **options: fields overriding the named configuration (e.g. ``seed=3``).
+
+    Raises:
+        ValueError: unknown configuration name (the message lists the valid ones).
+    """
+    import dataclasses
+
+    from latentmem import CONFIGS, LatentMem
+
+    name = config or "latentmem-tiny"
+    if name not in CONFIGS:
+        raise ValueError(f"unknown latentmem config {name!r}; valid: {', '.join(CONFIGS)}")
+    model = LatentMem(dataclasses.replace(CONFIGS[name], **options))
+    if weights is not None:
+        from safetensors.torch import load_file
+
+        model.load_state_dict(load_file(weights))
+    return model.eval()
+
+
+class LatentMemStreamer:
+    """Frame-by-frame inference that carries LatentMem's memory (a ``StreamingBackbone``).
+
+    The model is functional, so the memory lives here: ``None`` until the first frame.
+    """
+
+    def __init__(self, model: nn.Module) -> None:
+        self.model = model
+        self.memory: torch.Tensor | None = None
+
+    def reset(self) -> None:
+        """Forget the stream: the next frame starts from the initial latents."""
+        self.memory = None
+
+    @torch.no_grad()
+    def step(self, image: np.ndarray) -> FramePrediction:
+        """Run one [H, W, 3] uint8 RGB frame; poses are camera-to-world (first camera = world)."""
+        from latentmem import intrinsics, preprocess, unproject
+
+        cfg = self.model.config
+        param = next(self.model.parameters())
+        x, rgb = preprocess(image, cfg)
+        out, self.memory = self.model(x.to(param), self.memory)
+        depth = out.depth[0].float().cpu()
+        pts_self = unproject(depth, intrinsics(cfg))
+        pose = out.cam_to_world[0].double().cpu()
+        rot, trans = pose[:3, :3].float(), pose[:3, 3].float()
+        pts_world = pts_self @ rot.T + trans
+        return FramePrediction(
+            depth=depth.numpy(),
+            pts3d_self=pts_self.numpy(),
+            pts3d_world=pts_world.numpy(),
+            conf=out.conf[0].float().cpu().numpy(),
+            camera_pose=pose.numpy(),
+            rgb=rgb,
+        )
+
+    def state_tensors(self) -> dict[str, torch.Tensor]:
+        """The memory (absent before the first frame) as ``{"memory": [1, S, D]}``."""
+        return {} if self.memory is None else {"memory": self.memory.detach().clone()}
+
+    def load_state_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
+        """Restore a snapshot of :meth:`state_tensors` (empty: before the first frame)."""
+        memory = tensors.get("memory")
+        self.memory = None if memory is None else memory.clone()
