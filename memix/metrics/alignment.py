@@ -1,0 +1,144 @@
+"""Trajectory alignment: Umeyama least-squares Sim(3) / SE(3).
+
+Conventions
+-----------
+* Points are ``[N, 3]`` arrays (one point per row), float64.
+* :func:`umeyama` returns ``(R, t, s)`` minimising ``Σ ‖y_i − (s·R·x_i + t)‖²`` (Umeyama 1991),
+  i.e. the transform that maps the *source* ``x`` (estimate) onto the *target* ``y`` (reference).
+  With ``with_scale=False`` the scale is fixed to 1 (SE(3) alignment).
+* This is the same estimator, with the same reflection handling and the same degeneracy test, as
+  ``evo.core.geometry.umeyama_alignment`` (evo passes ``3×N`` arrays; we take ``N×3``).
+* Poses are ``[N, 4, 4]`` camera-to-world matrices. Aligning a trajectory by ``(R, t, s)``
+  maps each pose ``P = [Rp | p]`` to ``[R·Rp | s·R·p + t]`` (scale the positions, then
+  left-multiply by the rigid part), which is what ``evo``'s ``PosePath3D.align`` does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["AlignmentError", "Sim3", "align_trajectory", "umeyama"]
+
+
+class AlignmentError(ValueError):
+    """The point sets are degenerate (e.g. all points on a line) or have mismatched shapes."""
+
+
+@dataclass(frozen=True)
+class Sim3:
+    """A similarity transform ``x ↦ s·R·x + t``.
+
+    Attributes:
+        rotation: [3, 3] float64 rotation matrix (det = +1).
+        translation: [3] float64 translation.
+        scale: positive scale factor (1.0 for SE(3)).
+    """
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    scale: float = 1.0
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """Transform ``[..., 3]`` points."""
+        pts = np.asarray(points, dtype=np.float64)
+        return self.scale * pts @ self.rotation.T + self.translation
+
+    def apply_poses(self, poses: np.ndarray) -> np.ndarray:
+        """Transform ``[N, 4, 4]`` camera-to-world poses (see module docstring)."""
+        poses = np.asarray(poses, dtype=np.float64)
+        out = poses.copy()
+        out[:, :3, :3] = self.rotation @ poses[:, :3, :3]
+        out[:, :3, 3] = self.apply(poses[:, :3, 3])
+        return out
+
+    def matrix(self) -> np.ndarray:
+        """The [4, 4] homogeneous matrix ``[[s·R, t], [0, 1]]``."""
+        m = np.eye(4)
+        m[:3, :3] = self.scale * self.rotation
+        m[:3, 3] = self.translation
+        return m
+
+    def inverse(self) -> Sim3:
+        """The inverse transform ``y ↦ R^T (y − t) / s``."""
+        r_inv = self.rotation.T
+        return Sim3(r_inv, -(r_inv @ self.translation) / self.scale, 1.0 / self.scale)
+
+
+def umeyama(source: np.ndarray, target: np.ndarray, with_scale: bool = True) -> Sim3:
+    """Least-squares similarity (or rigid) transform mapping ``source`` onto ``target``.
+
+    Args:
+        source: [N, 3] points x_i (e.g. estimated positions).
+        target: [N, 3] points y_i (e.g. reference positions), same N.
+        with_scale: estimate the scale (Sim(3)); otherwise scale = 1 (SE(3)).
+
+    Returns:
+        The :class:`Sim3` ``(R, t, s)`` minimising ``Σ ‖y_i − (s R x_i + t)‖²``.
+
+    Raises:
+        AlignmentError: on shape mismatch, fewer than 2 points, or a degenerate covariance
+            (rank < 2), exactly when evo raises ``GeometryException``.
+    """
+    x = np.asarray(source, dtype=np.float64)
+    y = np.asarray(target, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] != 3 or x.shape != y.shape:
+        raise AlignmentError(
+            f"umeyama: source and target must both be [N, 3]; got {x.shape} and {y.shape}"
+        )
+    n, m = x.shape
+    if n < 2:
+        raise AlignmentError(f"umeyama: need at least 2 points, got {n}")
+    mean_x = x.mean(axis=0)
+    mean_y = y.mean(axis=0)
+    xc = x - mean_x
+    yc = y - mean_y
+    sigma_x = float(np.linalg.norm(xc) ** 2) / n
+    cov_xy = (yc.T @ xc) / n  # [m, m] = 1/n Σ (y_i − ȳ)(x_i − x̄)ᵀ
+    u, d, vt = np.linalg.svd(cov_xy)
+    if np.count_nonzero(d > np.finfo(d.dtype).eps) < m - 1:
+        raise AlignmentError(
+            "umeyama: degenerate point sets (covariance rank < 2: "
+            "all points coincide or are collinear)"
+        )
+    s_mat = np.eye(m)
+    if np.linalg.det(u) * np.linalg.det(vt) < 0.0:
+        s_mat[m - 1, m - 1] = -1.0
+    rotation = u @ s_mat @ vt
+    scale = float(np.trace(np.diag(d) @ s_mat) / sigma_x) if with_scale else 1.0
+    translation = mean_y - scale * (rotation @ mean_x)
+    return Sim3(rotation, translation, scale)
+
+
+def align_trajectory(
+    est_poses: np.ndarray, ref_poses: np.ndarray, with_scale: bool = True
+) -> tuple[np.ndarray, Sim3]:
+    """Align estimated camera-to-world poses onto reference poses by their positions.
+
+    Args:
+        est_poses: [N, 4, 4] estimated camera-to-world poses.
+        ref_poses: [N, 4, 4] reference camera-to-world poses.
+        with_scale: Sim(3) (True) or SE(3) (False) alignment.
+
+    Returns:
+        ``(aligned_est_poses [N, 4, 4], transform)``.
+    """
+    est = _check_poses(est_poses, "est_poses")
+    ref = _check_poses(ref_poses, "ref_poses")
+    if est.shape != ref.shape:
+        raise AlignmentError(
+            f"align_trajectory: {est.shape[0]} estimated poses vs {ref.shape[0]} reference poses"
+        )
+    transform = umeyama(est[:, :3, 3], ref[:, :3, 3], with_scale=with_scale)
+    return transform.apply_poses(est), transform
+
+
+def _check_poses(poses: np.ndarray, name: str) -> np.ndarray:
+    arr = np.asarray(poses, dtype=np.float64)
+    if arr.ndim != 3 or arr.shape[1:] != (4, 4):
+        raise AlignmentError(f"{name} must be [N, 4, 4] camera-to-world matrices; got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = int(np.argwhere(~np.isfinite(arr).all(axis=(1, 2)))[0, 0])
+        raise AlignmentError(f"{name}: pose {bad} contains NaN or inf")
+    return arr

@@ -1,0 +1,83 @@
+"""TUM-format trajectory files.
+
+Format: one pose per line, ``timestamp tx ty tz qx qy qz qw`` (camera-to-world, Hamilton unit
+quaternion, scalar last, as the TUM RGB-D benchmark and ``evo_traj tum`` use); lines starting
+with ``#`` and blank lines are ignored. Poses in memory are ``[N, 4, 4]`` float64 camera-to-world.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+__all__ = ["poses_from_tum_rows", "read_tum", "tum_rows", "write_tum"]
+
+
+def tum_rows(poses: np.ndarray, timestamps: np.ndarray | None = None) -> np.ndarray:
+    """[N, 8] rows ``t x y z qx qy qz qw`` for [N, 4, 4] camera-to-world poses (qw ≥ 0)."""
+    p = np.asarray(poses, dtype=np.float64)
+    if p.ndim != 3 or p.shape[1:] != (4, 4):
+        raise ValueError(f"tum_rows: poses must be [N, 4, 4]; got {p.shape}")
+    n = p.shape[0]
+    ts = (
+        np.arange(n, dtype=np.float64) if timestamps is None else np.asarray(timestamps, np.float64)
+    )
+    if ts.shape != (n,):
+        raise ValueError(f"tum_rows: {ts.shape[0] if ts.ndim else 0} timestamps for {n} poses")
+    q = Rotation.from_matrix(p[:, :3, :3]).as_quat()  # x y z w
+    q[q[:, 3] < 0] *= -1.0
+    return np.concatenate([ts[:, None], p[:, :3, 3], q], axis=1)
+
+
+def poses_from_tum_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of :func:`tum_rows`: ``(timestamps [N], poses [N, 4, 4])``."""
+    r = np.asarray(rows, dtype=np.float64)
+    if r.ndim != 2 or r.shape[1] != 8:
+        raise ValueError(f"TUM rows must be [N, 8] (t x y z qx qy qz qw); got {r.shape}")
+    poses = np.tile(np.eye(4), (r.shape[0], 1, 1))
+    poses[:, :3, :3] = Rotation.from_quat(r[:, 4:8]).as_matrix()
+    poses[:, :3, 3] = r[:, 1:4]
+    return r[:, 0].copy(), poses
+
+
+def write_tum(
+    path: str | os.PathLike[str], poses: np.ndarray, timestamps: np.ndarray | None = None
+) -> None:
+    """Write a TUM trajectory atomically (temp file in the same folder + ``os.replace``)."""
+    rows = tum_rows(poses, timestamps)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write("# timestamp tx ty tz qx qy qz qw\n")
+            for row in rows:
+                f.write(" ".join(repr(float(v)) for v in row) + "\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def read_tum(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Read a TUM trajectory: ``(timestamps [N], camera-to-world poses [N, 4, 4])``."""
+    rows = []
+    with open(path) as f:
+        for lineno, line in enumerate(f, 1):
+            s = line.strip()
+            if not s or s.startswith("#"):
+                continue
+            parts = s.replace(",", " ").split()
+            if len(parts) != 8:
+                raise ValueError(
+                    f"{path}:{lineno}: expected 8 values 'timestamp tx ty tz qx qy qz qw', "
+                    f"got {len(parts)}"
+                )
+            rows.append([float(v) for v in parts])
+    if not rows:
+        raise ValueError(f"{path}: no poses")
+    return poses_from_tum_rows(np.array(rows))
