@@ -1,0 +1,407 @@
+"""Update policies: strict pydantic models, YAML in and out, presets, component building.
+
+A policy names one component of each kind and the first-frame rule; see ``docs/policies.md``
+for the YAML schema, the presets and every error message. Validation has two phases:
+
+1. **shape** — :class:`UpdatePolicy` (pydantic v2, strict, ``extra="forbid"``): unknown keys,
+   wrong types, bad literals;
+2. **components** — every component name is looked up in the registries and its ``params``
+   validated against the component's own ``Params`` model.
+
+Both phases report :class:`memix.errors.PolicyError` whose text gives the source, the line
+(when the policy came from YAML), the field path and what is valid, with a did-you-mean.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from memix import _policy_check as check
+from memix import _policy_yaml as pyaml
+from memix._policy_yaml import PolicyIssue
+from memix.errors import MemixError, PolicyError
+from memix.registry import Registries, get_registries
+
+if TYPE_CHECKING:
+    from memix.adapter import StateSpec
+
+__all__ = [
+    "ComponentRef",
+    "Components",
+    "PolicyError",
+    "PolicyIssue",
+    "UpdatePolicy",
+    "build_components",
+    "list_presets",
+    "load_policy",
+    "parse_overrides",
+    "policy_json_schema",
+    "preset_path",
+]
+
+_MODEL_CONFIG = ConfigDict(extra="forbid", frozen=True, strict=True, use_attribute_docstrings=True)
+
+
+def _jsonish(value: Any, where: str) -> Any:
+    """Normalise a parameter value to YAML/JSON data (tuples become lists)."""
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    if isinstance(value, list | tuple):
+        return [_jsonish(v, where) for v in value]
+    if isinstance(value, Mapping):
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise ValueError(f"{where}: mapping keys must be strings, got {k!r}")
+            out[k] = _jsonish(v, where)
+        return out
+    raise ValueError(
+        f"{where}: values must be numbers, strings, booleans, null, lists or mappings; "
+        f"got {type(value).__name__}"
+    )
+
+
+class ComponentRef(BaseModel):
+    """A component by registry name plus its parameters (YAML: ``{name: dot, params: {}}``).
+
+    The shorthand ``selector: bottom_k`` means ``{name: bottom_k}``.
+    """
+
+    model_config = _MODEL_CONFIG
+
+    name: str
+    """Registered component name (``memix plugins`` lists them)."""
+    params: dict[str, Any] = Field(default_factory=dict)
+    """Parameters, validated against the component's ``Params`` model; omitted ones default."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _shorthand(cls, data: Any) -> Any:
+        return {"name": data} if isinstance(data, str) else data
+
+    @field_validator("params")
+    @classmethod
+    def _normalise(cls, value: dict[str, Any]) -> dict[str, Any]:
+        return _jsonish(value, "params")
+
+
+def _ref(name: str) -> Any:
+    return Field(default_factory=lambda: ComponentRef(name=name))
+
+
+class UpdatePolicy(BaseModel):
+    """A state-update policy: S_t = G ⊙ Ŝ_t + (1 − G) ⊙ S_{t−1} with G = M ⊙ β (method.md §1).
+
+    Every field has a default, so ``UpdatePolicy()`` (YAML ``{}``) is the CUT3R rule.
+    """
+
+    model_config = _MODEL_CONFIG
+
+    version: Literal[1] = 1
+    """Policy format version."""
+    name: str | None = None
+    """Optional label (presets carry their preset name)."""
+    description: str = ""
+    """Free text shown by ``memix policy list``."""
+    score: ComponentRef = _ref("dot")
+    """Per-token alignment score r ∈ R^{B×S} (higher = better aligned)."""
+    partition: ComponentRef = _ref("contiguous")
+    """Groups state tokens into patches; patch score = mean of its tokens' scores."""
+    selector: ComponentRef = _ref("all")
+    """Chooses the patches written this frame (the MeMix mask M_t)."""
+    gate: ComponentRef = _ref("none")
+    """Soft gate β_t ∈ [0,1]^{B×S} multiplied onto the mask."""
+    writer: ComponentRef = _ref("single")
+    """Where the blend happens: ``single`` (commit point) or ``per_layer``."""
+    first_frame: Literal["masked", "full"] = "full"
+    """``masked``: the mask applies on a stream's first frame too; ``full``: write it fully."""
+    seed: int = Field(default=0, ge=0)
+    """Seed of the generator given to selectors (``random_k``); reseeded on reset."""
+
+    # ---- YAML ------------------------------------------------------------------------
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (what :meth:`to_yaml` writes)."""
+        return self.model_dump(mode="python")
+
+    def to_yaml(self) -> str:
+        """YAML text that :func:`load_policy` reads back into an equal policy."""
+        return pyaml.dump(self.to_dict(), check.COMPONENT_FIELDS)
+
+    # ---- derived policies ----------------------------------------------------------------
+
+    def override(
+        self, changes: Mapping[str, Any], *, registries: Registries | None = None
+    ) -> UpdatePolicy:
+        """A copy with dotted-path changes, validated again (both phases).
+
+        ``policy.override({"selector.params.k": 52, "first_frame": "full"})``. A value for a
+        whole component (``{"gate": "ttt3r"}``) replaces it, params included.
+
+        Raises:
+            PolicyError: a path through a non-mapping, or the result is invalid.
+        """
+        data = self.to_dict()
+        for dotted, value in changes.items():
+            parts = str(dotted).split(".")
+            node: Any = data
+            for i, part in enumerate(parts[:-1]):
+                if part not in node:
+                    node[part] = {}
+                node = node[part]
+                if not isinstance(node, dict):
+                    raise PolicyError(
+                        f"<override>: {dotted}: cannot set it because "
+                        f"{'.'.join(parts[: i + 1])} is not a mapping (it is {node!r})",
+                        source="<override>",
+                    )
+            node[parts[-1]] = value
+        return _validate(data, "<override>", None, registries)
+
+    def validate_components(self, registries: Registries | None = None) -> UpdatePolicy:
+        """Run phase 2 (names and params against the registries); returns ``self``."""
+        _check_components(self, "<policy>", None, registries)
+        return self
+
+    def resolved(self, registries: Registries | None = None) -> UpdatePolicy:
+        """A copy in which every component's ``params`` lists every parameter (defaults too)."""
+        resolved = _check_components(self, "<policy>", None, registries)
+        update = {}
+        for field, (_, params) in resolved.items():
+            ref: ComponentRef = getattr(self, field)
+            full = params.model_dump(mode="json") if params is not None else {}
+            update[field] = ComponentRef(name=ref.name, params=full)
+        return self.model_copy(update=update)
+
+
+# ---- validation --------------------------------------------------------------------------
+
+
+def _raise(issues: list[PolicyIssue], source: str) -> None:
+    issues = sorted(issues, key=lambda i: (i.line is None, i.line or 0, i.column or 0))
+    raise PolicyError("\n".join(i.format(source) for i in issues), source=source, issues=issues)
+
+
+def _check_components(
+    policy: UpdatePolicy, source: str, root: yaml.Node | None, registries: Registries | None
+) -> dict[str, tuple[Any, BaseModel | None]]:
+    issues, resolved = check.component_issues(
+        policy.to_dict(), registries or get_registries(), root
+    )
+    if issues:
+        _raise(issues, source)
+    return resolved
+
+
+def _validate(
+    data: Any,
+    source: str,
+    root: yaml.Node | None,
+    registries: Registries | None,
+    components: bool = True,
+) -> UpdatePolicy:
+    if data is None:
+        data = {}
+    try:
+        policy = UpdatePolicy.model_validate(data)
+    except ValidationError as exc:
+        issues = check.shape_issues(exc, root, UpdatePolicy, ComponentRef)
+        if components and isinstance(data, Mapping):
+            issues += _partial_component_issues(data, issues, root, registries)
+        _raise(issues, source)
+    if components:
+        _check_components(policy, source, root, registries)
+    return policy
+
+
+def _partial_component_issues(
+    data: Mapping[str, Any],
+    shape: list[PolicyIssue],
+    root: yaml.Node | None,
+    registries: Registries | None,
+) -> list[PolicyIssue]:
+    """Phase-2 issues of the component fields that passed phase 1 (for a complete report)."""
+    bad = {issue.path[0] for issue in shape if issue.path}
+    refs: dict[str, Any] = {}
+    for field in check.COMPONENT_FIELDS:
+        if field in data and field not in bad:
+            try:
+                refs[field] = ComponentRef.model_validate(data[field]).model_dump()
+            except ValidationError:
+                continue
+    if not refs:
+        return []
+    issues, _ = check.component_issues(refs, registries or get_registries(), root, tuple(refs))
+    return issues
+
+
+def parse_policy(
+    text: str,
+    *,
+    source: str = "<string>",
+    registries: Registries | None = None,
+    components: bool = True,
+) -> UpdatePolicy:
+    """Parse and validate policy YAML text; ``source`` names it in error messages."""
+    try:
+        data, root, issues = pyaml.parse(text)
+    except pyaml.YamlSyntaxError as exc:
+        _raise([exc.issue], source)
+    if issues:
+        _raise(issues, source)
+    return _validate(data, source, root, registries, components)
+
+
+# ---- presets -------------------------------------------------------------------------
+
+
+def _presets_dir() -> Any:
+    return resources.files("memix").joinpath("presets")
+
+
+def list_presets() -> list[str]:
+    """Names of the presets shipped with memix, sorted."""
+    return sorted(
+        p.name[: -len(".yaml")] for p in _presets_dir().iterdir() if p.name.endswith(".yaml")
+    )
+
+
+def preset_path(name: str) -> Path:
+    """The file of preset ``name``.
+
+    Raises:
+        PolicyError: no such preset (the message lists presets, with a did-you-mean).
+    """
+    path = _presets_dir().joinpath(f"{name}.yaml")
+    if not path.is_file():
+        raise PolicyError(
+            f"no policy file or preset named {name!r}.{check._did_you_mean(name, list_presets())}"
+            f" Presets: {', '.join(list_presets())} (`memix policy list`).",
+            source=name,
+        )
+    return Path(str(path))
+
+
+def _is_file(path: Path) -> bool:
+    try:
+        return path.is_file()
+    except OSError:  # e.g. a name too long to be a path
+        return False
+
+
+def _looks_like_yaml(text: str) -> bool:
+    stripped = text.strip()
+    return "\n" in stripped or stripped.startswith("{") or ": " in stripped or stripped == ""
+
+
+def load_policy(
+    source: str | os.PathLike[str] | Mapping[str, Any] | UpdatePolicy,
+    *,
+    registries: Registries | None = None,
+) -> UpdatePolicy:
+    """Load a policy from a YAML file, a preset name, YAML text, a mapping, or a policy.
+
+    A string is tried in this order: an existing file; a preset name (``"ttt3r_memix"``);
+    YAML text (it contains a newline, ``": "`` or starts with ``{``). Both validation phases
+    run.
+
+    Raises:
+        PolicyError: unreadable, not YAML, or invalid (file, line, field path, valid names).
+    """
+    if isinstance(source, UpdatePolicy):
+        return source.validate_components(registries)
+    if isinstance(source, Mapping):
+        return _validate(dict(source), "<dict>", None, registries)
+    path = Path(source)
+    text = str(source)
+    if isinstance(source, os.PathLike) or ("\n" not in text and _is_file(path)):
+        try:
+            content = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise PolicyError(f"{path}: cannot read policy file: {exc}", source=str(path)) from exc
+        return parse_policy(content, source=str(path), registries=registries)
+    if text in list_presets():
+        preset = preset_path(text)
+        return parse_policy(
+            preset.read_text(encoding="utf-8"), source=str(preset), registries=registries
+        )
+    if _looks_like_yaml(text):
+        return parse_policy(text, registries=registries)
+    if text.endswith((".yaml", ".yml")) or os.sep in text:
+        raise PolicyError(f"{text}: no such policy file", source=text)
+    preset_path(text)  # raises the did-you-mean error
+    raise AssertionError("unreachable")
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """Parse CLI ``KEY=VALUE`` overrides (values are YAML: ``selector.params.k=52``)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise PolicyError(
+                f"override {item!r} must look like KEY=VALUE, e.g. selector.params.k=52",
+                source="<override>",
+            )
+        try:
+            out[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError as exc:
+            raise PolicyError(
+                f"override {item!r}: value is not YAML: {exc}", source="<override>"
+            ) from exc
+    return out
+
+
+# ---- building ------------------------------------------------------------------------
+
+
+@dataclass
+class Components:
+    """The instantiated components of a policy for one :class:`StateSpec`."""
+
+    score: Any
+    partition: Any
+    selector: Any
+    gate: Any
+    writer: Any
+
+
+def build_components(
+    policy: UpdatePolicy, spec: StateSpec, registries: Registries | None = None
+) -> Components:
+    """Instantiate every component as ``cls(params, spec)``.
+
+    Raises:
+        PolicyError: an unknown name or bad params (phase 2), or a component refusing the
+            spec (e.g. ``grid`` on a state without a grid), naming the field.
+    """
+    resolved = _check_components(policy, "<policy>", None, registries)
+    built: dict[str, Any] = {}
+    for field, (cls, params) in resolved.items():
+        try:
+            built[field] = cls(params, spec)
+        except (ValueError, MemixError) as exc:
+            if isinstance(exc, PolicyError):
+                raise
+            name = getattr(policy, field).name
+            raise PolicyError(
+                f"<policy>: {field}: {field} {name!r} cannot be used with this backbone's "
+                f"state ({spec}): {exc}",
+                source="<policy>",
+            ) from exc
+    return Components(**built)
+
+
+def policy_json_schema(registries: Registries | None = None) -> dict[str, Any]:
+    """JSON Schema of a policy file (for editors), with every registered component's params."""
+    from memix._policy_schema import build_schema
+
+    return build_schema(UpdatePolicy, registries or get_registries())
