@@ -1,0 +1,1 @@
+"""Example memix plugin adding the ``state_delta`` score."""
