@@ -1,1 +1,32 @@
-"""memix_stream: MCAP-logged image streams replayed one frame per step."""
+"""memix_stream: MCAP-logged image streams replayed one frame per step.
+
+``memix_stream.open(path)`` reads a stream (memix profile, Foxglove schemas or ROS 2 bags),
+``memix_stream.Recorder(path)`` writes one, ``memix_stream.synth.generate(...)`` renders a
+procedural scene. Importing this package registers the Gymnasium environments
+``memix/StreamReplay-v0`` and ``memix/Reconstruction-v0``.
+"""
+
+from memix_stream.errors import (
+    DecodeError,
+    StreamCorruptError,
+    StreamError,
+    StreamFormatError,
+    TopicNotFoundError,
+    UnsupportedEncodingError,
+)
+from memix_stream.reader import Frame, Stream, StreamTopics, open
+from memix_stream.recorder import Recorder
+
+__all__ = [
+    "DecodeError",
+    "Frame",
+    "Recorder",
+    "Stream",
+    "StreamCorruptError",
+    "StreamError",
+    "StreamFormatError",
+    "StreamTopics",
+    "TopicNotFoundError",
+    "UnsupportedEncodingError",
+    "open",
+]

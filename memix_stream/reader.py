@@ -1,0 +1,308 @@
+"""Stream reader: ``memix_stream.open(path)`` → frames (RGB + depth + intrinsics + pose).
+
+Memory is constant in the file length: the reader keeps an index of message positions
+(24 bytes per message) and at most ``cache_chunks`` decompressed chunks; each frame's arrays
+are fresh copies. Frame timestamps are MCAP log times (the profile writes
+``log_time == publish_time == header.stamp``).
+"""
+
+from __future__ import annotations
+
+import os
+from collections import OrderedDict
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from memix_stream import profile
+from memix_stream.association import associate_one_to_one, latest_at_or_before, nearest_candidates
+from memix_stream.codec import make_decoder
+from memix_stream.errors import DecodeError, StreamCorruptError
+from memix_stream.imaging import color_array, depth_array
+from memix_stream.mcap_io import Channel, McapFile
+from memix_stream.messages import CalibrationMsg, TransformMsg, pose_matrix
+from memix_stream.topics import StreamTopics, detect
+
+
+@dataclass
+class Frame:
+    """One frame of a stream.
+
+    Attributes:
+        index: position of the frame in this stream (after start/end/stride/max_frames), from 0.
+        timestamp_ns: log time of the RGB message, integer nanoseconds.
+        image: [H, W, 3] uint8 RGB.
+        intrinsics: [3, 3] float64 pinhole K (pixels) of the colour camera, or None.
+        depth: [H, W] float32 metres registered to the image, 0 or NaN = invalid; or None.
+        pose: [4, 4] float64 camera-to-world (OpenCV camera axes: x right, y down, z forward),
+            or None.
+    """
+
+    index: int
+    timestamp_ns: int
+    image: np.ndarray
+    intrinsics: np.ndarray | None = None
+    depth: np.ndarray | None = None
+    pose: np.ndarray | None = None
+
+
+class Stream:
+    """A frame view of one MCAP file. Use :func:`open`; iterate, index or slice by frame.
+
+    Args:
+        path: the ``.mcap`` file.
+        image_topic, depth_topic, calibration_topic, pose_topic: override auto-detection;
+            ``""`` disables that stream.
+        pose_frame: child frame id of the camera transform (default: the image's frame id).
+        start_ns, end_ns: keep RGB frames with ``start_ns <= t < end_ns`` (log time, ns).
+        stride: keep every ``stride``-th frame after the time window.
+        max_frames: keep at most this many frames.
+        tolerance_ns: default association tolerance (20 ms); ``depth_tolerance_ns`` and
+            ``pose_tolerance_ns`` override it per stream. Depth is matched one-to-one, greedily
+            by smallest |Δt| (TUM associate.py); poses are the nearest transform for the camera
+            frame within tolerance; intrinsics the latest calibration at or before the frame
+            (the first one for frames before it).
+        validate_crcs: check chunk CRCs when present (detects flipped bytes).
+        cache_chunks: decompressed chunks kept in memory.
+        on_damage: ``"raise"``: iterating past the last readable frame of a damaged file raises
+            :class:`StreamCorruptError`; ``"stop"``: iteration just ends there.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        image_topic: str | None = None,
+        depth_topic: str | None = None,
+        calibration_topic: str | None = None,
+        pose_topic: str | None = None,
+        pose_frame: str | None = None,
+        start_ns: int | None = None,
+        end_ns: int | None = None,
+        stride: int = 1,
+        max_frames: int | None = None,
+        tolerance_ns: int = profile.DEFAULT_TOLERANCE_NS,
+        depth_tolerance_ns: int | None = None,
+        pose_tolerance_ns: int | None = None,
+        validate_crcs: bool = True,
+        cache_chunks: int = 4,
+        on_damage: str = "raise",
+    ):
+        if stride < 1:
+            raise ValueError(f"stride must be >= 1, got {stride}")
+        if max_frames is not None and max_frames < 0:
+            raise ValueError(f"max_frames must be >= 0, got {max_frames}")
+        if on_damage not in ("raise", "stop"):
+            raise ValueError(f"on_damage must be 'raise' or 'stop', got {on_damage!r}")
+        self.on_damage = on_damage
+        self._mf = McapFile(path, validate_crcs=validate_crcs, cache_chunks=cache_chunks)
+        self.path = self._mf.path
+        try:
+            self.topics, ch = detect(
+                self._mf,
+                image_topic=image_topic,
+                depth_topic=depth_topic,
+                calibration_topic=calibration_topic,
+                pose_topic=pose_topic,
+                pose_frame=pose_frame,
+            )
+            self._setup(
+                ch,
+                start_ns,
+                end_ns,
+                stride,
+                max_frames,
+                tolerance_ns,
+                depth_tolerance_ns,
+                pose_tolerance_ns,
+            )
+        except BaseException:
+            self._mf.close()
+            raise
+
+    def _setup(self, ch, start_ns, end_ns, stride, max_frames, tol, dtol, ptol) -> None:
+        idx = self._mf.index
+        self._ch: dict[str, Channel] = ch
+        self._dec = {role: make_decoder(idx, c) for role, c in ch.items()}
+        rgb_t = idx.messages[ch["image"].id].log_time
+        keep = np.ones(len(rgb_t), dtype=bool)
+        if start_ns is not None:
+            keep &= rgb_t >= start_ns
+        if end_ns is not None:
+            keep &= rgb_t < end_ns
+        self.damage = idx.damage
+        if idx.damage is not None:
+            lasts = [
+                int(idx.messages[c.id].log_time[-1])
+                for r, c in ch.items()
+                if r in ("depth", "pose")
+            ]
+            if lasts:
+                keep &= rgb_t <= min(lasts) + tol
+        sel = np.flatnonzero(keep)[::stride]
+        if max_frames is not None:
+            sel = sel[:max_frames]
+        self._sel = sel
+        self._t = rgb_t[sel]
+        self._depth_match = None
+        if "depth" in ch:
+            dt = idx.messages[ch["depth"].id].log_time
+            self._depth_match = associate_one_to_one(self._t, dt, tol if dtol is None else dtol)
+        self._pose_tol = tol if ptol is None else ptol
+        self._calib_match = None
+        if "calibration" in ch:
+            self._calib_match = latest_at_or_before(
+                self._t, idx.messages[ch["calibration"].id].log_time
+            )
+        self._small: OrderedDict[tuple[str, int], object] = OrderedDict()
+        self.metadata: dict[str, str] = {}
+        for name, data in idx.metadata:
+            if name == profile.METADATA_NAME:
+                self.metadata.update(data)
+
+    # ------------------------------------------------------------------ properties
+
+    def __len__(self) -> int:
+        return len(self._sel)
+
+    @property
+    def timestamps(self) -> np.ndarray:
+        """[N] int64 ns log times of the frames."""
+        return self._t.copy()
+
+    @property
+    def has_depth(self) -> bool:
+        return self._depth_match is not None and bool((self._depth_match >= 0).any())
+
+    @property
+    def has_pose(self) -> bool:
+        return "pose" in self._ch
+
+    @property
+    def has_intrinsics(self) -> bool:
+        return "calibration" in self._ch
+
+    def close(self) -> None:
+        self._mf.close()
+
+    def __enter__(self) -> Stream:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ frames
+
+    def __getitem__(self, k: int) -> Frame:
+        n = len(self)
+        if not isinstance(k, (int, np.integer)):
+            raise TypeError(f"frame index must be an int, got {type(k).__name__}")
+        if k < 0:
+            k += n
+        if not 0 <= k < n:
+            extra = f"; {self._damage_text()}" if self.damage else ""
+            raise IndexError(f"{self.path}: frame {k} out of range (stream has {n} frames{extra})")
+        return self._frame(int(k))
+
+    def __iter__(self) -> Iterator[Frame]:
+        return self.iter_frames()
+
+    def iter_frames(self, start: int = 0) -> Iterator[Frame]:
+        """Frames ``start, start+1, …`` in order (seeking to ``start`` costs one chunk read)."""
+        for k in range(max(0, start), len(self)):
+            yield self._frame(k)
+        if self.damage is not None and self.on_damage == "raise":
+            raise StreamCorruptError(
+                f"{self.path}: {self._damage_text()}",
+                path=self.path,
+                position=self.damage.position,
+                frame=len(self),
+            )
+
+    def _damage_text(self) -> str:
+        d = self.damage
+        return (
+            f"the file is damaged at byte {d.position}: {d.reason}; frames 0..{len(self) - 1} "
+            f"are readable, frame {len(self)} and later are lost"
+        )
+
+    def _small_msg(self, role: str, i: int) -> object:
+        key = (role, i)
+        hit = self._small.get(key)
+        if hit is None:
+            hit = self._dec[role](self._mf.read_message(self._ch[role].id, i).data)
+            self._small[key] = hit
+            if len(self._small) > 64:
+                self._small.popitem(last=False)
+        return hit
+
+    def _pose(self, t: int) -> np.ndarray | None:
+        lt = self._mf.index.messages[self._ch["pose"].id].log_time
+        for j in nearest_candidates(t, lt, self._pose_tol).tolist():
+            for tf in self._small_msg("pose", j):  # type: ignore[union-attr]
+                if isinstance(tf, TransformMsg) and tf.child == self.topics.pose_frame:
+                    return pose_matrix(tf.translation, tf.rotation)
+        return None
+
+    def _frame(self, k: int) -> Frame:
+        t = int(self._t[k])
+        role = "image"
+        try:
+            raw = self._mf.read_message(self._ch["image"].id, int(self._sel[k]))
+            image = color_array(self._dec["image"](raw.data))
+            depth = None
+            if self._depth_match is not None and self._depth_match[k] >= 0:
+                role = "depth"
+                j = int(self._depth_match[k])
+                depth = depth_array(
+                    self._dec["depth"](self._mf.read_message(self._ch["depth"].id, j).data)
+                )
+            intr = None
+            if self._calib_match is not None:
+                role = "calibration"
+                cal = self._small_msg("calibration", int(self._calib_match[k]))
+                assert isinstance(cal, CalibrationMsg)
+                if cal.k[0] != 0:
+                    intr = np.array(cal.k, dtype=np.float64).reshape(3, 3)
+            pose = None
+            if "pose" in self._ch:
+                role = "pose"
+                pose = self._pose(t)
+        except StreamCorruptError as exc:
+            raise StreamCorruptError(
+                f"{exc} while reading frame {k} (t={t} ns, {self._ch[role].topic})",
+                path=self.path,
+                position=exc.position,
+                frame=k,
+            ) from None
+        except (DecodeError, ValueError) as exc:
+            raise StreamCorruptError(
+                f"{self.path}: frame {k} (t={t} ns): cannot decode its {self._ch[role].topic} "
+                f"message: {exc}",
+                path=self.path,
+                position=self._position(role, k),
+                frame=k,
+            ) from None
+        return Frame(k, t, image, intr, depth, pose)
+
+    def _position(self, role: str, k: int) -> int:
+        refs = self._mf.index.messages[self._ch[role].id]
+        if role == "image":
+            i = int(self._sel[k])
+        elif role == "depth" and self._depth_match is not None:
+            i = int(self._depth_match[k])
+        elif role == "calibration" and self._calib_match is not None:
+            i = int(self._calib_match[k])
+        else:
+            i = 0
+        c = int(refs.chunk[i]) if i < len(refs) else -1
+        return self._mf.index.chunks[c].offset if c >= 0 else int(refs.offset[i])
+
+
+def open(path: str | os.PathLike, **options: object) -> Stream:  # noqa: A001 (memix_stream.open)
+    """Open an MCAP stream; see :class:`Stream` for ``options``."""
+    return Stream(path, **options)  # type: ignore[arg-type]
+
+
+__all__ = ["Frame", "Stream", "StreamTopics", "open"]

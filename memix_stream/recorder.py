@@ -1,0 +1,268 @@
+"""Recorder: write frames to a memix-profile MCAP file (atomically: temp file, then rename)."""
+
+from __future__ import annotations
+
+import io
+import os
+import tempfile
+from typing import Any, BinaryIO
+
+import numpy as np
+
+from memix_stream import profile, ros2
+from memix_stream.imaging import image_format
+from memix_stream.messages import (
+    CalibrationMsg,
+    CompressedMsg,
+    ImageMsg,
+    TransformMsg,
+    matrix_to_quat,
+)
+
+
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("memix")
+    except Exception:  # not installed as a distribution
+        return "0"
+
+
+def pose_to_tq(pose: Any) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    """Translation and quaternion (x, y, z, w) of a camera-to-world pose.
+
+    ``pose`` is a [4, 4] matrix (rotation projected to the nearest rotation) or a 7-vector
+    ``[tx, ty, tz, qx, qy, qz, qw]`` (TUM order), which is stored exactly as given.
+    """
+    p = np.asarray(pose, dtype=np.float64)
+    if not np.isfinite(p).all():
+        raise ValueError("pose has non-finite values; pass pose=None for frames without one")
+    if p.shape == (7,):
+        return (p[0], p[1], p[2]), (p[3], p[4], p[5], p[6])
+    if p.shape != (4, 4):
+        raise ValueError(f"pose must be [4, 4] camera-to-world or a 7-vector, got shape {p.shape}")
+    q = matrix_to_quat(p[:3, :3])
+    return (p[0, 3], p[1, 3], p[2, 3]), (q[0], q[1], q[2], q[3])
+
+
+class Recorder:
+    """Write a memix stream (docs/stream-format.md). Use as a context manager.
+
+    Args:
+        path: output ``.mcap``; written to a temp file beside it and renamed on success.
+        image_format: how ``ndarray`` images are stored: ``"raw"`` (``sensor_msgs/Image``
+            rgb8, default), ``"png"`` or ``"jpeg"`` (encoded once, ``CompressedImage``).
+            ``bytes`` images (PNG/JPEG files) are always stored unchanged as CompressedImage.
+        metadata: extra entries for the ``memix.dataset`` metadata record (str → str).
+        compression: chunk compression ``"zstd"``, ``"lz4"`` or ``"none"``.
+        chunk_size: target chunk size in bytes.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        image_format: str = "raw",
+        metadata: dict[str, str] | None = None,
+        compression: str = "zstd",
+        chunk_size: int = 1 << 20,
+    ):
+        from mcap.writer import CompressionType, Writer
+
+        if image_format not in ("raw", "png", "jpeg"):
+            raise ValueError(f"image_format must be raw, png or jpeg, got {image_format!r}")
+        comp = {
+            "zstd": CompressionType.ZSTD,
+            "lz4": CompressionType.LZ4,
+            "none": CompressionType.NONE,
+        }
+        if compression not in comp:
+            raise ValueError(f"compression must be one of {sorted(comp)}, got {compression!r}")
+        self.path = os.fspath(path)
+        self.image_format = image_format
+        d = os.path.dirname(os.path.abspath(self.path))
+        fd, self._tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".mcap", dir=d)
+        self._f: BinaryIO = os.fdopen(fd, "wb")
+        self._w = Writer(self._f, chunk_size=chunk_size, compression=comp[compression])
+        self._w.start(profile="ros2", library=f"memix_stream {_version()}")
+        meta = {
+            "profile": f"memix-stream/{profile.PROFILE_VERSION}",
+            "source": "recorder",
+            "depth_unit": "m",
+            "depth_invalid": "0 or NaN",
+            "pose_convention": "c2w",
+            "camera_axes": "opencv (x right, y down, z forward)",
+            "timestamps": "ns; log_time == publish_time == header.stamp",
+            "converter": f"memix_stream {_version()}",
+        }
+        meta.update({str(k): str(v) for k, v in (metadata or {}).items()})
+        self._w.add_metadata(profile.METADATA_NAME, meta)
+        self._channels: dict[str, int] = {}
+        self._last_t: int | None = None
+        self._n = 0
+        self._rgb_kind: str | None = None
+        self._done = False
+
+    def _channel(self, topic: str, schema: str) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            sid = self._w.register_schema(schema, "ros2msg", ros2.SCHEMAS[schema].encode())
+            cid = self._w.register_channel(topic, "cdr", sid)
+            self._channels[topic] = cid
+        return cid
+
+    def _put(self, topic: str, schema: str, t: int, data: bytes) -> None:
+        self._w.add_message(
+            self._channel(topic, schema), log_time=t, data=data, publish_time=t, sequence=self._n
+        )
+
+    def add_frame(
+        self,
+        timestamp_ns: int,
+        image: np.ndarray | bytes,
+        *,
+        depth: np.ndarray | None = None,
+        intrinsics: np.ndarray | None = None,
+        pose: np.ndarray | None = None,
+    ) -> None:
+        """Append one frame.
+
+        Args:
+            timestamp_ns: integer ns, strictly increasing.
+            image: [H, W, 3] uint8 RGB, or the bytes of a PNG/JPEG file (stored unchanged).
+            depth: [H, W] metres (stored as float32 32FC1; 0 / NaN = invalid), or None.
+            intrinsics: [3, 3] pinhole K in pixels, or None.
+            pose: camera-to-world, [4, 4] or ``[tx, ty, tz, qx, qy, qz, qw]``, or None.
+        """
+        if self._done:
+            raise RuntimeError(f"{self.path}: recorder is closed")
+        if isinstance(timestamp_ns, bool) or not isinstance(timestamp_ns, (int, np.integer)):
+            raise TypeError(
+                f"timestamp_ns must be an integer (ns), got {type(timestamp_ns).__name__}"
+            )
+        t = int(timestamp_ns)
+        if t < 0:
+            raise ValueError(f"frame {self._n}: timestamp {t} ns is negative")
+        if self._last_t is not None and t <= self._last_t:
+            raise ValueError(
+                f"frame {self._n}: timestamp {t} ns is not after the previous {self._last_t}"
+            )
+        fid = profile.CAMERA_FRAME
+        if isinstance(image, (bytes, bytearray, memoryview)):
+            data = bytes(image)
+            fmt = image_format(data)
+            from PIL import Image
+
+            with Image.open(io.BytesIO(data)) as im:
+                w, h = im.size
+            self._rgb("compressed")
+            msg = ros2.encode_compressed(CompressedMsg(t, fid, fmt, data))
+            self._put(profile.RGB_COMPRESSED_TOPIC, "sensor_msgs/msg/CompressedImage", t, msg)
+        else:
+            arr = np.asarray(image)
+            if arr.ndim != 3 or arr.shape[2] != 3 or arr.dtype != np.uint8:
+                raise ValueError(
+                    f"frame {self._n}: image must be [H, W, 3] uint8, got {arr.shape} {arr.dtype}"
+                )
+            h, w = arr.shape[:2]
+            if self.image_format == "raw":
+                self._rgb("raw")
+                data = np.ascontiguousarray(arr).tobytes()
+                msg = ros2.encode_image(ImageMsg(t, fid, h, w, "rgb8", False, 3 * w, data))
+                self._put(profile.RGB_TOPIC, "sensor_msgs/msg/Image", t, msg)
+            else:
+                from PIL import Image
+
+                buf = io.BytesIO()
+                Image.fromarray(arr).save(
+                    buf, format="PNG" if self.image_format == "png" else "JPEG", quality=95
+                )
+                self._rgb("compressed")
+                msg = ros2.encode_compressed(
+                    CompressedMsg(t, fid, self.image_format, buf.getvalue())
+                )
+                self._put(profile.RGB_COMPRESSED_TOPIC, "sensor_msgs/msg/CompressedImage", t, msg)
+        if intrinsics is not None:
+            k = np.asarray(intrinsics, dtype=np.float64)
+            if k.shape != (3, 3) or not np.isfinite(k).all():
+                raise ValueError(
+                    f"frame {self._n}: intrinsics must be a finite [3, 3] K, got {k.shape}"
+                )
+            p = np.zeros((3, 4))
+            p[:, :3] = k
+            cal = CalibrationMsg(
+                t, fid, h, w, "plumb_bob", np.zeros(5), k.ravel(), np.eye(3).ravel(), p.ravel()
+            )
+            self._put(
+                profile.CAMERA_INFO_TOPIC,
+                "sensor_msgs/msg/CameraInfo",
+                t,
+                ros2.encode_calibration(cal),
+            )
+        if depth is not None:
+            dep = np.asarray(depth)
+            if dep.ndim != 2 or dep.dtype.kind != "f":
+                raise ValueError(
+                    f"frame {self._n}: depth must be [H, W] float metres, got {dep.shape} {dep.dtype}"
+                )
+            dep = np.ascontiguousarray(dep, dtype="<f4")
+            dh, dw = dep.shape
+            msg = ros2.encode_image(ImageMsg(t, fid, dh, dw, "32FC1", False, 4 * dw, dep.tobytes()))
+            self._put(profile.DEPTH_TOPIC, "sensor_msgs/msg/Image", t, msg)
+        if pose is not None:
+            tr, q = pose_to_tq(pose)
+            tf = TransformMsg(t, profile.WORLD_FRAME, fid, tr, q)
+            self._put(profile.TF_TOPIC, "tf2_msgs/msg/TFMessage", t, ros2.encode_transforms([tf]))
+        self._last_t = t
+        self._n += 1
+
+    def add(self, frame: Any) -> None:
+        """Append a :class:`memix_stream.Frame` (its timestamp, image, depth, intrinsics, pose)."""
+        self.add_frame(
+            frame.timestamp_ns,
+            frame.image,
+            depth=frame.depth,
+            intrinsics=frame.intrinsics,
+            pose=frame.pose,
+        )
+
+    def _rgb(self, kind: str) -> None:
+        if self._rgb_kind is None:
+            self._rgb_kind = kind
+        elif self._rgb_kind != kind:
+            raise ValueError(
+                f"frame {self._n}: a stream stores all images one way; this one started as "
+                f"{self._rgb_kind!r} and frame {self._n} is {kind!r}"
+            )
+
+    @property
+    def frames_written(self) -> int:
+        return self._n
+
+    def close(self) -> None:
+        """Finish the file and move it into place."""
+        if self._done:
+            return
+        self._done = True
+        self._w.finish()
+        self._f.close()
+        os.replace(self._tmp, self.path)
+
+    def abort(self) -> None:
+        """Discard the partial output (the target path is left untouched)."""
+        if self._done:
+            return
+        self._done = True
+        self._f.close()
+        if os.path.exists(self._tmp):
+            os.unlink(self._tmp)
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, exc_type: object, *rest: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()

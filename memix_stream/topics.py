@@ -1,0 +1,203 @@
+"""Find the colour, depth, calibration and pose topics of an MCAP file (each overridable)."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+from memix_stream import profile
+from memix_stream.codec import SUPPORTED_ENCODINGS, channel_kind, make_decoder, schema_name
+from memix_stream.errors import DecodeError, TopicNotFoundError, UnsupportedEncodingError
+from memix_stream.imaging import COLOR_ENCODINGS, DEPTH_ENCODINGS
+from memix_stream.mcap_io import Channel, McapFile
+from memix_stream.messages import CALIBRATION, COMPRESSED, IMAGE, TRANSFORM, TransformMsg
+
+
+@dataclass(frozen=True)
+class StreamTopics:
+    """The topics a stream reads. ``None`` = not present (or disabled with ``""``).
+
+    ``pose_frame`` is the child frame id whose ``world ← camera`` transform is the pose.
+    """
+
+    image: str
+    depth: str | None = None
+    calibration: str | None = None
+    pose: str | None = None
+    pose_frame: str | None = None
+    notes: tuple[str, ...] = field(default=())
+
+
+def describe_topics(mf: McapFile) -> str:
+    """One line per channel: topic, schema, message encoding, message count."""
+    idx = mf.index
+    lines = []
+    for ch in sorted(idx.channels.values(), key=lambda c: c.topic):
+        n = len(idx.messages.get(ch.id, ()))
+        lines.append(f"  {ch.topic} [{schema_name(idx, ch)}, {ch.message_encoding}] {n} messages")
+    return "\n".join(lines) if lines else "  (no channels)"
+
+
+def _missing(mf: McapFile, what: str, extra: str = "") -> TopicNotFoundError:
+    return TopicNotFoundError(f"{mf.path}: {what}{extra}\ntopics present:\n{describe_topics(mf)}")
+
+
+def _first(mf: McapFile, ch: Channel) -> object:
+    return make_decoder(mf.index, ch)(mf.read_message(ch.id, 0).data)
+
+
+def _common_prefix(a: str, b: str) -> int:
+    return len(os.path.commonprefix([a, b]))
+
+
+def _by_topic(mf: McapFile, topic: str, what: str, kinds: tuple[str, ...]) -> Channel:
+    for ch in mf.index.channels.values():
+        if ch.topic == topic:
+            kind = channel_kind(mf.index, ch)
+            if kind not in kinds:
+                raise _missing(
+                    mf,
+                    f"topic {topic!r} has schema {schema_name(mf.index, ch)!r}, not a {what} type",
+                )
+            if not len(mf.index.messages.get(ch.id, ())):
+                raise _missing(mf, f"{what} topic {topic!r} has no messages")
+            make_decoder(mf.index, ch)  # raises UnsupportedEncodingError early
+            return ch
+    raise _missing(mf, f"{what} topic {topic!r} not found")
+
+
+def detect(
+    mf: McapFile,
+    *,
+    image_topic: str | None = None,
+    depth_topic: str | None = None,
+    calibration_topic: str | None = None,
+    pose_topic: str | None = None,
+    pose_frame: str | None = None,
+) -> tuple[StreamTopics, dict[str, Channel]]:
+    """Pick the topics; returns them and the chosen channels keyed by role."""
+    idx = mf.index
+    usable: dict[str, list[Channel]] = {IMAGE: [], COMPRESSED: [], CALIBRATION: [], TRANSFORM: []}
+    bad: list[str] = []
+    for ch in idx.channels.values():
+        if not len(idx.messages.get(ch.id, ())):
+            continue
+        kind = channel_kind(idx, ch)
+        if ch.message_encoding not in SUPPORTED_ENCODINGS:
+            bad.append(f"{ch.topic!r} uses {ch.message_encoding!r}")
+            continue
+        if kind is not None:
+            try:
+                make_decoder(idx, ch)
+            except UnsupportedEncodingError as exc:
+                bad.append(str(exc).split(": ", 1)[-1])
+                continue
+            usable[kind].append(ch)
+    count = {cid: len(r) for cid, r in idx.messages.items()}
+    notes: list[str] = []
+    chosen: dict[str, Channel] = {}
+
+    # colour images
+    if image_topic:
+        chosen["image"] = _by_topic(mf, image_topic, "image", (IMAGE, COMPRESSED))
+    else:
+        cands = []
+        for ch in usable[IMAGE]:
+            msg = _first(mf, ch)
+            if getattr(msg, "encoding", "") in COLOR_ENCODINGS and "depth" not in ch.topic.lower():
+                cands.append((ch, 1))
+        for ch in usable[COMPRESSED]:
+            fmt = str(getattr(_first(mf, ch), "format", ""))
+            if "depth" not in ch.topic.lower() and "compresseddepth" not in fmt.lower():
+                cands.append((ch, 0))
+        if not cands:
+            if bad:
+                raise UnsupportedEncodingError(
+                    f"{mf.path}: no readable image topic; unsupported message encoding: "
+                    + "; ".join(bad)
+                    + f" (supported: {', '.join(SUPPORTED_ENCODINGS)})\ntopics present:\n"
+                    + describe_topics(mf)
+                )
+            raise _missing(
+                mf,
+                "no image topic (sensor_msgs/Image rgb8/bgr8/mono8, sensor_msgs/CompressedImage, "
+                "foxglove.RawImage or foxglove.CompressedImage)",
+            )
+        lowered = [(ch, raw, ch.topic.lower()) for ch, raw in cands]
+        chosen["image"] = max(
+            lowered,
+            key=lambda c: (
+                c[0].topic in (profile.RGB_TOPIC, profile.RGB_COMPRESSED_TOPIC),
+                "color" in c[2] or "colour" in c[2] or "rgb" in c[2],
+                count[c[0].id],
+                c[1],
+            ),
+        )[0]
+    img = chosen["image"]
+    img_frame = str(getattr(_first(mf, img), "frame_id", "") or "")
+
+    # depth
+    if depth_topic:
+        chosen["depth"] = _by_topic(mf, depth_topic, "depth", (IMAGE,))
+    elif depth_topic is None:
+        cands = [
+            ch
+            for ch in usable[IMAGE]
+            if ch.id != img.id and getattr(_first(mf, ch), "encoding", "") in DEPTH_ENCODINGS
+        ]
+        if cands:
+            chosen["depth"] = max(
+                cands,
+                key=lambda c: (
+                    c.topic == profile.DEPTH_TOPIC,
+                    "depth" in c.topic.lower(),
+                    count[c.id],
+                ),
+            )
+
+    # calibration
+    if calibration_topic:
+        chosen["calibration"] = _by_topic(mf, calibration_topic, "calibration", (CALIBRATION,))
+    elif calibration_topic is None and usable[CALIBRATION]:
+        chosen["calibration"] = max(
+            usable[CALIBRATION], key=lambda c: (_common_prefix(c.topic, img.topic), count[c.id])
+        )
+
+    # poses
+    frame = pose_frame
+    if pose_topic:
+        chosen["pose"] = _by_topic(mf, pose_topic, "pose", (TRANSFORM,))
+    elif pose_topic is None and usable[TRANSFORM]:
+        chosen["pose"] = max(
+            usable[TRANSFORM],
+            key=lambda c: (c.topic == profile.TF_TOPIC, "static" not in c.topic, count[c.id]),
+        )
+    if "pose" in chosen and frame is None:
+        ch = chosen["pose"]
+        dec = make_decoder(idx, ch)
+        children: list[str] = []
+        for i in range(min(20, count[ch.id])):
+            try:
+                tfs = dec(mf.read_message(ch.id, i).data)
+            except DecodeError:
+                continue
+            children += [t.child for t in tfs if isinstance(t, TransformMsg)]
+        if img_frame and img_frame in children:
+            frame = img_frame
+        elif len(set(children)) == 1:
+            frame = children[0]
+        else:
+            notes.append(
+                f"pose topic {ch.topic!r} has transforms for {sorted(set(children))}, none named "
+                f"like the image frame {img_frame!r}; pass pose_frame= to pick one"
+            )
+            del chosen["pose"]
+    topics = StreamTopics(
+        image=img.topic,
+        depth=chosen["depth"].topic if "depth" in chosen else None,
+        calibration=chosen["calibration"].topic if "calibration" in chosen else None,
+        pose=chosen["pose"].topic if "pose" in chosen else None,
+        pose_frame=frame if "pose" in chosen else None,
+        notes=tuple(notes),
+    )
+    return topics, chosen
