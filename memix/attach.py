@@ -1,0 +1,194 @@
+"""``memix.attach``: put an update policy on a live model instance, reversibly.
+
+>>> handle = memix.attach(model, "ttt3r_memix")       # adapter auto-detected
+>>> ...run the model as usual...
+>>> handle.session.diagnostics.write_counts
+>>> handle.detach()                                   # the model is exactly as before
+
+The adapter (the backbone's hook file) installs the seams; the :class:`UpdateSession` decides
+the writes. A model can carry one attachment at a time.
+"""
+
+from __future__ import annotations
+
+import weakref
+from os import PathLike
+from typing import TYPE_CHECKING, Any
+
+from memix.adapter import ADAPTER_API_VERSION, BackboneAdapter
+from memix.session import UpdateSession
+
+if TYPE_CHECKING:
+    from torch import nn
+
+__all__ = ["AlreadyAttachedError", "AttachError", "AttachHandle", "attach", "get_handle"]
+
+
+class AttachError(RuntimeError):
+    """memix could not attach to a model (no adapter, wrong API version, ...)."""
+
+
+class AlreadyAttachedError(AttachError):
+    """The model already carries a memix attachment."""
+
+
+_ATTACHED: weakref.WeakKeyDictionary[Any, AttachHandle] = weakref.WeakKeyDictionary()
+
+
+class AttachHandle:
+    """A live attachment. Use as a context manager or call :meth:`detach`.
+
+    Attributes:
+        model: the model instance.
+        adapter: the :class:`~memix.adapter.BackboneAdapter` that installed the seams.
+        session: the :class:`~memix.session.UpdateSession` driving the writes.
+        policy: the resolved policy.
+    """
+
+    def __init__(
+        self,
+        model: nn.Module,
+        adapter: BackboneAdapter,
+        session: UpdateSession,
+        policy: Any,
+        removables: list[Any],
+    ) -> None:
+        self.model = model
+        self.adapter = adapter
+        self.session = session
+        self.policy = policy
+        self._removables = removables
+
+    @property
+    def attached(self) -> bool:
+        """True until :meth:`detach`."""
+        return _ATTACHED.get(self.model) is self
+
+    @property
+    def last_step(self) -> Any:
+        """Shortcut for ``session.last_step``."""
+        return self.session.last_step
+
+    def detach(self) -> None:
+        """Remove every seam (reverse install order); idempotent."""
+        if not self.attached:
+            return
+        errors: list[BaseException] = []
+        for r in reversed(self._removables):
+            try:
+                r.remove()
+            except Exception as exc:  # keep removing the others
+                errors.append(exc)
+        self._removables = []
+        del _ATTACHED[self.model]
+        if errors:
+            raise AttachError(f"detach: {len(errors)} seam(s) failed to remove: {errors[0]}")
+
+    def __enter__(self) -> AttachHandle:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.detach()
+
+    def __repr__(self) -> str:
+        state = "attached" if self.attached else "detached"
+        name = getattr(self.policy, "name", None) or "policy"
+        return f"<AttachHandle {self.adapter.name}:{name} {state}>"
+
+
+def get_handle(model: Any) -> AttachHandle | None:
+    """The live :class:`AttachHandle` of ``model``, or None."""
+    return _ATTACHED.get(model)
+
+
+def _resolve_policy(policy: Any) -> Any:
+    if isinstance(policy, (str, PathLike)):
+        from memix.policy import load_policy
+
+        return load_policy(policy)
+    if policy is None:
+        raise TypeError("attach: policy must be an UpdatePolicy, a preset name or a path")
+    return policy
+
+
+def _resolve_adapter(model: Any, adapter: Any, registries: Any) -> BackboneAdapter:
+    if isinstance(adapter, BackboneAdapter):
+        return adapter
+    if isinstance(adapter, type) and issubclass(adapter, BackboneAdapter):
+        return adapter()
+    if registries is None:
+        from memix.registry import get_registries
+
+        registries = get_registries()
+    if isinstance(adapter, str):
+        return registries.backbones.get(adapter)()
+    if adapter is not None:
+        raise TypeError(
+            f"attach: adapter must be a BackboneAdapter, its class or a backbone name, got "
+            f"{type(adapter).__name__}"
+        )
+    tried: list[str] = []
+    for name in registries.backbones.names():
+        try:
+            candidate = registries.backbones.get(name)()
+        except Exception:
+            continue
+        tried.append(name)
+        try:
+            if candidate.matches(model):
+                return candidate
+        except NotImplementedError:
+            continue
+    raise AttachError(
+        f"attach: no registered backbone adapter matches a {type(model).__name__}; tried "
+        f"{tried or 'none'}. Pass adapter=... explicitly or install the backbone's plugin."
+    )
+
+
+def attach(
+    model: nn.Module,
+    policy: Any,
+    *,
+    adapter: BackboneAdapter | type[BackboneAdapter] | str | None = None,
+    record: bool = False,
+    registries: Any = None,
+    components: Any = None,
+) -> AttachHandle:
+    """Attach ``policy`` to ``model``.
+
+    Args:
+        model: the model instance (its class and source are never edited).
+        policy: an :class:`memix.policy.UpdatePolicy`, a preset name, a YAML path or YAML text
+            (anything :func:`memix.load_policy` accepts).
+        adapter: the hook file to use (instance, class or registered backbone name); None →
+            the first registered backbone whose ``matches(model)`` is True.
+        record: keep per-frame masks and gates in ``session.diagnostics``.
+        registries: registries to resolve components and adapters (default: process-wide).
+        components: explicit component instances (skips building them from the policy).
+
+    Returns:
+        The :class:`AttachHandle`.
+
+    Raises:
+        AlreadyAttachedError: the model already carries an attachment.
+        AttachError: no adapter matches, or it implements another adapter API version.
+    """
+    existing = _ATTACHED.get(model)
+    if existing is not None:
+        raise AlreadyAttachedError(
+            f"this {type(model).__name__} already has memix attached ({existing!r}); call "
+            "handle.detach() before attaching another policy"
+        )
+    resolved = _resolve_policy(policy)
+    ad = _resolve_adapter(model, adapter, registries)
+    if getattr(ad, "api_version", None) != ADAPTER_API_VERSION:
+        raise AttachError(
+            f"adapter {ad.name!r} implements adapter API v{ad.api_version}, this memix "
+            f"supports v{ADAPTER_API_VERSION}"
+        )
+    spec = ad.state_spec(model)
+    session = UpdateSession(resolved, spec, components, registries, record)
+    removables = list(ad.install(model, session))
+    handle = AttachHandle(model, ad, session, resolved, removables)
+    _ATTACHED[model] = handle
+    return handle

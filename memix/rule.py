@@ -1,0 +1,132 @@
+"""Pure tensor math of the gated state update (no state, no components).
+
+Everything here is a function of tensors only, so it can be tested in isolation and reused by
+any engine. Shapes: B batch, S state tokens, D channels, P patches.
+
+The update rule is ``S_t = G ⊙ Ŝ_t + (1 − G) ⊙ S_{t−1}`` with one gate value per state token.
+:func:`blend` guarantees the two exact cases the contract relies on:
+
+* where ``G == 0`` the token is **copied** from ``S_{t−1}`` (``torch.where``), so NaN, ±inf and
+  ``−0.0`` survive bit-exactly;
+* where ``G == 1`` the token is exactly ``Ŝ_t``.
+
+Fractional gates use the same arithmetic order as CUT3R/TTT3R's commit,
+``Ŝ_t · G + S_{t−1} · (1 − G)``.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+__all__ = [
+    "blend",
+    "combine_mask_and_gate",
+    "contiguous_patch_of_token",
+    "patch_scores",
+    "token_mask",
+]
+
+
+def contiguous_patch_of_token(num_tokens: int, num_patches: int) -> tuple[Tensor, int]:
+    """Map token index → patch index for ``torch.chunk`` semantics.
+
+    Args:
+        num_tokens: S.
+        num_patches: requested P (clamped to [1, S]).
+
+    Returns:
+        ``(patch_of_token, actual_patches)``: LongTensor [S] with values in 0..P'−1 where
+        chunk size is ``ceil(S / P)`` and ``P' = ceil(S / chunk)`` (possibly fewer than P, exactly
+        as ``torch.chunk(x, P)`` gives), and ``P'``.
+    """
+    if num_tokens <= 0:
+        raise ValueError(f"num_tokens must be positive, got {num_tokens}")
+    p = max(1, min(int(num_patches), num_tokens))
+    chunk = -(-num_tokens // p)
+    actual = -(-num_tokens // chunk)
+    return torch.arange(num_tokens, dtype=torch.long) // chunk, actual
+
+
+def patch_scores(token_scores: Tensor, patch_of_token: Tensor, num_patches: int) -> Tensor:
+    """Mean token score per patch.
+
+    Args:
+        token_scores: [B, S] float.
+        patch_of_token: LongTensor [S], values 0..P−1; every patch must own ≥ 1 token.
+        num_patches: P.
+
+    Returns:
+        [B, P] float32: ``mean_{j: patch(j) = p} token_scores[:, j]``. When every patch is a
+        single token (P = S with the identity map) the scores are returned unchanged (as
+        float32), so ranking equals token ranking bit-exactly.
+    """
+    if token_scores.dim() != 2:
+        raise ValueError(f"token_scores must be [B, S], got shape {tuple(token_scores.shape)}")
+    scores = token_scores.to(torch.float32)
+    b, s = scores.shape
+    if patch_of_token.shape != (s,):
+        raise ValueError(
+            f"patch_of_token has shape {tuple(patch_of_token.shape)}, expected ({s},) to match "
+            "the scores"
+        )
+    idx = patch_of_token.to(device=scores.device)
+    if num_patches == s and bool((idx == torch.arange(s, device=idx.device)).all()):
+        return scores.clone()
+    sums = torch.zeros(b, num_patches, dtype=torch.float32, device=scores.device)
+    sums.index_add_(1, idx, scores)
+    counts = torch.bincount(idx, minlength=num_patches).to(torch.float32)
+    return sums / counts.clamp_min(1.0)
+
+
+def token_mask(patch_mask: Tensor, patch_of_token: Tensor) -> Tensor:
+    """Expand a patch mask [B, P] (bool) to a token mask [B, S] via ``patch_of_token`` [S]."""
+    if patch_mask.dim() != 2:
+        raise ValueError(f"patch_mask must be [B, P], got shape {tuple(patch_mask.shape)}")
+    return patch_mask.index_select(1, patch_of_token.to(patch_mask.device)).to(torch.bool)
+
+
+def combine_mask_and_gate(mask: Tensor, gate: Tensor | None, dtype: torch.dtype) -> Tensor:
+    """The per-token write gate ``G = M ⊙ β``.
+
+    Args:
+        mask: BoolTensor [B, S]; False → G = 0 exactly.
+        gate: [B, S] soft gate β in [0, 1], or None (β = 1 everywhere).
+        dtype: dtype of the result (the state's dtype).
+
+    Returns:
+        [B, S] tensor of ``dtype``: 0 where the mask is False, β (or 1) where it is True.
+    """
+    if gate is None:
+        return mask.to(dtype)
+    if gate.shape != mask.shape:
+        raise ValueError(
+            f"gate has shape {tuple(gate.shape)} but the mask has {tuple(mask.shape)}; gates "
+            "must return [B, S]"
+        )
+    g = gate.to(device=mask.device, dtype=dtype)
+    return torch.where(mask, g, torch.zeros((), dtype=dtype, device=mask.device))
+
+
+def blend(prev: Tensor, candidate: Tensor, gate: Tensor) -> Tensor:
+    """``G ⊙ Ŝ + (1 − G) ⊙ S_prev`` with exact copies where G is 0 or 1.
+
+    Args:
+        prev: S_{t−1}, [B, S, D].
+        candidate: Ŝ_t, [B, S, D], same dtype/device as ``prev``.
+        gate: G, [B, S] (any float dtype; cast to the state dtype).
+
+    Returns:
+        A new [B, S, D] tensor; inputs are not mutated. Tokens with G == 0 are bit-identical to
+        ``prev``, tokens with G == 1 to ``candidate``.
+    """
+    if prev.shape != candidate.shape:
+        raise ValueError(
+            f"prev_state {tuple(prev.shape)} and candidate {tuple(candidate.shape)} differ in shape"
+        )
+    if gate.shape != prev.shape[:2]:
+        raise ValueError(f"gate has shape {tuple(gate.shape)}, expected {tuple(prev.shape[:2])}")
+    g = gate.to(device=prev.device, dtype=candidate.dtype).unsqueeze(-1)
+    mixed = candidate * g + prev * (1 - g)
+    out = torch.where(g == 1, candidate, mixed)
+    return torch.where(g == 0, prev, out)

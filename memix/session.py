@@ -1,0 +1,568 @@
+"""The update engine: :class:`UpdateSession` implements :class:`memix.adapter.UpdateEngine`.
+
+Per frame the adapter calls ``begin_frame`` → (``attention`` per layer) → (``layer`` per layer)
+→ ``commit``; the session turns the policy's components into the write gate ``G = M ⊙ β`` and
+applies ``S_t = G ⊙ Ŝ_t + (1 − G) ⊙ S_{t−1}`` (:func:`memix.rule.blend`; G = 0 tokens are copied
+bit-exactly from the previous state).
+
+Where the blend sits:
+
+* ``single`` writer: in :meth:`UpdateSession.commit`, on the candidate Ŝ_t the adapter passes
+  (CUT3R: ``dec_norm_state(S^L)``, i.e. after the final state norm), against S_{t−1}.
+* ``per_layer`` writer: in :meth:`UpdateSession.layer`, once per state-decoder layer, between
+  that layer's input and output. For the last layer the adapter passes the output *after* the
+  final state norm, so the last blend is ``G ⊙ LN_s(S^L) + (1 − G) ⊙ S^{L−1}`` (S^{L−1} being the
+  already blended input of the last layer). ``commit`` returns the candidate unchanged.
+
+Attention statistics are reduced on the fly, one layer at a time, using linearity:
+``mean_keys(q·k) = q·mean_keys(k)`` gives the [B, S] logit mean without forming [B, H, S, K]; the
+[B, S, K] head-mean (TTSA3R) is one [B, S, H·d_h] × [B, H·d_h, K] product. Nothing larger than
+one layer's q and k is ever touched, and nothing at all is computed when no component needs it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Literal
+
+import torch
+from torch import Tensor
+
+from memix import rule
+from memix.context import AttentionStats, UpdateContext
+
+if TYPE_CHECKING:
+    from memix.adapter import FrameTokens, StateSpec
+
+__all__ = ["Diagnostics", "StepRecord", "UpdateSession"]
+
+_MEAN = "logit_mean"
+_PER_KEY = "logit_head_mean_per_key"
+_KNOWN_STATS = frozenset({_MEAN, _PER_KEY})
+
+
+@dataclass
+class StepRecord:
+    """What the session decided for one frame (or one layer, for ``per_layer``).
+
+    Attributes:
+        first_frame: whether the frame was a first frame.
+        scores: [B, S] float32 token scores, or None when the selector needed none (or the mask
+            came from the first-frame rule or an override).
+        mask: BoolTensor [B, S], the selector's token mask M (for a ``per_layer`` frame record:
+            True where any layer's mask was True).
+        gate: [B, S], the write gate G = M ⊙ β actually blended (for a ``per_layer`` frame
+            record: the last layer's).
+        frame: 0-based frame index within the stream.
+        layer: the layer of a per-layer record; None for a frame record.
+        layer_calls: number of ``layer()`` calls the adapter made this frame.
+        attention_calls: number of ``attention()`` calls the adapter made this frame.
+        attention_shapes: ``(q.shape, k.shape)`` of each attention report this frame.
+        layers: per-layer records (``per_layer`` writer only).
+    """
+
+    first_frame: bool
+    scores: Tensor | None
+    mask: Tensor
+    gate: Tensor
+    frame: int = 0
+    layer: int | None = None
+    layer_calls: int = 0
+    attention_calls: int = 0
+    attention_shapes: list[tuple[tuple[int, ...], tuple[int, ...]]] = field(default_factory=list)
+    layers: list[StepRecord] = field(default_factory=list)
+
+
+@dataclass
+class Diagnostics:
+    """Accumulated over committed frames (not cleared by :meth:`UpdateSession.reset`).
+
+    Attributes:
+        write_counts: LongTensor [S], frames in which each token was written (G ≠ 0; for
+            ``per_layer``: G ≠ 0 in any layer), summed over the batch.
+        frames: frames committed.
+        masks: per-frame BoolTensor [B, S] masks on the CPU (only with ``record=True``).
+        gates: per-frame [B, S] float32 gates G on the CPU (only with ``record=True``).
+    """
+
+    write_counts: Tensor
+    frames: int = 0
+    masks: list[Tensor] = field(default_factory=list)
+    gates: list[Tensor] = field(default_factory=list)
+
+
+class _Lazy:
+    """Memoise a zero-argument tensor source for the duration of one frame."""
+
+    __slots__ = ("_fn", "_name", "_value")
+
+    def __init__(self, fn: Callable[[], Tensor] | None, name: str) -> None:
+        self._fn = fn
+        self._name = name
+        self._value: Tensor | None = None
+
+    def __call__(self) -> Tensor:
+        if self._value is None:
+            if self._fn is None:
+                raise RuntimeError(f"{self._name} are not available outside a frame")
+            self._value = self._fn()
+        return self._value
+
+
+@dataclass
+class _Frame:
+    tokens: FrameTokens
+    first: bool
+    image: _Lazy
+    decoded: _Lazy
+    encoder: _Lazy
+    attn_active: bool
+    override_mask: Tensor | None
+    override_k: int | None
+    sums: dict[str, Tensor] = field(default_factory=dict)
+    n_layers: int = 0
+    layer_stats: dict[int, AttentionStats] = field(default_factory=dict)
+    attention_calls: int = 0
+    attention_shapes: list[tuple[tuple[int, ...], tuple[int, ...]]] = field(default_factory=list)
+    layer_records: list[StepRecord] = field(default_factory=list)
+
+
+def _stats_needed(component: Any) -> frozenset[str]:
+    if not getattr(component, "needs_attention", False):
+        return frozenset()
+    declared = getattr(component, "attention_statistics", None)
+    return frozenset(declared) if declared is not None else _KNOWN_STATS
+
+
+class UpdateSession:
+    """The :class:`~memix.adapter.UpdateEngine` for one policy on one backbone instance.
+
+    Args:
+        policy: a :class:`memix.policy.UpdatePolicy` (reads ``first_frame`` and ``seed``); may
+            be None when ``components`` is given (then ``first_frame="full"``, ``seed=0``).
+        spec: the backbone's :class:`~memix.adapter.StateSpec`.
+        components: an object with ``score, partition, selector, gate, writer`` instances
+            (:class:`memix.policy.Components`); built from ``policy`` with
+            :func:`memix.policy.build_components` when None.
+        registries: registries for building components (default: the process-wide ones).
+        record: keep per-frame masks and gates in :attr:`diagnostics`.
+        first_frame: override the policy's first-frame rule (``"full"`` or ``"masked"``).
+        seed: override the policy's generator seed.
+
+    Attributes:
+        needs_attention: True iff a component that will run needs cross-attention statistics.
+        writer: ``"single"`` or ``"per_layer"``.
+        last_step: the :class:`StepRecord` of the last committed frame (None before any).
+    """
+
+    def __init__(
+        self,
+        policy: Any,
+        spec: StateSpec,
+        components: Any = None,
+        registries: Any = None,
+        record: bool = False,
+        *,
+        first_frame: Literal["full", "masked"] | None = None,
+        seed: int | None = None,
+    ) -> None:
+        if components is None:
+            if policy is None:
+                raise ValueError("UpdateSession needs a policy or explicit components")
+            from memix.policy import build_components
+
+            if registries is None:
+                from memix.registry import get_registries
+
+                registries = get_registries()
+            components = build_components(policy, spec, registries)
+        self.policy = policy
+        self.spec = spec
+        self.components = components
+        self.score = components.score
+        self.partition = components.partition
+        self.selector = components.selector
+        self.gate = components.gate
+        self.record = record
+        self.first_frame_rule: str = first_frame or getattr(policy, "first_frame", None) or "full"
+        if self.first_frame_rule not in ("full", "masked"):
+            raise ValueError(
+                f"first_frame must be 'full' or 'masked', got {self.first_frame_rule!r}"
+            )
+        self.seed = int(seed if seed is not None else getattr(policy, "seed", 0) or 0)
+        mode = getattr(components.writer, "mode", None)
+        if mode not in ("single", "per_layer"):
+            raise ValueError(f"writer.mode must be 'single' or 'per_layer', got {mode!r}")
+        self.writer: Literal["single", "per_layer"] = mode
+        self._patch_of_token: Tensor = self.partition.patch_of_token.to(torch.long)
+        self._num_patches = int(self.partition.num_patches)
+        if self._patch_of_token.shape != (spec.num_tokens,):
+            raise ValueError(
+                f"partition.patch_of_token has shape {tuple(self._patch_of_token.shape)}, "
+                f"expected ({spec.num_tokens},)"
+            )
+        self._score_stats = (
+            _stats_needed(self.score)
+            if getattr(self.selector, "needs_scores", True)
+            else frozenset()
+        )
+        self._gate_stats = _stats_needed(self.gate)
+        self._stats = self._score_stats | self._gate_stats
+        self.needs_attention: bool = bool(self._stats)
+        self._generator = torch.Generator(device="cpu")
+        self._frame: _Frame | None = None
+        self._frame_index = 0
+        self._override_mask: Tensor | None = None
+        self._override_k: int | None = None
+        self.last_step: StepRecord | None = None
+        self._diagnostics = Diagnostics(write_counts=torch.zeros(spec.num_tokens, dtype=torch.long))
+        self.reset()
+
+    # ------------------------------------------------------------------ stream control
+    def reset(self) -> None:
+        """New stream: forget gate memory, frame counter, pending override; reseed the generator.
+
+        Diagnostics are kept (see :meth:`reset_diagnostics`)."""
+        self._generator.manual_seed(self.seed)
+        self._frame_index = 0
+        self._frame = None
+        self._override_mask = None
+        self._override_k = None
+        self.last_step = None
+        self.gate.reset()
+
+    def reset_diagnostics(self) -> None:
+        """Zero the write counts and drop recorded masks/gates."""
+        self._diagnostics = Diagnostics(
+            write_counts=torch.zeros(self.spec.num_tokens, dtype=torch.long)
+        )
+
+    @property
+    def diagnostics(self) -> Diagnostics:
+        """Write counts (on the CPU) and, with ``record=True``, per-frame masks and gates."""
+        d = self._diagnostics
+        d.write_counts = d.write_counts.cpu()
+        return d
+
+    @property
+    def frame_index(self) -> int:
+        """Frames committed since the last reset."""
+        return self._frame_index
+
+    def override_next_frame(self, mask: Tensor | None = None, k: int | None = None) -> None:
+        """Decide the next frame's mask from outside (RL environments).
+
+        Args:
+            mask: BoolTensor [S] or [B, S] of tokens to write (True = write); replaces the
+                score/partition/selector and the first-frame rule for that frame. The gate still
+                multiplies in.
+            k: a patch count replacing the selector's k for that frame (k-selectors only).
+
+        Applies to every decision of the next frame (each layer for ``per_layer``), then lapses.
+        """
+        if mask is not None and k is not None:
+            raise ValueError("override_next_frame: give either mask or k, not both")
+        if mask is not None and (
+            mask.dtype != torch.bool or mask.shape[-1] != self.spec.num_tokens or mask.dim() > 2
+        ):
+            raise ValueError(
+                f"override mask must be a BoolTensor [S] or [B, S] with S = "
+                f"{self.spec.num_tokens}, got dtype {mask.dtype} shape {tuple(mask.shape)}"
+            )
+        if k is not None and not getattr(self.selector, "supports_k", False):
+            raise ValueError(
+                f"override_next_frame(k=...) needs a k-selector (bottom_k, top_k, random_k); "
+                f"this policy's selector is {type(self.selector).__name__}"
+            )
+        if k is not None and (isinstance(k, bool) or not isinstance(k, int)):
+            raise TypeError(f"override k must be an int, got {k!r}")
+        self._override_mask = mask
+        self._override_k = k
+
+    # ------------------------------------------------------------------ UpdateEngine
+    def begin_frame(self, tokens: FrameTokens) -> None:
+        """Start a frame (an unfinished previous frame is discarded)."""
+        first = bool(tokens.first_frame)
+        active = self.needs_attention
+        if first and active:
+            score_on_first = (
+                bool(self._score_stats)
+                and self.first_frame_rule == "masked"
+                and self._override_mask is None
+            )
+            gate_on_first = bool(self._gate_stats) and getattr(
+                self.gate, "attention_on_first_frame", True
+            )
+            active = score_on_first or gate_on_first
+        self._frame = _Frame(
+            tokens=tokens,
+            first=first,
+            image=_Lazy(tokens.image_tokens, "image tokens"),
+            decoded=_Lazy(tokens.decoded_tokens, "decoded tokens"),
+            encoder=_Lazy(tokens.encoder_tokens, "encoder tokens"),
+            attn_active=active,
+            override_mask=self._override_mask,
+            override_k=self._override_k,
+        )
+        self._override_mask = None
+        self._override_k = None
+
+    def _require_frame(self, what: str) -> _Frame:
+        if self._frame is None:
+            raise RuntimeError(
+                f"UpdateSession.{what}() called outside a frame: the adapter must call "
+                "begin_frame() first (once per frame, before the state decoder runs)"
+            )
+        return self._frame
+
+    def attention(self, layer: int, q: Tensor, k: Tensor, scale: float) -> None:
+        """Reduce one layer's state→image cross-attention logits ``scale · q kᵀ`` on the fly.
+
+        Args:
+            layer: 0-based state-decoder layer.
+            q: [B, H, S, d_h] post-rotation queries; k: [B, H, K, d_h] keys (prefix keys first).
+            scale: softmax scale.
+        """
+        fr = self._require_frame("attention")
+        fr.attention_calls += 1
+        fr.attention_shapes.append((tuple(q.shape), tuple(k.shape)))
+        if not fr.attn_active:
+            return
+        s = self.spec.num_tokens
+        if q.dim() != 4 or k.dim() != 4 or q.shape[2] != s or q.shape[:2] != k.shape[:2]:
+            raise ValueError(
+                f"attention(layer={layer}): expected q [B, H, S={s}, d_h] and k [B, H, K, d_h] "
+                f"with matching B, H; got q {tuple(q.shape)}, k {tuple(k.shape)}"
+            )
+        if q.shape[3] != k.shape[3]:
+            raise ValueError(
+                f"attention(layer={layer}): q and k head widths differ ({q.shape[3]} vs "
+                f"{k.shape[3]})"
+            )
+        with torch.no_grad():
+            qf = q.detach().to(torch.float32)
+            kf = k.detach().to(torch.float32)
+            factor = float(scale) / q.shape[1]
+            stats: dict[str, Tensor] = {}
+            if _MEAN in self._stats:
+                stats[_MEAN] = torch.einsum("bhsd,bhd->bs", qf, kf.mean(dim=2)) * factor
+            if _PER_KEY in self._stats:
+                stats[_PER_KEY] = torch.einsum("bhsd,bhkd->bsk", qf, kf) * factor
+        for name, value in stats.items():
+            prev = fr.sums.get(name)
+            if prev is not None and prev.shape != value.shape:
+                raise ValueError(
+                    f"attention(layer={layer}): {name} shape {tuple(value.shape)} differs from "
+                    f"earlier layers' {tuple(prev.shape)} this frame"
+                )
+            fr.sums[name] = value if prev is None else prev + value
+        fr.n_layers += 1
+        if self.writer == "per_layer":
+            fr.layer_stats[layer] = AttentionStats(stats.get(_MEAN), stats.get(_PER_KEY), 1)
+
+    def _frame_stats(self, fr: _Frame) -> AttentionStats | None:
+        if fr.n_layers == 0:
+            return None
+        n = float(fr.n_layers)
+        mean = fr.sums.get(_MEAN)
+        per_key = fr.sums.get(_PER_KEY)
+        return AttentionStats(
+            None if mean is None else mean / n,
+            None if per_key is None else per_key / n,
+            fr.n_layers,
+        )
+
+    def _context(
+        self,
+        fr: _Frame,
+        prev: Tensor,
+        cand: Tensor,
+        attention: AttentionStats | None,
+        layer: int | None,
+    ) -> UpdateContext:
+        return UpdateContext(
+            prev_state=prev,
+            candidate=cand,
+            first_frame=fr.first,
+            frame_index=self._frame_index,
+            spec=self.spec,
+            image_tokens=fr.image,
+            decoded_tokens=fr.decoded,
+            encoder_tokens=fr.encoder,
+            attention=attention,
+            layer=layer,
+        )
+
+    def _check_state(self, what: str, t: Tensor) -> None:
+        s, d = self.spec.num_tokens, self.spec.dim
+        if t.dim() != 3 or t.shape[1] != s or t.shape[2] != d:
+            raise ValueError(
+                f"{what} must be [B, S={s}, D={d}] (from the adapter's StateSpec), got "
+                f"{tuple(t.shape)}"
+            )
+
+    def _decide(self, fr: _Frame, ctx: UpdateContext) -> StepRecord:
+        cand = ctx.candidate
+        b, s = cand.shape[:2]
+        device = cand.device
+        scores: Tensor | None = None
+        if fr.override_mask is not None:
+            mask = fr.override_mask.to(device).expand(b, s)
+        elif fr.first and self.first_frame_rule == "full":
+            mask = torch.ones(b, s, dtype=torch.bool, device=device)
+        else:
+            p = self._num_patches
+            if getattr(self.selector, "needs_scores", True):
+                scores = self.score(ctx)
+                if tuple(scores.shape) != (b, s):
+                    raise ValueError(
+                        f"score {type(self.score).__name__} returned shape "
+                        f"{tuple(scores.shape)} at {ctx.describe()}, expected [B, S] = ({b}, {s})"
+                    )
+                pot = self._patch_of_token.to(device)
+                patch = rule.patch_scores(scores, pot, p)
+            else:
+                patch = torch.zeros(b, p, dtype=torch.float32, device=device)
+            if fr.override_k is not None:
+                patch_mask = self.selector(patch, self._generator, k=fr.override_k)
+            else:
+                patch_mask = self.selector(patch, self._generator)
+            if patch_mask.dtype != torch.bool or tuple(patch_mask.shape) != (b, p):
+                raise ValueError(
+                    f"selector {type(self.selector).__name__} returned "
+                    f"{patch_mask.dtype} {tuple(patch_mask.shape)} at {ctx.describe()}, "
+                    f"expected a BoolTensor [B, P] = ({b}, {p})"
+                )
+            mask = rule.token_mask(patch_mask, self._patch_of_token.to(device))
+        beta = self.gate(ctx)
+        if beta is not None and tuple(beta.shape) != (b, s):
+            raise ValueError(
+                f"gate {type(self.gate).__name__} returned shape {tuple(beta.shape)} at "
+                f"{ctx.describe()}, expected [B, S] = ({b}, {s})"
+            )
+        g = rule.combine_mask_and_gate(mask, beta, cand.dtype)
+        return StepRecord(
+            first_frame=fr.first,
+            scores=None if scores is None else scores.detach(),
+            mask=mask,
+            gate=g.detach(),
+            frame=self._frame_index,
+            layer=ctx.layer,
+        )
+
+    def layer(self, layer: int, layer_input: Tensor, layer_output: Tensor) -> Tensor:
+        """Per-layer write-back (``per_layer`` writer); identity for ``single``.
+
+        Returns ``G ⊙ layer_output + (1 − G) ⊙ layer_input`` with G recomputed from this
+        layer's tensors and attention (see the module doc for the last layer's norm)."""
+        fr = self._require_frame("layer")
+        if self.writer != "per_layer":
+            return layer_output
+        self._check_state(f"layer({layer}) input", layer_input)
+        self._check_state(f"layer({layer}) output", layer_output)
+        ctx = self._context(fr, layer_input, layer_output, fr.layer_stats.get(layer), layer)
+        rec = self._decide(fr, ctx)
+        fr.layer_records.append(rec)
+        return rule.blend(layer_input, layer_output, rec.gate)
+
+    def commit(self, prev_state: Tensor, candidate: Tensor) -> Tensor:
+        """Frame-level write-back; see the module doc. Ends the frame."""
+        fr = self._require_frame("commit")
+        self._check_state("commit prev_state", prev_state)
+        self._check_state("commit candidate", candidate)
+        if self.writer == "per_layer":
+            if not fr.layer_records:
+                raise RuntimeError(
+                    "per_layer writer: the adapter called commit() without any layer() call "
+                    f"this frame (frame {self._frame_index}); it must install layer seams when "
+                    "engine.writer == 'per_layer'"
+                )
+            last = fr.layer_records[-1]
+            any_mask = torch.stack([r.mask for r in fr.layer_records]).any(dim=0)
+            written = torch.stack([r.gate != 0 for r in fr.layer_records]).any(dim=0)
+            rec = StepRecord(
+                first_frame=fr.first,
+                scores=last.scores,
+                mask=any_mask,
+                gate=last.gate,
+                frame=self._frame_index,
+                layers=list(fr.layer_records),
+            )
+            out = candidate
+        else:
+            ctx = self._context(fr, prev_state, candidate, self._frame_stats(fr), None)
+            rec = self._decide(fr, ctx)
+            out = rule.blend(prev_state, candidate, rec.gate)
+            written = rec.gate != 0
+        rec.layer_calls = len(fr.layer_records)
+        rec.attention_calls = fr.attention_calls
+        rec.attention_shapes = fr.attention_shapes
+        self._account(rec, written)
+        self.last_step = rec
+        self._frame = None
+        self._frame_index += 1
+        return out
+
+    def _account(self, rec: StepRecord, written_mask: Tensor) -> None:
+        d = self._diagnostics
+        written = written_mask.sum(dim=0).to(torch.long)
+        if d.write_counts.device != written.device:
+            d.write_counts = d.write_counts.to(written.device)
+        d.write_counts = d.write_counts + written
+        d.frames += 1
+        if self.record:
+            d.masks.append(rec.mask.detach().cpu().clone())
+            d.gates.append(rec.gate.detach().to(torch.float32).cpu().clone())
+
+    # ------------------------------------------------------------------ snapshots
+    def state_tensors(self) -> dict[str, Tensor]:
+        """Per-stream policy state as named CPU tensors (safetensors-ready).
+
+        Keys: ``frame_index``, ``generator`` (CPU generator state), ``write_counts``,
+        ``diagnostic_frames``, and ``gate.<name>`` for the gate's memory. Restoring them with
+        :meth:`load_state_tensors` continues the run bit-identically (recorded masks/gates and
+        a pending :meth:`override_next_frame` are not included)."""
+        out: dict[str, Tensor] = {
+            "frame_index": torch.tensor(self._frame_index, dtype=torch.int64),
+            "generator": self._generator.get_state().clone(),
+            "write_counts": self._diagnostics.write_counts.detach().cpu().clone(),
+            "diagnostic_frames": torch.tensor(self._diagnostics.frames, dtype=torch.int64),
+        }
+        for name, value in self.gate.state_tensors().items():
+            out[f"gate.{name}"] = value.detach().cpu().clone().contiguous()
+        return out
+
+    def load_state_tensors(self, tensors: dict[str, Tensor], device: Any = None) -> None:
+        """Restore :meth:`state_tensors`. Gate memory is moved to ``device`` if given."""
+        required = {"frame_index", "generator", "write_counts", "diagnostic_frames"}
+        missing = required - set(tensors)
+        if missing:
+            raise KeyError(
+                f"session snapshot lacks {sorted(missing)}; expected the keys of "
+                "UpdateSession.state_tensors()"
+            )
+        extra = {k for k in tensors if k not in required and not k.startswith("gate.")}
+        if extra:
+            raise KeyError(f"session snapshot has unknown entries {sorted(extra)}")
+        counts = tensors["write_counts"]
+        if counts.shape != (self.spec.num_tokens,):
+            raise ValueError(
+                f"session snapshot write_counts has shape {tuple(counts.shape)}, expected "
+                f"({self.spec.num_tokens},): the snapshot is from another backbone size"
+            )
+        self._frame = None
+        self._override_mask = None
+        self._override_k = None
+        self._frame_index = int(tensors["frame_index"].item())
+        self._generator.set_state(tensors["generator"].to(torch.uint8).cpu().clone())
+        self._diagnostics = Diagnostics(
+            write_counts=counts.to(torch.long).clone(),
+            frames=int(tensors["diagnostic_frames"].item()),
+        )
+        gate_state = {
+            k[len("gate.") :]: (v.clone() if device is None else v.to(device).clone())
+            for k, v in tensors.items()
+            if k.startswith("gate.")
+        }
+        self.gate.load_state_tensors(gate_state)

@@ -1,0 +1,268 @@
+"""The hook file for :class:`~memix.testing.toy.ToyRecurrentModel` (registered backbone ``toy``).
+
+It is also the worked example of an adapter built only from :mod:`memix.patching` seams:
+
+* method seam on ``step``: reads ``stream.frame == 0`` to know whether the frame is a first frame;
+* method seam on ``_recurrent_rollout``: ``begin_frame`` before the decoder, ``commit`` on its
+  returned candidate (the heads never read the state, so committing here is the same as at the
+  model's own commit, which then applies ``img_mask & update`` and ``reset`` on top);
+* SDPA capture on every ``dec_blocks_state[l].cross_attn`` (only if ``engine.needs_attention``);
+* forward hooks on ``dec_blocks_state[l]`` and ``dec_norm_state`` (only for ``per_layer``): the
+  last layer is blended after the final state norm.
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from memix.adapter import (
+    BackboneAdapter,
+    FramePrediction,
+    FrameTokens,
+    Removable,
+    StateSpec,
+    UpdateEngine,
+)
+from memix.patching import add_forward_hook, add_forward_pre_hook, capture_sdpa, patch_method
+from memix.testing.toy import CONFIGS, ToyRecurrentModel, ToyStreamState
+
+__all__ = ["ToyAdapter", "ToyStreamer"]
+
+
+class _Seat:
+    """Per-install scratch space shared by the seams (nothing survives a frame)."""
+
+    def __init__(self) -> None:
+        self.first_frame: bool | None = None
+        self.dec: tuple[Tensor, ...] | None = None
+        self.last_layer_input: Tensor | None = None
+
+
+class ToyAdapter(BackboneAdapter):
+    """Adapter for :class:`ToyRecurrentModel` (``name = "toy"``)."""
+
+    name = "toy"
+
+    def matches(self, model: nn.Module) -> bool:
+        return isinstance(model, ToyRecurrentModel)
+
+    def state_spec(self, model: nn.Module) -> StateSpec:
+        cfg = model.config
+        return StateSpec(
+            num_tokens=cfg.num_state_tokens,
+            dim=cfg.dec_dim,
+            num_layers=cfg.dec_depth,
+            grid=cfg.state_grid,
+            num_prefix_keys=1,
+        )
+
+    def install(self, model: nn.Module, engine: UpdateEngine) -> Sequence[Removable]:
+        seat = _Seat()
+        handles: list[Any] = []
+        step_sig = inspect.signature(model.step)
+
+        def step_seam(original: Any, *args: Any, **kwargs: Any) -> Any:
+            stream = step_sig.bind(*args, **kwargs).arguments["stream"]
+            seat.first_frame = stream.frame == 0
+            try:
+                return original(*args, **kwargs)
+            finally:
+                seat.first_frame = None
+
+        def rollout_seam(
+            original: Any, state_feat: Tensor, current_feat: Tensor, pose_feat: Tensor
+        ) -> Any:
+            seat.dec = None
+
+            def decoded() -> Tensor:
+                if seat.dec is None:
+                    raise RuntimeError(
+                        "toy adapter: decoded tokens are only available after the decoder ran "
+                        "(single writer)"
+                    )
+                return seat.dec[-1][:, 1:]
+
+            first = True if seat.first_frame is None else seat.first_frame
+            engine.begin_frame(
+                FrameTokens(
+                    first_frame=first,
+                    prev_state=state_feat,
+                    image_tokens=lambda: model.decoder_embed(current_feat),
+                    decoded_tokens=decoded,
+                    encoder_tokens=lambda: current_feat,
+                )
+            )
+            candidate, dec = original(state_feat, current_feat, pose_feat)
+            seat.dec = dec
+            try:
+                return engine.commit(state_feat, candidate), dec
+            finally:
+                seat.dec = None
+
+        try:
+            handles.append(patch_method(model, "step", step_seam))
+            handles.append(patch_method(model, "_recurrent_rollout", rollout_seam))
+            blocks = list(model.dec_blocks_state)
+            if engine.needs_attention:
+                handles.append(
+                    capture_sdpa(
+                        [b.cross_attn for b in blocks],
+                        lambda i, q, k, scale: engine.attention(i, q, k, scale),
+                    )
+                )
+            if engine.writer == "per_layer":
+                last = len(blocks) - 1
+                for i, blk in enumerate(blocks[:-1]):
+                    handles.append(add_forward_hook(blk, self._layer_hook(engine, i)))
+
+                def last_pre(module: nn.Module, args: Any) -> None:
+                    seat.last_layer_input = args[0]
+
+                def norm_post(module: nn.Module, args: Any, output: Tensor) -> Tensor:
+                    x_in, seat.last_layer_input = seat.last_layer_input, None
+                    if x_in is None:
+                        raise RuntimeError("toy adapter: dec_norm_state ran without last layer")
+                    return engine.layer(last, x_in, output)
+
+                handles.append(add_forward_pre_hook(blocks[-1], last_pre))
+                handles.append(add_forward_hook(model.dec_norm_state, norm_post))
+        except Exception:
+            for h in reversed(handles):
+                h.remove()
+            raise
+        return handles
+
+    @staticmethod
+    def _layer_hook(engine: UpdateEngine, index: int) -> Any:
+        def hook(module: nn.Module, args: Any, output: tuple[Tensor, Tensor]) -> Any:
+            return engine.layer(index, args[0], output[0]), output[1]
+
+        return hook
+
+    # ---- construction and streaming ---------------------------------------------------
+    def configs(self) -> Sequence[str]:
+        return tuple(CONFIGS)
+
+    def build(
+        self, config: str | None = None, weights: str | None = None, **options: Any
+    ) -> nn.Module:
+        """A toy model (``config`` from :data:`~memix.testing.toy.CONFIGS`, default
+        ``toy-tiny``); ``weights`` is a safetensors file of its ``state_dict``."""
+        name = config or "toy-tiny"
+        if name not in CONFIGS:
+            raise ValueError(f"toy backbone: unknown config {name!r}; valid: {sorted(CONFIGS)}")
+        model = ToyRecurrentModel(name)
+        if weights is not None:
+            from safetensors.torch import load_file
+
+            model.load_state_dict(load_file(weights))
+        return model.eval()
+
+    def streamer(self, model: nn.Module) -> ToyStreamer:
+        return ToyStreamer(model)
+
+
+class ToyStreamer:
+    """:class:`memix.adapter.StreamingBackbone` over a :class:`ToyRecurrentModel` (B = 1).
+
+    ``step`` takes an [H, W, 3] uint8 RGB image, resizes it (bilinear) to the model's input size
+    and maps it to [−1, 1]. It runs under whatever grad mode the caller set and detaches the
+    carried state after each frame. If memix is attached to the model, ``state_tensors``
+    includes the session's policy state under ``policy.*``.
+    """
+
+    def __init__(self, model: ToyRecurrentModel) -> None:
+        self.model = model
+        self.stream: ToyStreamState | None = None
+
+    def reset(self) -> None:
+        self.stream = None
+        session = self._session()
+        if session is not None:
+            session.reset()
+
+    def _session(self) -> Any:
+        from memix.attach import get_handle
+
+        handle = get_handle(self.model)
+        return None if handle is None else handle.session
+
+    def preprocess(self, image: Any) -> tuple[Tensor, np.ndarray]:
+        """uint8 [H, W, 3] → ([1, 3, h, w] float32 in [−1, 1], resized uint8 [h, w, 3])."""
+        arr = np.asarray(image)
+        if arr.dtype != np.uint8 or arr.ndim != 3 or arr.shape[2] != 3:
+            raise ValueError(f"toy streamer: expected uint8 [H, W, 3], got {arr.dtype} {arr.shape}")
+        x = torch.from_numpy(arr.copy()).permute(2, 0, 1)[None].to(torch.float32)
+        h, w = self.model.config.img_size
+        if tuple(x.shape[-2:]) != (h, w):
+            x = F.interpolate(x, size=(h, w), mode="bilinear", align_corners=False)
+        rgb = x[0].permute(1, 2, 0).round().clamp(0, 255).to(torch.uint8).numpy()
+        return x / 127.5 - 1.0, rgb
+
+    def step(self, image: Any) -> FramePrediction:
+        x, rgb = self.preprocess(image)
+        param = next(self.model.parameters())
+        x = x.to(device=param.device, dtype=param.dtype)
+        if self.stream is None:
+            self.stream = self.model.init_stream(1)
+        preds, stream = self.model.step(x, self.stream)
+        # keep no autograd history across frames (O(1) memory in stream length)
+        stream.state_feat = stream.state_feat.detach()
+        stream.mem = stream.mem.detach()
+        stream.init_state_feat = stream.init_state_feat.detach()
+        stream.init_mem = stream.init_mem.detach()
+        self.stream = stream
+
+        def np32(t: Tensor) -> np.ndarray:
+            return t[0].detach().to(torch.float32).cpu().numpy()
+
+        return FramePrediction(
+            depth=np32(preds["depth"]),
+            pts3d_self=np32(preds["pts3d_self"]),
+            pts3d_world=np32(preds["pts3d_world"]),
+            conf=np32(preds["conf"]),
+            camera_pose=preds["camera_pose"][0].detach().cpu().to(torch.float64).numpy(),
+            rgb=rgb,
+        )
+
+    def state_tensors(self) -> dict[str, Tensor]:
+        out: dict[str, Tensor] = {}
+        if self.stream is not None:
+            s = self.stream
+            out.update(
+                {
+                    "state_feat": s.state_feat,
+                    "mem": s.mem,
+                    "init_state_feat": s.init_state_feat,
+                    "init_mem": s.init_mem,
+                    "frame": torch.tensor(s.frame, dtype=torch.int64),
+                }
+            )
+        session = self._session()
+        if session is not None:
+            out.update({f"policy.{k}": v for k, v in session.state_tensors().items()})
+        return {k: v.detach().cpu().contiguous() for k, v in out.items()}
+
+    def load_state_tensors(self, tensors: dict[str, Tensor]) -> None:
+        device = next(self.model.parameters()).device
+        if "state_feat" in tensors:
+            self.stream = ToyStreamState(
+                state_feat=tensors["state_feat"].to(device).clone(),
+                mem=tensors["mem"].to(device).clone(),
+                init_state_feat=tensors["init_state_feat"].to(device).clone(),
+                init_mem=tensors["init_mem"].to(device).clone(),
+                frame=int(tensors["frame"].item()),
+            )
+        else:
+            self.stream = None
+        policy = {k[len("policy.") :]: v for k, v in tensors.items() if k.startswith("policy.")}
+        session = self._session()
+        if policy and session is not None:
+            session.load_state_tensors(policy, device=device)
