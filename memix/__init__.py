@@ -4,7 +4,9 @@ Importing :mod:`memix` is cheap (no torch): the public names below are resolved 
 
 * :data:`hookimpl` — the marker plugins use for their hook implementations.
 * :func:`load_policy` — a policy from a YAML file, a preset name, or YAML text.
-* :func:`attach` — attach a policy to a model instance (see :mod:`memix.attach`).
+* :func:`attach` — attach a policy to a model instance (see :mod:`memix.attach`); returns an
+  :class:`AttachHandle`.
+* :class:`UpdateSession` — the update engine itself (see :mod:`memix.session`).
 * :func:`get_registries` — the process-wide component registries.
 """
 
@@ -23,13 +25,16 @@ _LAZY = {
     "MemixError": ("memix.errors", "MemixError"),
     "get_registries": ("memix.registry", "get_registries"),
     "attach": ("memix.attach", "attach"),
+    "AttachHandle": ("memix.attach", "AttachHandle"),
+    "UpdateSession": ("memix.session", "UpdateSession"),
 }
 
 if TYPE_CHECKING:
-    from memix.attach import attach
+    from memix.attach import AttachHandle, attach
     from memix.errors import MemixError, PolicyError
     from memix.policy import UpdatePolicy, load_policy
     from memix.registry import get_registries
+    from memix.session import UpdateSession
 
 
 def __getattr__(name: str) -> Any:
@@ -49,9 +54,11 @@ def __dir__() -> list[str]:
 
 
 __all__ = [
+    "AttachHandle",
     "MemixError",
     "PolicyError",
     "UpdatePolicy",
+    "UpdateSession",
     "__version__",
     "attach",
     "get_registries",
