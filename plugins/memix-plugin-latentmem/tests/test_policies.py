@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import memix
 import pytest
 import torch
 from latentmem import LatentMem
+from memix.attach import attach
 from memix.policy import list_presets, load_policy
 
 from memix_latentmem.adapter import LatentMemAdapter
@@ -27,7 +27,7 @@ def _frames(n: int = 4) -> list[torch.Tensor]:
 def _run(model: LatentMem, policy: object | None = None, record: bool = False) -> dict:
     handle = None
     if policy is not None:
-        handle = memix.attach(model, policy, adapter=LatentMemAdapter(), record=record)
+        handle = attach(model, policy, adapter=LatentMemAdapter(), record=record)
     memory, depths, memories, prevs = None, [], [], []
     try:
         for f in _frames():

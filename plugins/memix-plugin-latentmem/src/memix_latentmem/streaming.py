@@ -37,20 +37,31 @@ def build_model(config: str | None = None, weights: str | None = None, **options
 
 
 class LatentMemStreamer:
-    """Frame-by-frame inference that carries LatentMem's memory (a ``StreamingBackbone``).
+    """Frame-by-frame inference that carries LatentMem's memory (a ``StreamingBackbone``, B = 1).
 
-    The model is functional, so the memory lives here: ``None`` until the first frame.
+    The model is functional, so the memory lives here: ``None`` until the first frame. ``step``
+    runs under the caller's grad mode and detaches the carried memory after each frame. If
+    memix is attached to the model, :meth:`reset` also resets the session and
+    :meth:`state_tensors` includes the session's policy state under ``policy.*``.
     """
 
     def __init__(self, model: nn.Module) -> None:
         self.model = model
         self.memory: torch.Tensor | None = None
 
+    def _session(self) -> Any:
+        from memix.attach import get_handle
+
+        handle = get_handle(self.model)
+        return None if handle is None else handle.session
+
     def reset(self) -> None:
         """Forget the stream: the next frame starts from the initial latents."""
         self.memory = None
+        session = self._session()
+        if session is not None:
+            session.reset()
 
-    @torch.no_grad()
     def step(self, image: np.ndarray) -> FramePrediction:
         """Run one [H, W, 3] uint8 RGB frame; poses are camera-to-world (first camera = world)."""
         from latentmem import intrinsics, preprocess, unproject
@@ -58,26 +69,36 @@ class LatentMemStreamer:
         cfg = self.model.config
         param = next(self.model.parameters())
         x, rgb = preprocess(image, cfg)
-        out, self.memory = self.model(x.to(param), self.memory)
-        depth = out.depth[0].float().cpu()
+        out, memory = self.model(x.to(device=param.device, dtype=param.dtype), self.memory)
+        self.memory = memory.detach()
+        depth = out.depth[0].detach().float().cpu()
         pts_self = unproject(depth, intrinsics(cfg))
-        pose = out.cam_to_world[0].double().cpu()
+        pose = out.cam_to_world[0].detach().double().cpu()
         rot, trans = pose[:3, :3].float(), pose[:3, 3].float()
         pts_world = pts_self @ rot.T + trans
         return FramePrediction(
             depth=depth.numpy(),
             pts3d_self=pts_self.numpy(),
             pts3d_world=pts_world.numpy(),
-            conf=out.conf[0].float().cpu().numpy(),
+            conf=out.conf[0].detach().float().cpu().numpy(),
             camera_pose=pose.numpy(),
             rgb=rgb,
         )
 
     def state_tensors(self) -> dict[str, torch.Tensor]:
-        """The memory (absent before the first frame) as ``{"memory": [1, S, D]}``."""
-        return {} if self.memory is None else {"memory": self.memory.detach().clone()}
+        """``{"memory": [1, S, D]}`` (absent before the first frame) plus ``policy.*``."""
+        out = {} if self.memory is None else {"memory": self.memory}
+        session = self._session()
+        if session is not None:
+            out.update({f"policy.{k}": v for k, v in session.state_tensors().items()})
+        return {k: v.detach().cpu().clone().contiguous() for k, v in out.items()}
 
     def load_state_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
-        """Restore a snapshot of :meth:`state_tensors` (empty: before the first frame)."""
+        """Restore a snapshot of :meth:`state_tensors`; the run continues bit-identically."""
+        device = next(self.model.parameters()).device
         memory = tensors.get("memory")
-        self.memory = None if memory is None else memory.clone()
+        self.memory = None if memory is None else memory.to(device).clone()
+        policy = {k[len("policy.") :]: v for k, v in tensors.items() if k.startswith("policy.")}
+        session = self._session()
+        if policy and session is not None:
+            session.load_state_tensors(policy, device=device)
