@@ -1,0 +1,379 @@
+"""Policies: presets, YAML round trips, overrides, and every documented error message."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+import memix
+from memix.adapter import StateSpec
+from memix.errors import PolicyError
+from memix.plugins import create_plugin_manager
+from memix.policy import (
+    ComponentRef,
+    UpdatePolicy,
+    build_components,
+    list_presets,
+    load_policy,
+    parse_overrides,
+    policy_json_schema,
+    preset_path,
+)
+from memix.registry import Registries
+
+BASE = ["cut3r", "ttt3r", "ttsa3r", "cut3r_memix", "ttt3r_memix", "ttsa3r_memix"]
+ABLATIONS = [
+    "ttt3r_memix_topk",
+    "ttt3r_memix_randomk",
+    "ttt3r_memix_cos",
+    "ttt3r_memix_attn",
+    "ttt3r_memix_per_layer",
+    "ttt3r_memix_no_update",
+    "ttt3r_memix_src_prev_image",
+    "ttt3r_memix_src_prev_decoded",
+    "ttt3r_memix_src_cand_decoded",
+]
+DOT = {"name": "dot", "params": {"state": "candidate", "tokens": "image"}}
+BOTTOM = {"name": "bottom_k", "params": {"k": "708/768"}}
+
+
+@pytest.fixture(scope="module")
+def regs() -> Registries:
+    pm = create_plugin_manager(entry_points=False, dev_modules=False, disabled=[])
+    return Registries.from_plugin_manager(pm)
+
+
+def test_preset_set_is_exactly_the_paper_rows():
+    assert sorted(list_presets()) == sorted(BASE + ABLATIONS)
+
+
+@pytest.mark.parametrize("name", BASE + ABLATIONS)
+def test_every_preset_round_trips(name, regs):
+    policy = load_policy(name, registries=regs)
+    assert policy.name == name and policy.description
+    text = policy.to_yaml()
+    assert load_policy(text, registries=regs) == policy
+    assert yaml.safe_load(text) == policy.to_dict()
+    resolved = policy.resolved(regs)
+    assert load_policy(resolved.to_yaml(), registries=regs) == resolved
+    assert load_policy(preset_path(name), registries=regs) == policy  # by path too
+
+
+@pytest.mark.parametrize(
+    ("name", "score", "selector", "gate", "first_frame", "writer"),
+    [
+        (
+            "cut3r",
+            {"name": "dot", "params": {}},
+            {"name": "all", "params": {}},
+            "none",
+            "full",
+            "single",
+        ),
+        (
+            "ttt3r",
+            {"name": "dot", "params": {}},
+            {"name": "all", "params": {}},
+            "ttt3r",
+            "full",
+            "single",
+        ),
+        (
+            "ttsa3r",
+            {"name": "dot", "params": {}},
+            {"name": "all", "params": {}},
+            "ttsa3r",
+            "full",
+            "single",
+        ),
+        ("cut3r_memix", DOT, BOTTOM, "none", "masked", "single"),
+        ("ttt3r_memix", DOT, BOTTOM, "ttt3r", "masked", "single"),
+        ("ttsa3r_memix", DOT, BOTTOM, "ttsa3r", "masked", "single"),
+        (
+            "ttt3r_memix_topk",
+            DOT,
+            {"name": "top_k", "params": {"k": "708/768"}},
+            "ttt3r",
+            "masked",
+            "single",
+        ),
+        (
+            "ttt3r_memix_randomk",
+            DOT,
+            {"name": "random_k", "params": {"k": "708/768"}},
+            "ttt3r",
+            "masked",
+            "single",
+        ),
+        (
+            "ttt3r_memix_cos",
+            {"name": "cos", "params": {"state": "candidate", "tokens": "image"}},
+            BOTTOM,
+            "ttt3r",
+            "masked",
+            "single",
+        ),
+        (
+            "ttt3r_memix_attn",
+            {"name": "attn", "params": {"state": "candidate"}},
+            BOTTOM,
+            "ttt3r",
+            "masked",
+            "single",
+        ),
+        ("ttt3r_memix_per_layer", DOT, BOTTOM, "ttt3r", "masked", "per_layer"),
+        ("ttt3r_memix_no_update", DOT, {"name": "none", "params": {}}, "ttt3r", "masked", "single"),
+        (
+            "ttt3r_memix_src_prev_image",
+            {"name": "dot", "params": {"state": "previous", "tokens": "image"}},
+            BOTTOM,
+            "ttt3r",
+            "masked",
+            "single",
+        ),
+        (
+            "ttt3r_memix_src_prev_decoded",
+            {"name": "dot", "params": {"state": "previous", "tokens": "decoded"}},
+            BOTTOM,
+            "ttt3r",
+            "masked",
+            "single",
+        ),
+        (
+            "ttt3r_memix_src_cand_decoded",
+            {"name": "dot", "params": {"state": "candidate", "tokens": "decoded"}},
+            BOTTOM,
+            "ttt3r",
+            "masked",
+            "single",
+        ),
+    ],
+)
+def test_presets_match_method_md(name, score, selector, gate, first_frame, writer, regs):
+    d = load_policy(name, registries=regs).to_dict()
+    assert d["score"] == score
+    assert d["selector"] == selector
+    assert d["gate"] == {"name": gate, "params": {}}
+    assert d["partition"] == {"name": "contiguous", "params": {}}
+    assert d["writer"] == {"name": writer, "params": {}}
+    assert (d["first_frame"], d["seed"], d["version"]) == (first_frame, 0, 1)
+
+
+def test_defaults_are_the_cut3r_rule(regs):
+    empty = load_policy("{}", registries=regs)
+    assert empty == UpdatePolicy() == load_policy({}, registries=regs)
+    assert (
+        load_policy("cut3r", registries=regs).model_copy(update={"name": None, "description": ""})
+        == empty
+    )
+    assert empty.score.name == "dot" and empty.selector.name == "all"
+    assert empty.first_frame == "full" and empty.seed == 0
+
+
+def test_python_built_policy_round_trips(regs):
+    policy = UpdatePolicy(
+        name="custom",
+        score=ComponentRef(name="cos", params={"state": "previous", "tokens": "decoded"}),
+        partition=ComponentRef(name="grid", params={"block": (2, 2)}),
+        selector=ComponentRef(name="random_k", params={"k": 0.25, "anchor": 3}),
+        gate="ttt3r",
+        writer=ComponentRef(name="per_layer"),
+        first_frame="masked",
+        seed=7,
+    ).validate_components(regs)
+    assert policy.partition.params == {"block": [2, 2]}  # tuples normalised at construction
+    assert policy.gate == ComponentRef(name="ttt3r")  # string shorthand
+    again = load_policy(policy.to_yaml(), registries=regs)
+    assert again == policy
+    assert again.selector.params["k"] == 0.25 and isinstance(again.selector.params["k"], float)
+
+
+def test_policy_is_frozen():
+    with pytest.raises(Exception, match="frozen"):
+        UpdatePolicy().seed = 3
+
+
+def test_override(regs):
+    base = load_policy("ttt3r_memix", registries=regs)
+    changed = base.override({"selector.params.k": 52, "first_frame": "full"}, registries=regs)
+    assert changed.selector.params == {"k": 52} and changed.first_frame == "full"
+    assert base.selector.params == {"k": "708/768"} and base.first_frame == "masked"
+    assert base.override({"gate": "none"}, registries=regs).gate == ComponentRef(name="none")
+    with pytest.raises(PolicyError) as info:
+        base.override({"selector.params.k": [1]}, registries=regs)
+    assert str(info.value).startswith(
+        "<override>: selector.params.k: invalid value [1] for selector 'bottom_k'"
+    )
+    with pytest.raises(PolicyError, match=r"first_frame\.x: cannot set it because first_frame"):
+        base.override({"first_frame.x": 1}, registries=regs)
+    with pytest.raises(PolicyError, match=r"unknown key 'sed'\. Did you mean 'seed'"):
+        base.override({"sed": 1}, registries=regs)
+
+
+def test_parse_overrides():
+    assert parse_overrides(["selector.params.k=52", "first_frame=full", "name=a=b"]) == {
+        "selector.params.k": 52,
+        "first_frame": "full",
+        "name": "a=b",
+    }
+    with pytest.raises(PolicyError, match="must look like KEY=VALUE"):
+        parse_overrides(["novalue"])
+
+
+# ---- malformed policies: the documented messages ----------------------------------------
+
+
+def _error(tmp_path: Path, text: str, regs: Registries) -> tuple[str, PolicyError]:
+    path = tmp_path / "bad.yaml"
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(PolicyError) as info:
+        load_policy(path, registries=regs)
+    assert info.value.source == str(path)
+    return str(path), info.value
+
+
+def test_unknown_key(tmp_path, regs):
+    src, err = _error(tmp_path, "version: 1\nselectr: {name: all}\n", regs)
+    assert str(err) == (
+        f"{src}:2:1: selectr: unknown key 'selectr'. Did you mean 'selector'? Valid keys: "
+        "description, first_frame, gate, name, partition, score, seed, selector, version, writer."
+    )
+    (issue,) = err.issues
+    assert (issue.path, issue.line, issue.column) == (("selectr",), 2, 1)
+
+
+def test_unknown_key_inside_a_component(tmp_path, regs):
+    src, err = _error(tmp_path, "gate:\n  name: ttt3r\n  parms: {}\n", regs)
+    assert str(err) == (
+        f"{src}:3:3: gate.parms: unknown key 'parms'. Did you mean 'params'? Valid keys: name, "
+        "params."
+    )
+
+
+def test_unknown_component_with_did_you_mean(tmp_path, regs):
+    src, err = _error(tmp_path, "score: {name: dot}\nselector:\n  name: botom_k\n", regs)
+    assert str(err) == (
+        f"{src}:3:9: selector.name: unknown selector 'botom_k'. Did you mean 'bottom_k'? Valid "
+        "selectors: all, bottom_k, none, random_k, top_k. Run `memix plugins` to see what each "
+        "installed plugin provides."
+    )
+
+
+def test_unknown_parameter(tmp_path, regs):
+    src, err = _error(tmp_path, "selector:\n  name: bottom_k\n  params: {k: 3, kk: 4}\n", regs)
+    assert str(err) == (
+        f"{src}:3:18: selector.params.kk: unknown parameter 'kk' for selector 'bottom_k'. Did "
+        "you mean 'k'? Valid parameters: anchor, k."
+    )
+
+
+def test_bad_param_type(tmp_path, regs):
+    src, err = _error(
+        tmp_path, "partition:\n  name: contiguous\n  params:\n    num_patches: '4'\n", regs
+    )
+    assert str(err) == (
+        f"{src}:4:18: partition.params.num_patches: partition 'contiguous': Input should be a "
+        "valid integer (got '4')"
+    )
+
+
+def test_bad_k_string(tmp_path, regs):
+    src, err = _error(tmp_path, "selector: {name: top_k, params: {k: 7o8/768}}\n", regs)
+    assert str(err) == (
+        f"{src}:1:37: selector.params.k: selector 'top_k': k '7o8/768': a string k must be a "
+        "ratio 'a/b' with b > 0, e.g. '708/768'"
+    )
+
+
+def test_bad_literal_and_type_at_top_level(tmp_path, regs):
+    src, err = _error(tmp_path, "first_frame: maskd\nseed: '0'\n", regs)
+    assert str(err).splitlines() == [
+        f"{src}:1:14: first_frame: 'maskd' is not allowed. Did you mean 'masked'? Valid values: "
+        "masked, full.",
+        f"{src}:2:7: seed: Input should be a valid integer (got '0')",
+    ]
+
+
+def test_yaml_syntax_error(tmp_path, regs):
+    src, err = _error(tmp_path, "selector: {name: bottom_k\ngate: none\n", regs)
+    assert str(err) == (
+        f"{src}:2:5: YAML syntax error: expected ',' or '}}', but got ':' (while parsing a flow "
+        "mapping)"
+    )
+    assert err.issues[0].line == 2
+
+
+def test_duplicate_key(tmp_path, regs):
+    src, err = _error(tmp_path, "gate: none\nseed: 1\ngate: ttt3r\n", regs)
+    assert (
+        str(err) == f"{src}:3:1: gate: duplicate key 'gate' (first given at line 1); keep only one"
+    )
+
+
+def test_document_must_be_a_mapping(tmp_path, regs):
+    src, err = _error(tmp_path, "- cut3r\n", regs)
+    assert str(err).startswith(f"{src}:1:1: a policy must be a YAML mapping with keys version,")
+
+
+def test_missing_component_name(tmp_path, regs):
+    src, err = _error(tmp_path, "selector: {params: {k: 1}}\n", regs)
+    assert str(err) == f"{src}:1:11: selector.name: required key 'name' is missing"
+
+
+def test_all_problems_are_reported_in_line_order(tmp_path, regs):
+    _, err = _error(tmp_path, "colour: red\nselector: {name: botom_k}\nseed: -1\n", regs)
+    assert [i.line for i in err.issues] == [1, 2, 3]
+    assert [i.dotted for i in err.issues] == ["colour", "selector.name", "seed"]
+
+
+def test_unknown_preset_and_missing_file(regs):
+    with pytest.raises(
+        PolicyError, match=r"or preset named 'ttt3r_memx'\. Did you mean 'ttt3r_memix'"
+    ):
+        load_policy("ttt3r_memx", registries=regs)
+    with pytest.raises(PolicyError, match=r"nope\.yaml: no such policy file"):
+        load_policy("nope.yaml", registries=regs)
+
+
+def test_string_source_is_named_in_errors(regs):
+    with pytest.raises(PolicyError) as info:
+        load_policy("seed: x\n", registries=regs)
+    assert str(info.value) == "<string>:1:7: seed: Input should be a valid integer (got 'x')"
+
+
+# ---- building and schema ------------------------------------------------------------------
+
+
+def test_build_components(regs):
+    spec = StateSpec(num_tokens=12, dim=8, num_layers=2, grid=(3, 4))
+    built = build_components(load_policy("ttt3r_memix_per_layer", registries=regs), spec, regs)
+    assert type(built.score).__name__ == "DotScore"
+    assert type(built.partition).__name__ == "ContiguousPartition"
+    assert type(built.selector).__name__ == "BottomKSelector"
+    assert type(built.gate).__name__ == "Ttt3rGate"
+    assert type(built.writer).__name__ == "PerLayerWriter" and built.writer.mode == "per_layer"
+    grid = load_policy("partition: {name: grid, params: {block: [1, 2]}}", registries=regs)
+    with pytest.raises(PolicyError, match="partition: partition 'grid' cannot be used with"):
+        build_components(grid, StateSpec(num_tokens=12, dim=8, num_layers=2), regs)
+
+
+def test_json_schema_lists_components_and_params(regs):
+    schema = policy_json_schema(regs)
+    assert schema["$schema"].endswith("2020-12/schema")
+    assert schema["additionalProperties"] is False
+    selector = schema["properties"]["selector"]["anyOf"]
+    assert selector[0] == {
+        "type": "string",
+        "enum": ["all", "bottom_k", "none", "random_k", "top_k"],
+    }
+    bottom = next(v for v in selector[1:] if v["properties"]["name"] == {"const": "bottom_k"})
+    ref = bottom["properties"]["params"]["$ref"].split("/")[-1]
+    assert set(schema["$defs"][ref]["properties"]) == {"k", "anchor"}
+    assert schema["properties"]["first_frame"]["enum"] == ["masked", "full"]
+
+
+def test_public_names():
+    assert memix.load_policy is load_policy and memix.UpdatePolicy is UpdatePolicy
+    assert memix.PolicyError is PolicyError
