@@ -137,7 +137,9 @@ def fixture_views(fx: Fixture) -> list[dict[str, torch.Tensor]]:
     """The fixture's per-frame view dicts as torch tensors (bookkeeping keys dropped)."""
     keys = [k for k in fx.views if k not in ("idx", "instance")]
     n = fx.views["img"].shape[0]
-    return [{k: torch.from_numpy(np.ascontiguousarray(fx.views[k][f])) for k in keys} for f in range(n)]
+    return [
+        {k: torch.from_numpy(np.ascontiguousarray(fx.views[k][f])) for k in keys} for f in range(n)
+    ]
 
 
 def fixture_policy_overrides(fx: Fixture) -> dict[str, Any]:
@@ -225,7 +227,9 @@ def compare(fx: Fixture, result: RunResult) -> Comparison:
 _NO_FRAME_AXIS = {"state_pos", "init_state_feat", "init_mem"}
 
 
-def run_fixture(fx: Fixture, model: Cut3rModel | None = None, *, use_memix: bool | None = None) -> RunResult:
+def run_fixture(
+    fx: Fixture, model: Cut3rModel | None = None, *, use_memix: bool | None = None
+) -> RunResult:
     """Replay the fixture's views through our model; returns outputs and states in the
     fixture's layout (frames on axis 0).
 
@@ -254,7 +258,9 @@ def run_fixture(fx: Fixture, model: Cut3rModel | None = None, *, use_memix: bool
         if over:
             policy = policy.override(over)
         _, reset_starts_stream = _TREE_BEHAVIOUR.get(fx.tree_kind, _TREE_BEHAVIOUR["cut3r"])
-        handle = memix.attach(model, policy, adapter=Cut3rAdapter(reset_starts_stream=reset_starts_stream))
+        handle = memix.attach(
+            model, policy, adapter=Cut3rAdapter(reset_starts_stream=reset_starts_stream)
+        )
     captured: dict[str, torch.Tensor] = {}
     hook = model.dec_norm_state.register_forward_hook(
         lambda _m, _i, out: captured.__setitem__("state_new", out.detach().clone())
@@ -285,11 +291,14 @@ def run_fixture(fx: Fixture, model: Cut3rModel | None = None, *, use_memix: bool
                 res, rs, aux = model.forward_step(view, rs, return_aux=True)
                 for k in OUTPUT_KEYS:
                     outs[k].append(res[k].numpy())
-                u = view["img_mask"].bool() & view.get("update", torch.ones_like(view["img_mask"])).bool()
+                u = (
+                    view["img_mask"].bool()
+                    & view.get("update", torch.ones_like(view["img_mask"])).bool()
+                )
                 gate = u[:, None].float().expand(-1, before.state_feat.shape[1])
                 if handle is not None:
                     rec = handle.session.last_step
-                    gate = gate * rec.mask.float() * rec.gate.float()
+                    gate = gate * rec.gate.float()
                 st["state_before"].append(before.state_feat.numpy())
                 st["state_new"].append(captured["state_new"].numpy())
                 st["write_gate"].append(gate.numpy())

@@ -163,7 +163,9 @@ class Cut3rConfig:
             )
         kwargs = {kw.arg: _literal(kw.value) for kw in call.keywords if kw.arg is not None}
         if call.args:
-            raise ValueError("ARCroco3DStereoConfig(...) with positional arguments is not supported")
+            raise ValueError(
+                "ARCroco3DStereoConfig(...) with positional arguments is not supported"
+            )
         # the official loader replaces ManyAR_PatchEmbed by PatchEmbedDust3R and forces
         # landscape_only=False; neither changes parameters
         kwargs["patch_embed_cls"] = "PatchEmbedDust3R"
@@ -295,7 +297,9 @@ def get_config(name: str, **options: Any) -> Cut3rConfig:
 
         close = difflib.get_close_matches(name, NAMED_CONFIGS, n=1)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise ValueError(f"unknown CUT3R configuration {name!r}{hint}; valid: {list(NAMED_CONFIGS)}")
+        raise ValueError(
+            f"unknown CUT3R configuration {name!r}{hint}; valid: {list(NAMED_CONFIGS)}"
+        )
     return Cut3rConfig.from_dict(dict(NAMED_CONFIGS[name], **options))
 
 

@@ -32,7 +32,9 @@ class DecoderMixin:
         self.decoder_embed = nn.Linear(c.enc_embed_dim, c.dec_embed_dim)
         self.dec_blocks = nn.ModuleList(
             [
-                DecoderBlock(c.dec_embed_dim, c.dec_num_heads, self.rope, c.mlp_ratio, c.norm_im2_in_dec)
+                DecoderBlock(
+                    c.dec_embed_dim, c.dec_num_heads, self.rope, c.mlp_ratio, c.norm_im2_in_dec
+                )
                 for _ in range(c.dec_depth)
             ]
         )
@@ -45,7 +47,11 @@ class DecoderMixin:
         self.dec_blocks_state = nn.ModuleList(
             [
                 DecoderBlock(
-                    c.dec_embed_dim, c.state_dec_num_heads, self.rope, c.mlp_ratio, c.norm_im2_in_dec
+                    c.dec_embed_dim,
+                    c.state_dec_num_heads,
+                    self.rope,
+                    c.mlp_ratio,
+                    c.norm_im2_in_dec,
                 )
                 for _ in range(c.dec_depth)
             ]

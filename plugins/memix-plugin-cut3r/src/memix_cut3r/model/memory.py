@@ -29,7 +29,9 @@ class LocalMemory(nn.Module):
             [DecoderBlock(2 * v_dim, num_heads, rope=None) for _ in range(depth)]
         )
 
-    def update_mem(self, mem: torch.Tensor, feat_k: torch.Tensor, feat_v: torch.Tensor) -> torch.Tensor:
+    def update_mem(
+        self, mem: torch.Tensor, feat_k: torch.Tensor, feat_v: torch.Tensor
+    ) -> torch.Tensor:
         feat = torch.cat([self.proj_q(feat_k), feat_v], dim=-1)
         for blk in self.write_blocks:
             mem, _ = blk(mem, feat, None, None)

@@ -178,7 +178,12 @@ class Cut3rModel(EncoderMixin, DecoderMixin, nn.Module):
             frames=rs.frames + 1,
         )
         if return_aux:
-            aux = {"feat": feat, "pose_in": pose_feat, "new_mem": new_mem, "rollout_state": new_state}
+            aux = {
+                "feat": feat,
+                "pose_in": pose_feat,
+                "new_mem": new_mem,
+                "rollout_state": new_state,
+            }
             return res, nxt, aux
         return res, nxt
 

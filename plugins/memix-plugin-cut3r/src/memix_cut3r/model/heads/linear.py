@@ -28,7 +28,7 @@ class PoseDecoder(nn.Module):
 
 
 class LinearPts3dPose(nn.Module):
-    """Self and cross point maps, rgb and pose from per-patch MLPs (state-dict names as upstream)."""
+    """Self / cross point maps, rgb and pose from per-patch MLPs (upstream state-dict names)."""
 
     def __init__(
         self,
@@ -66,7 +66,8 @@ class LinearPts3dPose(nn.Module):
     def forward(
         self, decout: list[torch.Tensor], img_shape: tuple[int, int], pos: torch.Tensor
     ) -> dict[str, torch.Tensor]:
-        """Returns pts3d_in_self_view, conf_self, rgb, camera_pose (7-vector), pts3d_in_other_view, conf."""
+        """Returns pts3d_in_self_view, conf_self, rgb, camera_pose (7-vector),
+        pts3d_in_other_view and conf."""
         H, W = img_shape
         tokens = decout[-1]
         pose_token, tokens = tokens[:, 0], tokens[:, 1:]
@@ -82,6 +83,8 @@ class LinearPts3dPose(nn.Module):
         if self.has_rgb:
             out["rgb"] = postprocess_rgb(self._to_map(self.rgb_proj(tokens), H, W))
         out["camera_pose"] = postprocess_pose(pose, self.pose_mode)
-        pts, conf = postprocess(self._to_map(self.cross_proj(cross), H, W), self.depth_mode, self.conf_mode)
+        pts, conf = postprocess(
+            self._to_map(self.cross_proj(cross), H, W), self.depth_mode, self.conf_mode
+        )
         out["pts3d_in_other_view"], out["conf"] = pts, conf
         return out

@@ -98,7 +98,7 @@ def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:
         ),
         -1,
     )
-    return o.reshape(q.shape[:-1] + (3, 3))
+    return o.reshape((*q.shape[:-1], 3, 3))
 
 
 def pose_encoding_to_camera(enc: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,275 @@
+"""The hook file: the only place memix meets CUT3R.
+
+:class:`Cut3rAdapter` attaches a memix :class:`~memix.adapter.UpdateEngine` to a CUT3R model
+instance — our :class:`~memix_cut3r.model.Cut3rModel` or the official ``ARCroco3DStereo``
+(CUT3R/CUT3R code, and its TTT3R / TTSA3R / MeMix forks) — without editing its class or
+source. Seams, all on the instance and all removable:
+
+* **step seam** on ``_recurrent_rollout`` (the method producing the candidate state Ŝ_t from
+  S_{t−1}, the image tokens and the pose query): ``engine.begin_frame`` before the decoder,
+  ``engine.commit(S_{t−1}, Ŝ_t)`` after it; the model then applies its own
+  ``img_mask & update`` and ``reset`` to what the engine returned.
+* **stream seam** on ``_init_state`` (called once when a stream starts): the next frame is a
+  first frame and the engine's per-stream memory is reset.
+* **attention capture** (only if ``engine.needs_attention``): every
+  ``scaled_dot_product_attention`` call inside ``dec_blocks_state[i].cross_attn`` reports its
+  post-RoPE q [B, H, S, d_h], k [B, H, 1+N, d_h] (pose key first) and scale.
+* **layer seams** (only for the ``per_layer`` writer): a forward hook on
+  ``dec_blocks_state[i]`` blends its output with its input; for the last layer the blend is
+  applied to the output of ``dec_norm_state`` (the candidate), against the last layer's input.
+
+First frames: frame 0 of a stream, and (``reset_starts_stream=True``, the TTT3R/TTSA3R rule)
+the frame after a frame whose ``reset`` flag was set. MeMix's code ignores resets in its
+gates: use ``Cut3rAdapter(reset_starts_stream=False)`` to reproduce it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from memix.adapter import BackboneAdapter, FrameTokens, Removable, StateSpec, UpdateEngine
+from torch import nn
+
+_MODEL_CLASSES = ("Cut3rModel", "ARCroco3DStereo")
+
+
+class _StreamClock:
+    """Per-attachment stream bookkeeping used to flag first frames (snapshot-able)."""
+
+    def __init__(self) -> None:
+        self.pending_first = True
+        self.prev_reset = False
+
+    def state_tensors(self) -> dict[str, torch.Tensor]:
+        return {
+            "pending_first": torch.tensor(self.pending_first),
+            "prev_reset": torch.tensor(self.prev_reset),
+        }
+
+    def load_state_tensors(self, t: dict[str, torch.Tensor]) -> None:
+        self.pending_first = bool(t["pending_first"].item())
+        self.prev_reset = bool(t["prev_reset"].item())
+
+
+class _Hook:
+    """Wrap a torch RemovableHandle (or several) as a :class:`Removable`."""
+
+    def __init__(self, *handles: Any) -> None:
+        self._handles = handles
+
+    def remove(self) -> None:
+        for h in reversed(self._handles):
+            h.remove()
+
+
+class _ClockSeam:
+    """Holds the clock while attached; removing it detaches the clock from the model."""
+
+    def __init__(self, adapter: Cut3rAdapter, model: nn.Module, clock: _StreamClock) -> None:
+        self.adapter, self.model, self.clock = adapter, model, clock
+        adapter._clocks[id(model)] = clock
+
+    def remove(self) -> None:
+        self.adapter._clocks.pop(id(self.model), None)
+
+
+def _state_layout(model: nn.Module) -> tuple[int, str]:
+    cfg = getattr(model, "config", None)
+    size = getattr(model, "state_size", None) or getattr(cfg, "state_size", None)
+    pe = getattr(model, "state_pe", None) or getattr(cfg, "state_pe", "2d")
+    if size is None:
+        size = model.register_tokens.num_embeddings
+    return int(size), str(pe)
+
+
+class Cut3rAdapter(BackboneAdapter):
+    """memix hook file for CUT3R (adapter API v1).
+
+    Args:
+        reset_starts_stream: treat the frame after a ``reset`` as a first frame
+            (TTT3R / TTSA3R behaviour; default). False reproduces the MeMix code.
+    """
+
+    name = "cut3r"
+
+    def __init__(self, reset_starts_stream: bool = True) -> None:
+        self.reset_starts_stream = bool(reset_starts_stream)
+        self._clocks: dict[int, _StreamClock] = {}
+
+    # ------------------------------------------------------------------ identification
+    def matches(self, model: nn.Module) -> bool:
+        return (
+            type(model).__name__ in _MODEL_CLASSES
+            and hasattr(model, "dec_blocks_state")
+            and hasattr(model, "_recurrent_rollout")
+            and hasattr(model, "_init_state")
+        )
+
+    def state_spec(self, model: nn.Module) -> StateSpec:
+        size, pe = _state_layout(model)
+        grid = None
+        if pe == "2d":
+            w = int(size**0.5)
+            w = w + 1 if w % 2 == 1 else w
+            grid = (math.ceil(size / w), w)
+        return StateSpec(
+            num_tokens=size,
+            dim=int(model.decoder_embed_state.out_features),
+            num_layers=len(model.dec_blocks_state),
+            grid=grid,
+            num_prefix_keys=1 if hasattr(model, "pose_token") else 0,
+        )
+
+    # ------------------------------------------------------------------ seams
+    def install(self, model: nn.Module, engine: UpdateEngine) -> Sequence[Removable]:
+        from memix.patching import capture_sdpa, patch_method
+
+        if not self.matches(model):
+            raise TypeError(f"Cut3rAdapter cannot attach to a {type(model).__name__}")
+        spec = self.state_spec(model)
+        prefix = spec.num_prefix_keys
+        clock = _StreamClock()
+        reset_starts = self.reset_starts_stream
+        removables: list[Removable] = [_ClockSeam(self, model, clock)]
+
+        def init_state_seam(original: Any, *args: Any, **kwargs: Any) -> Any:
+            clock.pending_first = True
+            clock.prev_reset = False
+            reset = getattr(engine, "reset", None)
+            if callable(reset):
+                reset()
+            return original(*args, **kwargs)
+
+        def rollout_seam(
+            original: Any,
+            state_feat: torch.Tensor,
+            state_pos: torch.Tensor,
+            current_feat: torch.Tensor,
+            *args: Any,
+            **kwargs: Any,
+        ) -> Any:
+            first = clock.pending_first or (reset_starts and clock.prev_reset)
+            clock.pending_first = False
+            box: dict[str, Any] = {}
+
+            def decoded() -> torch.Tensor:
+                if "dec" not in box:
+                    raise RuntimeError("decoded tokens are only available once the decoder ran")
+                return box["dec"][-1][:, prefix:]
+
+            engine.begin_frame(
+                FrameTokens(
+                    first_frame=first,
+                    prev_state=state_feat,
+                    image_tokens=lambda: model.decoder_embed(current_feat),
+                    decoded_tokens=decoded,
+                    encoder_tokens=lambda: current_feat,
+                )
+            )
+            result = original(state_feat, state_pos, current_feat, *args, **kwargs)
+            candidate, dec, rest = result[0], result[1], tuple(result[2:])
+            box["dec"] = dec
+            new_state = engine.commit(state_feat, candidate)
+            # positional order after current_feat: current_pos, pose_feat, pose_pos,
+            # init_state_feat, img_mask, reset_mask, update
+            reset_mask = kwargs.get("reset_mask", args[5] if len(args) > 5 else None)
+            clock.prev_reset = reset_mask is not None and bool(torch.as_tensor(reset_mask).any())
+            return (new_state, dec, *rest)
+
+        try:
+            removables.append(patch_method(model, "_init_state", init_state_seam))
+            removables.append(patch_method(model, "_recurrent_rollout", rollout_seam))
+            blocks = list(model.dec_blocks_state)
+            if engine.needs_attention:
+                removables.append(
+                    capture_sdpa(
+                        [b.cross_attn for b in blocks],
+                        lambda i, q, k, scale: engine.attention(i, q, k, scale),
+                    )
+                )
+            if engine.writer == "per_layer":
+                removables.extend(self._install_layer_seams(model, blocks, engine))
+        except Exception:
+            for r in reversed(removables):
+                r.remove()
+            raise
+        return removables
+
+    @staticmethod
+    def _install_layer_seams(
+        model: nn.Module, blocks: list[nn.Module], engine: UpdateEngine
+    ) -> list[Removable]:
+        last = len(blocks) - 1
+        inputs: dict[int, torch.Tensor] = {}
+        out: list[Removable] = []
+
+        def make(i: int) -> tuple[Any, Any]:
+            def pre(_m: nn.Module, args: tuple) -> None:
+                inputs[i] = args[0]
+
+            def post(_m: nn.Module, args: tuple, output: Any) -> Any:
+                if i == last:
+                    return None  # blended after dec_norm_state
+                x_out, y = output
+                return engine.layer(i, inputs.pop(i), x_out), y
+
+            return pre, post
+
+        for i, blk in enumerate(blocks):
+            pre, post = make(i)
+            out.append(_Hook(blk.register_forward_pre_hook(pre), blk.register_forward_hook(post)))
+
+        def norm_post(_m: nn.Module, args: tuple, output: torch.Tensor) -> torch.Tensor:
+            if last not in inputs:
+                return output
+            return engine.layer(last, inputs.pop(last), output)
+
+        out.append(_Hook(model.dec_norm_state.register_forward_hook(norm_post)))
+        return out
+
+    # ------------------------------------------------------------------ snapshots
+    def stream_state_tensors(self, model: nn.Module) -> dict[str, torch.Tensor]:
+        """The adapter's per-stream bookkeeping for ``model`` (empty if not attached)."""
+        clock = self._clocks.get(id(model))
+        return {} if clock is None else clock.state_tensors()
+
+    def load_stream_state_tensors(self, model: nn.Module, tensors: dict[str, torch.Tensor]) -> None:
+        clock = self._clocks.get(id(model))
+        if clock is not None and tensors:
+            clock.load_state_tensors(tensors)
+
+    # ------------------------------------------------------------------ construction
+    def configs(self) -> Sequence[str]:
+        from .model.config import NAMED_CONFIGS
+
+        return tuple(NAMED_CONFIGS)
+
+    def build(
+        self, config: str | None = None, weights: str | None = None, **options: Any
+    ) -> nn.Module:
+        """Build a :class:`Cut3rModel` (eval mode).
+
+        Args:
+            config: a name from :meth:`configs`; default ``cut3r-512-dpt`` (or the config
+                stored in ``weights``' metadata).
+            weights: a ``.safetensors`` file written by ``memix cut3r convert`` (memory-mapped,
+                strict: missing / unexpected / mis-shaped tensors are listed in the error).
+                None → random weights (seeded by ``options['seed']``, default 0).
+            options: ``encoder_rope_dtype``, ``pose_query_after_reset``, ``seed``, ``device``.
+        """
+        from .loading import build_model
+
+        return build_model(config, weights, **options)
+
+    def streamer(self, model: nn.Module, policy: Any = None, **options: Any) -> Any:
+        """A :class:`~memix_cut3r.streaming.Cut3rStreamer` (frames one at a time).
+
+        ``policy``: None (plain CUT3R, nothing attached) or anything :func:`memix.attach`
+        accepts; ``options`` go to the streamer (``size``, ``crop``, ``device``).
+        """
+        from .streaming import Cut3rStreamer
+
+        return Cut3rStreamer(model, policy=policy, adapter=self, **options)

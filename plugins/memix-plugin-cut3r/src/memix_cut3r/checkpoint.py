@@ -1,0 +1,307 @@
+"""CUT3R checkpoints: safe reading of the official ``.pth``, conversion to safetensors,
+strict loading (memory-mapped) with a precise error listing every mismatch.
+
+Official checkpoints are pickles (a dict with ``'model'`` — the state dict — and ``'args'``,
+a Hydra/OmegaConf config whose ``model`` field is the constructor expression). They are
+read with ``torch.load(weights_only=True)`` and an allowlist of the few OmegaConf classes
+needed to rebuild ``args``; nothing else may be unpickled, so a payload that tries to run
+code is refused. The configuration is inferred from ``args.model`` (parsed with ``ast``,
+never evaluated) and cross-checked with the tensor names and shapes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from .model.config import NAMED_CONFIGS, Cut3rConfig
+
+FORMAT = "memix-cut3r/1"
+META_FORMAT = "format"
+META_CONFIG = "cut3r_config"
+META_CONFIG_NAME = "cut3r_config_name"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint cannot be read, converted or loaded (the message says why)."""
+
+
+# ---------------------------------------------------------------- official .pth
+def _omegaconf_allowlist() -> list[Any]:
+    """The OmegaConf classes the official ``args`` need (only if omegaconf is installed)."""
+    try:
+        import omegaconf
+        from omegaconf import base, dictconfig, listconfig, nodes
+    except ImportError:
+        return []
+    allow: list[Any] = [
+        dictconfig.DictConfig,
+        listconfig.ListConfig,
+        base.ContainerMetadata,
+        base.Metadata,
+        nodes.AnyNode,
+        nodes.StringNode,
+        nodes.IntegerNode,
+        nodes.FloatNode,
+        nodes.BooleanNode,
+        omegaconf.base.Node,
+    ]
+    import collections
+    import typing
+
+    allow += [collections.defaultdict, dict, list, int, typing.Any]
+    return allow
+
+
+def read_official(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], Any]:
+    """Read an official checkpoint without executing pickled code.
+
+    Returns ``(state_dict, args)`` (``args`` may be None). A ``'module.'`` prefix on every key
+    is stripped as the official loader does.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such file")
+    try:
+        with torch.serialization.safe_globals(_omegaconf_allowlist()):
+            ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # UnpicklingError, or anything an unsafe payload triggers
+        raise CheckpointError(
+            f"{path}: refused to load: {type(e).__name__}: {str(e).splitlines()[0][:300]} "
+            "(only tensors, plain containers and the OmegaConf 'args' config are allowed)"
+        ) from None
+    if isinstance(ckpt, dict) and "model" in ckpt and isinstance(ckpt["model"], dict):
+        sd, args = ckpt["model"], ckpt.get("args")
+    elif isinstance(ckpt, dict) and all(isinstance(v, torch.Tensor) for v in ckpt.values()):
+        sd, args = ckpt, None
+    else:
+        raise CheckpointError(f"{path}: expected a dict with 'model' (state dict) and 'args'")
+    if sd and all(k.startswith("module.") for k in sd):
+        sd = {k[len("module.") :]: v for k, v in sd.items()}
+    bad = [k for k, v in sd.items() if not isinstance(v, torch.Tensor)]
+    if bad:
+        raise CheckpointError(f"{path}: non-tensor entries in the state dict: {bad[:5]}")
+    return sd, args
+
+
+def _args_model_string(args: Any) -> str | None:
+    if args is None:
+        return None
+    if isinstance(args, str):
+        return args
+    for getter in (lambda a: a.model, lambda a: a["model"]):
+        try:
+            v = getter(args)
+        except Exception:
+            continue
+        if isinstance(v, str):
+            return v
+    return None
+
+
+def infer_config(
+    sd: dict[str, torch.Tensor], args: Any = None, name: str | None = None
+) -> Cut3rConfig:
+    """The configuration of a state dict: from ``args.model`` if present, else from
+    ``name``, else from the tensor shapes (head type, widths, depths, state and memory
+    sizes; head counts follow the released checkpoints)."""
+    s = _args_model_string(args)
+    if s is not None:
+        return Cut3rConfig.from_args_string(s)
+    if name is not None:
+        from .model.config import get_config
+
+        return get_config(name)
+    return _config_from_shapes(sd)
+
+
+def _config_from_shapes(sd: dict[str, torch.Tensor]) -> Cut3rConfig:
+    def count(prefix: str) -> int:
+        idx = {int(k[len(prefix) :].split(".")[0]) for k in sd if k.startswith(prefix)}
+        return max(idx) + 1 if idx else 0
+
+    try:
+        E = sd["patch_embed.proj.weight"].shape[0]
+        D = sd["decoder_embed.weight"].shape[0]
+        S = sd["register_tokens.weight"].shape[0]
+        M = sd["pose_retriever.mem"].shape[1]
+    except KeyError as e:
+        raise CheckpointError(f"cannot infer the configuration: tensor {e} is missing") from None
+    head = "dpt" if any(k.startswith("downstream_head.dpt_self.") for k in sd) else "linear"
+    base = dict(NAMED_CONFIGS["cut3r-512-dpt" if head == "dpt" else "cut3r-224-linear"])
+    base.update(
+        enc_embed_dim=E,
+        dec_embed_dim=D,
+        state_size=S,
+        local_mem_size=M,
+        enc_depth=count("enc_blocks."),
+        dec_depth=count("dec_blocks."),
+        ray_enc_depth=count("enc_blocks_ray_map."),
+        rgb_head=any(".rgb_proj." in k or ".dpt_rgb." in k for k in sd),
+    )
+    return Cut3rConfig.from_dict(base)
+
+
+def config_name_of(cfg: Cut3rConfig) -> str | None:
+    """The named configuration equal (architecture-wise) to ``cfg``, if any."""
+    for name, kw in NAMED_CONFIGS.items():
+        ref = Cut3rConfig.from_dict(kw).with_options(
+            encoder_rope_dtype=cfg.encoder_rope_dtype,
+            pose_query_after_reset=cfg.pose_query_after_reset,
+            freeze=cfg.freeze,
+        )
+        if ref == cfg.with_options(img_size=ref.img_size):
+            return name
+    return None
+
+
+# ---------------------------------------------------------------- checks
+def expected_manifest(cfg: Cut3rConfig) -> dict[str, tuple[int, ...]]:
+    """Names and shapes of the state dict of ``cfg`` (built on the meta device)."""
+    from .model import Cut3rModel
+
+    with torch.device("meta"):
+        m = Cut3rModel(cfg)
+    return {k: tuple(v.shape) for k, v in m.state_dict().items()}
+
+
+def check_state_dict(sd: dict[str, Any], expected: dict[str, tuple[int, ...]], source: str) -> None:
+    """Raise :class:`CheckpointError` listing missing, unexpected and mis-shaped tensors."""
+    missing = [k for k in expected if k not in sd]
+    unexpected = [k for k in sd if k not in expected]
+    shaped = [
+        f"{k}: file {tuple(sd[k].shape)} vs model {expected[k]}"
+        for k in expected
+        if k in sd and tuple(sd[k].shape) != expected[k]
+    ]
+    if missing or unexpected or shaped:
+        lines = [f"{source}: the checkpoint does not match the model"]
+        for title, items in (
+            ("missing", missing),
+            ("unexpected", unexpected),
+            ("mis-shaped", shaped),
+        ):
+            if items:
+                lines.append(f"  {len(items)} {title}: " + "; ".join(items[:20]))
+                if len(items) > 20:
+                    lines.append(f"    ... and {len(items) - 20} more")
+        raise CheckpointError("\n".join(lines))
+
+
+# ---------------------------------------------------------------- conversion
+def convert(
+    src: str | os.PathLike, dst: str | os.PathLike, config: str | None = None
+) -> tuple[Cut3rConfig, int]:
+    """Official ``.pth`` → ``.safetensors`` with the configuration in the metadata.
+
+    Every tensor is checked against the inferred configuration first. Aliased tensors
+    (the DPT head's ``scratch.layer_rn.*``) are stored as separate copies. The output is
+    written atomically. Returns ``(config, number of tensors)``.
+    """
+    from safetensors.torch import save_file
+
+    sd, args = read_official(src)
+    cfg = infer_config(sd, args, config)
+    check_state_dict(sd, expected_manifest(cfg), str(src))
+    flat: dict[str, torch.Tensor] = {}
+    seen: set[int] = set()
+    for k, v in sd.items():
+        t = v.detach().to("cpu").contiguous()
+        ptr = t.untyped_storage().data_ptr()
+        flat[k] = t.clone() if ptr in seen else t
+        seen.add(ptr)
+    meta = {
+        META_FORMAT: FORMAT,
+        META_CONFIG: json.dumps(cfg.to_dict()),
+        META_CONFIG_NAME: config_name_of(cfg) or "",
+        "source": Path(src).name,
+    }
+    dst = Path(dst)
+    tmp = dst.with_name(dst.name + ".tmp")
+    save_file(flat, str(tmp), metadata=meta)
+    os.replace(tmp, dst)
+    return cfg, len(flat)
+
+
+def read_metadata(path: str | os.PathLike) -> dict[str, str]:
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as f:
+        return dict(f.metadata() or {})
+
+
+def config_from_file(path: str | os.PathLike) -> Cut3rConfig | None:
+    """The configuration stored by :func:`convert` in a safetensors file, or None."""
+    meta = read_metadata(path)
+    if META_CONFIG not in meta:
+        return None
+    return Cut3rConfig.from_dict(json.loads(meta[META_CONFIG]))
+
+
+def load_safetensors(
+    model: torch.nn.Module, path: str | os.PathLike, *, assign: bool = False
+) -> None:
+    """Load weights into ``model`` from a memory-mapped safetensors file, strictly.
+
+    ``assign=True`` (for a model built on the meta device) adopts the file's tensors instead
+    of copying them into existing parameters."""
+    from safetensors.torch import load_file
+
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such file")
+    sd = load_file(str(path), device="cpu")  # memory-mapped
+    expected = {k: tuple(v.shape) for k, v in model.state_dict().items()}
+    check_state_dict(sd, expected, str(path))
+    model.load_state_dict(sd, strict=True, assign=assign)
+
+
+def info(path: str | os.PathLike) -> dict[str, Any]:
+    """Summary of a converted ``.safetensors`` or an official ``.pth`` checkpoint."""
+    path = Path(path)
+    if path.suffix == ".safetensors":
+        from safetensors import safe_open
+
+        meta = read_metadata(path)
+        with safe_open(str(path), framework="pt") as f:
+            shapes = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}  # noqa: SIM118
+            dtypes = sorted({str(f.get_slice(k).get_dtype()) for k in f.keys()})
+        cfg = config_from_file(path)
+        fmt = meta.get(META_FORMAT, "safetensors (no memix metadata)")
+        if cfg is None:
+            cfg = _config_from_shapes({k: torch.empty(s, device="meta") for k, s in shapes.items()})
+    else:
+        sd, args = read_official(path)
+        shapes = {k: tuple(v.shape) for k, v in sd.items()}
+        dtypes = sorted({str(v.dtype) for v in sd.values()})
+        cfg = infer_config(sd, args)
+        fmt = "official CUT3R checkpoint (pickle, read with weights_only=True)"
+    problems: list[str] = []
+    try:
+        check_state_dict(
+            {k: torch.empty(s, device="meta") for k, s in shapes.items()},
+            expected_manifest(cfg),
+            str(path),
+        )
+    except CheckpointError as e:
+        problems = str(e).splitlines()[1:]
+    n_el = 0
+    for s in shapes.values():
+        k = 1
+        for d in s:
+            k *= d
+        n_el += k
+    return {
+        "file": str(path),
+        "format": fmt,
+        "config_name": config_name_of(cfg),
+        "config": cfg.to_dict(),
+        "num_tensors": len(shapes),
+        "num_elements": n_el,
+        "dtypes": dtypes,
+        "problems": problems,
+    }

@@ -1,0 +1,79 @@
+"""memix plugin registration for CUT3R (entry point ``memix: cut3r``).
+
+Registers the backbone ``cut3r`` lazily (``"memix_cut3r.adapter:Cut3rAdapter"``; nothing
+heavy is imported) and the CLI commands::
+
+    memix cut3r convert IN.pth OUT.safetensors   # official checkpoint → safetensors
+    memix cut3r info FILE                         # configuration and tensor summary
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from memix import hookimpl
+
+
+@hookimpl
+def register_backbones(register) -> None:
+    register("cut3r", "memix_cut3r.adapter:Cut3rAdapter")
+
+
+@hookimpl
+def register_commands(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("cut3r", help="CUT3R checkpoints: convert and inspect")
+    sub = p.add_subparsers(dest="cut3r_command", metavar="SUBCOMMAND", required=True)
+    c = sub.add_parser(
+        "convert",
+        help="convert an official CUT3R .pth checkpoint to safetensors (no pickled code runs)",
+    )
+    c.add_argument("input", metavar="IN.pth")
+    c.add_argument("output", metavar="OUT.safetensors")
+    c.add_argument(
+        "--config",
+        default=None,
+        help="named configuration to use when the checkpoint has no usable 'args'",
+    )
+    c.set_defaults(func=_cmd_convert)
+    i = sub.add_parser("info", help="print the configuration and tensors of a checkpoint")
+    i.add_argument("file", metavar="FILE", help=".safetensors (converted) or official .pth")
+    i.add_argument("--json", action="store_true", help="print JSON")
+    i.set_defaults(func=_cmd_info)
+
+
+def _cmd_convert(args: argparse.Namespace) -> int:
+    from .checkpoint import CheckpointError, convert
+
+    try:
+        cfg, n = convert(args.input, args.output, config=args.config)
+    except CheckpointError as e:
+        print(f"memix cut3r convert: {e}")
+        return 1
+    print(f"wrote {args.output}: {n} tensors, head {cfg.head_type}, state {cfg.state_size}")
+    return 0
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    import json
+
+    from .checkpoint import CheckpointError, info
+
+    try:
+        d = info(args.file)
+    except CheckpointError as e:
+        print(f"memix cut3r info: {e}")
+        return 1
+    if args.json:
+        print(json.dumps(d, indent=1))
+        return 0
+    print(f"file: {d['file']}")
+    print(f"format: {d['format']}")
+    print(f"configuration: {d.get('config_name') or '(custom)'}")
+    for k, v in d["config"].items():
+        print(f"  {k}: {v}")
+    print(f"tensors: {d['num_tensors']} ({d['num_elements']:,} elements, dtypes {d['dtypes']})")
+    if d.get("problems"):
+        print("problems:")
+        for p in d["problems"]:
+            print(f"  {p}")
+    return 0

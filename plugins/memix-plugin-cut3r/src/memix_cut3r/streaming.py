@@ -1,0 +1,218 @@
+"""Frame-by-frame CUT3R inference with O(1) memory in the stream length, and state
+snapshots (safetensors) that resume bit-identically.
+
+>>> from memix_cut3r.adapter import Cut3rAdapter
+>>> ad = Cut3rAdapter()
+>>> model = ad.build("cut3r-512-dpt", weights="cut3r_512_dpt.safetensors")
+>>> stream = ad.streamer(model, policy="ttt3r_memix")
+>>> for frame in frames:                       # uint8 [H, W, 3] RGB numpy arrays
+...     pred = stream.step(frame)              # memix.adapter.FramePrediction
+>>> stream.save_state("state.safetensors"); stream.load_state("state.safetensors")
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from memix.adapter import FramePrediction
+
+from .model import Cut3rModel, Cut3rState
+from .model.config import preprocess_size_for
+from .preprocess import preprocess
+
+_STATE_FIELDS = ("state_feat", "mem", "state_pos", "init_state_feat", "init_mem", "use_pose_token")
+
+
+class Cut3rStreamer:
+    """A :class:`memix.adapter.StreamingBackbone` over a :class:`Cut3rModel`.
+
+    Args:
+        model: the model (its own ``forward_step`` does the work).
+        policy: None → the model as is; else a memix policy (preset name, path, YAML, or
+            ``UpdatePolicy``), attached through ``adapter`` for the streamer's lifetime
+            (:meth:`close` detaches it).
+        adapter: the :class:`~memix_cut3r.adapter.Cut3rAdapter` to attach with.
+        size: preprocessing size (224 or 512 rule; default from the model's head).
+        crop: centre-crop (True, official demo / pose eval) or resize (False, depth eval).
+        world_points: ``"cross"`` → ``pts3d_world`` is the cross head's
+            ``pts3d_in_other_view`` (with ``conf``); ``"pose"`` → the self points moved by
+            the predicted camera-to-world pose (with ``conf_self``), as the demo shows.
+        device: where frames are sent (default: the model's device).
+    """
+
+    def __init__(
+        self,
+        model: Cut3rModel,
+        policy: Any = None,
+        adapter: Any = None,
+        *,
+        size: int | None = None,
+        crop: bool = True,
+        world_points: Literal["cross", "pose"] = "cross",
+        device: str | torch.device | None = None,
+        record: bool = False,
+    ) -> None:
+        if world_points not in ("cross", "pose"):
+            raise ValueError(f"world_points must be 'cross' or 'pose', got {world_points!r}")
+        self.model = model
+        self.size = int(size) if size is not None else preprocess_size_for(model.config)
+        self.crop = crop
+        self.world_points = world_points
+        self.device = torch.device(device) if device is not None else model.pose_token.device
+        self.handle = None
+        if policy is not None:
+            import memix
+
+            from .adapter import Cut3rAdapter
+
+            self.handle = memix.attach(
+                model, policy, adapter=adapter or Cut3rAdapter(), record=record
+            )
+        self._rs: Cut3rState | None = None
+
+    # ------------------------------------------------------------------ StreamingBackbone
+    @property
+    def session(self) -> Any:
+        """The memix UpdateSession (None without a policy)."""
+        return None if self.handle is None else self.handle.session
+
+    @property
+    def frames(self) -> int:
+        """Frames processed since the stream started."""
+        return 0 if self._rs is None else self._rs.frames
+
+    def reset(self) -> None:
+        """Forget the stream: the next frame is a first frame (state and policy memory reset)."""
+        self._rs = None
+
+    def _start(self) -> None:
+        self._rs = self.model.initial_state(1, self.device)  # resets the session via the seam
+
+    def step(
+        self, image: Any, *, update: bool = True, reset_after: bool = False
+    ) -> FramePrediction:
+        """Run one frame (uint8 [H, W, 3] RGB); returns its :class:`FramePrediction`.
+
+        ``update=False`` predicts without writing the state; ``reset_after=True`` resets the
+        state after this frame (the official ``reset`` flag).
+        """
+        x, rgb = preprocess(image, size=self.size, crop=self.crop)
+        view = {
+            "img": x.to(self.device),
+            "img_mask": torch.tensor([True], device=self.device),
+            "ray_mask": torch.tensor([False], device=self.device),
+            "update": torch.tensor([bool(update)], device=self.device),
+            "reset": torch.tensor([bool(reset_after)], device=self.device),
+        }
+        with torch.no_grad():
+            if self._rs is None:
+                self._start()
+            res, self._rs = self.model.forward_step(view, self._rs)
+        return self._prediction(res, rgb)
+
+    def _prediction(self, res: dict[str, torch.Tensor], rgb: np.ndarray) -> FramePrediction:
+        pts_self = res["pts3d_in_self_view"][0].float()
+        c2w = res["camera_to_world"][0].double()
+        if self.world_points == "cross":
+            world, conf = res["pts3d_in_other_view"][0].float(), res["conf"][0]
+        else:
+            world = (pts_self.double() @ c2w[:3, :3].T + c2w[:3, 3]).float()
+            conf = res["conf_self"][0]
+        return FramePrediction(
+            depth=pts_self[..., 2].cpu().numpy(),
+            pts3d_self=pts_self.cpu().numpy(),
+            pts3d_world=world.cpu().numpy(),
+            conf=conf.float().cpu().numpy(),
+            camera_pose=c2w.cpu().numpy(),
+            rgb=rgb,
+        )
+
+    # ------------------------------------------------------------------ snapshots
+    def state_tensors(self) -> dict[str, torch.Tensor]:
+        """Recurrent state (``model.*``), the adapter's stream clock (``adapter.*``) and the
+        policy state (``policy.*``) as CPU tensors."""
+        out: dict[str, torch.Tensor] = {"stream.started": torch.tensor(self._rs is not None)}
+        if self._rs is not None:
+            for f in _STATE_FIELDS:
+                out[f"model.{f}"] = getattr(self._rs, f).detach().cpu().contiguous().clone()
+            out["model.frames"] = torch.tensor(self._rs.frames, dtype=torch.int64)
+        if self.handle is not None:
+            for k, v in self.handle.adapter.stream_state_tensors(self.model).items():
+                out[f"adapter.{k}"] = v
+            for k, v in self.handle.session.state_tensors().items():
+                out[f"policy.{k}"] = v.contiguous()
+        return out
+
+    def load_state_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
+        """Restore :meth:`state_tensors`; the stream then continues bit-identically."""
+        if "stream.started" not in tensors:
+            raise KeyError("not a CUT3R stream snapshot: 'stream.started' is missing")
+        has_policy = any(k.startswith("policy.") for k in tensors)
+        if has_policy != (self.handle is not None):
+            raise ValueError(
+                "snapshot and streamer disagree on the policy: the snapshot "
+                f"{'has' if has_policy else 'has no'} policy state, the streamer "
+                f"{'has' if self.handle is not None else 'has no'} policy"
+            )
+        if bool(tensors["stream.started"].item()):
+            missing = [f for f in _STATE_FIELDS if f"model.{f}" not in tensors]
+            if missing:
+                raise KeyError(f"snapshot lacks model state {missing}")
+            s = tensors["model.state_feat"]
+            want = (self.model.config.state_size, self.model.config.dec_embed_dim)
+            if tuple(s.shape[1:]) != want:
+                raise ValueError(
+                    f"snapshot state is {tuple(s.shape)}, this model's is [B, {want[0]}, {want[1]}]"
+                )
+            vals = {f: tensors[f"model.{f}"].to(self.device).clone() for f in _STATE_FIELDS}
+            vals["use_pose_token"] = vals["use_pose_token"].bool()
+            self._rs = Cut3rState(**vals, frames=int(tensors["model.frames"].item()))
+        else:
+            self._rs = None
+        if self.handle is not None:
+            self.handle.adapter.load_stream_state_tensors(
+                self.model, {k[8:]: v for k, v in tensors.items() if k.startswith("adapter.")}
+            )
+            self.handle.session.load_state_tensors(
+                {k[7:]: v for k, v in tensors.items() if k.startswith("policy.")},
+                device=self.device,
+            )
+
+    def save_state(self, path: str | os.PathLike) -> None:
+        """Write :meth:`state_tensors` to a safetensors file (atomically)."""
+        from safetensors.torch import save_file
+
+        path = Path(path)
+        meta = {
+            "format": "memix-cut3r-stream/1",
+            "cut3r_config": json.dumps(self.model.config.to_dict()),
+            "policy": ""
+            if self.handle is None
+            else str(getattr(self.handle.policy, "name", "") or ""),
+        }
+        tmp = path.with_name(path.name + ".tmp")
+        save_file(self.state_tensors(), str(tmp), metadata=meta)
+        os.replace(tmp, path)
+
+    def load_state(self, path: str | os.PathLike) -> None:
+        """Restore a snapshot written by :meth:`save_state`."""
+        from safetensors.torch import load_file
+
+        self.load_state_tensors(load_file(str(path)))
+
+    def close(self) -> None:
+        """Detach the policy (if any); the model is left exactly as it was."""
+        if self.handle is not None:
+            self.handle.detach()
+            self.handle = None
+
+    def __enter__(self) -> Cut3rStreamer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
