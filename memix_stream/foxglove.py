@@ -74,8 +74,10 @@ def _transform(t: Any) -> TransformMsg:
         str(_get(t, "parent_frame_id", "")),
         str(_get(t, "child_frame_id", "")),
         tuple(float(_get(tr, k, 0.0) or 0.0) for k in "xyz"),
-        tuple(float(_get(rot, k, 0.0) or 0.0) for k in "xyz")
-        + (float(_get(rot, "w", 1.0) if _get(rot, "w") is not None else 1.0),),
+        (
+            *(float(_get(rot, k, 0.0) or 0.0) for k in "xyz"),
+            float(_get(rot, "w")) if _get(rot, "w") is not None else 1.0,
+        ),
     )
 
 

@@ -42,7 +42,8 @@ def _plane(m: ImageMsg, channels: int, dtype: str) -> np.ndarray:
         raise DecodeError(f"{m.encoding} image row step {step} < width·channels·bytes {row}")
     if len(m.data) < step * (m.height - 1) + row:
         raise DecodeError(
-            f"{m.encoding} {m.width}x{m.height} image needs {step * m.height} bytes, has {len(m.data)}"
+            f"{m.encoding} {m.width}x{m.height} image needs {step * m.height} bytes, "
+            f"has {len(m.data)}"
         )
     buf = np.frombuffer(m.data, dtype=np.uint8, count=min(len(m.data), step * m.height))
     if len(buf) < step * m.height:  # last row without padding

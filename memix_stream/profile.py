@@ -11,7 +11,7 @@ RGB_TOPIC = "/camera/color/image"
 CAMERA_INFO_TOPIC = "/camera/color/camera_info"
 """sensor_msgs/msg/CameraInfo of the colour camera."""
 DEPTH_TOPIC = "/camera/depth/image"
-"""sensor_msgs/msg/Image, encoding 32FC1, metres, registered to the colour image; 0 / NaN invalid."""
+"""sensor_msgs/msg/Image, 32FC1, metres, registered to the colour image; 0 / NaN = invalid."""
 TF_TOPIC = "/tf"
 """tf2_msgs/msg/TFMessage: ground-truth camera-to-world, parent WORLD_FRAME, child CAMERA_FRAME."""
 

@@ -300,7 +300,7 @@ class Stream:
         return self._mf.index.chunks[c].offset if c >= 0 else int(refs.offset[i])
 
 
-def open(path: str | os.PathLike, **options: object) -> Stream:  # noqa: A001 (memix_stream.open)
+def open(path: str | os.PathLike, **options: object) -> Stream:
     """Open an MCAP stream; see :class:`Stream` for ``options``."""
     return Stream(path, **options)  # type: ignore[arg-type]
 

@@ -97,9 +97,11 @@ class Recorder:
             "converter": f"memix_stream {_version()}",
         }
         meta.update({str(k): str(v) for k, v in (metadata or {}).items()})
-        self._w.add_metadata(profile.METADATA_NAME, meta)
+        self.metadata: dict[str, str] = meta
+        """The ``memix.dataset`` record; written on close, so entries may be added until then."""
         self._channels: dict[str, int] = {}
-        self._last_t: int | None = None
+        self._last: dict[str, int] = {}
+        self._count: dict[str, int] = {}
         self._n = 0
         self._rgb_kind: str | None = None
         self._done = False
@@ -113,28 +115,16 @@ class Recorder:
         return cid
 
     def _put(self, topic: str, schema: str, t: int, data: bytes) -> None:
-        self._w.add_message(
-            self._channel(topic, schema), log_time=t, data=data, publish_time=t, sequence=self._n
-        )
+        last = self._last.get(topic)
+        if last is not None and t <= last:
+            raise ValueError(f"{topic}: timestamp {t} ns is not after the previous {last} ns")
+        n = self._count.get(topic, 0)
+        cid = self._channel(topic, schema)
+        self._w.add_message(cid, log_time=t, data=data, publish_time=t, sequence=n)
+        self._last[topic] = t
+        self._count[topic] = n + 1
 
-    def add_frame(
-        self,
-        timestamp_ns: int,
-        image: np.ndarray | bytes,
-        *,
-        depth: np.ndarray | None = None,
-        intrinsics: np.ndarray | None = None,
-        pose: np.ndarray | None = None,
-    ) -> None:
-        """Append one frame.
-
-        Args:
-            timestamp_ns: integer ns, strictly increasing.
-            image: [H, W, 3] uint8 RGB, or the bytes of a PNG/JPEG file (stored unchanged).
-            depth: [H, W] metres (stored as float32 32FC1; 0 / NaN = invalid), or None.
-            intrinsics: [3, 3] pinhole K in pixels, or None.
-            pose: camera-to-world, [4, 4] or ``[tx, ty, tz, qx, qy, qz, qw]``, or None.
-        """
+    def _check(self, timestamp_ns: int) -> int:
         if self._done:
             raise RuntimeError(f"{self.path}: recorder is closed")
         if isinstance(timestamp_ns, bool) or not isinstance(timestamp_ns, (int, np.integer)):
@@ -142,12 +132,17 @@ class Recorder:
                 f"timestamp_ns must be an integer (ns), got {type(timestamp_ns).__name__}"
             )
         t = int(timestamp_ns)
-        if t < 0:
-            raise ValueError(f"frame {self._n}: timestamp {t} ns is negative")
-        if self._last_t is not None and t <= self._last_t:
-            raise ValueError(
-                f"frame {self._n}: timestamp {t} ns is not after the previous {self._last_t}"
-            )
+        if not 0 <= t < 2**63:
+            raise ValueError(f"timestamp {t} ns is out of range [0, 2^63)")
+        return t
+
+    def add_image(self, timestamp_ns: int, image: np.ndarray | bytes) -> tuple[int, int]:
+        """Write one colour image; returns its ``(width, height)``.
+
+        ``image`` is [H, W, 3] uint8 RGB (stored per ``image_format``) or the bytes of a PNG/JPEG
+        file, stored unchanged as ``sensor_msgs/CompressedImage``.
+        """
+        t = self._check(timestamp_ns)
         fid = profile.CAMERA_FRAME
         if isinstance(image, (bytes, bytearray, memoryview)):
             data = bytes(image)
@@ -159,62 +154,93 @@ class Recorder:
             self._rgb("compressed")
             msg = ros2.encode_compressed(CompressedMsg(t, fid, fmt, data))
             self._put(profile.RGB_COMPRESSED_TOPIC, "sensor_msgs/msg/CompressedImage", t, msg)
+            return w, h
+        arr = np.asarray(image)
+        if arr.ndim != 3 or arr.shape[2] != 3 or arr.dtype != np.uint8:
+            raise ValueError(
+                f"image at t={t}: must be [H, W, 3] uint8, got {arr.shape} {arr.dtype}"
+            )
+        h, w = arr.shape[:2]
+        if self.image_format == "raw":
+            self._rgb("raw")
+            data = np.ascontiguousarray(arr).tobytes()
+            msg = ros2.encode_image(ImageMsg(t, fid, h, w, "rgb8", False, 3 * w, data))
+            self._put(profile.RGB_TOPIC, "sensor_msgs/msg/Image", t, msg)
         else:
-            arr = np.asarray(image)
-            if arr.ndim != 3 or arr.shape[2] != 3 or arr.dtype != np.uint8:
-                raise ValueError(
-                    f"frame {self._n}: image must be [H, W, 3] uint8, got {arr.shape} {arr.dtype}"
-                )
-            h, w = arr.shape[:2]
-            if self.image_format == "raw":
-                self._rgb("raw")
-                data = np.ascontiguousarray(arr).tobytes()
-                msg = ros2.encode_image(ImageMsg(t, fid, h, w, "rgb8", False, 3 * w, data))
-                self._put(profile.RGB_TOPIC, "sensor_msgs/msg/Image", t, msg)
-            else:
-                from PIL import Image
+            from PIL import Image
 
-                buf = io.BytesIO()
-                Image.fromarray(arr).save(
-                    buf, format="PNG" if self.image_format == "png" else "JPEG", quality=95
-                )
-                self._rgb("compressed")
-                msg = ros2.encode_compressed(
-                    CompressedMsg(t, fid, self.image_format, buf.getvalue())
-                )
-                self._put(profile.RGB_COMPRESSED_TOPIC, "sensor_msgs/msg/CompressedImage", t, msg)
+            buf = io.BytesIO()
+            kind = "PNG" if self.image_format == "png" else "JPEG"
+            Image.fromarray(arr).save(buf, format=kind, quality=95)
+            self._rgb("compressed")
+            msg = ros2.encode_compressed(CompressedMsg(t, fid, self.image_format, buf.getvalue()))
+            self._put(profile.RGB_COMPRESSED_TOPIC, "sensor_msgs/msg/CompressedImage", t, msg)
+        return w, h
+
+    def add_intrinsics(self, timestamp_ns: int, k: np.ndarray, width: int, height: int) -> None:
+        """Write a CameraInfo: pinhole ``k`` [3, 3] (pixels) of a ``width`` × ``height`` image."""
+        t = self._check(timestamp_ns)
+        kk = np.asarray(k, dtype=np.float64)
+        if kk.shape != (3, 3) or not np.isfinite(kk).all():
+            raise ValueError(
+                f"intrinsics at t={t}: must be a finite [3, 3] K, got shape {kk.shape}"
+            )
+        p = np.zeros((3, 4))
+        p[:, :3] = kk
+        cal = CalibrationMsg(
+            t, profile.CAMERA_FRAME, int(height), int(width), "plumb_bob",
+            np.zeros(5), kk.ravel(), np.eye(3).ravel(), p.ravel(),
+        )  # fmt: skip
+        msg = ros2.encode_calibration(cal)
+        self._put(profile.CAMERA_INFO_TOPIC, "sensor_msgs/msg/CameraInfo", t, msg)
+
+    def add_depth(self, timestamp_ns: int, depth: np.ndarray) -> None:
+        """Write a depth image: [H, W] metres, stored as float32 32FC1 (0 / NaN = invalid)."""
+        t = self._check(timestamp_ns)
+        dep = np.asarray(depth)
+        if dep.ndim != 2 or dep.dtype.kind != "f":
+            raise ValueError(
+                f"depth at t={t}: must be [H, W] float metres, got {dep.shape} {dep.dtype}"
+            )
+        dep = np.ascontiguousarray(dep, dtype="<f4")
+        dh, dw = dep.shape
+        msg = ros2.encode_image(
+            ImageMsg(t, profile.CAMERA_FRAME, dh, dw, "32FC1", False, 4 * dw, dep.tobytes())
+        )
+        self._put(profile.DEPTH_TOPIC, "sensor_msgs/msg/Image", t, msg)
+
+    def add_pose(self, timestamp_ns: int, pose: np.ndarray) -> None:
+        """Write a camera-to-world pose: [4, 4] or ``[tx, ty, tz, qx, qy, qz, qw]`` (exact)."""
+        t = self._check(timestamp_ns)
+        tr, q = pose_to_tq(pose)
+        tf = TransformMsg(t, profile.WORLD_FRAME, profile.CAMERA_FRAME, tr, q)
+        self._put(profile.TF_TOPIC, "tf2_msgs/msg/TFMessage", t, ros2.encode_transforms([tf]))
+
+    def add_frame(
+        self,
+        timestamp_ns: int,
+        image: np.ndarray | bytes,
+        *,
+        depth: np.ndarray | None = None,
+        intrinsics: np.ndarray | None = None,
+        pose: np.ndarray | None = None,
+    ) -> None:
+        """Append one frame, every part stamped ``timestamp_ns`` (integer ns, increasing).
+
+        Args:
+            timestamp_ns: integer ns, strictly increasing.
+            image: [H, W, 3] uint8 RGB, or the bytes of a PNG/JPEG file (stored unchanged).
+            depth: [H, W] metres (stored as float32 32FC1; 0 / NaN = invalid), or None.
+            intrinsics: [3, 3] pinhole K in pixels, or None.
+            pose: camera-to-world, [4, 4] or ``[tx, ty, tz, qx, qy, qz, qw]``, or None.
+        """
+        w, h = self.add_image(timestamp_ns, image)
         if intrinsics is not None:
-            k = np.asarray(intrinsics, dtype=np.float64)
-            if k.shape != (3, 3) or not np.isfinite(k).all():
-                raise ValueError(
-                    f"frame {self._n}: intrinsics must be a finite [3, 3] K, got {k.shape}"
-                )
-            p = np.zeros((3, 4))
-            p[:, :3] = k
-            cal = CalibrationMsg(
-                t, fid, h, w, "plumb_bob", np.zeros(5), k.ravel(), np.eye(3).ravel(), p.ravel()
-            )
-            self._put(
-                profile.CAMERA_INFO_TOPIC,
-                "sensor_msgs/msg/CameraInfo",
-                t,
-                ros2.encode_calibration(cal),
-            )
+            self.add_intrinsics(timestamp_ns, intrinsics, w, h)
         if depth is not None:
-            dep = np.asarray(depth)
-            if dep.ndim != 2 or dep.dtype.kind != "f":
-                raise ValueError(
-                    f"frame {self._n}: depth must be [H, W] float metres, got {dep.shape} {dep.dtype}"
-                )
-            dep = np.ascontiguousarray(dep, dtype="<f4")
-            dh, dw = dep.shape
-            msg = ros2.encode_image(ImageMsg(t, fid, dh, dw, "32FC1", False, 4 * dw, dep.tobytes()))
-            self._put(profile.DEPTH_TOPIC, "sensor_msgs/msg/Image", t, msg)
+            self.add_depth(timestamp_ns, depth)
         if pose is not None:
-            tr, q = pose_to_tq(pose)
-            tf = TransformMsg(t, profile.WORLD_FRAME, fid, tr, q)
-            self._put(profile.TF_TOPIC, "tf2_msgs/msg/TFMessage", t, ros2.encode_transforms([tf]))
-        self._last_t = t
+            self.add_pose(timestamp_ns, pose)
         self._n += 1
 
     def add(self, frame: Any) -> None:
@@ -232,12 +258,13 @@ class Recorder:
             self._rgb_kind = kind
         elif self._rgb_kind != kind:
             raise ValueError(
-                f"frame {self._n}: a stream stores all images one way; this one started as "
-                f"{self._rgb_kind!r} and frame {self._n} is {kind!r}"
+                f"a stream stores all images one way; this one started as {self._rgb_kind!r}, "
+                f"this image is {kind!r}"
             )
 
     @property
     def frames_written(self) -> int:
+        """Frames written with :meth:`add_frame`."""
         return self._n
 
     def close(self) -> None:
@@ -245,6 +272,9 @@ class Recorder:
         if self._done:
             return
         self._done = True
+        self._w.add_metadata(
+            profile.METADATA_NAME, {str(k): str(v) for k, v in self.metadata.items()}
+        )
         self._w.finish()
         self._f.close()
         os.replace(self._tmp, self.path)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 
 from memix_stream import profile
@@ -47,7 +46,12 @@ def _first(mf: McapFile, ch: Channel) -> object:
 
 
 def _common_prefix(a: str, b: str) -> int:
-    return len(os.path.commonprefix([a, b]))
+    n = 0
+    for x, y in zip(a, b):
+        if x != y:
+            break
+        n += 1
+    return n
 
 
 def _by_topic(mf: McapFile, topic: str, what: str, kinds: tuple[str, ...]) -> Channel:

@@ -1,0 +1,113 @@
+"""Helpers shared by the dataset converters: exact time parsing, 16-bit PNG depth, text poses."""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from memix_stream.errors import StreamError
+
+
+class ConvertError(StreamError):
+    """A dataset directory does not have the expected layout or content."""
+
+
+def seconds_to_ns(text: str) -> int:
+    """Exact integer ns from a decimal seconds string (``"1305031102.175304"``); no floats."""
+    s = text.strip()
+    m = re.fullmatch(r"(\d+)(?:\.(\d*))?", s)
+    if m is None:
+        raise ValueError(f"{text!r} is not a non-negative decimal number of seconds")
+    frac = (m.group(2) or "")[:9].ljust(9, "0")
+    if len(m.group(2) or "") > 9 and set(m.group(2)[9:]) - {"0"}:
+        raise ValueError(f"{text!r} has sub-nanosecond digits")
+    return int(m.group(1)) * 1_000_000_000 + int(frac)
+
+
+def read_list(path: Path) -> list[list[str]]:
+    """Non-comment, non-blank lines of a whitespace-separated text file, split into fields."""
+    if not path.is_file():
+        raise ConvertError(f"{path}: file not found")
+    rows = []
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if line and not line.startswith("#"):
+            rows.append(line.replace(",", " ").split())
+    return rows
+
+
+def read_depth_png(path: Path, scale: float, invalid: int | None = None) -> np.ndarray:
+    """[H, W] float32 metres from a 16-bit PNG holding ``value = metres * scale``.
+
+    ``0`` (and ``invalid`` if given) become 0 = invalid. Raises ConvertError for 8-bit files.
+    """
+    from PIL import Image
+
+    with Image.open(path) as im:
+        arr = np.asarray(im)
+    if arr.dtype == np.uint8 or arr.ndim != 2:
+        raise ConvertError(
+            f"{path}: depth must be a single-channel 16-bit PNG, got {arr.dtype} {arr.shape}"
+        )
+    raw = arr.astype(np.uint16, copy=False)
+    d = raw.astype(np.float32) / np.float32(scale)
+    if invalid is not None:
+        d[raw == invalid] = 0.0
+    return d
+
+
+def image_bytes(path: Path) -> bytes:
+    """The file's bytes (PNG/JPEG are stored unchanged, never re-encoded)."""
+    if not path.is_file():
+        raise ConvertError(f"{path}: image file not found")
+    return path.read_bytes()
+
+
+def image_size(data: bytes) -> tuple[int, int]:
+    from PIL import Image
+
+    with Image.open(io.BytesIO(data)) as im:
+        return im.size
+
+
+def read_matrix(path: Path, shape: tuple[int, int] = (4, 4)) -> np.ndarray:
+    """A whitespace-separated float matrix text file."""
+    try:
+        vals = np.array([float(v) for v in path.read_text().split()], dtype=np.float64)
+    except (OSError, ValueError) as exc:
+        raise ConvertError(f"{path}: cannot read a {shape[0]}x{shape[1]} matrix ({exc})") from None
+    if vals.size != shape[0] * shape[1]:
+        raise ConvertError(f"{path}: expected {shape[0] * shape[1]} numbers, found {vals.size}")
+    return vals.reshape(shape)
+
+
+def natural_key(name: str) -> list[object]:
+    return [int(p) if p.isdigit() else p for p in re.split(r"(\d+)", name)]
+
+
+def parse_intrinsics(text: str | None) -> np.ndarray | None:
+    """``"fx,fy,cx,cy"`` → K [3, 3]."""
+    if text is None:
+        return None
+    try:
+        fx, fy, cx, cy = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ConvertError(f"--intrinsics must be 'fx,fy,cx,cy', got {text!r}") from None
+    return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+
+def frame_period_ns(fps: float) -> int:
+    if fps <= 0:
+        raise ConvertError(f"fps must be > 0, got {fps}")
+    return round(1e9 / fps)
+
+
+def require_dir(path: str | os.PathLike) -> Path:
+    p = Path(path)
+    if not p.is_dir():
+        raise ConvertError(f"{p}: not a directory")
+    return p

@@ -1,0 +1,48 @@
+"""A directory of images (PNG/JPEG, natural sort order), stored unchanged at ``fps``."""
+
+from __future__ import annotations
+
+import os
+
+from memix_stream.convert.common import (
+    ConvertError,
+    frame_period_ns,
+    image_bytes,
+    natural_key,
+    parse_intrinsics,
+    require_dir,
+)
+from memix_stream.recorder import Recorder
+
+EXTENSIONS = (".png", ".jpg", ".jpeg")
+
+
+def convert(
+    src: str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    fps: float = 30.0,
+    intrinsics: str | None = None,
+    **_: object,
+) -> int:
+    """Convert every image in ``src`` (one frame each, ``i · round(1e9 / fps)`` ns)."""
+    root = require_dir(src)
+    files = sorted(
+        (p for p in root.iterdir() if p.suffix.lower() in EXTENSIONS and p.is_file()),
+        key=lambda p: natural_key(p.name),
+    )
+    if not files:
+        raise ConvertError(f"{root}: no {'/'.join(EXTENSIONS)} files")
+    k = parse_intrinsics(intrinsics)
+    period = frame_period_ns(fps)
+    meta = {"source": "images", "sequence": root.name, "timestamps": f"frame_index * {period} ns"}
+    with Recorder(out, metadata=meta) as rec:
+        for i, p in enumerate(files):
+            t = i * period
+            try:
+                w, h = rec.add_image(t, image_bytes(p))
+            except ValueError as exc:
+                raise ConvertError(f"{p}: {exc}") from None
+            if k is not None:
+                rec.add_intrinsics(t, k, w, h)
+    return len(files)

@@ -1,0 +1,98 @@
+"""TUM RGB-D (and Bonn, same layout): ``rgb.txt``, ``depth.txt``, ``groundtruth.txt``.
+
+Each stream keeps its own timestamps (exact ns from the decimal seconds); the reader associates
+depth (one-to-one, 20 ms) and ground truth (nearest, 20 ms) to each RGB frame, as
+``associate.py`` does. Depth PNGs are 16-bit, 5000 = 1 m, 0 = missing. Ground truth is
+``tx ty tz qx qy qz qw`` of the colour camera in the world: camera-to-world, stored exactly.
+"""
+
+from __future__ import annotations
+
+import heapq
+import os
+
+import numpy as np
+
+from memix_stream.convert.common import (
+    ConvertError,
+    image_bytes,
+    image_size,
+    parse_intrinsics,
+    read_depth_png,
+    read_list,
+    require_dir,
+    seconds_to_ns,
+)
+from memix_stream.recorder import Recorder
+
+TUM_INTRINSICS = {
+    "freiburg1": (517.3, 516.5, 318.6, 255.3),
+    "freiburg2": (520.9, 521.0, 325.1, 249.7),
+    "freiburg3": (535.4, 539.2, 320.1, 247.6),
+}
+DEPTH_SCALE = 5000.0
+
+
+def _timed(rows: list[list[str]], path: os.PathLike, width: int) -> list[tuple[int, list[str]]]:
+    out = []
+    for i, r in enumerate(rows):
+        if len(r) < width:
+            raise ConvertError(f"{path}: line {i + 1} has {len(r)} fields, expected {width}")
+        try:
+            out.append((seconds_to_ns(r[0]), r[1:]))
+        except ValueError as exc:
+            raise ConvertError(f"{path}: line {i + 1}: {exc}") from None
+    return out
+
+
+def convert(
+    src: str | os.PathLike, out: str | os.PathLike, *, intrinsics: str | None = None, **_: object
+) -> int:
+    """Convert one TUM sequence directory; returns the number of RGB frames."""
+    root = require_dir(src)
+    rgb = _timed(read_list(root / "rgb.txt"), root / "rgb.txt", 2)
+    depth = (
+        _timed(read_list(root / "depth.txt"), root / "depth.txt", 2)
+        if (root / "depth.txt").is_file()
+        else []
+    )
+    gt_path = root / "groundtruth.txt"
+    gt = _timed(read_list(gt_path), gt_path, 8) if gt_path.is_file() else []
+    k = parse_intrinsics(intrinsics)
+    if k is None:
+        for key, (fx, fy, cx, cy) in TUM_INTRINSICS.items():
+            if key in root.name:
+                k = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    meta = {
+        "source": "tum",
+        "sequence": root.name,
+        "depth_source": "16-bit PNG, 5000 = 1 m, 0 = missing",
+        "association": "depth one-to-one and ground truth nearest within 20 ms (reader)",
+        "intrinsics": "none"
+        if k is None
+        else "fx fy cx cy " + " ".join(f"{v:g}" for v in (k[0, 0], k[1, 1], k[0, 2], k[1, 2])),
+    }
+    rgb.sort(key=lambda e: e[0])
+    depth.sort(key=lambda e: e[0])
+    gt.sort(key=lambda e: e[0])
+    events = heapq.merge(
+        ((t, 0, f) for t, f in rgb), ((t, 1, f) for t, f in depth), ((t, 2, f) for t, f in gt)
+    )
+    with Recorder(out, metadata=meta) as rec:
+        for t, kind, fields in events:
+            if kind == 0:
+                data = image_bytes(root / fields[0])
+                rec.add_image(t, data)
+                if k is not None:
+                    w, h = image_size(data)
+                    rec.add_intrinsics(t, k, w, h)
+            elif kind == 1:
+                rec.add_depth(t, read_depth_png(root / fields[0], DEPTH_SCALE))
+            else:
+                try:
+                    p7 = np.array([float(v) for v in fields[:7]], dtype=np.float64)
+                except ValueError:
+                    raise ConvertError(f"{gt_path}: bad pose at t={t} ns: {fields}") from None
+                if np.isfinite(p7).all():
+                    rec.add_pose(t, p7)
+    return len(rgb)
