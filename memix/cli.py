@@ -113,4 +113,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    # run the imported module's main so plugins see one `memix.cli` (not `__main__`)
+    from memix.cli import main as _main
+
+    sys.exit(_main())
