@@ -176,6 +176,11 @@ class Stream:
         return self._depth_match is not None and bool((self._depth_match >= 0).any())
 
     @property
+    def depth_frame_count(self) -> int:
+        """Frames with an associated depth image."""
+        return 0 if self._depth_match is None else int((self._depth_match >= 0).sum())
+
+    @property
     def has_pose(self) -> bool:
         return "pose" in self._ch
 

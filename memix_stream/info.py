@@ -1,0 +1,111 @@
+"""``memix stream info FILE``: topics, counts, duration, resolution and ground truth of a file."""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+from memix_stream.codec import schema_name
+from memix_stream.errors import StreamError
+from memix_stream.mcap_io import McapFile
+
+
+def describe(path: str | os.PathLike) -> dict[str, Any]:
+    """A JSON-ready summary of ``path``; frame fields are None when no image topic is usable."""
+    from memix_stream.reader import Stream
+
+    with McapFile(path) as mf:
+        idx = mf.index
+        channels = []
+        for ch in sorted(idx.channels.values(), key=lambda c: c.topic):
+            refs = idx.messages.get(ch.id)
+            n = len(refs) if refs is not None else 0
+            channels.append(
+                {
+                    "topic": ch.topic,
+                    "schema": schema_name(idx, ch),
+                    "encoding": ch.message_encoding,
+                    "messages": n,
+                    "first_ns": int(refs.log_time[0]) if n else None,
+                    "last_ns": int(refs.log_time[-1]) if n else None,
+                }
+            )
+        out: dict[str, Any] = {
+            "path": mf.path,
+            "bytes": idx.size,
+            "profile": idx.profile,
+            "library": idx.library,
+            "indexed_from": "summary" if idx.used_summary else "scan",
+            "chunks": len(idx.chunks),
+            "damage": None
+            if idx.damage is None
+            else {"byte": idx.damage.position, "reason": idx.damage.reason},
+            "channels": channels,
+            "metadata": {name: data for name, data in idx.metadata},
+        }
+    try:
+        with Stream(path, on_damage="stop") as s:
+            t = s.timestamps
+            first = s[0] if len(s) else None
+            out["stream"] = {
+                "topics": {
+                    "image": s.topics.image,
+                    "depth": s.topics.depth,
+                    "calibration": s.topics.calibration,
+                    "pose": s.topics.pose,
+                    "pose_frame": s.topics.pose_frame,
+                },
+                "notes": list(s.topics.notes),
+                "frames": len(s),
+                "duration_s": float((t[-1] - t[0]) / 1e9) if len(t) > 1 else 0.0,
+                "fps": float((len(t) - 1) / ((t[-1] - t[0]) / 1e9))
+                if len(t) > 1 and t[-1] > t[0]
+                else None,
+                "resolution": None
+                if first is None
+                else [int(first.image.shape[1]), int(first.image.shape[0])],
+                "ground_truth": {
+                    "depth_frames": s.depth_frame_count,
+                    "intrinsics": s.has_intrinsics,
+                    "pose": s.has_pose,
+                    "depth": s.has_depth,
+                },
+            }
+    except StreamError as exc:
+        out["stream"] = None
+        out["stream_error"] = str(exc)
+    return out
+
+
+def format_text(d: dict[str, Any]) -> str:
+    """Human-readable form of :func:`describe`'s result."""
+    lines = [
+        f"{d['path']}  ({d['bytes']:,} bytes, profile {d['profile'] or '-'}, "
+        f"{d['library'] or '-'})",
+        f"index: {d['indexed_from']}, {d['chunks']} chunks",
+    ]
+    if d["damage"]:
+        lines.append(f"DAMAGED at byte {d['damage']['byte']}: {d['damage']['reason']}")
+    lines.append("topics:")
+    for c in d["channels"]:
+        lines.append(f"  {c['topic']}  [{c['schema']}, {c['encoding']}]  {c['messages']} messages")
+    s = d.get("stream")
+    if s is None:
+        lines.append(f"stream: not readable: {d.get('stream_error', '')}")
+    else:
+        tp = s["topics"]
+        res = "x".join(map(str, s["resolution"])) if s["resolution"] else "-"
+        fps = f"{s['fps']:.3f}" if s["fps"] else "-"
+        lines += [
+            f"frames: {s['frames']} ({s['duration_s']:.3f} s, {fps} fps), resolution {res}",
+            f"image: {tp['image']}",
+            f"depth: {tp['depth'] or '-'}  ({s['ground_truth']['depth_frames']} frames with depth)",
+            f"intrinsics: {tp['calibration'] or '-'}",
+            f"pose (camera-to-world): {tp['pose'] or '-'}"
+            + (f" (child frame {tp['pose_frame']})" if tp["pose"] else ""),
+        ]
+        lines += [f"note: {n}" for n in s["notes"]]
+    for name, data in d["metadata"].items():
+        lines.append(f"metadata {name}:")
+        lines += [f"  {k}: {v}" for k, v in data.items()]
+    return "\n".join(lines)

@@ -1,0 +1,126 @@
+"""memix plugin ``stream``: the ``memix stream {convert,info,synth}`` commands.
+
+Registration imports only argparse; each command imports what it needs when it runs (never
+torch).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import memix
+
+hookimpl = getattr(memix, "hookimpl", None)
+if hookimpl is None:  # pragma: no cover - memix always exports it
+    import pluggy
+
+    hookimpl = pluggy.HookimplMarker("memix")
+
+DATASETS = ("tum", "7scenes", "kitti", "scannet", "images")
+
+
+def _convert(args: argparse.Namespace) -> int:
+    from memix_stream.convert import convert
+    from memix_stream.errors import StreamError
+
+    opts = {
+        "intrinsics": args.intrinsics,
+        "sequence": args.sequence,
+        "subset": args.subset,
+        "depth": args.depth,
+    }
+    if args.fps is not None:
+        opts["fps"] = args.fps
+    try:
+        n = convert(args.dataset, args.src, args.out, **opts)
+    except (StreamError, ValueError, OSError) as exc:
+        print(f"memix stream convert: {exc}", file=sys.stderr)
+        return 1
+    print(f"wrote {args.out}: {n} frames from {args.dataset} {args.src}")
+    return 0
+
+
+def _info(args: argparse.Namespace) -> int:
+    import json
+
+    from memix_stream.errors import StreamError
+    from memix_stream.info import describe, format_text
+
+    try:
+        d = describe(args.file)
+    except StreamError as exc:
+        print(f"memix stream info: {exc}", file=sys.stderr)
+        return 1
+    print(json.dumps(d, indent=2) if args.json else format_text(d))
+    return 0 if d.get("stream") is not None else 2
+
+
+def _synth(args: argparse.Namespace) -> int:
+    import time
+
+    from memix_stream import synth
+
+    t0 = time.perf_counter()
+    try:
+        n = synth.write(
+            args.out,
+            args.frames,
+            width=args.width,
+            height=args.height,
+            seed=args.seed,
+            revisits=args.revisits,
+            fps=args.fps,
+            image_format=args.image_format,
+        )
+    except (ValueError, OSError) as exc:
+        print(f"memix stream synth: {exc}", file=sys.stderr)
+        return 1
+    dt = time.perf_counter() - t0
+    print(f"wrote {args.out}: {n} frames {args.width}x{args.height} seed {args.seed} ({dt:.1f} s)")
+    return 0
+
+
+def add_commands(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``stream`` and its subcommands to ``subparsers``."""
+    p = subparsers.add_parser(
+        "stream", help="MCAP image streams: convert datasets, inspect, synthesize"
+    )
+    sub = p.add_subparsers(dest="stream_command", metavar="{convert,info,synth}")
+    sub.required = True
+
+    c = sub.add_parser("convert", help="convert a dataset directory to a memix stream (.mcap)")
+    c.add_argument("dataset", choices=DATASETS, help="dataset layout of SRC")
+    c.add_argument("src", help="dataset directory (one sequence / scene / drive)")
+    c.add_argument("out", help="output .mcap (written atomically)")
+    c.add_argument("--intrinsics", metavar="FX,FY,CX,CY", help="override the camera intrinsics")
+    c.add_argument("--fps", type=float, help="frame rate for datasets without timestamps")
+    c.add_argument("--sequence", help="kitti gathered layout: which drive directory")
+    c.add_argument("--subset", help="scannet eval layout: N of color_N/depth_N/pose_N.txt")
+    c.add_argument("--depth", help="kitti raw layout: directory of annotated depth PNGs")
+    c.set_defaults(func=_convert)
+
+    i = sub.add_parser(
+        "info", help="topics, counts, duration, resolution and ground truth of a file"
+    )
+    i.add_argument("file")
+    i.add_argument("--json", action="store_true", help="print JSON")
+    i.set_defaults(func=_info)
+
+    s = sub.add_parser("synth", help="render a procedural scene with exact depth and poses")
+    s.add_argument("out", help="output .mcap")
+    s.add_argument("--frames", type=int, required=True)
+    s.add_argument("--width", type=int, default=64)
+    s.add_argument("--height", type=int, default=48)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--fps", type=float, default=30.0)
+    s.add_argument(
+        "--revisits", action="store_true", help="closed-loop trajectory, viewpoints repeat"
+    )
+    s.add_argument("--image-format", choices=("raw", "png", "jpeg"), default="raw")
+    s.set_defaults(func=_synth)
+
+
+@hookimpl
+def register_commands(subparsers: argparse._SubParsersAction) -> None:
+    add_commands(subparsers)
