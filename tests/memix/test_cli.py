@@ -166,3 +166,17 @@ def test_disable_plugins_env(plugin_site):
     report = json.loads(proc.stdout)
     assert "fakebroken" in report["disabled"]
     assert not [f for f in report["failures"] if f["name"] == "fakebroken"]
+
+
+def test_cli_startup_with_every_installed_plugin_imports_no_torch():
+    code = (
+        "import sys, warnings; warnings.simplefilter('ignore')\n"
+        "from memix.cli import build_parser\n"
+        "from memix.registry import get_registries\n"
+        "build_parser(); get_registries()\n"
+        "print('torch' in sys.modules)\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+    )
+    assert proc.stdout.strip() == "False"
