@@ -30,3 +30,7 @@ __all__ = [
     "UnsupportedEncodingError",
     "open",
 ]
+
+from memix_stream.envs import register as _register_envs
+
+_register_envs()
