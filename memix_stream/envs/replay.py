@@ -19,7 +19,7 @@ file has them, the ground truth ``depth`` ([H, W] float32 m, 0/NaN invalid) and 
 from __future__ import annotations
 
 import os
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -34,7 +34,7 @@ INT64_MAX = np.iinfo(np.int64).max
 class StreamReplayEnv(gym.Env):
     """Replay ``path`` frame by frame. ``stream_options`` go to :class:`memix_stream.Stream`."""
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 30}
 
     def __init__(
         self, path: str | os.PathLike, render_mode: str | None = None, **stream_options: Any
@@ -91,7 +91,8 @@ class StreamReplayEnv(gym.Env):
         fr = self._stream[int(self._frames[pos])]
         if fr.image.shape[:2] != (self.height, self.width):
             raise StreamError(
-                f"{self._stream.path}: frame {fr.index} is {fr.image.shape[1]}x{fr.image.shape[0]}, "
+                f"{self._stream.path}: frame {fr.index} is "
+                f"{fr.image.shape[1]}x{fr.image.shape[0]}, "
                 f"the environment's observation space is {self.width}x{self.height}"
             )
         return fr
