@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
+from memix.attach import AttachHandle, attach  # torch-free; eager so the name beats the submodule
 from memix.hookspecs import hookimpl
 
 __version__ = "0.1.0"
@@ -24,13 +25,10 @@ _LAZY = {
     "PolicyError": ("memix.errors", "PolicyError"),
     "MemixError": ("memix.errors", "MemixError"),
     "get_registries": ("memix.registry", "get_registries"),
-    "attach": ("memix.attach", "attach"),
-    "AttachHandle": ("memix.attach", "AttachHandle"),
     "UpdateSession": ("memix.session", "UpdateSession"),
 }
 
 if TYPE_CHECKING:
-    from memix.attach import AttachHandle, attach
     from memix.errors import MemixError, PolicyError
     from memix.policy import UpdatePolicy, load_policy
     from memix.registry import get_registries

@@ -7,6 +7,9 @@
 
 The adapter (the backbone's hook file) installs the seams; the :class:`UpdateSession` decides
 the writes. A model can carry one attachment at a time.
+
+This module must stay cheap to import (no torch at import time): ``memix/__init__.py`` imports
+:func:`attach` eagerly so that ``memix.attach`` is always the function, never this submodule.
 """
 
 from __future__ import annotations
@@ -16,10 +19,11 @@ from os import PathLike
 from typing import TYPE_CHECKING, Any
 
 from memix.adapter import ADAPTER_API_VERSION, BackboneAdapter
-from memix.session import UpdateSession
 
 if TYPE_CHECKING:
     from torch import nn
+
+    from memix.session import UpdateSession
 
 __all__ = ["AlreadyAttachedError", "AttachError", "AttachHandle", "attach", "get_handle"]
 
@@ -186,6 +190,8 @@ def attach(
             f"adapter {ad.name!r} implements adapter API v{ad.api_version}, this memix "
             f"supports v{ADAPTER_API_VERSION}"
         )
+    from memix.session import UpdateSession
+
     spec = ad.state_spec(model)
     session = UpdateSession(resolved, spec, components, registries, record)
     removables = list(ad.install(model, session))

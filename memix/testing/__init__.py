@@ -6,7 +6,12 @@
   per-layer and attention seams; returns :class:`CheckResult` s.
 """
 
-from memix.testing.checks import CheckResult, check_adapter, model_fingerprint
+from memix.testing.checks import (
+    CheckResult,
+    check_adapter,
+    fingerprint_difference,
+    model_fingerprint,
+)
 from memix.testing.toy import CONFIGS, ToyConfig, ToyRecurrentModel, ToyStreamState
 from memix.testing.toy_adapter import ToyAdapter, ToyStreamer
 
@@ -19,6 +24,7 @@ __all__ = [
     "ToyStreamState",
     "ToyStreamer",
     "check_adapter",
+    "fingerprint_difference",
     "model_fingerprint",
     "random_frames",
 ]

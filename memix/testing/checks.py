@@ -21,7 +21,7 @@ from torch import nn
 
 from memix.adapter import BackboneAdapter, FramePrediction
 
-__all__ = ["CheckResult", "check_adapter", "model_fingerprint"]
+__all__ = ["CheckResult", "check_adapter", "fingerprint_difference", "model_fingerprint"]
 
 _FIELDS = ("depth", "pts3d_self", "pts3d_world", "conf", "camera_pose")
 
@@ -90,7 +90,8 @@ def model_fingerprint(model: nn.Module) -> dict[str, Any]:
     return out
 
 
-def _same_fingerprint(a: dict[str, Any], b: dict[str, Any]) -> str | None:
+def fingerprint_difference(a: dict[str, Any], b: dict[str, Any]) -> str | None:
+    """None if two :func:`model_fingerprint` results agree, else the first difference."""
     sa, sb = a["__state__"], b["__state__"]
     if sa.keys() != sb.keys():
         return "state_dict keys changed"
@@ -166,7 +167,7 @@ def check_adapter(
         h.detach()
         h = attach(model, _policy("ttt3r_memix"), adapter=adapter)
         h.detach()
-        problem = _same_fingerprint(before, model_fingerprint(model))
+        problem = fingerprint_difference(before, model_fingerprint(model))
         if problem:
             return f"after detach: {problem}"
         with torch.no_grad():

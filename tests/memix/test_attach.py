@@ -1,0 +1,77 @@
+"""memix.attach: detection, double attach, exact detach, handles."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+import torch
+from torch import nn
+
+import memix
+from memix.attach import AlreadyAttachedError, AttachError, get_handle
+from memix.testing import (
+    ToyAdapter,
+    ToyRecurrentModel,
+    fingerprint_difference,
+    model_fingerprint,
+    random_frames,
+)
+
+
+def test_attach_auto_detects_the_toy_backbone_and_detaches_exactly() -> None:
+    model = ToyRecurrentModel("toy-tiny")
+    before = model_fingerprint(model)
+    step_attr = "step" in vars(model)
+    handle = memix.attach(model, "ttsa3r_memix")
+    assert isinstance(handle.adapter, ToyAdapter) and get_handle(model) is handle
+    assert handle.session.needs_attention and handle.attached
+    assert "step" in vars(model) and model._forward_hooks == {}
+    assert len(model.dec_blocks_state[0].cross_attn._forward_pre_hooks) == 1
+    handle.detach()
+    handle.detach()  # idempotent
+    assert ("step" in vars(model)) is step_attr
+    assert fingerprint_difference(before, model_fingerprint(model)) is None
+    assert get_handle(model) is None and not handle.attached
+    assert not model.dec_blocks_state[0].cross_attn._forward_pre_hooks
+
+
+def test_attach_twice_is_refused_with_a_clear_error() -> None:
+    model = ToyRecurrentModel()
+    with (
+        memix.attach(model, memix.load_policy("cut3r")),
+        pytest.raises(AlreadyAttachedError, match="already has memix attached"),
+    ):
+        memix.attach(model, "ttt3r")
+    with memix.attach(model, "ttt3r") as h:  # fine once detached
+        assert h.session.needs_attention
+
+
+def test_attach_unknown_model_and_bad_adapter() -> None:
+    with pytest.raises(AttachError, match="no registered backbone adapter matches a Linear"):
+        memix.attach(nn.Linear(2, 2), "cut3r")
+    with pytest.raises(TypeError, match="adapter must be"):
+        memix.attach(ToyRecurrentModel(), "cut3r", adapter=3)
+    h = memix.attach(ToyRecurrentModel(), "cut3r", adapter="toy")
+    assert repr(h).startswith("<AttachHandle toy:cut3r attached")
+    h.detach()
+
+
+def test_preset_by_path_and_record(tmp_path) -> None:
+    path = tmp_path / "p.yaml"
+    path.write_text(memix.load_policy("cut3r_memix").to_yaml())
+    model = ToyRecurrentModel()
+    with memix.attach(model, str(path), record=True) as h:
+        streamer = ToyAdapter().streamer(model)
+        with torch.no_grad():
+            for f in random_frames(3):
+                streamer.step(f)
+        assert len(h.session.diagnostics.masks) == 3
+        assert h.last_step is h.session.last_step
+
+
+def test_import_memix_stays_cheap() -> None:
+    code = "import sys, memix; memix.__version__; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
