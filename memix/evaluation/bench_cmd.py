@@ -1,0 +1,241 @@
+"""``memix bench``: frames per second and peak memory, with and without each MeMix variant.
+
+Two parts, each policy measured in a **fresh child process** (so one measurement's allocations
+cannot leak into the next):
+
+1. **Speed and memory** (paper Table 5 layout): for each base rule (``cut3r``, ``ttt3r``,
+   ``ttsa3r``) and its MeMix variant (``<base>_memix``), frames per second over ``--fps-frames``
+   frames after ``--warmup`` frames, and the peak memory of the streaming loop.
+2. **Memory against stream length**: one policy (``--growth-policy``, default ``ttt3r_memix``)
+   streams ``--frames`` frames (≥ 2000 by default); peak memory is read at frames 100, 200, 500,
+   1000, 2000, … The last line printed is ``memory_growth: <peak at the last frame / peak at 100>``.
+
+Peak memory: on CUDA ``torch.cuda.max_memory_allocated`` (reset after warm-up); on CPU the
+process's peak resident set (``VmHWM`` from ``/proc/self/status``, reset after warm-up by writing
+5 to ``/proc/self/clear_refs``), which includes the interpreter and libraries, so the growth ratio
+catches per-frame retention (e.g. keeping every frame's state) rather than measuring small
+constant working sets. Predictions are discarded as they come; frames are synthetic RGB at
+``--size`` (default 64x48) unless ``--stream`` is given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["add_bench_parser", "bench_main", "measure"]
+
+BASES = ("cut3r", "ttt3r", "ttsa3r")
+CHECKPOINTS = (100, 200, 500, 1000, 2000, 5000, 10000)
+
+
+def add_bench_parser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "bench",
+        help="fps and peak memory per policy, and memory vs stream length",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--backbone", default="toy", help="registered backbone name (default: toy)")
+    p.add_argument("--config", default=None, help="backbone configuration name")
+    p.add_argument("--weights", default=None, help="weights file")
+    p.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
+    p.add_argument("--threads", type=int, default=None, help="torch threads")
+    p.add_argument("--frames", type=int, default=2000, help="stream length of the memory run")
+    p.add_argument("--fps-frames", type=int, default=100, help="timed frames per policy")
+    p.add_argument("--warmup", type=int, default=5, help="untimed frames first")
+    p.add_argument("--size", default="64x48", help="synthetic frame size WxH")
+    p.add_argument(
+        "--stream", default=None, help="stream .mcap to replay instead of synthetic frames"
+    )
+    p.add_argument("--bases", default=",".join(BASES), help="comma-separated base rules")
+    p.add_argument("--growth-policy", default="ttt3r_memix", help="policy of the memory run")
+    p.add_argument("--skip-table", action="store_true", help="only the memory-vs-length run")
+    p.add_argument("--json", default=None, help="also write the results to this JSON file")
+    p.add_argument("--child", default=None, help=argparse.SUPPRESS)
+    p.set_defaults(func=bench_main)
+
+
+def _peak_rss_bytes() -> int:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) * 1024
+    raise RuntimeError("VmHWM not found in /proc/self/status")
+
+
+def _reset_peak_rss() -> bool:
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def _frames(size: str, stream: str | None, n: int) -> Any:
+    import numpy as np
+
+    if stream is not None:
+        from memix.evaluation.runner import iter_stream
+
+        count = 0
+        while count < n:  # loop the file if it is shorter than n
+            got = 0
+            for fr in iter_stream(stream, max_frames=n - count):
+                got += 1
+                count += 1
+                yield fr.image
+            if got == 0:
+                raise ValueError(f"{stream}: no frames")
+        return
+    w, h = (int(v) for v in size.lower().split("x"))
+    rng = np.random.default_rng(0)
+    base = rng.integers(0, 256, size=(h, w, 3), dtype=np.uint8)
+    for i in range(n):
+        yield np.roll(base, i, axis=1)
+
+
+def measure(
+    backbone: str,
+    policy: str,
+    *,
+    config: str | None,
+    weights: str | None,
+    device: str,
+    frames: int,
+    warmup: int,
+    size: str,
+    stream: str | None,
+    checkpoints: tuple[int, ...] = (),
+    threads: int | None = None,
+) -> dict[str, Any]:
+    """Stream ``warmup + frames`` frames with ``policy``; fps and peak memory (this process)."""
+    import torch
+
+    from memix.evaluation.runner import PolicyRun
+
+    run = PolicyRun(
+        backbone, policy, config=config, weights=weights, device=device, threads=threads
+    )
+    cuda = device.startswith("cuda")
+    run.reset()
+    source = _frames(size, stream, warmup + frames)
+    for _ in range(warmup):
+        run.step(next(source))
+    if cuda:
+        torch.cuda.synchronize()
+        torch.cuda.reset_peak_memory_stats()
+    rss_reset = _reset_peak_rss()
+
+    def peak() -> int:
+        return int(torch.cuda.max_memory_allocated()) if cuda else _peak_rss_bytes()
+
+    marks: dict[int, int] = {}
+    t0 = time.perf_counter()
+    for i, image in enumerate(source, 1):
+        run.step(image)
+        if i in checkpoints:
+            marks[i] = peak()
+    if cuda:
+        torch.cuda.synchronize()
+    elapsed = time.perf_counter() - t0
+    out = {
+        "policy": policy,
+        "frames": frames,
+        "fps": frames / elapsed,
+        "peak_bytes": peak(),
+        "memory_kind": "cuda_max_allocated" if cuda else "process_peak_rss",
+        "peak_reset": cuda or rss_reset,
+        "checkpoints": {str(k): v for k, v in marks.items()},
+    }
+    run.close()
+    return out
+
+
+def _child(
+    args: argparse.Namespace, policy: str, frames: int, checkpoints: tuple[int, ...]
+) -> dict[str, Any]:
+    spec = {
+        "backbone": args.backbone,
+        "policy": policy,
+        "config": args.config,
+        "weights": args.weights,
+        "device": args.device,
+        "frames": frames,
+        "warmup": args.warmup,
+        "size": args.size,
+        "stream": args.stream,
+        "checkpoints": list(checkpoints),
+        "threads": args.threads,
+    }
+    cmd = [sys.executable, "-m", "memix.cli", "bench", "--child", json.dumps(spec)]
+    env = dict(os.environ)
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    if proc.returncode != 0:
+        raise RuntimeError(f"bench child for {policy!r} failed:\n{proc.stderr[-4000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _mb(b: int) -> str:
+    return f"{b / 2**20:.1f}"
+
+
+def bench_main(args: argparse.Namespace) -> int:
+    if args.child is not None:
+        spec = json.loads(args.child)
+        spec["checkpoints"] = tuple(spec["checkpoints"])
+        res = measure(spec.pop("backbone"), spec.pop("policy"), **spec)
+        print(json.dumps(res))
+        return 0
+    results: dict[str, Any] = {
+        "backbone": args.backbone,
+        "config": args.config,
+        "device": args.device,
+    }
+    if not args.skip_table:
+        rows = []
+        print(f"# memix bench: backbone {args.backbone} config {args.config} device {args.device}")
+        print(f"# speed/memory over {args.fps_frames} frames after {args.warmup} warm-up frames")
+        print("| Method | FPS | Peak mem (MB) | +MeMix FPS | +MeMix peak (MB) | ΔFPS | Δmem |")
+        print("|---|---|---|---|---|---|---|")
+        for base in [b for b in args.bases.split(",") if b]:
+            a = _child(args, base, args.fps_frames, ())
+            m = _child(args, f"{base}_memix", args.fps_frames, ())
+            d_fps = (m["fps"] - a["fps"]) / a["fps"] * 100
+            d_mem = (m["peak_bytes"] - a["peak_bytes"]) / a["peak_bytes"] * 100
+            print(
+                f"| {base} | {a['fps']:.1f} | {_mb(a['peak_bytes'])} | {m['fps']:.1f} | "
+                f"{_mb(m['peak_bytes'])} | {d_fps:+.1f}% | {d_mem:+.1f}% |",
+                flush=True,
+            )
+            rows.append({"base": a, "memix": m})
+        results["table"] = rows
+    checks = tuple(c for c in CHECKPOINTS if c <= args.frames)
+    if args.frames not in checks:
+        checks = (*checks, args.frames)
+    if checks[0] != 100:
+        print(f"--frames must be ≥ 100 for the growth ratio; got {args.frames}", file=sys.stderr)
+        return 2
+    g = _child(args, args.growth_policy, args.frames, checks)
+    results["growth"] = g
+    print(f"# memory vs stream length ({args.growth_policy}, {g['memory_kind']}):")
+    for k, v in g["checkpoints"].items():
+        print(f"frame {int(k):>6}: peak {_mb(v)} MB")
+    p100 = g["checkpoints"]["100"]
+    last = g["checkpoints"][str(checks[-1])]
+    ratio = last / p100
+    results["memory_growth"] = ratio
+    print(f"fps ({args.growth_policy}, {args.frames} frames): {g['fps']:.1f}")
+    if args.json:
+        from memix.evaluation.atomic import write_json
+
+        write_json(Path(args.json), results)
+    print(f"memory_growth: {ratio:.4f}")
+    return 0

@@ -1,0 +1,197 @@
+"""``memix eval {pose,depth,recon,all}``: every policy on every stream, then a report.
+
+Steps: build the task list (policy × stream; each task scores every ``--frames`` prefix), skip the
+jobs already stored under ``<out>/jobs`` with the same settings fingerprint, run the rest
+(serially, ``--workers N`` processes, or ``--ray ADDRESS``), store each job result atomically as it
+arrives, then write ``report.md``, ``table.csv``, ``table.json`` and the plots from every stored
+result. An interrupted eval therefore resumes without recomputing finished jobs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from memix.evaluation.jobs import EvalSettings, JobStore, Task, safe_name
+
+__all__ = ["add_eval_parser", "eval_main", "run_eval"]
+
+TASKS = ("pose", "depth", "recon")
+
+
+def _frames(text: str) -> tuple[int, ...]:
+    try:
+        vals = tuple(sorted({int(x) for x in text.split(",") if x.strip()}))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--frames: expected comma-separated positive integers like 100,300,500; got {text!r}"
+        ) from None
+    if not vals or vals[0] < 2:
+        raise argparse.ArgumentTypeError(
+            f"--frames: every N must be ≥ 2 (Sim(3) alignment); got {text!r}"
+        )
+    return vals
+
+
+def add_eval_parser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "eval",
+        help="evaluate policies on streams (pose / depth / recon) and write a report",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("task", choices=[*TASKS, "all"], help="which protocol(s) to score")
+    p.add_argument("--backbone", default="toy", help="registered backbone name (default: toy)")
+    p.add_argument("--config", default=None, help="backbone configuration name")
+    p.add_argument("--weights", default=None, help="weights file for the backbone")
+    p.add_argument(
+        "--policy", action="append", required=True, help="preset name or YAML file (repeat)"
+    )
+    p.add_argument("--stream", action="append", required=True, help="stream .mcap file (repeat)")
+    p.add_argument("--frames", type=_frames, default=(100,), help="horizons N, e.g. 100,300,500")
+    p.add_argument("--stride", type=int, default=1, help="use every k-th frame (default 1)")
+    p.add_argument("--out", required=True, help="output folder (jobs/, report, plots)")
+    p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    p.add_argument(
+        "--ray", default=None, metavar="ADDRESS", help="run jobs on Ray ('local' or an address)"
+    )
+    p.add_argument(
+        "--depth-align",
+        default="scale",
+        choices=["metric", "median", "scale", "scale&shift"],
+        help="per-sequence depth alignment (default: scale, the official L1 IRLS)",
+    )
+    p.add_argument("--max-depth", type=float, default=70.0, help="GT depth cap in m (≤ 0: none)")
+    p.add_argument(
+        "--post-clip-max", type=float, default=None, help="clip aligned depth (Sintel: 70)"
+    )
+    p.add_argument("--recon-max-points", type=int, default=20000, help="points per cloud for recon")
+    p.add_argument(
+        "--icp",
+        default="none",
+        choices=["none", "numpy", "open3d"],
+        help="ICP before recon metrics",
+    )
+    p.add_argument("--device", default="cpu", help="torch device for every job")
+    p.add_argument("--threads", type=int, default=None, help="torch threads per job")
+    p.add_argument("--title", default="memix evaluation", help="report title")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.set_defaults(func=eval_main)
+
+
+def run_eval(
+    *,
+    tasks: tuple[str, ...],
+    policies: list[str],
+    streams: list[str],
+    frames: tuple[int, ...],
+    out: str | Path,
+    backbone: str = "toy",
+    config: str | None = None,
+    weights: str | None = None,
+    stride: int = 1,
+    workers: int = 1,
+    ray_address: str | None = None,
+    scoring: dict[str, Any] | None = None,
+    title: str = "memix evaluation",
+    plots: bool = True,
+    device: str = "cpu",
+    threads: int | None = None,
+    log: Any = None,
+) -> dict[str, Any]:
+    """Python entry point of ``memix eval`` (see module docstring); returns the table."""
+    from memix.evaluation.report import write_report
+    from memix.evaluation.scoring import ScoringSettings
+    from memix.evaluation.worker import execute
+
+    say = log or (lambda msg: print(msg, file=sys.stderr))
+    for s in streams:
+        if not Path(s).is_file():
+            raise FileNotFoundError(f"--stream {s}: no such file")
+    labels = _policy_labels(policies)
+    stream_labels = _unique([safe_name(s) for s in streams], "stream")
+    score = ScoringSettings(**(scoring or {})).to_dict()
+    settings = EvalSettings(backbone, config, weights, tuple(tasks), stride, score)
+    store = JobStore(out, settings)
+    store.bind()
+    task_list = [
+        Task(
+            policy=p, policy_label=lab, stream=s, stream_label=sl, frames=frames, settings=settings
+        )
+        for s, sl in zip(streams, stream_labels)
+        for p, lab in zip(policies, labels)
+    ]
+    n_run = execute(
+        task_list,
+        missing=store.missing,
+        on_result=store.save,
+        workers=workers,
+        ray_address=ray_address,
+        progress=say,
+    )
+    say(f"{n_run} task(s) run, {len(task_list) - n_run} already complete")
+    wanted = {
+        (sl, lab, n) for s, sl in zip(streams, stream_labels) for lab in labels for n in frames
+    }
+    results = [r for r in store.all_results() if (r["stream"], r["policy"], r["frames"]) in wanted]
+    table = write_report(out, results, labels, settings.to_dict(), title=title)
+    if plots:
+        from memix.evaluation.plots import write_plots
+
+        write_plots(out, results, labels)
+    say(f"report: {Path(out) / 'report.md'}")
+    return table
+
+
+def _unique(labels: list[str], what: str) -> list[str]:
+    seen: dict[str, int] = {}
+    out = []
+    for lab in labels:
+        if lab in seen:
+            seen[lab] += 1
+            lab = f"{lab}_{seen[lab]}"
+        else:
+            seen[lab] = 0
+        out.append(lab)
+    return out
+
+
+def _policy_labels(policies: list[str]) -> list[str]:
+    """Labels from each policy's ``name`` (else preset / file stem); validates every policy early."""
+    import memix
+
+    from memix.evaluation.runner import policy_label
+
+    return _unique([policy_label(memix.load_policy(p), p) for p in policies], "policy")
+
+
+def eval_main(args: argparse.Namespace) -> int:
+    tasks = TASKS if args.task == "all" else (args.task,)
+    scoring = {
+        "depth_align": args.depth_align,
+        "max_depth": args.max_depth if args.max_depth and args.max_depth > 0 else None,
+        "post_clip_max": args.post_clip_max,
+        "recon_max_points": args.recon_max_points,
+        "icp": args.icp,
+    }
+    table = run_eval(
+        tasks=tasks,
+        policies=args.policy,
+        streams=args.stream,
+        frames=args.frames,
+        out=args.out,
+        backbone=args.backbone,
+        config=args.config,
+        weights=args.weights,
+        stride=args.stride,
+        workers=args.workers,
+        ray_address=args.ray,
+        scoring=scoring,
+        title=args.title,
+        plots=not args.no_plots,
+        device=args.device,
+        threads=args.threads,
+    )
+    return 0 if table else 1

@@ -1,0 +1,130 @@
+"""Eval jobs and their on-disk result store.
+
+A **job** is one ``(policy, stream, frames N)`` cell of an evaluation. Its result is a JSON file
+``<out>/jobs/<stream>/<policy>/n<N>.json`` written atomically; a rerun with the same settings finds
+it and skips the job. The settings that change a result (backbone, config, weights, stride, tasks,
+metric options) form a **fingerprint** stored in ``<out>/settings.json`` and in every job file; a
+rerun with different settings into the same folder is refused rather than silently mixing results.
+
+A **task** groups the jobs of one ``(policy, stream)`` pair: the stream is run once up to the
+largest missing N and every N is scored on its prefix (see :mod:`memix.evaluation.scoring`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from memix.evaluation.atomic import write_json
+
+__all__ = ["EvalSettings", "JobStore", "Task", "safe_name"]
+
+
+def safe_name(text: str) -> str:
+    """A file-system-safe label: path stem for files, ``[A-Za-z0-9_.-]`` otherwise."""
+    stem = Path(text).stem if ("/" in text or text.endswith((".mcap", ".yaml", ".yml"))) else text
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", stem) or "unnamed"
+
+
+@dataclass(frozen=True)
+class EvalSettings:
+    """Everything that changes a job's numbers (identical for every job of one eval)."""
+
+    backbone: str
+    config: str | None
+    weights: str | None
+    tasks: tuple[str, ...]
+    stride: int
+    scoring: dict[str, Any]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "backbone": self.backbone,
+            "config": self.config,
+            "weights": self.weights,
+            "tasks": list(self.tasks),
+            "stride": self.stride,
+            "scoring": dict(self.scoring),
+        }
+
+    def fingerprint(self) -> str:
+        blob = json.dumps(self.to_dict(), sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class Task:
+    """One (policy, stream) pair to stream once and score on each prefix in ``frames``."""
+
+    policy: str
+    policy_label: str
+    stream: str
+    stream_label: str
+    frames: tuple[int, ...]
+    settings: EvalSettings
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class JobStore:
+    """The ``<out>/jobs`` tree of one evaluation (see module docstring)."""
+
+    def __init__(self, out: str | Path, settings: EvalSettings):
+        self.out = Path(out)
+        self.settings = settings
+        self.fingerprint = settings.fingerprint()
+
+    def bind(self) -> None:
+        """Create the folder and record the settings; refuse a folder made with other settings."""
+        self.out.mkdir(parents=True, exist_ok=True)
+        path = self.out / "settings.json"
+        if path.exists():
+            old = json.loads(path.read_text())
+            if old.get("fingerprint") != self.fingerprint:
+                raise ValueError(
+                    f"{path}: this output folder holds results made with other settings "
+                    f"({json.dumps(old.get('settings'), sort_keys=True)}); now "
+                    f"{json.dumps(self.settings.to_dict(), sort_keys=True)}. "
+                    "Use a new --out folder or delete the old one."
+                )
+            return
+        write_json(path, {"fingerprint": self.fingerprint, "settings": self.settings.to_dict()})
+
+    def path(self, stream_label: str, policy_label: str, n: int) -> Path:
+        return self.out / "jobs" / stream_label / policy_label / f"n{n}.json"
+
+    def load(self, stream_label: str, policy_label: str, n: int) -> dict[str, Any] | None:
+        """The stored result of a job, or None if absent, unreadable or from other settings."""
+        p = self.path(stream_label, policy_label, n)
+        if not p.exists():
+            return None
+        try:
+            data = json.loads(p.read_text())
+        except (OSError, json.JSONDecodeError):
+            return None
+        return data if data.get("fingerprint") == self.fingerprint else None
+
+    def missing(self, task: Task) -> tuple[int, ...]:
+        """The prefixes of ``task`` that have no stored result yet."""
+        return tuple(
+            n for n in task.frames if self.load(task.stream_label, task.policy_label, n) is None
+        )
+
+    def save(self, result: dict[str, Any]) -> Path:
+        """Store one job result (must hold ``stream``, ``policy``, ``frames``) atomically."""
+        p = self.path(result["stream"], result["policy"], int(result["frames"]))
+        write_json(p, {**result, "fingerprint": self.fingerprint})
+        return p
+
+    def all_results(self) -> list[dict[str, Any]]:
+        """Every stored job result with this fingerprint, sorted by stream, policy, frames."""
+        out = []
+        for p in sorted((self.out / "jobs").glob("*/*/n*.json")):
+            data = json.loads(p.read_text())
+            if data.get("fingerprint") == self.fingerprint:
+                out.append(data)
+        out.sort(key=lambda r: (r["stream"], r["policy"], int(r["frames"])))
+        return out

@@ -1,0 +1,160 @@
+"""Eval report plots (matplotlib, Agg backend, written atomically as PNG).
+
+* ``ate_vs_frames.png``: ATE (mean over streams) against the number of frames N, per policy.
+* ``trajectories.png``: top-down (x–z plane of the world = first camera; y points down) GT and
+  each policy's Sim(3)-aligned trajectory at the largest N, one panel per stream.
+* ``depth_vs_horizon.png``: left, Abs Rel (mean over streams) against N; right, per-frame Abs Rel
+  along the stream at the largest N (under that run's sequence alignment), first stream.
+* ``write_counts.png``: histogram of per-token write counts at the largest N (paper Fig. A1),
+  one curve per policy (first stream).
+
+MeMix variants are drawn dashed in their base rule's colour.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from memix.evaluation.atomic import atomic_path
+from memix.evaluation.report import base_policy
+
+__all__ = ["write_plots"]
+
+
+def _style(policies: Sequence[str]) -> dict[str, dict[str, Any]]:
+    import matplotlib
+
+    cmap = matplotlib.colormaps["tab10"]
+    bases = [p for p in policies if base_policy(p, policies) is None]
+    styles: dict[str, dict[str, Any]] = {}
+    for i, p in enumerate(bases):
+        styles[p] = {"color": cmap(i % 10), "linestyle": "-"}
+    for p in policies:
+        b = base_policy(p, policies)
+        if b is not None:
+            styles[p] = {"color": styles[b]["color"], "linestyle": "--"}
+    return styles
+
+
+def _save(fig: Any, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+
+
+def _by(results: list[dict[str, Any]], task: str) -> dict[tuple[str, str, int], dict[str, Any]]:
+    out = {}
+    for r in results:
+        cell = r["metrics"].get(task)
+        if cell is not None and "skipped" not in cell:
+            out[(r["stream"], r["policy"], int(r["frames"]))] = cell
+    return out
+
+
+def _metric_vs_frames(ax: Any, data: dict, policies: Sequence[str], key: str, styles: dict) -> None:
+    streams = sorted({s for s, _, _ in data})
+    for p in policies:
+        ns = sorted({n for s, q, n in data if q == p})
+        ys = [np.mean([data[(s, p, n)][key] for s in streams if (s, p, n) in data]) for n in ns]
+        if ns:
+            ax.plot(ns, ys, marker="o", label=p, **styles[p])
+    ax.grid(alpha=0.3)
+
+
+def write_plots(
+    out_dir: str | Path, results: list[dict[str, Any]], policies: Sequence[str]
+) -> list[Path]:
+    """Write every plot whose data is present; returns the paths written."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    styles = _style(policies)
+    written: list[Path] = []
+    pose = _by(results, "pose")
+    if pose:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        _metric_vs_frames(ax, pose, policies, "ate", styles)
+        ax.set_xlabel("number of frames N")
+        ax.set_ylabel("ATE (m, Sim(3)-aligned)")
+        ax.set_title("ATE vs sequence length")
+        ax.legend(fontsize=8)
+        _save(fig, out / "ate_vs_frames.png")
+        written.append(out / "ate_vs_frames.png")
+
+        streams = sorted({s for s, _, _ in pose})
+        fig, axes = plt.subplots(1, len(streams), figsize=(5 * len(streams), 4.5), squeeze=False)
+        for ax, s in zip(axes[0], streams):
+            n_max = max(n for q, _, n in pose if q == s)
+            gt_drawn = False
+            for p in policies:
+                cell = pose.get((s, p, n_max))
+                if cell is None:
+                    continue
+                if not gt_drawn:
+                    g = np.asarray(cell["positions_gt"])
+                    ax.plot(g[:, 0], g[:, 2], color="black", lw=2.2, label="ground truth")
+                    ax.plot(g[0, 0], g[0, 2], "ko", ms=5)
+                    gt_drawn = True
+                e = np.asarray(cell["positions_pred"])
+                ax.plot(e[:, 0], e[:, 2], lw=1.3, label=f"{p} (ATE {cell['ate']:.3f})", **styles[p])
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.set_xlabel("x (m)")
+            ax.set_ylabel("z (m)")
+            ax.set_title(f"{s}: top-down, N={n_max}")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+        _save(fig, out / "trajectories.png")
+        written.append(out / "trajectories.png")
+    depth = _by(results, "depth")
+    if depth:
+        fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+        _metric_vs_frames(ax1, depth, policies, "abs_rel", styles)
+        ax1.set_xlabel("number of frames N")
+        ax1.set_ylabel("Abs Rel (mean over streams)")
+        ax1.set_title("Depth error vs horizon")
+        ax1.legend(fontsize=8)
+        s0 = sorted({s for s, _, _ in depth})[0]
+        n_max = max(n for s, _, n in depth if s == s0)
+        for p in policies:
+            cell = depth.get((s0, p, n_max))
+            if cell is None:
+                continue
+            y = np.asarray(cell["per_frame_abs_rel"], dtype=float)
+            ax2.plot(np.arange(1, len(y) + 1), y, lw=1.2, label=p, **styles[p])
+        ax2.set_xlabel("frame index")
+        ax2.set_ylabel("per-frame Abs Rel")
+        ax2.set_title(f"{s0}, N={n_max}")
+        ax2.grid(alpha=0.3)
+        ax2.legend(fontsize=8)
+        _save(fig, out / "depth_vs_horizon.png")
+        written.append(out / "depth_vs_horizon.png")
+    counts = [r for r in results if r.get("write_counts")]
+    if counts:
+        s0 = sorted({r["stream"] for r in counts})[0]
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for p in policies:
+            rs = [r for r in counts if r["stream"] == s0 and r["policy"] == p]
+            if not rs:
+                continue
+            r = max(rs, key=lambda x: int(x["frames"]))
+            c = np.asarray(r["write_counts"])
+            frames = int(r["frames"])
+            bins = np.arange(0, frames + 2) - 0.5 if frames <= 60 else 40
+            ax.hist(c, bins=bins, histtype="step", lw=1.5, label=f"{p} (N={frames})", **styles[p])
+        ax.set_xlabel("times a state token was written")
+        ax.set_ylabel("number of tokens")
+        ax.set_title(f"Per-token write counts ({s0})")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        _save(fig, out / "write_counts.png")
+        written.append(out / "write_counts.png")
+    return written

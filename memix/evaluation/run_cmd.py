@@ -1,0 +1,358 @@
+"""``memix run``: one backbone with one policy over one stream, with viewable outputs.
+
+Outputs in ``--out DIR`` (each written atomically: temp file + ``os.replace``):
+
+* ``predictions.mcap``: per-frame image, depth, confidence, world points, predicted (and GT)
+  poses, per-token write counts and masks (:mod:`memix.evaluation.prediction_mcap`); opens in
+  Foxglove, and ``memix_stream.open`` reads it back as a stream.
+* ``points.ply``: binary PLY of the world points with confidence above the per-frame
+  ``--conf-quantile`` quantile, at most ``--points-per-frame`` per frame and ``--max-points``
+  in all (deterministic subsampling), coloured by the image.
+* ``trajectory.tum``: predicted camera-to-world poses, TUM format (stream timestamps in s).
+* ``run.json``: settings, frame count, fps, final per-token write counts.
+
+Resume: every ``--snapshot-every`` frames the run stores, under ``DIR/.work``, the frames since the
+last snapshot (a segment ``seg_<first frame>.npz``), then the recurrent state
+(``snapshot.safetensors``: the streamer's and the update session's tensors) and ``progress.json``.
+``--resume`` continues after the last snapshot and produces the same outputs as an uninterrupted
+run; the final files are assembled from the segments once the stream is done.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from memix.evaluation.atomic import atomic_path, write_json
+
+__all__ = ["add_run_parser", "run_main", "run_stream"]
+
+
+def add_run_parser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "run",
+        help="run a backbone with a policy over a stream (MCAP, PLY, TUM outputs)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--backbone", required=True, help="registered backbone name (toy, cut3r, …)")
+    p.add_argument("--config", default=None, help="backbone configuration name")
+    p.add_argument("--weights", default=None, help="weights file")
+    p.add_argument("--policy", required=True, help="preset name or policy YAML file")
+    p.add_argument("--stream", required=True, help="input stream .mcap")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--frames", type=int, default=None, help="process at most N frames")
+    p.add_argument("--stride", type=int, default=1, help="use every k-th frame")
+    p.add_argument("--resume", action="store_true", help="continue from the last snapshot in --out")
+    p.add_argument("--snapshot-every", type=int, default=50, help="frames between snapshots")
+    p.add_argument("--device", default="cpu", help="torch device")
+    p.add_argument("--threads", type=int, default=None, help="torch threads")
+    p.add_argument("--points-per-frame", type=int, default=2000, help="PLY/MCAP points per frame")
+    p.add_argument("--max-points", type=int, default=1_000_000, help="PLY points in all")
+    p.add_argument(
+        "--conf-quantile", type=float, default=0.2, help="drop points below this conf quantile"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_main)
+
+
+def _fingerprint(settings: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _select_points(
+    pts: np.ndarray, conf: np.ndarray, rgb: np.ndarray, quantile: float, limit: int, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    p = pts.reshape(-1, 3)
+    c = conf.reshape(-1)
+    if rgb.shape[:2] != conf.shape:
+        from memix.evaluation.scoring import resize_to
+
+        rgb = resize_to(rgb[None].astype(np.float32), conf.shape, mode="nearest")[0]
+    col = np.asarray(rgb).reshape(-1, 3).astype(np.uint8)
+    keep = np.isfinite(p).all(axis=1) & np.isfinite(c)
+    if quantile > 0 and keep.any():
+        keep &= c >= np.quantile(c[keep], quantile)
+    idx = np.flatnonzero(keep)
+    if idx.size > limit:
+        idx = np.sort(np.random.default_rng(seed).choice(idx, size=limit, replace=False))
+    return p[idx].astype(np.float32), col[idx]
+
+
+class _Segment:
+    """Per-frame outputs since the last snapshot (kept in memory, saved as one npz)."""
+
+    def __init__(self, first: int) -> None:
+        self.first = first
+        self.items: dict[str, list[np.ndarray]] = {
+            k: []
+            for k in (
+                "t",
+                "rgb",
+                "depth",
+                "conf",
+                "pose",
+                "gt_pose",
+                "intrinsics",
+                "counts",
+                "mask",
+                "points",
+                "colors",
+                "npoints",
+            )
+        }
+
+    def add(self, **kw: np.ndarray) -> None:
+        for k, v in kw.items():
+            self.items[k].append(v)
+
+    def __len__(self) -> int:
+        return len(self.items["t"])
+
+    def save(self, path: Path) -> None:
+        arrays = {}
+        for k, v in self.items.items():
+            if k in ("points", "colors"):
+                arrays[k] = np.concatenate(v) if v else np.zeros((0, 3))
+            else:
+                arrays[k] = np.stack(v)
+        with atomic_path(path) as tmp, open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+
+
+def _k_at(intr: np.ndarray | None, src: tuple[int, int], dst: tuple[int, int]) -> np.ndarray:
+    """K scaled from image size ``src`` (H, W) to ``dst`` (pure resize assumed); NaN if absent."""
+    if intr is None:
+        return np.full((3, 3), np.nan)
+    k = np.asarray(intr, np.float64).copy()
+    sy, sx = dst[0] / src[0], dst[1] / src[1]
+    k[0] *= sx
+    k[1] *= sy
+    k[0, 2] = (intr[0, 2] + 0.5) * sx - 0.5
+    k[1, 2] = (intr[1, 2] + 0.5) * sy - 0.5
+    return k
+
+
+def run_stream(
+    *,
+    backbone: str,
+    policy: str,
+    stream: str,
+    out: str | Path,
+    config: str | None = None,
+    weights: str | None = None,
+    frames: int | None = None,
+    stride: int = 1,
+    resume: bool = False,
+    snapshot_every: int = 50,
+    device: str = "cpu",
+    threads: int | None = None,
+    points_per_frame: int = 2000,
+    max_points: int = 1_000_000,
+    conf_quantile: float = 0.2,
+    progress: bool = True,
+    stop_after: int | None = None,
+) -> dict[str, Any]:
+    """Python entry point of ``memix run`` (see module docstring).
+
+    ``stop_after`` (tests) stops after that many frames of *this call* as if interrupted, leaving
+    the last snapshot in place. Returns the ``run.json`` summary (or a partial one if stopped).
+    """
+    from safetensors.torch import load_file, save_file
+
+    from memix.evaluation.runner import PolicyRun, iter_stream, stream_length
+
+    out = Path(out)
+    work = out / ".work"
+    if not Path(stream).is_file():
+        raise FileNotFoundError(f"--stream {stream}: no such file")
+    if snapshot_every < 1:
+        raise ValueError(f"--snapshot-every must be ≥ 1, got {snapshot_every}")
+    run = PolicyRun(
+        backbone, policy, config=config, weights=weights, device=device, threads=threads
+    )
+    settings = {
+        "backbone": backbone,
+        "config": config,
+        "weights": weights,
+        "policy": run.policy.to_yaml(),
+        "stream": str(Path(stream).resolve()),
+        "frames": frames,
+        "stride": stride,
+        "points_per_frame": points_per_frame,
+        "conf_quantile": conf_quantile,
+    }
+    fp = _fingerprint(settings)
+    total = stream_length(stream, stride=stride, max_frames=frames)
+    start = 0
+    segments: list[str] = []
+    run.reset()
+    prog_path = work / "progress.json"
+    if resume and prog_path.exists():
+        prog = json.loads(prog_path.read_text())
+        if prog["fingerprint"] != fp:
+            raise ValueError(
+                f"{prog_path}: the partial run in {out} used other settings; "
+                "rerun without --resume (discards it) or use another --out"
+            )
+        start = int(prog["frames_done"])
+        segments = list(prog["segments"])
+        run.load_snapshot_tensors(load_file(str(work / "snapshot.safetensors")))
+    elif work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True, exist_ok=True)
+    if start:
+        print(f"resuming {out} at frame {start}/{total}", file=sys.stderr)
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, initial=start, unit="frame", desc=run.label, dynamic_ncols=True)
+    seg = _Segment(start)
+    t0 = time.perf_counter()
+    done_here = 0
+    stopped = False
+    last = start
+    try:
+        for fr in iter_stream(stream, stride=stride, max_frames=frames, start=start):
+            pred = run.step(fr.image)
+            pts, cols = _select_points(
+                np.asarray(pred.pts3d_world),
+                np.asarray(pred.conf),
+                np.asarray(pred.rgb),
+                conf_quantile,
+                points_per_frame,
+                seed=fr.index,
+            )
+            mask = run.last_mask()
+            seg.add(
+                t=np.int64(fr.timestamp_ns if fr.timestamp_ns is not None else fr.index),
+                rgb=np.asarray(pred.rgb, np.uint8),
+                depth=np.asarray(pred.depth, np.float32),
+                conf=np.asarray(pred.conf, np.float32),
+                pose=np.asarray(pred.camera_pose, np.float64),
+                gt_pose=np.full((4, 4), np.nan) if fr.pose is None else fr.pose,
+                intrinsics=_k_at(fr.intrinsics, fr.image.shape[:2], np.asarray(pred.depth).shape),
+                counts=run.write_counts(),
+                mask=np.zeros(0, bool) if mask is None else mask,
+                points=pts,
+                colors=cols,
+                npoints=np.int64(pts.shape[0]),
+            )
+            last = fr.index + 1
+            done_here += 1
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(fps=f"{done_here / max(time.perf_counter() - t0, 1e-9):.1f}")
+            if len(seg) >= snapshot_every or last == total:
+                name = f"seg_{seg.first:08d}.npz"
+                seg.save(work / name)
+                if name not in segments:
+                    segments.append(name)
+                with atomic_path(work / "snapshot.safetensors") as tmp:
+                    save_file(run.snapshot_tensors(), str(tmp))
+                write_json(
+                    prog_path, {"fingerprint": fp, "frames_done": last, "segments": segments}
+                )
+                seg = _Segment(last)
+            if stop_after is not None and done_here >= stop_after:
+                stopped = True
+                break
+    finally:
+        if bar is not None:
+            bar.close()
+        counts = run.write_counts()
+        run.close()
+    elapsed = time.perf_counter() - t0
+    summary: dict[str, Any] = {
+        "settings": settings,
+        "policy": run.label,
+        "frames": last,
+        "total_frames": total,
+        "fps_this_session": done_here / max(elapsed, 1e-9),
+        "write_counts": counts.tolist(),
+    }
+    if stopped and last < total:
+        summary["interrupted"] = True
+        return summary
+    _assemble(out, work, segments, max_points)
+    write_json(out / "run.json", summary)
+    shutil.rmtree(work)
+    return summary
+
+
+def _assemble(out: Path, work: Path, segments: list[str], max_points: int) -> None:
+    """Build predictions.mcap, points.ply and trajectory.tum from the stored segments."""
+    from memix.evaluation.ply import subsample_points, write_ply
+    from memix.evaluation.prediction_mcap import PredictionWriter
+    from memix.metrics.trajectory_io import write_tum
+
+    poses, stamps, all_pts, all_cols = [], [], [], []
+    with atomic_path(out / "predictions.mcap") as tmp, PredictionWriter(tmp) as writer:
+        for name in sorted(segments):
+            with np.load(work / name) as z:
+                seg = {k: z[k] for k in z.files}
+            offs = np.concatenate([[0], np.cumsum(seg["npoints"])])
+            for i in range(seg["t"].shape[0]):
+                sl = slice(int(offs[i]), int(offs[i + 1]))
+                gt = seg["gt_pose"][i]
+                k = seg["intrinsics"][i]
+                writer.add(
+                    int(seg["t"][i]),
+                    rgb=seg["rgb"][i],
+                    depth=seg["depth"][i],
+                    conf=seg["conf"][i],
+                    pose=seg["pose"][i],
+                    points=seg["points"][sl],
+                    colors=seg["colors"][sl],
+                    write_counts=seg["counts"][i],
+                    write_mask=seg["mask"][i] if seg["mask"].shape[-1] else None,
+                    intrinsics=None if np.isnan(k).any() else k,
+                    gt_pose=None if np.isnan(gt).any() else gt,
+                )
+            poses.append(seg["pose"])
+            stamps.append(seg["t"])
+            all_pts.append(seg["points"])
+            all_cols.append(seg["colors"])
+    pts = np.concatenate(all_pts)
+    cols = np.concatenate(all_cols).astype(np.uint8)
+    idx = subsample_points(pts.shape[0], max_points, seed=0)
+    write_ply(out / "points.ply", pts[idx], cols[idx])
+    ts = np.concatenate(stamps).astype(np.float64) / 1e9
+    write_tum(out / "trajectory.tum", np.concatenate(poses), ts)
+
+
+def run_main(args: argparse.Namespace) -> int:
+    summary = run_stream(
+        backbone=args.backbone,
+        policy=args.policy,
+        stream=args.stream,
+        out=args.out,
+        config=args.config,
+        weights=args.weights,
+        frames=args.frames,
+        stride=args.stride,
+        resume=args.resume,
+        snapshot_every=args.snapshot_every,
+        device=args.device,
+        threads=args.threads,
+        points_per_frame=args.points_per_frame,
+        max_points=args.max_points,
+        conf_quantile=args.conf_quantile,
+        progress=not args.no_progress,
+    )
+    c = np.asarray(summary["write_counts"])
+    print(
+        f"{summary['policy']}: {summary['frames']} frames, "
+        f"write counts min/mean/max {c.min()}/{c.mean():.1f}/{c.max()} → {args.out}"
+    )
+    return 0

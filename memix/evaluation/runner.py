@@ -1,0 +1,175 @@
+"""Stream one backbone with one policy over one memix stream, frame by frame.
+
+:class:`PolicyRun` owns the model, the attached policy (``memix.attach``) and the adapter's
+:class:`~memix.adapter.StreamingBackbone`; :func:`iter_stream` reads frames with
+``memix_stream.open``. Both ``memix run`` and ``memix eval`` build on them; torch is imported
+here, so this module is only imported inside command functions and worker processes.
+
+Snapshots (:meth:`PolicyRun.snapshot_tensors`) hold the streamer's recurrent state under
+``model.`` and the update session's per-stream state (frame counter, generator, write counts,
+gate memory) under ``session.``, so a restored run continues bit-identically.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+__all__ = ["FrameData", "PolicyRun", "iter_stream", "policy_label", "stream_length"]
+
+
+@dataclass
+class FrameData:
+    """One input frame in memix conventions.
+
+    Attributes:
+        index: 0-based index in the (strided) stream.
+        image: [H, W, 3] uint8 RGB.
+        intrinsics: [3, 3] float64 pinhole K at the image resolution, or None.
+        depth: [H, W] float32 GT depth in metres (≤ 0 / NaN invalid), or None.
+        pose: [4, 4] float64 GT camera-to-world, or None.
+        timestamp_ns: integer nanoseconds, or None.
+    """
+
+    index: int
+    image: np.ndarray
+    intrinsics: np.ndarray | None
+    depth: np.ndarray | None
+    pose: np.ndarray | None
+    timestamp_ns: int | None
+
+
+def iter_stream(
+    path: str, *, stride: int = 1, max_frames: int | None = None, start: int = 0
+) -> Iterator[FrameData]:
+    """Frames ``start, start + 1, …`` of ``memix_stream.open(path, stride=…, max_frames=…)``.
+
+    ``start`` counts frames after striding (it is the frame index to resume from).
+    """
+    if stride < 1:
+        raise ValueError(f"stride must be ≥ 1, got {stride}")
+    import memix_stream
+
+    with memix_stream.open(path, stride=stride, max_frames=max_frames) as stream:
+        for frame in stream.iter_frames(start):
+            yield FrameData(
+                index=int(frame.index),
+                image=np.asarray(frame.image, dtype=np.uint8),
+                intrinsics=None
+                if frame.intrinsics is None
+                else np.asarray(frame.intrinsics, np.float64),
+                depth=None if frame.depth is None else np.asarray(frame.depth, np.float32),
+                pose=None if frame.pose is None else np.asarray(frame.pose, np.float64),
+                timestamp_ns=int(frame.timestamp_ns),
+            )
+
+
+def stream_length(path: str, *, stride: int = 1, max_frames: int | None = None) -> int:
+    """Number of frames :func:`iter_stream` yields from ``start = 0``."""
+    import memix_stream
+
+    with memix_stream.open(path, stride=stride, max_frames=max_frames) as stream:
+        return len(stream)
+
+
+def policy_label(policy: Any, spec: str) -> str:
+    """A short label for a policy: its ``name`` field, else the preset name / file stem."""
+    from memix.evaluation.jobs import safe_name
+
+    name = getattr(policy, "name", None)
+    return safe_name(name) if name else safe_name(spec)
+
+
+class PolicyRun:
+    """A built backbone with an attached policy, ready to stream.
+
+    Args:
+        backbone: registered backbone name (``toy``, ``cut3r``, …).
+        config / weights: passed to the adapter's ``build``.
+        policy: preset name, YAML path or YAML text (``memix.load_policy``).
+        device: torch device for the model (default CPU).
+        threads: if given, ``torch.set_num_threads(threads)`` (process-wide). Tiny models on a
+            busy CPU run far faster with 1 thread.
+    """
+
+    def __init__(
+        self,
+        backbone: str,
+        policy: str,
+        *,
+        config: str | None = None,
+        weights: str | None = None,
+        device: str = "cpu",
+        threads: int | None = None,
+    ) -> None:
+        import memix
+
+        if threads is not None:
+            import torch
+
+            torch.set_num_threads(threads)
+
+        self.policy_spec = policy
+        self.policy = memix.load_policy(policy)
+        self.label = policy_label(self.policy, policy)
+        adapter_cls = memix.get_registries().backbones.get(backbone)
+        self.adapter = adapter_cls() if isinstance(adapter_cls, type) else adapter_cls
+        build_kw: dict[str, Any] = {}
+        if device != "cpu":
+            build_kw["device"] = device
+        self.model = self.adapter.build(config, weights, **build_kw)
+        self.model.eval()
+        self.handle = memix.attach(self.model, self.policy, adapter=self.adapter)
+        self.streamer = self.adapter.streamer(self.model)
+
+    @property
+    def session(self) -> Any:
+        return self.handle.session
+
+    def reset(self) -> None:
+        """Start a new stream (backbone state and per-stream policy memory)."""
+        self.streamer.reset()
+        self.session.reset()
+
+    def step(self, image: np.ndarray) -> Any:
+        """Run one frame; returns the adapter's :class:`~memix.adapter.FramePrediction`."""
+        import torch
+
+        with torch.inference_mode():
+            return self.streamer.step(image)
+
+    def write_counts(self) -> np.ndarray:
+        """Per-token write counts so far, [S] int64."""
+        return self.session.diagnostics.write_counts.detach().cpu().numpy().astype(np.int64)
+
+    def last_mask(self) -> np.ndarray | None:
+        """The last frame's write mask [S] (batch item 0), or None before the first frame."""
+        rec = self.session.last_step
+        if rec is None:
+            return None
+        return rec.mask.detach().cpu().numpy().reshape(-1, rec.mask.shape[-1])[0].astype(bool)
+
+    def snapshot_tensors(self) -> dict[str, Any]:
+        """Everything needed to continue this stream bit-identically (see module docstring)."""
+        out = {
+            f"model.{k}": v.detach().cpu().contiguous()
+            for k, v in self.streamer.state_tensors().items()
+        }
+        out.update(
+            {f"session.{k}": v.contiguous() for k, v in self.session.state_tensors().items()}
+        )
+        return out
+
+    def load_snapshot_tensors(self, tensors: dict[str, Any]) -> None:
+        """Restore :meth:`snapshot_tensors`."""
+        model = {k[6:]: v for k, v in tensors.items() if k.startswith("model.")}
+        session = {k[8:]: v for k, v in tensors.items() if k.startswith("session.")}
+        self.streamer.load_state_tensors(model)
+        self.session.load_state_tensors(session)
+
+    def close(self) -> None:
+        """Detach the policy (the model is left as it was)."""
+        self.handle.detach()

@@ -1,0 +1,201 @@
+"""Score one streamed sequence against its ground truth (pose, depth, reconstruction).
+
+Inputs are what :mod:`memix.evaluation.runner` collects while streaming:
+
+* ``pred.poses``: [T, 4, 4] predicted camera-to-world (world = the first frame's camera).
+* ``pred.depth``: [T, h, w] predicted z-depth; ``pred.pts_world``: [T, h, w, 3];
+  ``pred.conf``: [T, h, w].
+* ``gt.poses``: [T, 4, 4] GT camera-to-world or None; ``gt.depth``: [T, H, W] metres
+  (≤ 0 or NaN invalid) or None; ``gt.intrinsics``: [T, 3, 3] pinhole K at the GT resolution.
+
+Because the backbones are causal, the prediction for the first N frames of a stream does not depend
+on later frames; one run over ``max(N)`` frames is scored on every prefix N (exactly what N
+separate runs would give).
+
+Protocols (cut3r_reference §7): pose = ATE/RPE after Sim(3) Umeyama on the prefix (evo's
+definitions); depth = one per-sequence alignment (``depth_align``, default the official L1
+``scale``) over all valid pixels of the prefix, predictions resized to the GT size (bicubic);
+reconstruction = the CUT3R ``mv_recon`` median shift/scale alignment in the first GT camera's
+frame, then accuracy / completeness / NC on at most ``recon_max_points`` randomly sampled valid
+points per cloud (a documented speed deviation: the official scripts use every point), with
+optional ICP.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from memix.metrics.depth import depth_metrics, evaluate_depth
+from memix.metrics.pose import evaluate_poses
+from memix.metrics.recon import evaluate_recon
+
+__all__ = ["GroundTruth", "Prediction", "ScoringSettings", "backproject", "score_prefix"]
+
+
+@dataclass
+class Prediction:
+    """Per-frame predictions of one stream, stacked (see module docstring)."""
+
+    poses: np.ndarray
+    depth: np.ndarray
+    pts_world: np.ndarray | None
+    conf: np.ndarray
+
+
+@dataclass
+class GroundTruth:
+    """Per-frame ground truth of one stream (fields None when the stream lacks them)."""
+
+    poses: np.ndarray | None
+    depth: np.ndarray | None
+    intrinsics: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class ScoringSettings:
+    """Metric options shared by every job of an eval (part of the job fingerprint)."""
+
+    depth_align: str = "scale"
+    max_depth: float | None = 70.0
+    post_clip_max: float | None = None
+    recon_max_points: int = 20000
+    icp: str = "none"
+    icp_threshold: float = 0.1
+
+    def to_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+def resize_to(arr: np.ndarray, size: tuple[int, int], mode: str = "bicubic") -> np.ndarray:
+    """Resize [T, h, w] or [T, h, w, C] float arrays to (H, W) (torch, align_corners=False)."""
+    if arr.shape[1:3] == size:
+        return arr
+    import torch
+    import torch.nn.functional as F
+
+    x = torch.from_numpy(np.ascontiguousarray(arr, dtype=np.float32))
+    chan = x.ndim == 4
+    x = x.permute(0, 3, 1, 2) if chan else x[:, None]
+    kw = {"align_corners": False} if mode in ("bilinear", "bicubic") else {}
+    y = F.interpolate(x, size=size, mode=mode, **kw)
+    y = y.permute(0, 2, 3, 1) if chan else y[:, 0]
+    return y.numpy()
+
+
+def backproject(depth: np.ndarray, intrinsics: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """World points [T, H, W, 3] of depth maps [T, H, W] with K [T, 3, 3] and c2w poses [T, 4, 4]."""
+    t, h, w = depth.shape
+    v, u = np.meshgrid(
+        np.arange(h, dtype=np.float64), np.arange(w, dtype=np.float64), indexing="ij"
+    )
+    fx, fy = intrinsics[:, 0, 0], intrinsics[:, 1, 1]
+    cx, cy = intrinsics[:, 0, 2], intrinsics[:, 1, 2]
+    z = depth.astype(np.float64)
+    x = (u[None] - cx[:, None, None]) / fx[:, None, None] * z
+    y = (v[None] - cy[:, None, None]) / fy[:, None, None] * z
+    cam = np.stack([x, y, z], axis=-1)
+    return np.einsum("tij,thwj->thwi", poses[:, :3, :3], cam) + poses[:, None, None, :3, 3]
+
+
+def _median_normalise(pts: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """CUT3R mv_recon normalisation: subtract median z, scale = median ‖p − per-axis median‖."""
+    out = pts.copy()
+    shift_z = float(np.median(out[:, 2]))
+    out[:, 2] -= shift_z
+    centre = np.median(out, axis=0)
+    scale = float(np.median(np.linalg.norm(out - centre, axis=1)))
+    return out, shift_z, scale
+
+
+def _score_recon(
+    pred: Prediction, gt: GroundTruth, n: int, settings: ScoringSettings
+) -> dict[str, Any]:
+    assert gt.depth is not None and gt.poses is not None and gt.intrinsics is not None
+    assert pred.pts_world is not None
+    gt_depth = gt.depth[:n]
+    size = gt_depth.shape[1:3]
+    valid = np.isfinite(gt_depth) & (gt_depth > 0)
+    gt_world = backproject(np.where(valid, gt_depth, 0.0), gt.intrinsics[:n], gt.poses[:n])
+    pred_pts = resize_to(pred.pts_world[:n], size, mode="nearest")
+    first = gt.poses[0]
+    first_inv = np.linalg.inv(first)
+    g = gt_world[valid] @ first_inv[:3, :3].T + first_inv[:3, 3]  # GT in camera-1 coordinates
+    p = pred_pts[valid].astype(np.float64)
+    ok = np.isfinite(p).all(axis=1)
+    g, p = g[ok], p[ok]
+    g_n, g_shift, g_scale = _median_normalise(g)
+    p_n, _, p_scale = _median_normalise(p)
+    p_n *= g_scale / float(np.clip(p_scale, 1e-3, 1e3))
+    g_n[:, 2] += g_shift
+    p_n[:, 2] += g_shift
+    g_w = g_n @ first[:3, :3].T + first[:3, 3]
+    p_w = p_n @ first[:3, :3].T + first[:3, 3]
+    rng = np.random.default_rng(0)
+    if g_w.shape[0] > settings.recon_max_points:
+        idx = np.sort(rng.choice(g_w.shape[0], settings.recon_max_points, replace=False))
+        g_w, p_w = g_w[idx], p_w[idx]
+    m = evaluate_recon(p_w, g_w, icp=settings.icp, icp_threshold=settings.icp_threshold)  # type: ignore[arg-type]
+    return m.to_dict()
+
+
+def score_prefix(
+    pred: Prediction, gt: GroundTruth, n: int, tasks: set[str], settings: ScoringSettings
+) -> dict[str, Any]:
+    """Metrics of the first ``n`` frames for each task in ``tasks`` (``pose``, ``depth``, ``recon``).
+
+    Returns a JSON-ready dict ``{task: {...} | {"skipped": reason}}``; the pose entry also holds the
+    Sim(3)-aligned predicted and GT positions (for trajectory plots), the depth entry the per-frame
+    Abs Rel under the sequence alignment (for error-vs-horizon plots).
+    """
+    out: dict[str, Any] = {}
+    if "pose" in tasks:
+        if gt.poses is None:
+            out["pose"] = {"skipped": "stream has no ground-truth poses"}
+        else:
+            from memix.metrics.alignment import align_trajectory
+
+            m = evaluate_poses(pred.poses[:n], gt.poses[:n])
+            aligned, _ = align_trajectory(pred.poses[:n], gt.poses[:n])
+            out["pose"] = {
+                **m.to_dict(),
+                "positions_pred": aligned[:, :3, 3].round(6).tolist(),
+                "positions_gt": gt.poses[:n, :3, 3].round(6).tolist(),
+            }
+    if "depth" in tasks:
+        if gt.depth is None:
+            out["depth"] = {"skipped": "stream has no ground-truth depth"}
+        else:
+            g = gt.depth[:n].astype(np.float64)
+            p = resize_to(pred.depth[:n], g.shape[1:3]).astype(np.float64)
+            m = evaluate_depth(
+                p,
+                np.nan_to_num(g, nan=0.0),
+                settings.depth_align,  # type: ignore[arg-type]
+                max_depth=settings.max_depth,
+                post_clip_max=settings.post_clip_max,
+            )
+            per_frame = []
+            for i in range(n):
+                gi = np.nan_to_num(g[i], nan=0.0)
+                mask = gi > 0
+                if settings.max_depth is not None:
+                    mask &= gi < settings.max_depth
+                if not mask.any():
+                    per_frame.append(float("nan"))
+                    continue
+                pi = m.scale * p[i][mask] + m.shift
+                if settings.post_clip_max is not None:
+                    pi = np.minimum(pi, settings.post_clip_max)
+                per_frame.append(depth_metrics(pi, gi[mask]).abs_rel)
+            out["depth"] = {**m.to_dict(), "per_frame_abs_rel": per_frame}
+    if "recon" in tasks:
+        if gt.depth is None or gt.poses is None or gt.intrinsics is None:
+            out["recon"] = {"skipped": "stream lacks GT depth, poses or intrinsics"}
+        elif pred.pts_world is None:
+            out["recon"] = {"skipped": "backbone gave no world point maps"}
+        else:
+            out["recon"] = _score_recon(pred, gt, n, settings)
+    return out
