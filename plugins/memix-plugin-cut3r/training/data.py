@@ -1,0 +1,157 @@
+"""Training data: a pre-rendered cache of synthetic sequences, sampled into batches.
+
+The cache holds ``num_seqs`` sequences of ``seq_len`` frames with seeds ``seed_base + i``
+(training seeds start at 10_000; held-out streams used by the tests, demo and experiments
+use seeds below 10_000, so they never overlap). Two sources:
+
+* ``synth`` (default): ``memix_stream.synth.generate`` — the scenes of ``memix stream synth``,
+  the same generator the demo, tests and experiments draw their held-out streams from;
+* ``rooms``: this directory's :mod:`synthrooms` (other trajectories/textures; a fallback).
+
+Intrinsics are stored in the pixel-centre convention of :func:`objective.backproject`
+(pixel (u, v) centred at (u + 0.5, v + 0.5)); the synth generator's K (pixel centres at
+integers) is shifted by +0.5 accordingly.
+
+A batch is B windows of T frames (T uniform in [min_frames, max_frames]), taken with a
+random frame stride and direction from random cached sequences.
+Everything is drawn from ``numpy.random.default_rng((seed, step))``, so batch ``step`` is
+the same whether or not the run was resumed.
+
+Shapes: imgs ``[B, T, 3, H, W]`` float32 in [-1, 1]; depth ``[B, T, H, W]`` float32;
+c2w ``[B, T, 4, 4]`` float64; K ``[3, 3]`` float64.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from synthrooms import SynthSequence, render
+
+TRAIN_SEED_BASE = 10_000
+
+
+@dataclass
+class Cache:
+    rgb: np.ndarray  # [Nseq, L, H, W, 3] uint8
+    depth: np.ndarray  # [Nseq, L, H, W] float32
+    c2w: np.ndarray  # [Nseq, L, 4, 4] float64
+    K: np.ndarray  # [3, 3]
+
+
+def render_sequence(source: str, seed: int, num_frames: int) -> SynthSequence:
+    """One sequence from ``source`` ('synth' or 'rooms'), K in the +0.5 pixel-centre convention."""
+    if source == "rooms":
+        return render(seed, num_frames)
+    if source != "synth":
+        raise ValueError(f"unknown data source {source!r}; valid: 'synth', 'rooms'")
+    from memix_stream import synth
+
+    frames = list(synth.generate(num_frames, seed=seed))
+    K = frames[0].intrinsics.copy()
+    K[0, 2] += 0.5
+    K[1, 2] += 0.5
+    return SynthSequence(
+        rgb=np.stack([f.image for f in frames]),
+        depth=np.stack([f.depth for f in frames]).astype(np.float32),
+        c2w=np.stack([f.pose for f in frames]),
+        K=K,
+    )
+
+
+def build_cache(
+    path: Path,
+    num_seqs: int,
+    seq_len: int,
+    source: str = "synth",
+    seed_base: int = TRAIN_SEED_BASE,
+) -> Cache:
+    """Load the cache at ``path`` or render it (atomically written .npz)."""
+    if path.exists():
+        z = np.load(path)
+        if (
+            z["rgb"].shape[:2] == (num_seqs, seq_len)
+            and int(z["seed_base"]) == seed_base
+            and str(z["source"]) == source
+        ):
+            return Cache(z["rgb"], z["depth"], z["c2w"], z["K"])
+        print(f"cache {path} has other sizes/seeds/source, re-rendering", flush=True)
+    t0 = time.time()
+    seqs = []
+    for i in range(num_seqs):
+        seqs.append(render_sequence(source, seed_base + i, seq_len))
+        if (i + 1) % 50 == 0:
+            print(f"rendered {i + 1}/{num_seqs} sequences ({time.time() - t0:.0f}s)", flush=True)
+    cache = Cache(
+        np.stack([s.rgb for s in seqs]),
+        np.stack([s.depth for s in seqs]),
+        np.stack([s.c2w for s in seqs]),
+        seqs[0].K,
+    )
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(
+        tmp,
+        rgb=cache.rgb,
+        depth=cache.depth,
+        c2w=cache.c2w,
+        K=cache.K,
+        seed_base=seed_base,
+        source=source,
+    )
+    os.replace(tmp, path)
+    return cache
+
+
+@dataclass
+class Batch:
+    imgs: torch.Tensor
+    depth: torch.Tensor
+    c2w: torch.Tensor
+    K: torch.Tensor
+
+
+def to_batch(rgb: np.ndarray, depth: np.ndarray, c2w: np.ndarray, K: np.ndarray) -> Batch:
+    """Numpy [B,T,H,W,3] uint8 / [B,T,H,W] / [B,T,4,4] → :class:`Batch` tensors."""
+    imgs = torch.from_numpy(rgb).permute(0, 1, 4, 2, 3).float() / 127.5 - 1.0
+    return Batch(
+        imgs.contiguous(),
+        torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32)),
+        torch.from_numpy(np.ascontiguousarray(c2w, dtype=np.float64)),
+        torch.from_numpy(np.asarray(K, dtype=np.float64)),
+    )
+
+
+def sample_batch(
+    cache: Cache,
+    seed: int,
+    step: int,
+    min_frames: int = 4,
+    max_frames: int = 16,
+    frames_per_batch: int = 32,
+    max_stride: int = 2,
+) -> Batch:
+    """Batch ``step`` of the run: T ~ U[min,max], B = max(1, frames_per_batch // T)."""
+    rng = np.random.default_rng((seed, step))
+    n_seq, seq_len = cache.rgb.shape[:2]
+    t = int(rng.integers(min_frames, max_frames + 1))
+    b = max(1, frames_per_batch // t)
+    idx = []
+    for _ in range(b):
+        s = int(rng.integers(0, n_seq))
+        stride = int(rng.integers(1, max_stride + 1))
+        while (t - 1) * stride + 1 > seq_len:
+            stride -= 1
+        span = (t - 1) * stride + 1
+        start = int(rng.integers(0, seq_len - span + 1))
+        frames = np.arange(start, start + span, stride)
+        if rng.random() < 0.5:
+            frames = frames[::-1]
+        idx.append((s, frames))
+    rgb = np.stack([cache.rgb[s, f] for s, f in idx])
+    depth = np.stack([cache.depth[s, f] for s, f in idx])
+    c2w = np.stack([cache.c2w[s, f] for s, f in idx])
+    return to_batch(rgb, depth, c2w, cache.K)

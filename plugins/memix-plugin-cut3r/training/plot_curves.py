@@ -1,0 +1,61 @@
+"""Plot a training run's ``log.csv`` / ``val.csv`` to ``curves.png`` (atomic write).
+
+Usage: ``python plot_curves.py RUN_DIR``.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import sys
+from pathlib import Path
+
+
+def _read(path: Path) -> dict[str, list[float]]:
+    if not path.exists():
+        return {}
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    return {k: [float(r[k]) for r in rows] for k in (rows[0] if rows else {})}
+
+
+def plot(run: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    log, val = _read(run / "log.csv"), _read(run / "val.csv")
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4))
+    if log:
+        s = log["step"]
+        for k in ("loss", "self_pts", "world_pts"):
+            ax[0].plot(s, log[k], label=k)
+        ax[0].set_title("training loss (conf-weighted)")
+        for k in ("self_err", "world_err", "pose_t", "pose_q"):
+            ax[1].plot(s, log[k], label=k)
+        ax[1].set_yscale("log")
+        ax[1].set_title("normalised errors / pose terms")
+    if val:
+        s = val["step"]
+        ax[2].plot(s, val["abs_rel"], "o-", label="Abs Rel (model)")
+        ax[2].plot(s, val["abs_rel_const"], "--", label="Abs Rel (constant depth)")
+        ax[2].plot(s, val["ate"], "s-", label="ATE (model)")
+        ax[2].plot(s, val["ate_identity"], ":", label="ATE (identity poses)")
+        ax[2].set_title("held-out validation (16 frames)")
+    for a in ax:
+        a.set_xlabel("step")
+        a.grid(alpha=0.3)
+        if a.lines:
+            a.legend(fontsize=8)
+    fig.tight_layout()
+    out = run / "curves.png"
+    tmp = run / "curves.tmp.png"
+    fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    os.replace(tmp, out)
+    return out
+
+
+if __name__ == "__main__":
+    print(plot(Path(sys.argv[1])))

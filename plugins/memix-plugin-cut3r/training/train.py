@@ -1,0 +1,236 @@
+"""Train a tiny CUT3R-architecture model on procedural room sequences.
+
+Run (from anywhere)::
+
+    python plugins/memix-plugin-cut3r/training/train.py --out runs/tiny --steps 4000
+    python plugins/memix-plugin-cut3r/training/train.py --out runs/tiny --steps 4000 --resume
+
+Writes into ``--out``: ``train_cache.npz`` (rendered training sequences), ``log.csv``
+(one row per logged step), ``val.csv`` (held-out metrics), ``curves.png``,
+``ckpt.pt`` (latest checkpoint: model, optimiser, step), and at the end
+``weights.safetensors`` (model weights, float32, with the architecture config as JSON in
+the ``config`` metadata field).
+
+Determinism: parameters are initialised from ``torch.manual_seed(seed)`` and batch k is
+drawn from ``default_rng((seed, k))``, so a resumed run sees the same batches as an
+uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import numpy as np
+import torch
+from data import build_cache, render_sequence, sample_batch, to_batch
+from model_io import build_model, save_weights
+from objective import cut3r_loss, make_targets
+from rollout import rollout
+from valmetrics import abs_rel, ate
+
+LOG_FIELDS = [
+    "step",
+    "elapsed_s",
+    "lr",
+    "frames",
+    "loss",
+    "self_pts",
+    "world_pts",
+    "pose_t",
+    "pose_q",
+    "self_err",
+    "world_err",
+    "it_per_s",
+]
+VAL_FIELDS = ["step", "abs_rel", "ate", "abs_rel_const", "ate_identity"]
+VAL_SEEDS = (9000, 9001, 9002, 9003)  # held-out (training seeds start at 10_000)
+
+
+def lr_at(step: int, base: float, total: int, warmup: int) -> float:
+    if step < warmup:
+        return base * (step + 1) / warmup
+    p = (step - warmup) / max(1, total - warmup)
+    return base * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(1.0, p))))
+
+
+def _append_csv(path: Path, fields: list[str], row: dict) -> None:
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        if new:
+            w.writeheader()
+        w.writerow(row)
+
+
+@torch.no_grad()
+def validate(model, val_seqs) -> dict:
+    """Held-out 16-frame streams: Abs Rel (median scale) and ATE (Sim(3)) vs trivial baselines."""
+    model.eval()
+    ar, at, arc, ati = [], [], [], []
+    for s in val_seqs:
+        b = to_batch(s.rgb[None], s.depth[None], s.c2w[None], s.K)
+        r = rollout(model, b.imgs)
+        depth = r.pts_self[0, ..., 2].numpy()
+        ar.append(abs_rel(depth, s.depth))
+        arc.append(abs_rel(np.ones_like(s.depth), s.depth))
+        gt_c = (np.linalg.inv(s.c2w[0]) @ s.c2w)[:, :3, 3]
+        at.append(ate(r.pose[0, :, :3].double().numpy(), gt_c))
+        ati.append(ate(np.zeros_like(gt_c), gt_c))
+    model.train()
+    return {
+        "abs_rel": float(np.mean(ar)),
+        "ate": float(np.mean(at)),
+        "abs_rel_const": float(np.mean(arc)),
+        "ate_identity": float(np.mean(ati)),
+    }
+
+
+def save_ckpt(path: Path, model, opt, step: int, args) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save(
+        {"model": model.state_dict(), "opt": opt.state_dict(), "step": step, "args": vars(args)},
+        tmp,
+    )
+    os.replace(tmp, path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--steps", type=int, default=4000)
+    ap.add_argument("--lr", type=float, default=5e-4)
+    ap.add_argument("--warmup", type=int, default=200)
+    ap.add_argument("--weight-decay", type=float, default=0.05)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--min-frames", type=int, default=4)
+    ap.add_argument("--max-frames", type=int, default=16)
+    ap.add_argument("--frames-per-batch", type=int, default=32)
+    ap.add_argument("--max-stride", type=int, default=3)
+    ap.add_argument("--data", choices=["synth", "rooms"], default="synth")
+    ap.add_argument("--num-seqs", type=int, default=360)
+    ap.add_argument("--seq-len", type=int, default=48)
+    ap.add_argument("--pose-weight", type=float, default=1.0)
+    ap.add_argument("--alpha", type=float, default=0.2)
+    ap.add_argument("--config", default="tiny", help="architecture preset (see model_io.CONFIGS)")
+    ap.add_argument("--log-every", type=int, default=20)
+    ap.add_argument("--val-every", type=int, default=250)
+    ap.add_argument("--ckpt-every", type=int, default=200)
+    ap.add_argument("--resume", action="store_true")
+    args = ap.parse_args(argv)
+
+    torch.set_num_threads(args.threads)
+    args.out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(args.seed)
+    model, cfg = build_model(args.config)
+    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+    start = 0
+    ckpt_path = args.out / "ckpt.pt"
+    if args.resume:
+        if not ckpt_path.exists():
+            print(f"--resume: no checkpoint at {ckpt_path}", file=sys.stderr)
+            return 2
+        ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["opt"])
+        start = int(ck["step"])
+        print(f"resumed at step {start}", flush=True)
+    else:
+        for p in (args.out / "log.csv", args.out / "val.csv"):
+            p.unlink(missing_ok=True)
+
+    cache = build_cache(args.out / "train_cache.npz", args.num_seqs, args.seq_len, args.data)
+    val_seqs = [render_sequence(args.data, s, 16) for s in VAL_SEEDS]
+    n_params = sum(p.numel() for p in model.parameters())
+    print(f"config {args.config}: {n_params / 1e6:.2f} M params; {json.dumps(cfg)}", flush=True)
+
+    model.train()
+    t_last, n_last, t0 = time.time(), 0, time.time()
+    for step in range(start, args.steps):
+        lr = lr_at(step, args.lr, args.steps, args.warmup)
+        for g in opt.param_groups:
+            g["lr"] = lr
+        b = sample_batch(
+            cache,
+            args.seed,
+            step,
+            args.min_frames,
+            args.max_frames,
+            args.frames_per_batch,
+            args.max_stride,
+        )
+        gt = make_targets(b.depth, b.c2w, b.K)
+        r = rollout(model, b.imgs)
+        terms = cut3r_loss(
+            r.pts_self,
+            r.conf_self,
+            r.pts_world,
+            r.conf_world,
+            r.pose,
+            gt,
+            alpha=args.alpha,
+            pose_weight=args.pose_weight,
+        )
+        if not torch.isfinite(terms.total):
+            print(f"non-finite loss at step {step}; skipping batch", flush=True)
+            opt.zero_grad(set_to_none=True)
+            continue
+        opt.zero_grad(set_to_none=True)
+        terms.total.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        n_last += 1
+        done = step + 1
+        if done % args.log_every == 0 or done == args.steps:
+            now = time.time()
+            ips = n_last / max(now - t_last, 1e-9)
+            t_last, n_last = now, 0
+            row = {
+                "step": done,
+                "elapsed_s": round(now - t0, 1),
+                "lr": f"{lr:.3e}",
+                "frames": int(b.imgs.shape[0] * b.imgs.shape[1]),
+                "it_per_s": round(ips, 3),
+            }
+            for k in LOG_FIELDS[4:-1]:
+                row[k] = round(float(getattr(terms, "total" if k == "loss" else k).detach()), 5)
+            _append_csv(args.out / "log.csv", LOG_FIELDS, row)
+            print(
+                f"step {done}/{args.steps} loss {row['loss']:.4f} self {row['self_err']:.4f} "
+                f"world {row['world_err']:.4f} t {row['pose_t']:.4f} q {row['pose_q']:.4f} "
+                f"lr {lr:.2e} {ips:.2f} it/s",
+                flush=True,
+            )
+        if done % args.val_every == 0 or done == args.steps:
+            v = validate(model, val_seqs)
+            _append_csv(args.out / "val.csv", VAL_FIELDS, {"step": done, **v})
+            print(f"val {done}: {json.dumps(v)}", flush=True)
+        if done % args.ckpt_every == 0 or done == args.steps:
+            save_ckpt(ckpt_path, model, opt, done, args)
+            try:
+                from plot_curves import plot
+
+                plot(args.out)
+            except Exception as exc:  # plotting must never kill a run
+                print(f"plot failed: {exc}", flush=True)
+    save_weights(
+        model,
+        cfg,
+        args.out / "weights.safetensors",
+        {"steps": str(args.steps), "seed": str(args.seed)},
+    )
+    print(f"wrote {args.out / 'weights.safetensors'}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
