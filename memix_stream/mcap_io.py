@@ -118,6 +118,8 @@ class ChunkInfo:
     uncompressed_size: int
     uncompressed_crc: int  # 0 = not recorded
     compression: str  # "", "zstd" or "lz4"
+    start_time: int = 0  # message_start_time of the chunk header
+    end_time: int = 2**64 - 1
 
 
 @dataclass
@@ -164,6 +166,7 @@ class McapIndex:
     metadata: list[tuple[str, dict[str, str]]] = field(default_factory=list)
     damage: Damage | None = None
     used_summary: bool = False
+    problems: list[str] = field(default_factory=list)  # non-fatal damage (e.g. metadata)
 
 
 def _record_at(data: bytes | memoryview, pos: int, limit: int) -> tuple[int, int, int]:
@@ -376,6 +379,7 @@ def _from_summary(f: BinaryIO, idx: McapIndex) -> bool:
     if summary_crc and zlib.crc32(tail[:-12], zlib.crc32(summ)) != summary_crc:
         return False
     chunk_idx: list[tuple[int, int, dict[int, int], int, str, int, int]] = []
+    stats: dict[int, int] | None = None
     try:
         pos = 0
         while pos < len(summ):
@@ -400,14 +404,27 @@ def _from_summary(f: BinaryIO, idx: McapIndex) -> bool:
                 comp = b.string()
                 csize, usize = b.u64(), b.u64()
                 chunk_idx.append((start, length, mio, mil, comp, csize, usize))
+            elif op == OP_STATISTICS:
+                b.u64(), b.u16(), b.u32(), b.u32(), b.u32(), b.u32(), b.u64(), b.u64()
+                nbytes = b.u32()
+                sub = _Buf(summ, b._take(nbytes), b.pos)
+                stats = {}
+                while sub.pos < sub.end:
+                    cid = sub.u16()
+                    stats[cid] = sub.u64()
             elif op == OP_METADATA_INDEX:
                 moff, mlen = b.u64(), b.u64()
                 f.seek(moff)
                 rec = f.read(mlen)
-                rop, r0, r1 = _record_at(rec, 0, len(rec))
-                if rop == OP_METADATA:
-                    rb = _Buf(rec, r0, r1)
-                    idx.metadata.append((rb.string(), rb.str_map()))
+                try:
+                    rop, r0, r1 = _record_at(rec, 0, len(rec))
+                    if rop == OP_METADATA:
+                        rb = _Buf(rec, r0, r1)
+                        idx.metadata.append((rb.string(), rb.str_map()))
+                except _Malformed as exc:
+                    idx.problems.append(
+                        f"metadata record at byte {moff} is damaged ({exc}); skipped"
+                    )
             pos = b1
     except (_Malformed, struct.error):
         return False
@@ -415,7 +432,7 @@ def _from_summary(f: BinaryIO, idx: McapIndex) -> bool:
         return False  # unchunked file or no chunk index: scan the data section instead
     chunk_idx.sort(key=lambda c: c[0])
     per_channel: dict[int, list[tuple[np.ndarray, int]]] = {}
-    for start, length, _mio, mil, _comp, _cs, _us in chunk_idx:
+    for start, length, mio, mil, _comp, _cs, _us in chunk_idx:
         f.seek(start)
         info = _chunk_info(f.read(min(length + 9, 1 << 16)), start, idx.size)
         if info is None:
@@ -428,19 +445,49 @@ def _from_summary(f: BinaryIO, idx: McapIndex) -> bool:
         region = f.read(mil)
         if len(region) != mil:
             return False
+        found: dict[int, np.ndarray] = {}
         try:
             p = 0
             while p < mil:
                 op, b0, b1 = _record_at(region, p, mil)
                 if op == OP_MESSAGE_INDEX:
                     cid, arr = _parse_message_index(_Buf(region, b0, b1))
-                    per_channel.setdefault(cid, []).append((arr, ci))
+                    if mio.get(cid) != start + length + p:
+                        raise _Malformed(
+                            f"message index for channel {cid} is not where the chunk index says"
+                        )
+                    _check_entries(arr, info)
+                    found[cid] = arr
                 p = b1
+            if set(found) != set(mio):
+                raise _Malformed("message indexes do not match the chunk index")
         except _Malformed:
-            return False
+            try:  # list the chunk's messages from its records instead
+                _list_chunk(f, idx, ci, per_channel)
+            except StreamCorruptError as exc:
+                del idx.chunks[ci:]
+                idx.damage = Damage(exc.position, str(exc).split(": ", 1)[-1])
+                break
+            continue
+        for cid, arr in found.items():
+            per_channel.setdefault(cid, []).append((arr, ci))
+    if stats is not None and idx.damage is None:
+        counts = {cid: sum(len(a) for a, _ in parts) for cid, parts in per_channel.items()}
+        if any(counts.get(cid, 0) != n for cid, n in stats.items()):
+            return False  # the summary disagrees with itself: rebuild by scanning
     _finish_refs(idx, per_channel)
     idx.used_summary = True
     return True
+
+
+def _check_entries(arr: np.ndarray, c: ChunkInfo) -> None:
+    """Message-index entries must lie inside their chunk's time range and records."""
+    if len(arr) and (
+        int(arr[:, 0].min()) < c.start_time
+        or int(arr[:, 0].max()) > c.end_time
+        or int(arr[:, 1].max()) >= c.uncompressed_size
+    ):
+        raise _Malformed("message index entries fall outside their chunk")
 
 
 def _chunk_info(head: bytes, offset: int, size: int) -> ChunkInfo | None:
@@ -450,7 +497,7 @@ def _chunk_info(head: bytes, offset: int, size: int) -> ChunkInfo | None:
         if op != OP_CHUNK:
             return None
         b = _Buf(head, 9, len(head))
-        b.u64(), b.u64()
+        t0, t1 = b.u64(), b.u64()
         usize, crc = b.u64(), b.u32()
         comp = b.string()
         csize = b.u64()
@@ -458,7 +505,7 @@ def _chunk_info(head: bytes, offset: int, size: int) -> ChunkInfo | None:
         return None
     if b.pos + csize != 9 + n or offset + 9 + n > size:
         return None
-    return ChunkInfo(offset, offset + b.pos, csize, usize, crc, comp)
+    return ChunkInfo(offset, offset + b.pos, csize, usize, crc, comp, t0, t1)
 
 
 def _scan(f: BinaryIO, idx: McapIndex, pos: int) -> None:
@@ -476,6 +523,11 @@ def _scan(f: BinaryIO, idx: McapIndex, pos: int) -> None:
             return True
         ci, ix = pending, pending_ix
         pending, pending_ix = None, []
+        try:
+            for _, arr in ix:
+                _check_entries(arr, idx.chunks[ci])
+        except _Malformed:
+            complete = False
         if complete and ix and all(cid in idx.channels for cid, _ in ix):
             for cid, arr in ix:
                 per_channel.setdefault(cid, []).append((arr, ci))
@@ -510,6 +562,7 @@ def _scan(f: BinaryIO, idx: McapIndex, pos: int) -> None:
             break
         if op in (OP_FOOTER, OP_DATA_END):
             break
+        f.seek(pos + 9)  # close_pending may have read elsewhere
         try:
             if op == OP_CHUNK:
                 info = _chunk_info(head + f.read(min(n, 1 << 16)), pos, size)
@@ -530,7 +583,12 @@ def _scan(f: BinaryIO, idx: McapIndex, pos: int) -> None:
                     c = _parse_channel(b)
                     idx.channels[c.id] = c
                 else:
-                    idx.metadata.append((b.string(), b.str_map()))
+                    try:
+                        idx.metadata.append((b.string(), b.str_map()))
+                    except _Malformed as exc:
+                        idx.problems.append(
+                            f"metadata record at byte {pos} is damaged ({exc}); skipped"
+                        )
             elif op == OP_MESSAGE:
                 b = _Buf(f.read(min(n, 22)))
                 cid, _seq, lt = b.u16(), b.u32(), b.u64()

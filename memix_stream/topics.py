@@ -6,7 +6,12 @@ from dataclasses import dataclass, field
 
 from memix_stream import profile
 from memix_stream.codec import SUPPORTED_ENCODINGS, channel_kind, make_decoder, schema_name
-from memix_stream.errors import DecodeError, TopicNotFoundError, UnsupportedEncodingError
+from memix_stream.errors import (
+    DecodeError,
+    StreamCorruptError,
+    TopicNotFoundError,
+    UnsupportedEncodingError,
+)
 from memix_stream.imaging import COLOR_ENCODINGS, DEPTH_ENCODINGS
 from memix_stream.mcap_io import Channel, McapFile
 from memix_stream.messages import CALIBRATION, COMPRESSED, IMAGE, TRANSFORM, TransformMsg
@@ -180,11 +185,11 @@ def detect(
         ch = chosen["pose"]
         dec = make_decoder(idx, ch)
         children: list[str] = []
-        for i in range(min(20, count[ch.id])):
+        for i in range(min(5, count[ch.id])):
             try:
                 tfs = dec(mf.read_message(ch.id, i).data)
-            except DecodeError:
-                continue
+            except (DecodeError, StreamCorruptError):
+                continue  # damage is reported when (if) the frame that needs it is read
             children += [t.child for t in tfs if isinstance(t, TransformMsg)]
         if img_frame and img_frame in children:
             frame = img_frame
