@@ -269,7 +269,7 @@ def info(path: str | os.PathLike) -> dict[str, Any]:
         meta = read_metadata(path)
         with safe_open(str(path), framework="pt") as f:
             shapes = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}  # noqa: SIM118
-            dtypes = sorted({str(f.get_slice(k).get_dtype()) for k in f.keys()})
+            dtypes = sorted({str(f.get_slice(k).get_dtype()) for k in f.keys()})  # noqa: SIM118
         cfg = config_from_file(path)
         fmt = meta.get(META_FORMAT, "safetensors (no memix metadata)")
         if cfg is None:
