@@ -173,9 +173,14 @@ class ReconstructionEnv(StreamReplayEnv):
             rot, tdir = pose_errors(np.asarray(pred.camera_pose, dtype=np.float64), gt_rel)
             reward = -(rot + tdir)
             extra.update(rot_err_rad=rot, trans_dir_err_rad=tdir, reward_kind="pose")
-        obs, _, terminated, truncated, info = super().step(None)
+        terminated = self._pos + 1 >= len(self._frames)  # the frame just run was the last
+        if not terminated:
+            self._pos += 1
+            self._frame = self._load(self._pos)
+        self._done = terminated
+        info = self._info(self._frame)
         info.update(extra)
-        return obs, float(reward), terminated, truncated, info
+        return self._obs(self._frame), float(reward), terminated, False, info
 
     def close(self) -> None:
         handle = getattr(self, "handle", None)

@@ -22,7 +22,13 @@ def random_frames(n: int, h: int = 4, w: int = 6, seed: int = 0) -> list[ms.Fram
         depth = rng.uniform(0.1, 9.0, (h, w)).astype(np.float32)
         depth[0, 0] = 0.0
         depth[0, 1] = np.nan
-        k = np.array([[rng.uniform(100, 600), 0, rng.uniform(1, 5)], [0, rng.uniform(100, 600), 2.5], [0, 0, 1]])
+        k = np.array(
+            [
+                [rng.uniform(100, 600), 0, rng.uniform(1, 5)],
+                [0, rng.uniform(100, 600), 2.5],
+                [0, 0, 1],
+            ]
+        )
         q = rng.normal(size=4)
         q /= np.linalg.norm(q)
         pose7 = np.concatenate([rng.normal(size=3) * 3, q])

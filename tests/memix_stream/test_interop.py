@@ -33,7 +33,9 @@ def test_ros2_bag_from_mcap_ros2_writer(tmp_path):
     with open(path, "wb") as f:
         w = Ros2Writer(f)
         s_img = w.register_msgdef("sensor_msgs/msg/Image", SCHEMAS["sensor_msgs/msg/Image"])
-        s_info = w.register_msgdef("sensor_msgs/msg/CameraInfo", SCHEMAS["sensor_msgs/msg/CameraInfo"])
+        s_info = w.register_msgdef(
+            "sensor_msgs/msg/CameraInfo", SCHEMAS["sensor_msgs/msg/CameraInfo"]
+        )
         s_tf = w.register_msgdef("tf2_msgs/msg/TFMessage", SCHEMAS["tf2_msgs/msg/TFMessage"])
         hdr = {"stamp": _stamp(times[0]), "frame_id": "cam"}
         w.write_message("/cam/camera_info", s_info, {
@@ -94,18 +96,56 @@ def test_foxglove_protobuf_file(tmp_path):
         w = ProtobufWriter(f)
         for i in range(3):
             t = 10**9 + i * 50_000_000
-            w.write_message("/camera/rgb", RawImage(timestamp=_ts(t), frame_id="cam", width=3, height=4,
-                            encoding="rgb8", step=9, data=imgs[i].tobytes()), log_time=t, publish_time=t)
-            w.write_message("/camera/depth", RawImage(timestamp=_ts(t), frame_id="cam", width=3, height=4,
-                            encoding="32FC1", step=12, data=depth[i].tobytes()), log_time=t, publish_time=t)
-            w.write_message("/camera/calibration", CameraCalibration(timestamp=_ts(t), frame_id="cam",
-                            width=3, height=4, K=[7, 0, 1, 0, 8, 2, 0, 0, 1]), log_time=t, publish_time=t)
+            w.write_message(
+                "/camera/rgb",
+                RawImage(
+                    timestamp=_ts(t),
+                    frame_id="cam",
+                    width=3,
+                    height=4,
+                    encoding="rgb8",
+                    step=9,
+                    data=imgs[i].tobytes(),
+                ),
+                log_time=t,
+                publish_time=t,
+            )
+            w.write_message(
+                "/camera/depth",
+                RawImage(
+                    timestamp=_ts(t),
+                    frame_id="cam",
+                    width=3,
+                    height=4,
+                    encoding="32FC1",
+                    step=12,
+                    data=depth[i].tobytes(),
+                ),
+                log_time=t,
+                publish_time=t,
+            )
+            w.write_message(
+                "/camera/calibration",
+                CameraCalibration(
+                    timestamp=_ts(t),
+                    frame_id="cam",
+                    width=3,
+                    height=4,
+                    K=[7, 0, 1, 0, 8, 2, 0, 0, 1],
+                ),
+                log_time=t,
+                publish_time=t,
+            )
             tf = FrameTransform(timestamp=_ts(t), parent_frame_id="world", child_frame_id="cam")
             tf.translation.x, tf.rotation.w = float(i), 1.0
             w.write_message("/tf", tf, log_time=t, publish_time=t)
         w.finish()  # fmt: skip
     s = ms.open(path)
-    assert (s.topics.image, s.topics.depth, s.topics.calibration) == ("/camera/rgb", "/camera/depth", "/camera/calibration")
+    assert (s.topics.image, s.topics.depth, s.topics.calibration) == (
+        "/camera/rgb",
+        "/camera/depth",
+        "/camera/calibration",
+    )
     for i, fr in enumerate(s):
         np.testing.assert_array_equal(fr.image, imgs[i])
         assert fr.depth.tobytes() == depth[i].tobytes()

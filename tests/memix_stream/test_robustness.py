@@ -21,7 +21,9 @@ def _write(path, n=8, **kw):
     frames = random_frames(n, h=8, w=10, seed=5)
     with ms.Recorder(path, chunk_size=600, **kw) as rec:
         for f in frames:
-            rec.add_frame(f.timestamp_ns, f.image, depth=f.depth, intrinsics=f.intrinsics, pose=f.pose)
+            rec.add_frame(
+                f.timestamp_ns, f.image, depth=f.depth, intrinsics=f.intrinsics, pose=f.pose
+            )
     return frames
 
 
@@ -50,7 +52,9 @@ def test_truncated_mid_chunk_keeps_earlier_frames(tmp_path, compression):
     bad.write_bytes(data[:cut])
     got, err = _read_all(bad)
     assert isinstance(err, ms.StreamCorruptError)
-    assert str(bad) in str(err) and f"byte {cut_chunk.offset}" in str(err) and "truncated" in str(err)
+    assert (
+        str(bad) in str(err) and f"byte {cut_chunk.offset}" in str(err) and "truncated" in str(err)
+    )
     assert err.position == cut_chunk.offset and err.frame == len(got)
     assert 0 < len(got) < len(frames)
     for a, b in zip(got, frames):
@@ -119,7 +123,11 @@ def test_missing_topic_lists_topics_present(tmp_path):
     with pytest.raises(ms.TopicNotFoundError) as ei:
         ms.open(src, image_topic="/nope")
     msg = str(ei.value)
-    assert "/nope" in msg and "/camera/color/image" in msg and "/tf [tf2_msgs/msg/TFMessage, cdr] 2 messages" in msg
+    assert (
+        "/nope" in msg
+        and "/camera/color/image" in msg
+        and "/tf [tf2_msgs/msg/TFMessage, cdr] 2 messages" in msg
+    )
     with pytest.raises(ms.TopicNotFoundError, match="not a depth type"):
         ms.open(src, depth_topic="/tf")
     s = ms.open(src, depth_topic="", pose_topic="")
@@ -129,8 +137,14 @@ def test_missing_topic_lists_topics_present(tmp_path):
 @pytest.mark.parametrize(
     "name,expected",
     [
-        ("test_bag_for_seek_0.mcap", ["topic1 [test_msgs/BasicTypes, cdr] 5 messages", "no image topic"]),
-        ("cdr_test_0.mcap", ["/test_topic [test_msgs/msg/BasicTypes, cdr] 3", "/array_topic", "no image topic"]),
+        (
+            "test_bag_for_seek_0.mcap",
+            ["topic1 [test_msgs/BasicTypes, cdr] 5 messages", "no image topic"],
+        ),
+        (
+            "cdr_test_0.mcap",
+            ["/test_topic [test_msgs/msg/BasicTypes, cdr] 3", "/array_topic", "no image topic"],
+        ),
         ("talker.mcap", ["/topic [std_msgs/msg/String, cdr] 10", "/rosout", "no image topic"]),
         ("only_services.mcap", ["example_interfaces/srv/AddTwoInts_Event", "no image topic"]),
     ],
@@ -155,7 +169,7 @@ def test_real_file_with_wrong_message_encoding():
 
 def test_real_files_scan_and_summary_agree():
     """Index each real file from its summary and by a linear scan; both list the same messages."""
-    from memix_stream.mcap_io import _scan, McapIndex
+    from memix_stream.mcap_io import McapIndex, _scan
 
     for p in sorted(SHARED.glob("*.mcap")):
         with McapFile(p) as mf, open(p, "rb") as f:

@@ -20,7 +20,9 @@ from .conftest import random_frames
 def _write(path, frames, **kw):
     with ms.Recorder(path, **kw) as rec:
         for f in frames:
-            rec.add_frame(f.timestamp_ns, f.image, depth=f.depth, intrinsics=f.intrinsics, pose=f.pose)
+            rec.add_frame(
+                f.timestamp_ns, f.image, depth=f.depth, intrinsics=f.intrinsics, pose=f.pose
+            )
 
 
 def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
@@ -93,9 +95,9 @@ def test_compressed_images_are_stored_unchanged(tmp_path):
     with open(path, "rb") as fh:
         got = [
             (d.format, bytes(d.data))
-            for _, _, _, d in make_reader(fh, decoder_factories=[Ros2DecoderFactory()]).iter_decoded_messages(
-                topics=[profile.RGB_COMPRESSED_TOPIC]
-            )
+            for _, _, _, d in make_reader(
+                fh, decoder_factories=[Ros2DecoderFactory()]
+            ).iter_decoded_messages(topics=[profile.RGB_COMPRESSED_TOPIC])
         ]
     assert got == [("png", b) for b in blobs] + [("jpeg", jpeg)]
     s = ms.open(path)

@@ -1,0 +1,84 @@
+"""The ``memix stream`` commands (through the plugin hook) and their registration cost."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+
+import memix_stream as ms
+from memix_stream import plugin
+
+
+def _run(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="memix")
+    sub = parser.add_subparsers(dest="command")
+    plugin.register_commands(sub)
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+def test_synth_info_convert(tmp_path, capsys):
+    out = tmp_path / "s.mcap"
+    assert (
+        _run(
+            [
+                "stream",
+                "synth",
+                str(out),
+                "--frames",
+                "5",
+                "--width",
+                "8",
+                "--height",
+                "6",
+                "--seed",
+                "2",
+            ]
+        )
+        == 0
+    )
+    assert len(ms.open(out)) == 5
+    capsys.readouterr()
+    assert _run(["stream", "info", str(out), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["stream"]["frames"] == 5 and d["stream"]["resolution"] == [8, 6]
+    assert d["stream"]["ground_truth"] == {
+        "depth_frames": 5,
+        "intrinsics": True,
+        "pose": True,
+        "depth": True,
+    }
+    assert _run(["stream", "info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "frames: 5" in text and "pose (camera-to-world): /tf" in text
+    imgs = tmp_path / "imgs"
+    imgs.mkdir()
+    from PIL import Image
+
+    for i in range(2):
+        Image.new("RGB", (4, 3), (i, 2, 3)).save(imgs / f"{i}.png")
+    assert (
+        _run(["stream", "convert", "images", str(imgs), str(tmp_path / "i.mcap"), "--fps", "5"])
+        == 0
+    )
+    assert ms.open(tmp_path / "i.mcap")[1].timestamp_ns == 200_000_000
+    assert _run(["stream", "convert", "tum", str(imgs), str(tmp_path / "t.mcap")]) == 1
+    assert "rgb.txt" in capsys.readouterr().err
+
+
+def test_info_on_a_file_without_images(capsys):
+    assert _run(["stream", "info", "/work/shared/mcap/talker.mcap"]) == 2
+    out = capsys.readouterr().out
+    assert "/rosout" in out and "no image topic" in out
+
+
+def test_registration_does_not_import_torch():
+    code = (
+        "import argparse, sys\n"
+        "import memix_stream.plugin as p\n"
+        "p.register_commands(argparse.ArgumentParser().add_subparsers())\n"
+        "assert 'torch' not in sys.modules, 'torch imported'\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
