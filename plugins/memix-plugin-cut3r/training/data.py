@@ -82,8 +82,14 @@ def build_cache(
         print(f"cache {path} has other sizes/seeds/source, re-rendering", flush=True)
     t0 = time.time()
     seqs = []
-    for i in range(num_seqs):
-        seqs.append(render_sequence(source, seed_base + i, seq_len))
+    seed = seed_base
+    while len(seqs) < num_seqs:
+        try:
+            seqs.append(render_sequence(source, seed, seq_len))
+        except ValueError as exc:  # a generator that cannot build this seed's scene: skip it
+            print(f"seed {seed}: skipped ({exc})", flush=True)
+        seed += 1
+        i = len(seqs) - 1
         if (i + 1) % 50 == 0:
             print(f"rendered {i + 1}/{num_seqs} sequences ({time.time() - t0:.0f}s)", flush=True)
     cache = Cache(

@@ -1,0 +1,286 @@
+"""``memix demo``: the shipped tiny CUT3R on a held-out synthetic stream, four update rules.
+
+The plugin ships ``weights/cut3r-synth-tiny.safetensors``: a tiny CUT3R-architecture
+network (5.3 M parameters, 64×48 input, patch 8, S = 64 state tokens) trained on
+``memix stream synth`` scenes by ``plugins/memix-plugin-cut3r/training/train.py``. Training
+used scene seeds ≥ 10 000; the demo and the tests use seeds below that, so every stream
+here is unseen.
+
+:func:`run_demo` renders one stream, runs each policy (default ``cut3r``, ``ttt3r``,
+``cut3r_memix``, ``ttt3r_memix``) over it frame by frame, prints the comparison table
+(ATE and RPE after Sim(3) alignment, Abs Rel and δ<1.25 with one median scale per
+sequence, frames per second), and writes into ``out_dir``: ``results.json``,
+``table.md``, ``trajectories.png`` (aligned camera paths and per-frame depth error), one
+``recon_<policy>.ply`` per policy and ``recon_gt.ply`` (points in the first camera's frame, metres; predictions
+scaled by their median-depth scale).
+
+Conventions: poses are camera-to-world [4, 4] float64; depth [H, W] float32 metres.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+WEIGHTS_NAME = "cut3r-synth-tiny.safetensors"
+DEFAULT_POLICIES = ("cut3r", "ttt3r", "cut3r_memix", "ttt3r_memix")
+DEMO_SEED = 7
+"""Scene seed of the demo stream (held out: training used seeds ≥ 10 000)."""
+INPUT_SIZE = 64
+"""Preprocessing size for the shipped weights: 64×48 frames pass through unchanged."""
+
+
+def shipped_weights() -> Path:
+    """Path of the shipped weights file (package data of memix-plugin-cut3r)."""
+    from importlib.resources import files
+
+    path = Path(str(files("memix_cut3r") / "weights" / WEIGHTS_NAME))
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{path}: the shipped CUT3R weights are missing; reinstall memix-plugin-cut3r "
+            "or train them with plugins/memix-plugin-cut3r/training/train.py"
+        )
+    return path
+
+
+@dataclass
+class Stream:
+    """A rendered stream: rgb [T, H, W, 3] uint8, depth [T, H, W] float32 m,
+    poses [T, 4, 4] float64 camera-to-world, K [3, 3] float64."""
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    poses: np.ndarray
+    K: np.ndarray
+    seed: int
+
+
+def held_out_stream(frames: int, seed: int = DEMO_SEED, revisits: bool = False) -> Stream:
+    """``memix_stream.synth.generate(frames, seed=seed)`` at 64×48, collected into arrays."""
+    if seed >= 10_000:
+        raise ValueError(f"seed {seed} is a training seed (≥ 10 000); held-out seeds are lower")
+    from memix_stream import synth
+
+    fr = list(synth.generate(frames, seed=seed, revisits=revisits))
+    return Stream(
+        rgb=np.stack([f.image for f in fr]),
+        depth=np.stack([f.depth for f in fr]).astype(np.float32),
+        poses=np.stack([f.pose for f in fr]),
+        K=fr[0].intrinsics,
+        seed=seed,
+    )
+
+
+@dataclass
+class PolicyOutput:
+    """Per-frame predictions of one run: depth [T, H, W], poses [T, 4, 4] (camera-to-world,
+    world = first camera), world points [T, H, W, 3], confidence [T, H, W], seconds."""
+
+    policy: str
+    depth: np.ndarray
+    poses: np.ndarray
+    world: np.ndarray
+    conf: np.ndarray
+    seconds: float
+
+    @property
+    def fps(self) -> float:
+        return len(self.depth) / max(self.seconds, 1e-9)
+
+
+def load_model(weights: str | Path | None = None) -> tuple[Any, Any]:
+    """(adapter, model) for ``weights`` (default: the shipped file), eval mode on CPU."""
+    from .adapter import Cut3rAdapter
+
+    adapter = Cut3rAdapter()
+    model = adapter.build(None, weights=str(weights or shipped_weights()))
+    return adapter, model
+
+
+def run_policy(adapter: Any, model: Any, policy: str, rgb: np.ndarray) -> PolicyOutput:
+    """Stream ``rgb`` [T, H, W, 3] through ``model`` with ``policy`` attached (then detached)."""
+    import torch
+
+    depth, poses, world, conf = [], [], [], []
+    with adapter.streamer(model, policy, size=INPUT_SIZE) as st, torch.inference_mode():
+        t0 = time.perf_counter()
+        for img in rgb:
+            p = st.step(img)
+            depth.append(p.depth)
+            poses.append(p.camera_pose)
+            world.append(p.pts3d_world)
+            conf.append(p.conf)
+        dt = time.perf_counter() - t0
+    return PolicyOutput(
+        policy, np.stack(depth), np.stack(poses), np.stack(world), np.stack(conf), dt
+    )
+
+
+def score(out: PolicyOutput, stream: Stream) -> dict[str, float]:
+    """ATE / RPE (Sim(3), evo definitions), Abs Rel / δ<1.25 (median scale), fps."""
+    from memix.metrics import evaluate_depth, evaluate_poses
+
+    pm = evaluate_poses(out.poses, stream.poses)
+    dm = evaluate_depth(out.depth, stream.depth, "median")
+    return {
+        "ate": pm.ate,
+        "rpe_trans": pm.rpe_trans,
+        "rpe_rot_deg": pm.rpe_rot_deg,
+        "abs_rel": dm.abs_rel,
+        "delta_1": dm.delta_1,
+        "depth_scale": dm.scale,
+        "fps": out.fps,
+    }
+
+
+def baselines(stream: Stream) -> dict[str, float]:
+    """Trivial predictors: constant depth (Abs Rel, median scale) and identity poses (ATE).
+
+    The identity trajectory is degenerate for Umeyama; its best Sim(3) alignment (scale → 0)
+    puts every position at the GT centroid, so its ATE is the RMS distance of the GT
+    camera centres from their centroid.
+    """
+    from memix.metrics import evaluate_depth
+
+    c = stream.poses[:, :3, 3]
+    return {
+        "abs_rel_constant_depth": evaluate_depth(
+            np.ones_like(stream.depth), stream.depth, "median"
+        ).abs_rel,
+        "ate_identity_poses": float(np.sqrt(np.mean(np.sum((c - c.mean(0)) ** 2, axis=1)))),
+    }
+
+
+def format_table(rows: dict[str, dict[str, float]], base: dict[str, float] | None = None) -> str:
+    """A Markdown table of :func:`score` rows (one per policy)."""
+    head = "| policy | ATE (m) | RPE trans (m) | RPE rot (°) | Abs Rel | δ<1.25 | fps |"
+    lines = [head, "|" + "---|" * 7]
+    for name, r in rows.items():
+        lines.append(
+            f"| {name} | {r['ate']:.4f} | {r['rpe_trans']:.4f} | {r['rpe_rot_deg']:.3f} | "
+            f"{r['abs_rel']:.4f} | {r['delta_1']:.4f} | {r['fps']:.1f} |"
+        )
+    if base:
+        lines.append(
+            f"| *constant depth / identity pose* | {base['ate_identity_poses']:.4f} | – | – | "
+            f"{base['abs_rel_constant_depth']:.4f} | – | – |"
+        )
+    return "\n".join(lines)
+
+
+def _gt_world_points(stream: Stream) -> np.ndarray:
+    """GT points of every frame in the first camera's frame, [T, H, W, 3]."""
+    h, w = stream.depth.shape[1:]
+    jj, ii = np.mgrid[0:h, 0:w]
+    K = stream.K
+    rays = np.stack([(ii - K[0, 2]) / K[0, 0], (jj - K[1, 2]) / K[1, 1], np.ones((h, w))], -1)
+    cam = rays[None] * stream.depth[..., None]
+    rel = np.linalg.inv(stream.poses[0])[None] @ stream.poses
+    return np.einsum("tij,thwj->thwi", rel[:, :3, :3], cam) + rel[:, None, None, :3, 3]
+
+
+def write_outputs(
+    out_dir: Path, stream: Stream, outs: Sequence[PolicyOutput], max_points: int = 60_000
+) -> list[Path]:
+    """Plots and PLY reconstructions (see module docstring); returns the written paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from memix.evaluation.ply import subsample_points, write_ply
+    from memix.metrics import align_depth, align_trajectory
+
+    written = []
+    gt_c = (np.linalg.inv(stream.poses[0])[None] @ stream.poses)[:, :3, 3]
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4.5))
+    ax[0].plot(gt_c[:, 0], gt_c[:, 2], "k-", lw=2.5, label="ground truth")
+    for o in outs:
+        rel = np.linalg.inv(stream.poses[0])[None] @ stream.poses
+        aligned, _ = align_trajectory(o.poses, rel)
+        ax[0].plot(aligned[:, 0, 3], aligned[:, 2, 3], label=o.policy)
+        s, _ = align_depth(o.depth, stream.depth, "median")
+        err = np.abs(s * o.depth - stream.depth) / stream.depth
+        ax[1].plot(err.reshape(len(err), -1).mean(1), label=o.policy)
+    ax[0].set(
+        title="camera centres, first camera frame (x–z, Sim(3) aligned)",
+        xlabel="x (m)",
+        ylabel="z (m)",
+    )
+    ax[0].axis("equal")
+    ax[1].set(title="depth Abs Rel per frame (per-sequence median scale)", xlabel="frame")
+    for a in ax:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    fig.tight_layout()
+    for name, f in (("trajectories.png", fig),):
+        p = out_dir / name
+        tmp = out_dir / f".{name}.tmp.png"
+        f.savefig(tmp, dpi=100)
+        tmp.replace(p)
+        written.append(p)
+    plt.close(fig)
+    colors = stream.rgb.reshape(-1, 3)
+    n = colors.shape[0]
+    idx = subsample_points(n, max_points, seed=0)
+    gt = _gt_world_points(stream).reshape(-1, 3)
+    write_ply(out_dir / "recon_gt.ply", gt[idx], colors[idx])
+    written.append(out_dir / "recon_gt.ply")
+    for o in outs:
+        s, _ = align_depth(o.depth, stream.depth, "median")
+        keep = o.conf.reshape(-1) >= np.quantile(o.conf, 0.2)
+        sel = idx[keep[idx]]
+        p = out_dir / f"recon_{o.policy}.ply"
+        write_ply(p, s * o.world.reshape(-1, 3)[sel], colors[sel])
+        written.append(p)
+    return written
+
+
+def run_demo(
+    out_dir: str | Path = "memix-demo",
+    *,
+    frames: int = 96,
+    seed: int = DEMO_SEED,
+    policies: Sequence[str] = DEFAULT_POLICIES,
+    weights: str | Path | None = None,
+    threads: int | None = None,
+    echo: Callable[[str], Any] = print,
+) -> dict[str, Any]:
+    """Run the demo (module docstring); returns ``{"scores", "baselines", "files"}``."""
+    import torch
+
+    if threads is not None:
+        torch.set_num_threads(int(threads))
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    echo(f"rendering held-out synthetic stream: {frames} frames, 64x48, scene seed {seed}")
+    stream = held_out_stream(frames, seed)
+    adapter, model = load_model(weights)
+    outs, rows = [], {}
+    for pol in policies:
+        o = run_policy(adapter, model, pol, stream.rgb)
+        outs.append(o)
+        rows[pol] = score(o, stream)
+        echo(f"  {pol}: {o.fps:.1f} fps")
+    base = baselines(stream)
+    table = format_table(rows, base)
+    echo(table)
+    files = write_outputs(out, stream, outs)
+    result = {
+        "frames": frames,
+        "seed": seed,
+        "scores": rows,
+        "baselines": base,
+        "files": [str(f) for f in files],
+    }
+    (out / "table.md").write_text(table + "\n")
+    tmp = out / ".results.json.tmp"
+    tmp.write_text(json.dumps(result, indent=1))
+    tmp.replace(out / "results.json")
+    echo(f"wrote {out}/ (results.json, table.md, trajectories.png, recon_*.ply)")
+    return result

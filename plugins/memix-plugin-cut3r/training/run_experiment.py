@@ -1,0 +1,198 @@
+"""The long-stream experiment of docs/experiments.md, reproducible by one command::
+
+    python plugins/memix-plugin-cut3r/training/run_experiment.py --out docs/experiments
+
+Held-out ``memix stream synth`` scenes (seeds fixed below, all < 10 000, never used in
+training) at 50, 200 and 500 frames, each run with every policy and the shipped weights
+(default) or ``--weights``. Per run: ATE, RPE (Sim(3), evo definitions), Abs Rel and
+δ<1.25 (one median scale per sequence), fps. Writes ``results.json``, ``results.md``
+(mean over scenes per length, and the MeMix − base change), ``ate_vs_length.png``,
+``absrel_vs_length.png`` and ``per_frame_500.png`` (per-frame depth error and
+position error on the 500-frame streams).
+
+The scene seeds and lengths were fixed before any result was seen; nothing is tuned on them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+SEEDS = (101, 202, 303)
+LENGTHS = (50, 200, 500)
+POLICIES = ("cut3r", "cut3r_memix", "ttt3r", "ttt3r_memix", "ttsa3r", "ttsa3r_memix")
+PAIRS = (("cut3r", "cut3r_memix"), ("ttt3r", "ttt3r_memix"), ("ttsa3r", "ttsa3r_memix"))
+METRICS = ("ate", "rpe_trans", "rpe_rot_deg", "abs_rel", "delta_1", "fps")
+
+
+def _per_frame(out, stream) -> tuple[list[float], list[float]]:
+    """Per-frame Abs Rel (sequence median scale) and position error (sequence Sim(3))."""
+    from memix.metrics import align_depth, align_trajectory
+
+    s, _ = align_depth(out.depth, stream.depth, "median")
+    ar = (np.abs(s * out.depth - stream.depth) / stream.depth).reshape(len(out.depth), -1)
+    aligned, _ = align_trajectory(out.poses, stream.poses)
+    pe = np.linalg.norm(aligned[:, :3, 3] - stream.poses[:, :3, 3], axis=1)
+    return ar.mean(1).tolist(), pe.tolist()
+
+
+def run(out_dir: Path, weights: str | None, policies, lengths, seeds, threads: int) -> dict:
+    import torch
+
+    from memix_cut3r.demo import baselines, held_out_stream, load_model, run_policy, score
+
+    torch.set_num_threads(threads)
+    adapter, model = load_model(weights)
+    results, curves = [], {}
+    for n in lengths:
+        for seed in seeds:
+            stream = held_out_stream(n, seed)
+            base = baselines(stream)
+            for pol in policies:
+                t0 = time.time()
+                o = run_policy(adapter, model, pol, stream.rgb)
+                r = score(o, stream)
+                results.append({"frames": n, "seed": seed, "policy": pol, **r, **base})
+                if n == max(lengths):
+                    curves[f"{pol}/{seed}"] = _per_frame(o, stream)
+                print(
+                    f"{n:4d} frames seed {seed} {pol:13s} ATE {r['ate']:.4f} "
+                    f"AbsRel {r['abs_rel']:.4f} ({time.time() - t0:.0f}s)",
+                    flush=True,
+                )
+    return {
+        "results": results,
+        "curves": curves,
+        "policies": list(policies),
+        "lengths": list(lengths),
+        "seeds": list(seeds),
+    }
+
+
+def summarise(data: dict) -> str:
+    """Markdown: mean over seeds per (length, policy), then MeMix − base deltas."""
+    res, pols = data["results"], data["policies"]
+    lines = [
+        "| frames | policy | ATE (m) | RPE trans (m) | RPE rot (°) | Abs Rel | δ<1.25 | fps |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    mean = {}
+    for n in data["lengths"]:
+        for p in pols:
+            rows = [r for r in res if r["frames"] == n and r["policy"] == p]
+            m = {k: float(np.mean([r[k] for r in rows])) for k in METRICS}
+            mean[(n, p)] = m
+            lines.append(
+                f"| {n} | {p} | {m['ate']:.4f} | {m['rpe_trans']:.4f} | "
+                f"{m['rpe_rot_deg']:.3f} | {m['abs_rel']:.4f} | {m['delta_1']:.4f} | "
+                f"{m['fps']:.1f} |"
+            )
+        b = [r for r in res if r["frames"] == n and r["policy"] == pols[0]]
+        lines.append(
+            f"| {n} | *identity pose / constant depth* | "
+            f"{np.mean([r['ate_identity_poses'] for r in b]):.4f} | – | – | "
+            f"{np.mean([r['abs_rel_constant_depth'] for r in b]):.4f} | – | – |"
+        )
+    lines += [
+        "",
+        "MeMix variant vs its base rule (mean over scenes; negative = MeMix lower; "
+        "wins = scenes where MeMix is lower):",
+        "",
+        "| frames | pair | ΔATE (m) | ATE wins | ΔAbs Rel | Abs Rel wins |",
+        "|---|---|---|---|---|---|",
+    ]
+    for n in data["lengths"]:
+        for base, mx in PAIRS:
+            if base not in pols or mx not in pols:
+                continue
+            d_ate = mean[(n, mx)]["ate"] - mean[(n, base)]["ate"]
+            d_ar = mean[(n, mx)]["abs_rel"] - mean[(n, base)]["abs_rel"]
+            w_ate = w_ar = 0
+            for s in data["seeds"]:
+                rb = next(r for r in res if (r["frames"], r["seed"], r["policy"]) == (n, s, base))
+                rm = next(r for r in res if (r["frames"], r["seed"], r["policy"]) == (n, s, mx))
+                w_ate += rm["ate"] < rb["ate"]
+                w_ar += rm["abs_rel"] < rb["abs_rel"]
+            k = len(data["seeds"])
+            lines.append(
+                f"| {n} | {mx} vs {base} | {d_ate:+.4f} | {w_ate}/{k} | {d_ar:+.4f} | {w_ar}/{k} |"
+            )
+    return "\n".join(lines)
+
+
+def plot(data: dict, out_dir: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    res, pols, lengths = data["results"], data["policies"], data["lengths"]
+    for key, fname, title in (
+        ("ate", "ate_vs_length.png", "ATE (m, Sim(3))"),
+        ("abs_rel", "absrel_vs_length.png", "depth Abs Rel (median)"),
+    ):
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for p in pols:
+            ys = [
+                np.mean([r[key] for r in res if r["frames"] == n and r["policy"] == p])
+                for n in lengths
+            ]
+            ax.plot(lengths, ys, "o-" if "memix" in p else "s--", label=p)
+        ax.set(xlabel="stream length (frames)", title=f"{title}, mean over scenes", xscale="log")
+        ax.set_xticks(lengths, [str(n) for n in lengths])
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out_dir / fname, dpi=100)
+        plt.close(fig)
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4))
+    for p in pols:
+        ar = np.mean([data["curves"][f"{p}/{s}"][0] for s in data["seeds"]], axis=0)
+        pe = np.mean([data["curves"][f"{p}/{s}"][1] for s in data["seeds"]], axis=0)
+        style = "-" if "memix" in p else "--"
+        ax[0].plot(ar, style, label=p)
+        ax[1].plot(pe, style, label=p)
+    ax[0].set(title=f"{max(lengths)} frames: per-frame Abs Rel (mean over scenes)", xlabel="frame")
+    ax[1].set(title=f"{max(lengths)} frames: camera position error (m)", xlabel="frame")
+    for a in ax:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out_dir / f"per_frame_{max(lengths)}.png", dpi=100)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--weights", default=None, help="default: the shipped weights")
+    ap.add_argument("--policies", nargs="+", default=list(POLICIES))
+    ap.add_argument("--lengths", nargs="+", type=int, default=list(LENGTHS))
+    ap.add_argument("--seeds", nargs="+", type=int, default=list(SEEDS))
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--replot", action="store_true", help="only re-read results.json and plot")
+    args = ap.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / "results.json"
+    if args.replot:
+        data = json.loads(path.read_text())
+    else:
+        data = run(args.out, args.weights, args.policies, args.lengths, args.seeds, args.threads)
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(data))
+        os.replace(tmp, path)
+    md = summarise(data)
+    (args.out / "results.md").write_text(md + "\n")
+    plot(data, args.out)
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
