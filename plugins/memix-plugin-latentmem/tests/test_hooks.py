@@ -125,3 +125,11 @@ def test_matches_and_spec() -> None:
         None,
         0,
     )
+
+
+def test_failed_install_leaves_no_hooks() -> None:
+    model = LatentMem().eval()
+    del model.readout_norm  # a model without one of the seams
+    with pytest.raises(AttributeError, match="readout_norm"):
+        LatentMemAdapter().install(model, RecordingEngine(True, "per_layer"))
+    assert not any(m._forward_hooks or m._forward_pre_hooks for m in model.modules())

@@ -110,23 +110,26 @@ class LatentMemAdapter(BackboneAdapter):
             outputs, candidate = out
             return outputs, engine.commit(frame["prev"], candidate)
 
-        handles = [
-            model.register_forward_pre_hook(start, with_kwargs=True),
-            model.encoder.register_forward_hook(keep("enc")),
-            model.token_proj.register_forward_hook(keep("x")),
-            blocks[0].register_forward_pre_hook(begin),
-            model.readout_norm.register_forward_hook(keep("y")),
-            model.register_forward_hook(commit),
-        ]
-        for i, block in enumerate(blocks):
-            if engine.needs_attention:
-                handles.append(
-                    block.cross_attn.register_forward_pre_hook(
-                        self._attention_hook(engine, i), with_kwargs=True
+        handles: list[Removable] = []
+        try:  # a model missing a seam must be left as it was
+            handles.append(model.register_forward_pre_hook(start, with_kwargs=True))
+            handles.append(model.encoder.register_forward_hook(keep("enc")))
+            handles.append(model.token_proj.register_forward_hook(keep("x")))
+            handles.append(blocks[0].register_forward_pre_hook(begin))
+            handles.append(model.readout_norm.register_forward_hook(keep("y")))
+            handles.append(model.register_forward_hook(commit))
+            for i, block in enumerate(blocks):
+                if engine.needs_attention:
+                    hook = self._attention_hook(engine, i)
+                    handles.append(
+                        block.cross_attn.register_forward_pre_hook(hook, with_kwargs=True)
                     )
-                )
-            if engine.writer == "per_layer":
-                handles.append(block.register_forward_hook(self._layer_hook(engine, i)))
+                if engine.writer == "per_layer":
+                    handles.append(block.register_forward_hook(self._layer_hook(engine, i)))
+        except Exception:
+            for h in reversed(handles):
+                h.remove()
+            raise
         return handles
 
     @staticmethod
