@@ -108,3 +108,20 @@ def test_bottom_k_writes_exactly_k_tokens(model: LatentMem) -> None:
     res = _run(model, policy, record=True)
     for mask in res["session"].diagnostics.masks:
         assert mask.sum(dim=1).tolist() == [5, 5]
+
+
+def test_grid_partition_is_refused_clearly(model: LatentMem) -> None:
+    from memix.errors import PolicyError
+
+    policy = load_policy("partition: {name: grid, params: {block: [2, 2]}}")
+    with pytest.raises(PolicyError, match="grid is None"):
+        attach(model, policy, adapter=LatentMemAdapter())
+
+
+def test_random_k_is_reproducible_and_seed_dependent(model: LatentMem) -> None:
+    def masks(seed: int) -> list[torch.Tensor]:
+        policy = load_policy("ttt3r_memix_randomk").override({"seed": seed})
+        return _run(model, policy, record=True)["session"].diagnostics.masks
+
+    assert _same(masks(0), masks(0))
+    assert not _same(masks(0), masks(1))
