@@ -74,7 +74,7 @@ def test_cut3r_memix_with_k_equal_S_equals_cut3r(tiny_linear, views, baseline):
 def test_ttt3r_memix_with_k_equal_S_equals_ttt3r(tiny_linear, views):
     _, ref, rec_ref = run(tiny_linear, views, "ttt3r")
     pol = memix.load_policy("ttt3r_memix").override({"selector.params.k": S})
-    _, states, recs = run(tiny_linear, views, pol)
+    _, states, _ = run(tiny_linear, views, pol)
     for a, b in zip(states[1:], ref[1:], strict=True):  # from frame 1 on (and frame 0 too)
         assert_bitwise(a, b)
     # the TTT3R gate is soft after frame 0: the equivalence is not a trivial all-ones gate
@@ -158,7 +158,7 @@ def test_every_preset_runs_and_detach_restores_the_model(tiny_linear, views, bas
         outs, states, recs = run(tiny_linear, views[:3], name)
         assert len(recs) == 3, name
         assert all(torch.isfinite(s).all() for s in states), name
-    outs, states, _ = run(tiny_linear, views, None)  # after all the attach/detach cycles
+    _, states, _ = run(tiny_linear, views, None)  # after all the attach/detach cycles
     for a, b in zip(states, baseline[1], strict=True):
         assert_bitwise(a, b)
     assert "_recurrent_rollout" not in tiny_linear.__dict__
@@ -177,7 +177,7 @@ def test_first_frame_after_reset(tiny_linear):
 
 def test_dpt_backbone_runs_the_memix_presets(tiny_dpt):
     views = make_views(3, seed=3)
-    base_outs, base_states, _ = run(tiny_dpt, views)
+    _, base_states, _ = run(tiny_dpt, views)
     pol = memix.load_policy("cut3r_memix").override({"selector.params.k": S})
     _, states, _ = run(tiny_dpt, views, pol)
     for a, b in zip(states, base_states, strict=True):

@@ -228,10 +228,17 @@ def convert(
 
 
 def read_metadata(path: str | os.PathLike) -> dict[str, str]:
+    """The string metadata of a safetensors file."""
     from safetensors import safe_open
 
-    with safe_open(str(path), framework="pt") as f:
-        return dict(f.metadata() or {})
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such file")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            return dict(f.metadata() or {})
+    except Exception as e:
+        raise CheckpointError(f"{path}: not a readable safetensors file: {e}") from None
 
 
 def config_from_file(path: str | os.PathLike) -> Cut3rConfig | None:
@@ -263,6 +270,8 @@ def load_safetensors(
 def info(path: str | os.PathLike) -> dict[str, Any]:
     """Summary of a converted ``.safetensors`` or an official ``.pth`` checkpoint."""
     path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such file")
     if path.suffix == ".safetensors":
         from safetensors import safe_open
 

@@ -1,0 +1,59 @@
+"""Image preprocessing: the official 224 / 512 resize-and-crop rules and [−1, 1] scaling."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from memix_cut3r.preprocess import preprocess
+
+
+def img(h, w, value=None):
+    if value is not None:
+        return np.full((h, w, 3), value, dtype=np.uint8)
+    return np.random.default_rng(0).integers(0, 256, (h, w, 3), dtype=np.uint8)
+
+
+@pytest.mark.parametrize(
+    ("hw", "size", "crop", "out_hw"),
+    [
+        ((480, 640), 512, True, (384, 512)),
+        ((436, 1024), 512, True, (208, 512)),  # Sintel
+        ((436, 1024), 512, False, (208, 512)),
+        ((352, 1216), 512, False, (144, 512)),  # KITTI
+        ((640, 480), 512, True, (512, 384)),  # portrait
+        ((600, 600), 512, True, (384, 512)),  # square → 4:3
+        ((480, 640), 224, True, (224, 224)),
+        ((640, 480), 224, False, (224, 224)),
+        ((100, 60), 224, True, (224, 224)),  # enlarged (bicubic)
+    ],
+)
+def test_official_sizes(hw, size, crop, out_hw):
+    x, rgb = preprocess(img(*hw), size=size, crop=crop)
+    assert tuple(x.shape) == (1, 3, *out_hw)
+    assert rgb.shape == (*out_hw, 3) and rgb.dtype == np.uint8
+
+
+def test_normalisation_to_minus_one_one():
+    x, _ = preprocess(img(384, 512, 0), size=512)
+    assert float(x.min()) == float(x.max()) == -1.0
+    x, _ = preprocess(img(384, 512, 255), size=512)
+    assert float(x.min()) == float(x.max()) == 1.0
+    x, rgb = preprocess(img(384, 512), size=512)  # already 512x384: no resampling
+    np.testing.assert_array_equal(rgb, img(384, 512))
+    np.testing.assert_allclose(x[0].permute(1, 2, 0).numpy(), (rgb / 255 - 0.5) / 0.5, atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("image", "kw", "exc", "match"),
+    [
+        (np.zeros((48, 64, 3), np.float32), {}, TypeError, "uint8"),
+        (np.zeros((48, 64), np.uint8), {}, ValueError, r"\[H, W, 3\]"),
+        (np.zeros((48, 64, 4), np.uint8), {}, ValueError, r"\[H, W, 3\]"),
+        (np.zeros((10, 100, 3), np.uint8), {"size": 32}, ValueError, "too small"),
+        (np.zeros((32, 32, 3), np.uint8), {"size": 32}, ValueError, "multiple of 16"),
+    ],
+)
+def test_clear_errors(image, kw, exc, match):
+    with pytest.raises(exc, match=match):
+        preprocess(image, **kw)
