@@ -75,7 +75,13 @@ def add_eval_parser(subparsers: Any) -> None:
         help="ICP before recon metrics",
     )
     p.add_argument("--device", default="cpu", help="torch device for every job")
-    p.add_argument("--threads", type=int, default=None, help="torch threads per job")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads per job (default 1: CPU numbers are then identical whatever "
+        "--workers / --ray, since float reductions depend on the thread count)",
+    )
     p.add_argument("--title", default="memix evaluation", help="report title")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.set_defaults(func=eval_main)
@@ -98,7 +104,7 @@ def run_eval(
     title: str = "memix evaluation",
     plots: bool = True,
     device: str = "cpu",
-    threads: int | None = None,
+    threads: int | None = 1,
     log: Any = None,
 ) -> dict[str, Any]:
     """Python entry point of ``memix eval`` (see module docstring); returns the table."""
@@ -118,7 +124,13 @@ def run_eval(
     store.bind()
     task_list = [
         Task(
-            policy=p, policy_label=lab, stream=s, stream_label=sl, frames=frames, settings=settings
+            policy=p,
+            policy_label=lab,
+            stream=s,
+            stream_label=sl,
+            frames=frames,
+            settings=settings,
+            extra={"device": device, "threads": threads},
         )
         for s, sl in zip(streams, stream_labels)
         for p, lab in zip(policies, labels)

@@ -100,10 +100,11 @@ def test_prefix_scoring_equals_separate_runs(streams, reference: Path, tmp_path:
 def test_resume_after_interruption(streams, reference: Path, tmp_path: Path, monkeypatch) -> None:
     real = worker.run_task
     calls = []
+    fail = [True]
 
     def flaky(task, frames=None):
         calls.append(task.policy)
-        if len(calls) == 3:
+        if fail[0] and len(calls) == 3:
             raise Interrupted  # simulated interruption after two finished tasks
         return real(task, frames)
 
@@ -112,6 +113,7 @@ def test_resume_after_interruption(streams, reference: Path, tmp_path: Path, mon
         _eval(streams, tmp_path)
     assert len(list((tmp_path / "jobs").glob("*/*/n*.json"))) == 2 * len(FRAMES)
     calls.clear()
+    fail[0] = False
     _eval(streams, tmp_path)
     assert len(calls) == 2 * len(POLICIES) - 2  # finished tasks are not recomputed
     assert _table(tmp_path) == _table(reference)
@@ -146,7 +148,8 @@ def test_cli_eval(streams, tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     md = (out / "report.md").read_text()
     assert "## Camera pose" in md and "cut3r_memix" in md
-    bad = subprocess.run(cmd[:-6] + ["--frames", "1", "--out", str(out)], capture_output=True, text=True)
+    bad_cmd = [*cmd[: cmd.index("--frames")], "--frames", "1", "--out", str(out)]
+    bad = subprocess.run(bad_cmd, capture_output=True, text=True)
     assert bad.returncode != 0 and "must be ≥ 2" in bad.stderr
 
 
