@@ -155,7 +155,7 @@ def test_per_layer_writer_blends_inside_every_layer(tiny_linear, views, baseline
 
 def test_every_preset_runs_and_detach_restores_the_model(tiny_linear, views, baseline):
     for name in list_presets():
-        outs, states, recs = run(tiny_linear, views[:3], name)
+        _, states, recs = run(tiny_linear, views[:3], name)
         assert len(recs) == 3, name
         assert all(torch.isfinite(s).all() for s in states), name
     _, states, _ = run(tiny_linear, views, None)  # after all the attach/detach cycles
