@@ -9,10 +9,10 @@ import torch
 
 pytest.importorskip("memix.session")
 
-import memix  # noqa: E402
+import memix
 
-from memix_cut3r import oracle  # noqa: E402
-from memix_cut3r.adapter import Cut3rAdapter  # noqa: E402
+from memix_cut3r import oracle
+from memix_cut3r.adapter import Cut3rAdapter
 
 
 def _upstream():
@@ -33,7 +33,8 @@ def _fixture():
 def test_attach_to_upstream_model_matches_ours():
     ARCroco3DStereo, ARCroco3DStereoConfig = _upstream()
     fx = _fixture()
-    mc = {k: (float(v) if v in ("inf", "-inf") else v) for k, v in fx.config["model_config"].items()}
+    raw = fx.config["model_config"]
+    mc = {k: (float(v) if v in ("inf", "-inf") else v) for k, v in raw.items()}
     for key in ("depth_mode", "conf_mode", "pose_mode", "img_size"):
         mc[key] = tuple(float(x) if x in ("inf", "-inf") else x for x in mc[key])
     upstream = ARCroco3DStereo(ARCroco3DStereoConfig(**mc)).eval()
