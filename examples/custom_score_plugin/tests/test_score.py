@@ -32,9 +32,15 @@ def _ctx(prev: torch.Tensor, cand: torch.Tensor) -> ScoreContext:
         raise AssertionError("state_delta must not read tokens")
 
     return ScoreContext(
-        prev_state=prev, candidate=cand, first_frame=False, frame_index=1, spec=SPEC,
-        image_tokens=missing, decoded_tokens=missing, encoder_tokens=missing,
-    )  # fmt: skip
+        prev_state=prev,
+        candidate=cand,
+        first_frame=False,
+        frame_index=1,
+        spec=SPEC,
+        image_tokens=missing,
+        decoded_tokens=missing,
+        encoder_tokens=missing,
+    )
 
 
 def test_exact_values() -> None:
