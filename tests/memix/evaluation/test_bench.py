@@ -1,0 +1,40 @@
+"""``memix bench``: the Table 5 layout, the growth line, and the peak-memory probe."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from memix.evaluation.bench_cmd import _peak_rss_bytes, _reset_peak_rss
+
+
+def test_peak_rss_probe_sees_an_allocation() -> None:
+    assert _reset_peak_rss()
+    before = _peak_rss_bytes()
+    block = np.ones(64 * 2**20 // 8)  # 64 MiB, touched
+    after = _peak_rss_bytes()
+    assert after - before >= 48 * 2**20
+    del block
+
+
+def test_bench_cli(tmp_path) -> None:
+    out = tmp_path / "bench.json"
+    cmd = [
+        sys.executable, "-m", "memix.cli", "bench", "--backbone", "toy", "--frames", "200",
+        "--fps-frames", "10", "--warmup", "2", "--bases", "cut3r", "--threads", "1",
+        "--json", str(out),
+    ]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert lines[-1].startswith("memory_growth: ")
+    assert float(lines[-1].split(": ")[1]) > 0
+    assert any(line.startswith("| cut3r | ") for line in lines)
+    assert "frame    200: peak" in proc.stdout
+    data = json.loads(out.read_text())
+    row = data["table"][0]
+    assert row["base"]["policy"] == "cut3r" and row["memix"]["policy"] == "cut3r_memix"
+    assert set(data["growth"]["checkpoints"]) == {"100", "200"}
