@@ -23,6 +23,7 @@ __all__ = [
     "blend",
     "combine_mask_and_gate",
     "contiguous_patch_of_token",
+    "is_identity_partition",
     "patch_scores",
     "token_mask",
 ]
@@ -48,13 +49,28 @@ def contiguous_patch_of_token(num_tokens: int, num_patches: int) -> tuple[Tensor
     return torch.arange(num_tokens, dtype=torch.long) // chunk, actual
 
 
-def patch_scores(token_scores: Tensor, patch_of_token: Tensor, num_patches: int) -> Tensor:
+def is_identity_partition(patch_of_token: Tensor, num_patches: int) -> bool:
+    """True if every token is its own patch (``patch_of_token == arange(S)``). Syncs once."""
+    s = patch_of_token.shape[0]
+    ident = torch.arange(s, device=patch_of_token.device)
+    return num_patches == s and bool(torch.equal(patch_of_token, ident))
+
+
+def patch_scores(
+    token_scores: Tensor,
+    patch_of_token: Tensor,
+    num_patches: int,
+    identity: bool | None = None,
+) -> Tensor:
     """Mean token score per patch.
 
     Args:
         token_scores: [B, S] float.
         patch_of_token: LongTensor [S], values 0..P−1; every patch must own ≥ 1 token.
         num_patches: P.
+        identity: whether the partition is one token per patch in order (see
+            :func:`is_identity_partition`); None → checked here (a device sync on GPUs, so
+            engines pass it precomputed).
 
     Returns:
         [B, P] float32: ``mean_{j: patch(j) = p} token_scores[:, j]``. When every patch is a
@@ -71,7 +87,9 @@ def patch_scores(token_scores: Tensor, patch_of_token: Tensor, num_patches: int)
             "the scores"
         )
     idx = patch_of_token.to(device=scores.device)
-    if num_patches == s and bool((idx == torch.arange(s, device=idx.device)).all()):
+    if identity is None:
+        identity = is_identity_partition(idx, num_patches)
+    if identity:
         return scores.clone()
     sums = torch.zeros(b, num_patches, dtype=torch.float32, device=scores.device)
     sums.index_add_(1, idx, scores)
@@ -127,6 +145,48 @@ def blend(prev: Tensor, candidate: Tensor, gate: Tensor) -> Tensor:
     if gate.shape != prev.shape[:2]:
         raise ValueError(f"gate has shape {tuple(gate.shape)}, expected {tuple(prev.shape[:2])}")
     g = gate.to(device=prev.device, dtype=candidate.dtype).unsqueeze(-1)
-    mixed = candidate * g + prev * (1 - g)
-    out = torch.where(g == 1, candidate, mixed)
-    return torch.where(g == 0, prev, out)
+    keep, take = g == 0, g == 1
+    if torch.is_grad_enabled() and (
+        candidate.requires_grad or prev.requires_grad or g.requires_grad
+    ):
+        mixed = candidate * g + prev * (1 - g)
+        return torch.where(keep, prev, torch.where(take, candidate, mixed))
+    if prev.device.type == "cpu":
+        return _blend_rows(prev, candidate, g, keep, take)
+    return _blend_branch_free(prev, candidate, g, keep, take)
+
+
+def _blend_branch_free(
+    prev: Tensor, candidate: Tensor, g: Tensor, keep: Tensor, take: Tensor
+) -> Tensor:
+    """Accelerator blend: no data-dependent branch, hence no device sync. ``g``, ``keep`` and
+    ``take`` are [B, S, 1]. Same arithmetic as ``candidate * g + prev * (1 − g)``."""
+    out = candidate * g
+    out.add_(prev * (1 - g))
+    torch.where(take, candidate, out, out=out)
+    return torch.where(keep, prev, out, out=out)
+
+
+def _copy_rows(out: Tensor, src: Tensor, rows: Tensor) -> None:
+    """``out[rows] = src[rows]`` over the flattened (B·S) token axis; rows: bool [B, S, 1]."""
+    idx = rows.reshape(-1).nonzero().squeeze(1)
+    if idx.numel():
+        d = out.shape[-1]
+        out.view(-1, d).index_copy_(0, idx, src.reshape(-1, d).index_select(0, idx))
+
+
+def _blend_rows(prev: Tensor, candidate: Tensor, g: Tensor, keep: Tensor, take: Tensor) -> Tensor:
+    """CPU blend: exact row copies by index instead of full-size ``where`` passes."""
+    if bool((keep | take).all()):  # binary gate: start from the larger side, copy the other
+        n_keep = int(keep.sum())
+        base, other, rows = (
+            (prev, candidate, take) if 2 * n_keep >= keep.numel() else (candidate, prev, keep)
+        )
+        out = base.contiguous().clone()
+        _copy_rows(out, other, rows)
+        return out
+    out = candidate * g
+    out.add_(prev * (1 - g))
+    _copy_rows(out, candidate, take)
+    _copy_rows(out, prev, keep)
+    return out

@@ -128,6 +128,24 @@ class _Frame:
     layer_records: list[StepRecord] = field(default_factory=list)
 
 
+def _logit_key_mean(q: Tensor, k: Tensor, weights: Tensor) -> Tensor:
+    """Σ_h mean_keys(q_h · k_hᵀ) = Σ_h q_h · mean_keys(k_h), as [B, S], without forming logits.
+
+    q: [B, H, S, d_h]; k: [B, H, K, d_h]; weights: [1, K] of 1/K. Uses one flat GEMV when the
+    tensors are head-interleaved views ([B, S, H, d_h] memory, as ``reshape + transpose``
+    produces), else one batched GEMV over the heads."""
+    b, h, s, d = q.shape
+    if k.transpose(1, 2).is_contiguous():
+        kbar = torch.matmul(weights, k.transpose(1, 2).reshape(b, k.shape[2], h * d))  # [B,1,Hd]
+    else:
+        kbar = torch.matmul(weights, k.reshape(b * h, k.shape[2], d)).reshape(b, 1, h * d)
+    if q.transpose(1, 2).is_contiguous():
+        flat = q.transpose(1, 2).reshape(b, s, h * d)
+        return torch.matmul(flat, kbar.reshape(b, h * d, 1)).reshape(b, s)
+    per_head = torch.bmm(q.reshape(b * h, s, d), kbar.reshape(b * h, d, 1))
+    return per_head.reshape(b, h, s).sum(dim=1)
+
+
 def _stats_needed(component: Any) -> frozenset[str]:
     if not getattr(component, "needs_attention", False):
         return frozenset()
@@ -197,6 +215,11 @@ class UpdateSession:
         self.writer: Literal["single", "per_layer"] = mode
         self._patch_of_token: Tensor = self.partition.patch_of_token.to(torch.long)
         self._num_patches = int(self.partition.num_patches)
+        self._identity_partition = rule.is_identity_partition(
+            self._patch_of_token.cpu(), self._num_patches
+        )
+        self._pot_cache: dict[torch.device, Tensor] = {}
+        self._weights_cache: dict[tuple[int, torch.device, torch.dtype], Tensor] = {}
         if self._patch_of_token.shape != (spec.num_tokens,):
             raise ValueError(
                 f"partition.patch_of_token has shape {tuple(self._patch_of_token.shape)}, "
@@ -346,8 +369,9 @@ class UpdateSession:
             factor = float(scale) / q.shape[1]
             stats: dict[str, Tensor] = {}
             if _MEAN in self._stats:
-                stats[_MEAN] = torch.einsum("bhsd,bhd->bs", qf, kf.mean(dim=2)) * factor
+                stats[_MEAN] = _logit_key_mean(qf, kf, self._key_weights(kf)) * factor
             if _PER_KEY in self._stats:
+                # Σ_h q_h k_hᵀ as one [B, S, H·d_h] × [B, H·d_h, K] product
                 stats[_PER_KEY] = torch.einsum("bhsd,bhkd->bsk", qf, kf) * factor
         for name, value in stats.items():
             prev = fr.sums.get(name)
@@ -360,6 +384,15 @@ class UpdateSession:
         fr.n_layers += 1
         if self.writer == "per_layer":
             fr.layer_stats[layer] = AttentionStats(stats.get(_MEAN), stats.get(_PER_KEY), 1)
+
+    def _key_weights(self, k: Tensor) -> Tensor:
+        """Cached [1, K] row of 1/K (the key mean as a GEMV)."""
+        key = (k.shape[2], k.device, k.dtype)
+        w = self._weights_cache.get(key)
+        if w is None:
+            w = torch.full((1, k.shape[2]), 1.0 / k.shape[2], dtype=k.dtype, device=k.device)
+            self._weights_cache = {key: w}
+        return w
 
     def _frame_stats(self, fr: _Frame) -> AttentionStats | None:
         if fr.n_layers == 0:
@@ -402,6 +435,12 @@ class UpdateSession:
                 f"{tuple(t.shape)}"
             )
 
+    def _pot_on(self, device: torch.device) -> Tensor:
+        pot = self._pot_cache.get(device)
+        if pot is None:
+            pot = self._pot_cache[device] = self._patch_of_token.to(device)
+        return pot
+
     def _decide(self, fr: _Frame, ctx: UpdateContext) -> StepRecord:
         cand = ctx.candidate
         b, s = cand.shape[:2]
@@ -420,8 +459,9 @@ class UpdateSession:
                         f"score {type(self.score).__name__} returned shape "
                         f"{tuple(scores.shape)} at {ctx.describe()}, expected [B, S] = ({b}, {s})"
                     )
-                pot = self._patch_of_token.to(device)
-                patch = rule.patch_scores(scores, pot, p)
+                patch = rule.patch_scores(
+                    scores, self._pot_on(device), p, identity=self._identity_partition
+                )
             else:
                 patch = torch.zeros(b, p, dtype=torch.float32, device=device)
             if fr.override_k is not None:
@@ -434,7 +474,7 @@ class UpdateSession:
                     f"{patch_mask.dtype} {tuple(patch_mask.shape)} at {ctx.describe()}, "
                     f"expected a BoolTensor [B, P] = ({b}, {p})"
                 )
-            mask = rule.token_mask(patch_mask, self._patch_of_token.to(device))
+            mask = rule.token_mask(patch_mask, self._pot_on(device))
         beta = self.gate(ctx)
         if beta is not None and tuple(beta.shape) != (b, s):
             raise ValueError(

@@ -66,7 +66,7 @@ class DotScore:
 
         state = _state_side(ctx, self.params.state).to(torch.float32)
         xbar = _token_mean(ctx, self.params.tokens)
-        return torch.einsum("bsd,bd->bs", state, xbar)
+        return torch.matmul(state, xbar.unsqueeze(-1)).squeeze(-1)
 
 
 class CosScore:
@@ -90,7 +90,7 @@ class CosScore:
 
         state = F.normalize(_state_side(ctx, self.params.state).to(torch.float32), dim=-1)
         xbar = F.normalize(_token_mean(ctx, self.params.tokens), dim=-1)
-        return torch.einsum("bsd,bd->bs", state, xbar)
+        return torch.matmul(state, xbar.unsqueeze(-1)).squeeze(-1)
 
 
 class AttnParams(BaseModel):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -77,3 +78,43 @@ def test_combine_mask_and_gate() -> None:
     g = rule.combine_mask_and_gate(mask, beta, torch.float32)
     assert g[0, 1].item() == 0.0 and g[0, 0].item() == torch.tensor(0.3).item()
     assert torch.equal(rule.combine_mask_and_gate(mask, None, torch.float32), mask.float())
+
+
+def test_blend_is_differentiable_and_exact_with_grad() -> None:
+    prev = torch.tensor([[[float("nan"), -0.0], [1.0, 2.0]]], requires_grad=True)
+    cand = torch.tensor([[[5.0, 6.0], [7.0, 8.0]]], requires_grad=True)
+    gate = torch.tensor([[0.0, 0.25]])
+    out = rule.blend(prev, cand, gate)
+    assert torch.equal(_bits(out[0, 0].detach()), _bits(prev[0, 0].detach()))
+    out[0, 1].sum().backward()
+    assert cand.grad[0, 1].tolist() == [0.25, 0.25] and cand.grad[0, 0].tolist() == [0.0, 0.0]
+
+
+@pytest.mark.parametrize("path", ["rows", "branch_free"])
+@pytest.mark.parametrize("kind", ["binary", "soft", "mostly_kept"])
+def test_both_blend_implementations_agree_bit_exactly(path, kind) -> None:
+    gen = torch.Generator().manual_seed(7)
+    prev = torch.randn(2, 9, 5, generator=gen)
+    prev[:, ::2, 0] = float("nan")
+    prev[:, 1::2, 1] = -0.0
+    cand = torch.randn(2, 9, 5, generator=gen)
+    cand[:, ::3, 2] = -0.0
+    cand[:, 1::3, 3] = float("inf")
+    if kind == "binary":
+        gate = (torch.rand(2, 9, generator=gen) > 0.5).float()
+    elif kind == "soft":
+        gate = torch.rand(2, 9, generator=gen)
+        gate[:, :3] = 0.0
+        gate[:, 3:5] = 1.0
+    else:
+        gate = torch.zeros(2, 9)
+        gate[0, 4] = 1.0
+    g = gate[..., None]
+    fn = rule._blend_rows if path == "rows" else rule._blend_branch_free
+    out = fn(prev, cand, g, g == 0, g == 1)
+    keep, take = gate == 0, gate == 1
+    assert torch.equal(_bits(out[keep]), _bits(prev[keep]))
+    assert torch.equal(_bits(out[take]), _bits(cand[take]))
+    soft = ~(keep | take)
+    mixed = cand * g + prev * (1 - g)
+    assert torch.equal(_bits(out[soft]), _bits(mixed[soft]))
