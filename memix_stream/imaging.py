@@ -100,7 +100,9 @@ def decode_compressed(data: bytes | memoryview, fmt: str = "") -> np.ndarray:
             if im.mode in ("I;16", "I;16B", "I"):
                 arr = np.asarray(im, dtype=np.uint32) >> 8
                 return np.repeat(arr.astype(np.uint8)[..., None], 3, axis=2)
-            return np.asarray(im.convert("RGB"), dtype=np.uint8).copy()
+            if im.mode != "RGB":
+                im = im.convert("RGB")
+            return np.array(im, dtype=np.uint8)  # one fresh copy
     except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
         raise DecodeError(f"cannot decode {fmt or 'compressed'} image bytes ({exc})") from None
 

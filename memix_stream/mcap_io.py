@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import os
 import struct
+import threading
 import zlib
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -232,15 +233,25 @@ class McapFile:
         path: the ``.mcap`` file.
         validate_crcs: check chunk CRCs (when the writer recorded them) on decompression.
         cache_chunks: how many decompressed chunks to keep (bounds memory).
+        prefetch: read and decompress the next chunk in a background thread.
     """
 
     def __init__(
-        self, path: str | os.PathLike, *, validate_crcs: bool = True, cache_chunks: int = 4
+        self,
+        path: str | os.PathLike,
+        *,
+        validate_crcs: bool = True,
+        cache_chunks: int = 4,
+        prefetch: bool = True,
     ):
         self.path = os.fspath(path)
         self.validate_crcs = validate_crcs
         self._cache: OrderedDict[int, bytes] = OrderedDict()
         self._cache_size = max(1, cache_chunks)
+        self._prefetch = prefetch
+        self._pool = None
+        self._pending: dict = {}
+        self._lock = threading.Lock()
         try:
             self._f: BinaryIO = open(self.path, "rb")  # noqa: SIM115 (closed in close())
         except OSError as exc:
@@ -252,6 +263,10 @@ class McapFile:
             raise
 
     def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+        self._pending.clear()
         self._f.close()
         self._cache.clear()
 
@@ -266,15 +281,14 @@ class McapFile:
             f"{self.path}: {msg} (byte {position})", path=self.path, position=position
         )
 
-    def chunk_records(self, i: int) -> bytes:
-        """The decompressed records of chunk ``i`` (cached, CRC-checked)."""
-        hit = self._cache.get(i)
-        if hit is not None:
-            self._cache.move_to_end(i)
-            return hit
+    def _pread(self, offset: int, n: int) -> bytes:
+        with self._lock:
+            self._f.seek(offset)
+            return self._f.read(n)
+
+    def _load_chunk(self, i: int) -> bytes:
         c = self.index.chunks[i]
-        self._f.seek(c.data_offset)
-        comp = self._f.read(c.compressed_size)
+        comp = self._pread(c.data_offset, c.compressed_size)
         if len(comp) != c.compressed_size:
             raise self._err(f"chunk {i} is cut off: file ends at {self.index.size}", c.offset)
         try:
@@ -288,9 +302,35 @@ class McapFile:
             )
         if self.validate_crcs and c.uncompressed_crc and zlib.crc32(data) != c.uncompressed_crc:
             raise self._err(f"chunk {i} fails its CRC check (flipped or damaged bytes)", c.offset)
+        return data
+
+    def _schedule(self, j: int) -> None:
+        """Read-ahead: load chunk ``j`` in a worker thread (decompression and CRC release
+        the GIL), so a sequential replay overlaps I/O with decoding."""
+        if not self._prefetch or j >= len(self.index.chunks) or j in self._cache or self._pending:
+            return
+        if self._pool is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(1, thread_name_prefix="memix-stream-prefetch")
+        self._pending[j] = self._pool.submit(self._load_chunk, j)
+
+    def chunk_records(self, i: int) -> bytes:
+        """The decompressed records of chunk ``i`` (cached, CRC-checked)."""
+        hit = self._cache.get(i)
+        if hit is not None:
+            self._cache.move_to_end(i)
+            return hit
+        fut = self._pending.pop(i, None)
+        if fut is None:
+            for other in self._pending.values():  # a read-ahead we do not need: drop it
+                other.cancel()
+            self._pending.clear()
+        data = fut.result() if fut is not None else self._load_chunk(i)
         self._cache[i] = data
         if len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)
+        self._schedule(i + 1)
         return data
 
     def read_message(self, channel_id: int, i: int) -> RawMessage:
@@ -298,12 +338,11 @@ class McapFile:
         refs = self.index.messages[channel_id]
         ci, off = int(refs.chunk[i]), int(refs.offset[i])
         if ci < 0:
-            self._f.seek(off)
-            head = self._f.read(9)
+            head = self._pread(off, 9)
             if len(head) < 9:
                 raise self._err("message record is cut off", off)
             n = struct.unpack_from("<Q", head, 1)[0]
-            body = self._f.read(n)
+            body = self._pread(off + 9, n)
             buf, start, where = head + body, 0, off
         else:
             buf, start, where = self.chunk_records(ci), off, self.index.chunks[ci].offset

@@ -108,8 +108,8 @@ class ReconstructionEnv(StreamReplayEnv):
         self._scores = np.zeros(s, dtype=np.float32)
         self._first_pose: np.ndarray | None = None
 
-    def _obs(self, fr: Any) -> dict[str, np.ndarray]:
-        obs = super()._obs(fr)
+    def _obs(self, fr: Any, fresh: bool = True) -> dict[str, np.ndarray]:
+        obs = super()._obs(fr, fresh)
         obs["scores"] = self._scores.copy()
         return obs
 
@@ -178,9 +178,9 @@ class ReconstructionEnv(StreamReplayEnv):
             self._pos += 1
             self._frame = self._load(self._pos)
         self._done = terminated
-        info = self._info(self._frame)
+        obs, info = self._emit(self._frame)
         info.update(extra)
-        return self._obs(self._frame), float(reward), terminated, False, info
+        return obs, float(reward), terminated, False, info
 
     def close(self) -> None:
         handle = getattr(self, "handle", None)

@@ -13,7 +13,8 @@ that frame again, terminated). ``truncated`` is never set (wrap with ``TimeLimit
 ``info``: ``frame_index`` (index in the file's stream), ``step``, ``timestamp_ns`` and, when the
 file has them, the ground truth ``depth`` ([H, W] float32 m, 0/NaN invalid) and ``pose``
 ([4, 4] float64 camera-to-world). Reset options: ``start`` (first frame index), ``stride``,
-``max_frames``. Every returned array is a fresh copy.
+``max_frames``. Returned arrays are never shared between calls (each frame is decoded
+into new arrays; a frame returned twice is copied).
 """
 
 from __future__ import annotations
@@ -59,6 +60,7 @@ class StreamReplayEnv(gym.Env):
         self._frames: np.ndarray = np.arange(len(self._stream))
         self._pos = 0
         self._frame: Frame | None = None
+        self._emitted: Frame | None = None
         self._done = False
 
     # ------------------------------------------------------------------ helpers
@@ -97,25 +99,37 @@ class StreamReplayEnv(gym.Env):
             )
         return fr
 
-    def _obs(self, fr: Frame) -> dict[str, np.ndarray]:
+    def _fresh(self, fr: Frame) -> bool:
+        """True the first time ``fr`` is emitted: its arrays are the reader's fresh copies and
+        can be handed out as they are. A frame emitted again is copied, so consecutive
+        observations never share an array."""
+        fresh = fr is not self._emitted
+        self._emitted = fr
+        return fresh
+
+    def _obs(self, fr: Frame, fresh: bool = True) -> dict[str, np.ndarray]:
         k = fr.intrinsics if fr.intrinsics is not None else np.zeros((3, 3))
         return {
-            "image": fr.image.copy(),
+            "image": fr.image if fresh else fr.image.copy(),
             "intrinsics": np.array(k, dtype=np.float64),
             "timestamp": np.array(fr.timestamp_ns, dtype=np.int64),
         }
 
-    def _info(self, fr: Frame) -> dict[str, Any]:
+    def _info(self, fr: Frame, fresh: bool = True) -> dict[str, Any]:
         info: dict[str, Any] = {
             "frame_index": fr.index,
             "step": self._pos,
             "timestamp_ns": fr.timestamp_ns,
         }
         if fr.depth is not None:
-            info["depth"] = fr.depth.copy()
+            info["depth"] = fr.depth if fresh else fr.depth.copy()
         if fr.pose is not None:
             info["pose"] = fr.pose.copy()
         return info
+
+    def _emit(self, fr: Frame) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        fresh = self._fresh(fr)
+        return self._obs(fr, fresh), self._info(fr, fresh)
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -124,7 +138,8 @@ class StreamReplayEnv(gym.Env):
         self._pos = 0
         self._done = False
         self._frame = self._load(0)
-        return self._obs(self._frame), self._info(self._frame)
+        self._emitted = None
+        return self._emit(self._frame)
 
     def step(self, action: Any):
         if self._frame is None:
@@ -136,7 +151,8 @@ class StreamReplayEnv(gym.Env):
             self._frame = self._load(self._pos)
         terminated = self._pos + 1 >= len(self._frames)
         self._done = terminated
-        return self._obs(self._frame), 0.0, terminated, False, self._info(self._frame)
+        obs, info = self._emit(self._frame)
+        return obs, 0.0, terminated, False, info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode == "rgb_array" and self._frame is not None:

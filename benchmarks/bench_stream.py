@@ -1,0 +1,143 @@
+"""Replay speed and memory of memix_stream.
+
+1. Frames per second replaying a 1,000-frame 512×384 stream (RGB + depth + intrinsics + pose,
+   zstd chunks) through ``memix/StreamReplay-v0``, as a ratio to iterating the same file's raw
+   MCAP messages with the ``mcap`` library in the same run. Two files: images as rgb8
+   ``sensor_msgs/Image`` and as PNG ``CompressedImage`` (the PNG ratio includes PNG decoding).
+2. Peak memory (max RSS, measured in fresh subprocesses) replaying a 10,000-frame file vs a
+   100-frame file.
+
+The frames are a cycle of a few rendered synthetic views (rendering 1,000 distinct 512×384
+views would dominate the runtime); every message is still written, compressed and read.
+
+Usage: ``python benchmarks/bench_stream.py [--frames 1000] [--keep DIR]``.
+Last line: ``replay_vs_raw: <rgb8 ratio>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+MEM_SCRIPT = """
+import resource, sys
+import memix_stream
+from memix_stream.envs.replay import StreamReplayEnv
+env = StreamReplayEnv(sys.argv[1])
+env.reset()
+n, done = 1, False
+while not done:
+    _, _, done, _, _ = env.step(0)
+    n += 1
+env.close()
+print(n, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+"""
+
+
+def write_cycled(path: str, n: int, width: int, height: int, distinct: int, png: bool) -> None:
+    from PIL import Image
+
+    import memix_stream as ms
+    from memix_stream import synth
+
+    views = list(synth.generate(distinct, width=width, height=height, seed=11))
+    blobs = []
+    if png:
+        for v in views:
+            buf = io.BytesIO()
+            Image.fromarray(v.image).save(buf, format="PNG")
+            blobs.append(buf.getvalue())
+    with ms.Recorder(path) as rec:
+        for i in range(n):
+            v = views[i % distinct]
+            img = blobs[i % distinct] if png else v.image
+            rec.add_frame(i * 33_333_333, img, depth=v.depth, intrinsics=v.intrinsics, pose=v.pose)
+
+
+def raw_fps(path: str) -> float:
+    from mcap.reader import make_reader
+
+    t0 = time.perf_counter()
+    frames = 0
+    with open(path, "rb") as f:
+        for _schema, channel, msg in make_reader(f).iter_messages():
+            _ = len(msg.data)
+            frames += channel.topic.startswith("/camera/color/image")
+    return frames / (time.perf_counter() - t0)
+
+
+def replay_fps(path: str) -> float:
+    import gymnasium as gym
+
+    import memix_stream  # noqa: F401  (registers the env ids)
+
+    env = gym.make("memix/StreamReplay-v0", path=path)
+    t0 = time.perf_counter()
+    env.reset()
+    frames, done = 1, False
+    while not done:
+        _, _, done, _, _ = env.step(0)
+        frames += 1
+    dt = time.perf_counter() - t0
+    env.close()
+    return frames / dt
+
+
+def peak_rss_kib(path: str) -> tuple[int, int]:
+    out = subprocess.run(
+        [sys.executable, "-c", MEM_SCRIPT, path], capture_output=True, text=True, check=True
+    )
+    n, rss = out.stdout.split()
+    return int(n), int(rss)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=1000)
+    ap.add_argument("--keep", help="write the files here instead of a temp dir")
+    args = ap.parse_args()
+    tmp = args.keep or tempfile.mkdtemp(prefix="bench_stream_")
+    os.makedirs(tmp, exist_ok=True)
+    ratios = {}
+    for kind in ("rgb8", "png"):
+        path = os.path.join(tmp, f"replay_{kind}.mcap")
+        t0 = time.perf_counter()
+        write_cycled(path, args.frames, 512, 384, distinct=6, png=kind == "png")
+        size = os.path.getsize(path) / 2**20
+        print(
+            f"[{kind}] wrote {args.frames} frames 512x384 ({size:.0f} MiB) "
+            f"in {time.perf_counter() - t0:.1f} s"
+        )
+        raw_fps(path)  # warm the page cache
+        raw = max(raw_fps(path) for _ in range(2))
+        rep = max(replay_fps(path) for _ in range(2))
+        ratios[kind] = rep / raw
+        print(
+            f"[{kind}] raw mcap iteration {raw:8.1f} frames/s | "
+            f"StreamReplay-v0 {rep:8.1f} frames/s | ratio {rep / raw:.3f}"
+        )
+        os.unlink(path)
+    rss = {}
+    for n in (100, 10_000):
+        path = os.path.join(tmp, f"mem_{n}.mcap")
+        write_cycled(path, n, 64, 48, distinct=50, png=False)
+        steps, kib = peak_rss_kib(path)
+        assert steps == n, (steps, n)
+        rss[n] = kib
+        print(
+            f"[memory] {n:6d} frames ({os.path.getsize(path) / 2**20:6.1f} MiB): "
+            f"peak RSS {kib / 1024:7.1f} MiB"
+        )
+        os.unlink(path)
+    print(f"peak_rss_10000_vs_100: {rss[10_000] / rss[100]:.3f}")
+    print(f"replay_vs_raw_png: {ratios['png']:.3f}")
+    print(f"replay_vs_raw: {ratios['rgb8']:.3f}")
+
+
+if __name__ == "__main__":
+    main()
