@@ -20,6 +20,15 @@ from memix.testing import (
 )
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """Tiny tensors: one thread avoids OpenMP spin contention on small shared CPUs."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 def test_attach_auto_detects_the_toy_backbone_and_detaches_exactly() -> None:
     model = ToyRecurrentModel("toy-tiny")
     before = model_fingerprint(model)

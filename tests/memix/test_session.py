@@ -11,6 +11,16 @@ from memix.adapter import FrameTokens, StateSpec
 from memix.policy import UpdatePolicy, load_policy
 from memix.session import UpdateSession
 
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """Tiny tensors: one thread avoids OpenMP spin contention on small shared CPUs."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 SPEC = StateSpec(num_tokens=12, dim=4, num_layers=2, grid=(3, 4), num_prefix_keys=1)
 
 
@@ -51,6 +61,7 @@ def _weird_prev(b, s, d, gen):
 def test_unselected_tokens_bit_identical_and_k_patches_written(
     b, k, seed, selector, patches, score
 ) -> None:
+
     partition = {"name": "contiguous", "params": {"num_patches": patches}}
     session = UpdateSession(
         _policy(score=score, selector={"name": selector, "params": {"k": k}}, partition=partition),

@@ -9,6 +9,16 @@ import torch
 import memix
 from memix.testing import ToyAdapter, random_frames
 
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """Tiny tensors: one thread avoids OpenMP spin contention on small shared CPUs."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 FRAMES = random_frames(5)
 ADAPTER = ToyAdapter()
 S = 12  # toy-tiny state tokens
