@@ -171,9 +171,8 @@ def _unique(labels: list[str], what: str) -> list[str]:
 
 
 def _policy_labels(policies: list[str]) -> list[str]:
-    """Labels from each policy's ``name`` (else preset / file stem); validates every policy early."""
+    """Labels from each policy's ``name`` (else preset / file stem); validates them early."""
     import memix
-
     from memix.evaluation.runner import policy_label
 
     return _unique([policy_label(memix.load_policy(p), p) for p in policies], "policy")

@@ -50,7 +50,7 @@ def write_ply(
 
 
 def read_ply(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:
-    """Read a file written by :func:`write_ply`: ``(points [N, 3] float32, colors [N, 3] uint8)``."""
+    """Read a :func:`write_ply` file: ``(points [N, 3] float32, colors [N, 3] uint8)``."""
     raw = Path(path).read_bytes()
     end = raw.find(b"end_header\n")
     if not raw.startswith(b"ply\n") or end < 0:

@@ -174,7 +174,8 @@ def render_markdown(
 
 
 def table_csv(table: dict[str, Any]) -> str:
-    """Long-format CSV: task, stream, frames, policy, metric, value, base, base_value, rel_change_pct."""
+    """Long-format CSV: task, stream, frames, policy, metric, value, base, base_value,
+    rel_change_pct (one row per table cell)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(

@@ -86,8 +86,8 @@ def resize_to(arr: np.ndarray, size: tuple[int, int], mode: str = "bicubic") -> 
 
 
 def backproject(depth: np.ndarray, intrinsics: np.ndarray, poses: np.ndarray) -> np.ndarray:
-    """World points [T, H, W, 3] of depth maps [T, H, W] with K [T, 3, 3] and c2w poses [T, 4, 4]."""
-    t, h, w = depth.shape
+    """World points [T, H, W, 3] of depth [T, H, W], K [T, 3, 3] and c2w poses [T, 4, 4]."""
+    _, h, w = depth.shape
     v, u = np.meshgrid(
         np.arange(h, dtype=np.float64), np.arange(w, dtype=np.float64), indexing="ij"
     )
@@ -144,7 +144,7 @@ def _score_recon(
 def score_prefix(
     pred: Prediction, gt: GroundTruth, n: int, tasks: set[str], settings: ScoringSettings
 ) -> dict[str, Any]:
-    """Metrics of the first ``n`` frames for each task in ``tasks`` (``pose``, ``depth``, ``recon``).
+    """Metrics of the first ``n`` frames for each of ``tasks`` (``pose``, ``depth``, ``recon``).
 
     Returns a JSON-ready dict ``{task: {...} | {"skipped": reason}}``; the pose entry also holds the
     Sim(3)-aligned predicted and GT positions (for trajectory plots), the depth entry the per-frame

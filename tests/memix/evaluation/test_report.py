@@ -8,7 +8,13 @@ import json
 
 import pytest
 
-from memix.evaluation.report import base_policy, build_table, render_markdown, table_csv, write_report
+from memix.evaluation.report import (
+    base_policy,
+    build_table,
+    render_markdown,
+    table_csv,
+    write_report,
+)
 
 
 def _result(stream: str, policy: str, n: int, ate: float, abs_rel: float, px: int) -> dict:
@@ -61,7 +67,8 @@ def test_relative_change_and_stream_means() -> None:
     row = next(
         r
         for r in rows
-        if (r["task"], r["stream"], r["policy"], r["metric"]) == ("pose", "mean", "cut3r_memix", "ate")
+        if (r["task"], r["stream"], r["policy"], r["metric"])
+        == ("pose", "mean", "cut3r_memix", "ate")
     )
     assert float(row["value"]) == pytest.approx(0.15) and row["base"] == "cut3r"
     assert float(row["rel_change_pct"]) == pytest.approx(-50.0)
