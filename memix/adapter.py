@@ -120,7 +120,9 @@ class UpdateEngine(Protocol):
         The engine reduces the logits ``scale · q kᵀ`` on the fly; the adapter keeps nothing.
         """
 
-    def layer(self, layer: int, layer_input: torch.Tensor, layer_output: torch.Tensor) -> torch.Tensor:
+    def layer(
+        self, layer: int, layer_input: torch.Tensor, layer_output: torch.Tensor
+    ) -> torch.Tensor:
         """Per-layer write-back (only when ``writer == "per_layer"``).
 
         Args:
@@ -186,7 +188,7 @@ class StreamingBackbone(Protocol):
         """Forget the stream: the next frame is a first frame."""
 
     def step(self, image: Any) -> FramePrediction:
-        """Run one frame. ``image``: [H, W, 3] uint8 RGB (numpy). Preprocessing is the backbone's."""
+        """Run one frame; ``image`` is [H, W, 3] uint8 RGB (numpy), preprocessed by the backbone."""
         ...
 
     def state_tensors(self) -> dict[str, torch.Tensor]:
@@ -230,7 +232,9 @@ class BackboneAdapter:
         """Named configurations this backbone can build (e.g. ``"cut3r-224-linear"``)."""
         return ()
 
-    def build(self, config: str | None = None, weights: str | None = None, **options: Any) -> nn.Module:
+    def build(
+        self, config: str | None = None, weights: str | None = None, **options: Any
+    ) -> nn.Module:
         """Construct a model from a named configuration and optional weights file."""
         raise NotImplementedError(f"backbone {self.name!r} does not support building models")
 

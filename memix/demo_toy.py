@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from memix.demo import DemoOptions
+
 DEMO_PRESETS: tuple[str, ...] = (
     "cut3r",
     "ttt3r",
@@ -136,3 +138,8 @@ def main(
         )
         print(f"diagnostics and {png.name} written to {out_dir}")
     return 0
+
+
+def run_demo(options: DemoOptions) -> int:
+    """The ``toy`` demo for ``memix demo`` (see :mod:`memix.demo`)."""
+    return main(frames=options.frames or 8, seed=options.seed, out_dir=options.out_dir)

@@ -133,6 +133,20 @@ def register_writers(register: RegisterFn) -> None:
 
 
 @hookspec
+def register_demos(register: RegisterFn) -> None:
+    """Register demos for ``memix demo``: ``run(options: memix.demo.DemoOptions) -> int``.
+
+    A demo is the main job of a backbone on the embedded default data: it must run on a fresh
+    CPU-only machine in a few minutes, print what it measured and write its files under
+    ``options.out_dir``. ``memix demo`` runs the demo named on its command line, else the
+    first one registered by a plugin other than ``builtins`` (whose ``toy`` demo is the
+    fallback).
+
+    .. versionadded:: 0.1
+    """
+
+
+@hookspec
 def register_commands(subparsers: argparse._SubParsersAction) -> None:
     """Add ``memix`` CLI subcommands.
 

@@ -46,6 +46,7 @@ KINDS: dict[str, tuple[str, str]] = {
     "selectors": ("selector", "register_selectors"),
     "gates": ("gate", "register_gates"),
     "writers": ("writer", "register_writers"),
+    "demos": ("demo", "register_demos"),
 }
 """Registry attribute name → (singular kind used in messages and policies, hook name)."""
 

@@ -38,6 +38,9 @@ WRITERS = {
 BACKBONES = {
     "toy": "memix.testing.toy_adapter:ToyAdapter",
 }
+DEMOS = {
+    "toy": "memix.demo_toy:run_demo",
+}
 
 
 def _register_all(register: RegisterFn, table: dict[str, str]) -> None:
@@ -87,3 +90,9 @@ def register_commands(subparsers) -> None:
     from memix.builtins import commands
 
     commands.register(subparsers)
+
+
+@hookimpl
+def register_demos(register: RegisterFn) -> None:
+    """``toy``: every base preset on the toy model (the fallback of ``memix demo``)."""
+    _register_all(register, DEMOS)

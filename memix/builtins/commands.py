@@ -43,15 +43,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ls.set_defaults(func=cmd_policy_list)
 
     d = subparsers.add_parser(
-        "demo", help="run every preset over a short random stream on the toy model"
+        "demo",
+        help="the main job on the embedded default data (a plugin's demo, else the toy one)",
     )
-    d.add_argument("--frames", type=int, default=8, help="frames per stream (default 8)")
-    d.add_argument("--seed", type=int, default=0, help="seed of the random stream")
+    d.add_argument("name", nargs="?", help="which demo (default: the preferred one; see --list)")
+    d.add_argument("--list", action="store_true", help="list the registered demos and exit")
+    d.add_argument("--frames", type=int, help="stream length (default: the demo's own)")
+    d.add_argument("--seed", type=int, default=0, help="seed of the synthetic stream")
     d.add_argument(
-        "--config", default="toy-tiny", help="toy model configuration (toy-tiny, toy-small)"
-    )
-    d.add_argument(
-        "--out", metavar="DIR", help="also export each preset's diagnostics and plot Fig. A1"
+        "--out", metavar="DIR", default="memix-demo", help="output folder (default ./memix-demo)"
     )
     d.set_defaults(func=cmd_demo)
 
@@ -196,6 +196,15 @@ def cmd_policy_list(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from memix.demo_toy import main as demo_main
+    from pathlib import Path
 
-    return demo_main(frames=args.frames, seed=args.seed, config=args.config, out_dir=args.out)
+    from memix.demo import DemoOptions, demo_names, run_demo
+    from memix.registry import get_registries
+
+    if args.list:
+        demos = get_registries().demos
+        for name in demo_names():
+            print(f"{name:<16} (from {demos.origin(name)})")
+        return 0
+    options = DemoOptions(out_dir=Path(args.out), frames=args.frames, seed=args.seed)
+    return run_demo(args.name, options)

@@ -1,0 +1,54 @@
+"""``memix demo``: pick a registered demo and run it.
+
+Demos are registered through the ``register_demos`` hook (see :mod:`memix.hookspecs`). The
+built-in ``toy`` demo runs every base preset on the CPU toy model; a backbone plugin such as
+``memix-plugin-cut3r`` registers a demo that reconstructs a synthetic stream with real
+weights. Without a name, ``memix demo`` prefers a plugin's demo over the toy one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from memix.errors import MemixError
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    """What ``memix demo`` passes to a demo.
+
+    Attributes:
+        out_dir: folder for the demo's files (tables, plots, reconstructions); created if
+            missing.
+        frames: stream length; ``None`` lets the demo choose its default.
+        seed: seed of everything random in the demo (the synthetic stream included).
+    """
+
+    out_dir: Path
+    frames: int | None = None
+    seed: int = 0
+
+
+def demo_names() -> list[str]:
+    """Registered demos, the preferred default first (plugins' demos before ``builtins``)."""
+    from memix.registry import get_registries
+
+    demos = get_registries().demos
+    names = demos.names()
+    return sorted(names, key=lambda n: (demos.origin(n) == "builtins", n))
+
+
+def run_demo(name: str | None, options: DemoOptions) -> int:
+    """Run the demo ``name`` (default: the preferred one) and return its exit status."""
+    from memix.registry import get_registries
+
+    if options.frames is not None and options.frames < 1:
+        raise MemixError(f"memix demo: --frames must be at least 1, got {options.frames}")
+    names = demo_names()
+    if not names:
+        raise MemixError("memix demo: no demo is registered (is memix installed correctly?)")
+    chosen = name or names[0]
+    run = get_registries().demos.get(chosen)
+    options.out_dir.mkdir(parents=True, exist_ok=True)
+    return int(run(options))
