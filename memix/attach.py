@@ -19,6 +19,7 @@ from os import PathLike
 from typing import TYPE_CHECKING, Any
 
 from memix.adapter import ADAPTER_API_VERSION, BackboneAdapter
+from memix.errors import MemixError
 
 if TYPE_CHECKING:
     from torch import nn
@@ -28,7 +29,7 @@ if TYPE_CHECKING:
 __all__ = ["AlreadyAttachedError", "AttachError", "AttachHandle", "attach", "get_handle"]
 
 
-class AttachError(RuntimeError):
+class AttachError(MemixError, RuntimeError):
     """memix could not attach to a model (no adapter, wrong API version, ...)."""
 
 

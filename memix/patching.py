@@ -25,6 +25,8 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.overrides import TorchFunctionMode
 
+from memix.errors import MemixError
+
 __all__ = [
     "MethodPatch",
     "PatchError",
@@ -40,7 +42,7 @@ _MARK = "__memix_seam__"
 _MISSING = object()
 
 
-class PatchError(RuntimeError):
+class PatchError(MemixError, RuntimeError):
     """A seam could not be installed (already patched, missing method) or removed."""
 
 

@@ -230,6 +230,16 @@ class UpdateSession:
             if getattr(self.selector, "needs_scores", True)
             else frozenset()
         )
+        if (
+            self.writer == "per_layer"
+            and getattr(self.selector, "needs_scores", True)
+            and getattr(self.score, "needs_decoded_tokens", False)
+        ):
+            raise ValueError(
+                f"score {type(self.score).__name__} reads the decoded image tokens Y_t, which "
+                "exist only after the whole decoder ran; the per_layer writer decides inside "
+                "the decoder, so use the score's tokens: image (X_t) with writer per_layer"
+            )
         self._gate_stats = _stats_needed(self.gate)
         self._stats = self._score_stats | self._gate_stats
         self.needs_attention: bool = bool(self._stats)
@@ -427,12 +437,19 @@ class UpdateSession:
             layer=layer,
         )
 
-    def _check_state(self, what: str, t: Tensor) -> None:
+    def _check_state(self, what: str, t: Tensor, like: Tensor | None = None) -> None:
         s, d = self.spec.num_tokens, self.spec.dim
         if t.dim() != 3 or t.shape[1] != s or t.shape[2] != d:
             raise ValueError(
                 f"{what} must be [B, S={s}, D={d}] (from the adapter's StateSpec), got "
                 f"{tuple(t.shape)}"
+            )
+        if like is not None and (
+            t.shape != like.shape or t.dtype != like.dtype or t.device != like.device
+        ):
+            raise ValueError(
+                f"{what} is {t.dtype} {tuple(t.shape)} on {t.device}, but the state it is "
+                f"blended with is {like.dtype} {tuple(like.shape)} on {like.device}"
             )
 
     def _pot_on(self, device: torch.device) -> Tensor:
@@ -500,7 +517,7 @@ class UpdateSession:
         if self.writer != "per_layer":
             return layer_output
         self._check_state(f"layer({layer}) input", layer_input)
-        self._check_state(f"layer({layer}) output", layer_output)
+        self._check_state(f"layer({layer}) output", layer_output, like=layer_input)
         ctx = self._context(fr, layer_input, layer_output, fr.layer_stats.get(layer), layer)
         rec = self._decide(fr, ctx)
         fr.layer_records.append(rec)
@@ -510,7 +527,7 @@ class UpdateSession:
         """Frame-level write-back; see the module doc. Ends the frame."""
         fr = self._require_frame("commit")
         self._check_state("commit prev_state", prev_state)
-        self._check_state("commit candidate", candidate)
+        self._check_state("commit candidate", candidate, like=prev_state)
         if self.writer == "per_layer":
             if not fr.layer_records:
                 raise RuntimeError(

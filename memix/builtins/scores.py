@@ -60,6 +60,8 @@ class DotScore:
     def __init__(self, params: _FeatureParams, spec: StateSpec) -> None:
         self.params = params
         self.spec = spec
+        self.needs_decoded_tokens = params.tokens == "decoded"
+        """True when the score reads Y_t (then it cannot drive the per_layer writer)."""
 
     def __call__(self, ctx: ScoreContext) -> Tensor:
         import torch
@@ -83,6 +85,8 @@ class CosScore:
     def __init__(self, params: _FeatureParams, spec: StateSpec) -> None:
         self.params = params
         self.spec = spec
+        self.needs_decoded_tokens = params.tokens == "decoded"
+        """True when the score reads Y_t (then it cannot drive the per_layer writer)."""
 
     def __call__(self, ctx: ScoreContext) -> Tensor:
         import torch

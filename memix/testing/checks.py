@@ -39,11 +39,23 @@ class CheckResult:
 
 
 def _run(
-    adapter: BackboneAdapter, model: nn.Module, frames: Sequence[Any]
+    adapter: BackboneAdapter,
+    model: nn.Module,
+    frames: Sequence[Any],
+    after_frame: Callable[[int], None] | None = None,
 ) -> list[FramePrediction]:
     streamer = adapter.streamer(model)
     streamer.reset()
-    return [streamer.step(f) for f in frames]
+    out = []
+    for t, f in enumerate(frames):
+        out.append(streamer.step(f))
+        if after_frame is not None:
+            after_frame(t)
+    return out
+
+
+class _SeamProblem(Exception):
+    pass
 
 
 def _diff(a: list[FramePrediction], b: list[FramePrediction]) -> str | None:
@@ -205,10 +217,20 @@ def check_adapter(
             {"selector": {"name": "none"}, "gate": "none", "first_frame": "masked"},
         )
         with torch.no_grad(), attach(model, frozen, adapter=adapter, record=True) as h:
-            got = _run(adapter, model, frames)
-            step = h.session.last_step
-            if step.layer_calls != layers:
-                return f"layer seam fired {step.layer_calls}× in a frame, expected {layers}"
+
+            def after(t: int) -> None:
+                step = h.session.last_step
+                if step is None or step.frame != t or step.layer_calls != layers:
+                    calls = None if step is None else step.layer_calls
+                    raise _SeamProblem(
+                        f"frame {t}: layer seam fired {calls}× (expected {layers}) or commit "
+                        "did not run"
+                    )
+
+            try:
+                got = _run(adapter, model, frames, after)
+            except _SeamProblem as exc:
+                return str(exc)
         if _diff(baseline, got) is None:
             return "per_layer write-back had no effect on the current frame's outputs"
         return None
@@ -217,17 +239,30 @@ def check_adapter(
 
     def attention() -> str | None:
         with torch.no_grad(), attach(model, _policy("ttsa3r"), adapter=adapter) as h:
-            _run(adapter, model, frames)
-            step = h.session.last_step
-        if step.attention_calls != layers:
-            return f"attention reported {step.attention_calls}× in a frame, expected {layers}"
-        for q, k in step.attention_shapes:
-            if len(q) != 4 or len(k) != 4 or q[2] != spec.num_tokens or q[0] != k[0]:
-                return f"bad shapes q {q}, k {k} (expected [B, H, S={spec.num_tokens}, d_h])"
-            if k[2] <= spec.num_prefix_keys or q[3] != k[3] or q[1] != k[1]:
-                return f"bad shapes q {q}, k {k}"
-        if step.gate is None or not bool(torch.isfinite(step.gate).all()):
-            return "ttsa3r gate is not finite"
+
+            def after(t: int) -> None:
+                step = h.session.last_step
+                if step.attention_calls != layers:
+                    raise _SeamProblem(
+                        f"frame {t}: attention reported {step.attention_calls}×, expected "
+                        f"{layers} (once per state-decoder layer)"
+                    )
+                for q, k in step.attention_shapes:
+                    ok = len(q) == 4 and len(k) == 4 and q[2] == spec.num_tokens
+                    ok = ok and q[:2] == k[:2] and q[3] == k[3] and k[2] > spec.num_prefix_keys
+                    if not ok:
+                        raise _SeamProblem(
+                            f"frame {t}: bad shapes q {q}, k {k} (expected q [B, H, "
+                            f"S={spec.num_tokens}, d_h], k [B, H, K > "
+                            f"{spec.num_prefix_keys}, d_h])"
+                        )
+                if not bool(torch.isfinite(step.gate).all()):
+                    raise _SeamProblem(f"frame {t}: ttsa3r gate is not finite")
+
+            try:
+                _run(adapter, model, frames, after)
+            except _SeamProblem as exc:
+                return str(exc)
         return None
 
     record("attention_capture", attention)

@@ -245,3 +245,38 @@ def test_errors_name_the_problem() -> None:
     per_layer.begin_frame(_tokens(x, torch.zeros(1, 6, 4)))
     with pytest.raises(RuntimeError, match="without any layer"):
         per_layer.commit(x, x)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    b=st.integers(1, 3),
+    k=st.integers(0, 12),
+    seed=st.integers(0, 999),
+    gate=st.sampled_from(["ttt3r", "ttsa3r"]),
+)
+def test_gated_masks_keep_unselected_bits_and_soft_write_selected(b, k, seed, gate) -> None:
+    session = UpdateSession(
+        _policy(selector={"name": "bottom_k", "params": {"k": k}}, gate=gate), SPEC
+    )
+    gen = torch.Generator().manual_seed(seed)
+    x = torch.randn(b, 6, 4, generator=gen)
+    feat = [torch.randn(b, 6, 5, generator=gen) for _ in range(2)]
+    prev = _weird_prev(b, 12, 4, gen)
+    for t in range(2):
+        cand = torch.randn(b, 12, 4, generator=gen)
+        f = feat[t]
+        session.begin_frame(FrameTokens(t == 0, prev, lambda: x, lambda: x, lambda f=f: f))
+        for layer in range(2):
+            q = torch.randn(b, 2, 12, 3, generator=gen)
+            kk = torch.randn(b, 2, 7, 3, generator=gen)
+            session.attention(layer, q, kk, 0.5)
+        out = session.commit(prev, cand)
+    step = session.last_step
+    keep = ~step.mask
+    assert torch.equal(_bits(out[keep]), _bits(prev[keep]))
+    assert step.mask.sum(dim=1).tolist() == [k] * b
+    g = step.gate[..., None]
+    soft = (step.gate > 0) & (step.gate < 1)
+    assert bool((step.gate[step.mask] > 0).all()) and bool((step.gate[keep] == 0).all())
+    expect = cand * g + prev * (1 - g)
+    assert torch.equal(_bits(out[soft]), _bits(expect[soft]))
