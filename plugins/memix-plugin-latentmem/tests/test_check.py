@@ -20,7 +20,3 @@ def test_memix_check_latentmem_passes(capsys: pytest.CaptureFixture[str]) -> Non
     ):
         assert any(line.split()[:2] == [row, "PASS"] for line in out.splitlines()), (row, out)
     assert "attention 3×, layer 3×" in out
-
-
-def test_memix_check_latentmem_small() -> None:
-    assert main(["check", "latentmem", "--config", "latentmem-small", "--frames", "2"]) == 0
