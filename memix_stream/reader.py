@@ -18,7 +18,7 @@ import numpy as np
 from memix_stream import profile
 from memix_stream.association import associate_one_to_one, latest_at_or_before, nearest_candidates
 from memix_stream.codec import make_decoder
-from memix_stream.errors import DecodeError, StreamCorruptError
+from memix_stream.errors import DecodeError, StreamCorruptError, UnsupportedEncodingError
 from memix_stream.imaging import color_array, depth_array
 from memix_stream.mcap_io import Channel, McapFile
 from memix_stream.messages import CalibrationMsg, TransformMsg, pose_matrix
@@ -280,6 +280,10 @@ class Stream:
                 path=self.path,
                 position=exc.position,
                 frame=k,
+            ) from None
+        except UnsupportedEncodingError as exc:
+            raise UnsupportedEncodingError(
+                f"{self.path}: frame {k} (t={t} ns), topic {self._ch[role].topic}: {exc}"
             ) from None
         except (DecodeError, ValueError) as exc:
             raise StreamCorruptError(

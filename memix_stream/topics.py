@@ -43,11 +43,27 @@ def describe_topics(mf: McapFile) -> str:
 
 
 def _missing(mf: McapFile, what: str, extra: str = "") -> TopicNotFoundError:
-    return TopicNotFoundError(f"{mf.path}: {what}{extra}\ntopics present:\n{describe_topics(mf)}")
+    d = mf.index.damage
+    damage = f"\nthe file is damaged at byte {d.position}: {d.reason}" if d is not None else ""
+    return TopicNotFoundError(
+        f"{mf.path}: {what}{extra}\ntopics present:\n{describe_topics(mf)}{damage}"
+    )
 
 
 def _first(mf: McapFile, ch: Channel) -> object:
-    return make_decoder(mf.index, ch)(mf.read_message(ch.id, 0).data)
+    """The first message of ``ch``, decoded (damage → StreamCorruptError naming the file)."""
+    try:
+        return make_decoder(mf.index, ch)(mf.read_message(ch.id, 0).data)
+    except DecodeError as exc:
+        refs = mf.index.messages[ch.id]
+        c = int(refs.chunk[0])
+        pos = mf.index.chunks[c].offset if c >= 0 else int(refs.offset[0])
+        raise StreamCorruptError(
+            f"{mf.path}: the first {ch.topic} message cannot be decoded: {exc} (byte {pos})",
+            path=mf.path,
+            position=pos,
+            frame=0,
+        ) from None
 
 
 def _common_prefix(a: str, b: str) -> int:

@@ -49,7 +49,7 @@ def test_tum(tmp_path):
     imgs, depths = [], []
     for t in rgb_ts:
         imgs.append(_rgb(seq / "rgb" / f"{t}.png")[1])
-    for i, t in enumerate(depth_ts):
+    for t in depth_ts:
         d = RNG.integers(0, 40000, (4, 6))
         d[0, 0] = 0
         depths.append(d)
@@ -57,8 +57,11 @@ def test_tum(tmp_path):
     hdr = "# color images\n# file: 'x.bag'\n# timestamp filename\n"
     (seq / "rgb.txt").write_text(hdr + "".join(f"{t} rgb/{t}.png\n" for t in rgb_ts))
     (seq / "depth.txt").write_text(hdr + "".join(f"{t} depth/{t}.png\n" for t in depth_ts))
-    gt = ["1305031102.1758 1.0 2.0 3.0 0.0 0.0 0.0 1.0", "1305031102.2108 1.5 2.0 3.0 0.1 0.2 0.3 0.9",
-          "1305031102.2708 9.0 9.0 9.0 0.0 0.0 0.0 1.0"]  # fmt: skip
+    gt = [
+        "1305031102.1758 1.0 2.0 3.0 0.0 0.0 0.0 1.0",
+        "1305031102.2108 1.5 2.0 3.0 0.1 0.2 0.3 0.9",
+        "1305031102.2708 9.0 9.0 9.0 0.0 0.0 0.0 1.0",
+    ]
     (seq / "groundtruth.txt").write_text(
         "# ground truth trajectory\n# timestamp tx ty tz qx qy qz qw\n" + "\n".join(gt)
     )
@@ -85,8 +88,12 @@ def test_tum(tmp_path):
     from mcap_ros2.decoder import DecoderFactory
 
     with open(out, "rb") as f:
-        stored = [bytes(d.data) for *_, d in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
-            topics=["/camera/color/image/compressed"])]  # fmt: skip
+        stored = [
+            bytes(d.data)
+            for *_, d in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                topics=["/camera/color/image/compressed"]
+            )
+        ]
     assert stored == imgs
 
 
@@ -140,8 +147,10 @@ def test_kitti_raw_and_gathered(tmp_path):
     ]
     (drive / "image_02" / "timestamps.txt").write_text("\n".join(stamps) + "\n")
     (drive.parent / "calib_cam_to_cam.txt").write_text(
-        "calib_time: 09-Jan-2012 13:57:47\nP_rect_02: 7.215377e+02 0.000000e+00 6.095593e+02 4.485728e+01 "
-        "0.000000e+00 7.215377e+02 1.728540e+02 2.163791e-01 0.000000e+00 0.000000e+00 1.000000e+00 2.745884e-03\n"
+        "calib_time: 09-Jan-2012 13:57:47\n"
+        "P_rect_02: 7.215377e+02 0.000000e+00 6.095593e+02 4.485728e+01 "
+        "0.000000e+00 7.215377e+02 1.728540e+02 2.163791e-01 "
+        "0.000000e+00 0.000000e+00 1.000000e+00 2.745884e-03\n"
     )
     dvals = []
     for i in range(3):
@@ -245,5 +254,5 @@ def test_images_dir(tmp_path):
         convert("bonn", d, out)
     empty = tmp_path / "empty"
     empty.mkdir()
-    with pytest.raises(ConvertError, match="no .*files"):
+    with pytest.raises(ConvertError, match=r"no .*files"):
         convert("images", empty, out)

@@ -79,14 +79,14 @@ def test_reconstruction_actions_and_reward(recon, synth_file):
     assert obs["scores"].shape == (recon.num_tokens,) and not obs["scores"].any()
     mask = np.zeros(recon.num_tokens, dtype=np.int8)
     mask[[0, 3, 5]] = 1
-    obs, r, term, trunc, info = recon.step({"mode": 1, "mask": mask, "k": 0})
+    obs, r, term, _, info = recon.step({"mode": 1, "mask": mask, "k": 0})
     assert info["tokens_written"] == 3 and info["reward_kind"] == "depth_abs_rel"
     assert r == pytest.approx(-info["abs_rel"]) and r < 0
-    obs, r, term, trunc, info = recon.step({"mode": 2, "mask": mask, "k": 5})
+    obs, r, term, _, info = recon.step({"mode": 2, "mask": mask, "k": 5})
     assert info["tokens_written"] == 5
-    obs, r, term, trunc, info = recon.step(None)  # policy decides; scores observed
+    obs, r, term, _, info = recon.step(None)  # policy decides; scores observed
     assert obs["scores"].any() and info["frame_index"] == 3
-    obs, r, term, trunc, info = recon.step({"mode": 0, "mask": mask, "k": 0})
+    obs, r, term, _, info = recon.step({"mode": 0, "mask": mask, "k": 0})
     assert term and info["frame_index"] == 3
     # the reward is the Abs Rel of the backbone's prediction for the frame stepped
     recon.reset(seed=0)

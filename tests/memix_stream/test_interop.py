@@ -38,31 +38,76 @@ def test_ros2_bag_from_mcap_ros2_writer(tmp_path):
         )
         s_tf = w.register_msgdef("tf2_msgs/msg/TFMessage", SCHEMAS["tf2_msgs/msg/TFMessage"])
         hdr = {"stamp": _stamp(times[0]), "frame_id": "cam"}
-        w.write_message("/cam/camera_info", s_info, {
-            "header": hdr, "height": 3, "width": 5, "distortion_model": "plumb_bob", "d": [0.0] * 5,
-            "k": [50.0, 0, 2, 0, 51.0, 1, 0, 0, 1], "r": [1.0, 0, 0, 0, 1, 0, 0, 0, 1],
-            "p": [50.0, 0, 2, 0, 0, 51.0, 1, 0, 0, 0, 1, 0], "binning_x": 0, "binning_y": 0,
-            "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False},
-        }, log_time=times[0], publish_time=times[0])  # fmt: skip
+        w.write_message(
+            "/cam/camera_info",
+            s_info,
+            {
+                "header": hdr,
+                "height": 3,
+                "width": 5,
+                "distortion_model": "plumb_bob",
+                "d": [0.0] * 5,
+                "k": [50.0, 0, 2, 0, 51.0, 1, 0, 0, 1],
+                "r": [1.0, 0, 0, 0, 1, 0, 0, 0, 1],
+                "p": [50.0, 0, 2, 0, 0, 51.0, 1, 0, 0, 0, 1, 0],
+                "binning_x": 0,
+                "binning_y": 0,
+                "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False},
+            },
+            log_time=times[0],
+            publish_time=times[0],
+        )
         for i, t in enumerate(times):
             bgr = imgs[i][..., ::-1].tobytes()
-            w.write_message("/cam/color/image_raw", s_img, {
-                "header": {"stamp": _stamp(t), "frame_id": "cam"}, "height": 3, "width": 5,
-                "encoding": "bgr8", "is_bigendian": 0, "step": 15, "data": bgr,
-            }, log_time=t, publish_time=t)  # fmt: skip
+            w.write_message(
+                "/cam/color/image_raw",
+                s_img,
+                {
+                    "header": {"stamp": _stamp(t), "frame_id": "cam"},
+                    "height": 3,
+                    "width": 5,
+                    "encoding": "bgr8",
+                    "is_bigendian": 0,
+                    "step": 15,
+                    "data": bgr,
+                },
+                log_time=t,
+                publish_time=t,
+            )
             td = t + 5_000_000
-            w.write_message("/cam/depth/image_raw", s_img, {
-                "header": {"stamp": _stamp(td), "frame_id": "cam"}, "height": 3, "width": 5,
-                "encoding": "16UC1", "is_bigendian": 0, "step": 10, "data": depth_mm[i].tobytes(),
-            }, log_time=td, publish_time=td)  # fmt: skip
+            w.write_message(
+                "/cam/depth/image_raw",
+                s_img,
+                {
+                    "header": {"stamp": _stamp(td), "frame_id": "cam"},
+                    "height": 3,
+                    "width": 5,
+                    "encoding": "16UC1",
+                    "is_bigendian": 0,
+                    "step": 10,
+                    "data": depth_mm[i].tobytes(),
+                },
+                log_time=td,
+                publish_time=td,
+            )
             tfs = [
-                {"header": {"stamp": _stamp(t), "frame_id": "map"}, "child_frame_id": "base",
-                 "transform": {"translation": {"x": 9.0, "y": 9.0, "z": 9.0},
-                               "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}},
-                {"header": {"stamp": _stamp(t), "frame_id": "map"}, "child_frame_id": "cam",
-                 "transform": {"translation": {"x": float(i), "y": 0.5, "z": -1.0},
-                               "rotation": {"x": 0.0, "y": 0.0, "z": 0.6, "w": 0.8}}},
-            ]  # fmt: skip
+                {
+                    "header": {"stamp": _stamp(t), "frame_id": "map"},
+                    "child_frame_id": "base",
+                    "transform": {
+                        "translation": {"x": 9.0, "y": 9.0, "z": 9.0},
+                        "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+                    },
+                },
+                {
+                    "header": {"stamp": _stamp(t), "frame_id": "map"},
+                    "child_frame_id": "cam",
+                    "transform": {
+                        "translation": {"x": float(i), "y": 0.5, "z": -1.0},
+                        "rotation": {"x": 0.0, "y": 0.0, "z": 0.6, "w": 0.8},
+                    },
+                },
+            ]
             w.write_message("/tf", s_tf, {"transforms": tfs}, log_time=t + 1, publish_time=t + 1)
         w.finish()
     s = ms.open(path)
@@ -139,7 +184,7 @@ def test_foxglove_protobuf_file(tmp_path):
             tf = FrameTransform(timestamp=_ts(t), parent_frame_id="world", child_frame_id="cam")
             tf.translation.x, tf.rotation.w = float(i), 1.0
             w.write_message("/tf", tf, log_time=t, publish_time=t)
-        w.finish()  # fmt: skip
+        w.finish()
     s = ms.open(path)
     assert (s.topics.image, s.topics.depth, s.topics.calibration) == (
         "/camera/rgb",
@@ -161,8 +206,12 @@ def test_foxglove_compressed_image(tmp_path):
     with open(path, "wb") as f:
         w = ProtobufWriter(f)
         for i in range(2):
-            w.write_message("/img", CompressedImage(timestamp=_ts(i), frame_id="c", format="png", data=buf.getvalue()),
-                            log_time=i, publish_time=i)  # fmt: skip
+            w.write_message(
+                "/img",
+                CompressedImage(timestamp=_ts(i), frame_id="c", format="png", data=buf.getvalue()),
+                log_time=i,
+                publish_time=i,
+            )
         w.finish()
     frames = list(ms.open(path))
     assert len(frames) == 2 and frames[0].intrinsics is None and frames[0].pose is None

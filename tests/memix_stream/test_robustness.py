@@ -1,4 +1,4 @@
-"""Damaged files: truncation, flipped bytes, garbage; missing topics; the real files in shared/mcap."""
+"""Damaged files (truncation, flipped bytes, garbage), missing topics, the real files in shared/."""
 
 from __future__ import annotations
 
@@ -169,7 +169,8 @@ def test_real_file_with_wrong_message_encoding():
 
 def test_real_files_scan_and_summary_agree():
     """Index each real file from its summary and by a linear scan; both list the same messages."""
-    from memix_stream.mcap_io import McapIndex, _scan
+    from memix_stream.mcap_index import _scan
+    from memix_stream.mcap_records import McapIndex
 
     for p in sorted(SHARED.glob("*.mcap")):
         with McapFile(p) as mf, open(p, "rb") as f:

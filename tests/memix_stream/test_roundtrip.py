@@ -69,9 +69,12 @@ def test_pose_matrix_round_trip_and_quaternion_exactness(tmp_path):
     # the independent decoder sees the 7-vector exactly as given
     with open(path, "rb") as f:
         msgs = [
-            d for _, ch, _, d in make_reader(f, decoder_factories=[Ros2DecoderFactory()]).iter_decoded_messages()
+            d
+            for _, ch, _, d in make_reader(
+                f, decoder_factories=[Ros2DecoderFactory()]
+            ).iter_decoded_messages()
             if ch.topic == profile.TF_TOPIC
-        ]  # fmt: skip
+        ]
     r = msgs[1].transforms[0].transform.rotation
     assert (r.x, r.y, r.z, r.w) == tuple(q)
     assert msgs[1].transforms[0].header.frame_id == profile.WORLD_FRAME

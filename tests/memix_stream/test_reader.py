@@ -1,0 +1,142 @@
+"""Reader options, association semantics, and container variants from other writer settings."""
+
+from __future__ import annotations
+
+import base64
+import json
+
+import numpy as np
+import pytest
+from mcap.writer import CompressionType, IndexType, Writer
+
+import memix_stream as ms
+from memix_stream import ros2
+from memix_stream.association import associate_one_to_one
+from memix_stream.messages import ImageMsg
+from memix_stream.topics import StreamTopics
+
+from .conftest import random_frames
+
+
+def _reference_associate(a, b, tol):
+    """TUM associate.py, written out plainly: all pairs within tol, smallest |Δ| first."""
+    pairs = sorted(
+        (abs(x - y), i, j) for i, x in enumerate(a) for j, y in enumerate(b) if abs(x - y) <= tol
+    )
+    out, used_a, used_b = [-1] * len(a), set(), set()
+    for _, i, j in pairs:
+        if i not in used_a and j not in used_b:
+            out[i] = j
+            used_a.add(i)
+            used_b.add(j)
+    return out
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_association_matches_reference(seed):
+    rng = np.random.default_rng(seed)
+    a = np.sort(rng.integers(0, 2_000, rng.integers(0, 40)))
+    b = np.sort(rng.integers(0, 2_000, rng.integers(0, 40)))
+    tol = int(rng.integers(0, 120))
+    assert associate_one_to_one(a, b, tol).tolist() == _reference_associate(
+        a.tolist(), b.tolist(), tol
+    )
+
+
+def test_time_window_stride_max_frames(tmp_path):
+    frames = random_frames(10)
+    path = tmp_path / "f.mcap"
+    with ms.Recorder(path) as rec:
+        for f in frames:
+            rec.add_frame(f.timestamp_ns, f.image, depth=f.depth)
+    t = [f.timestamp_ns for f in frames]
+    s = ms.open(path, start_ns=t[2], end_ns=t[8], stride=2, max_frames=2)
+    assert s.timestamps.tolist() == [t[2], t[4]] and len(s) == 2
+    got = list(s)
+    assert [g.index for g in got] == [0, 1] and got[1].image.tobytes() == frames[4].image.tobytes()
+    assert got[1].depth.tobytes() == frames[4].depth.tobytes()
+    assert s[-1].timestamp_ns == t[4]
+    with pytest.raises(IndexError, match="out of range"):
+        s[2]
+    with pytest.raises(ValueError, match="stride"):
+        ms.open(path, stride=0)
+    assert isinstance(s.topics, StreamTopics) and s.topics.pose is None and not s.has_pose
+
+
+def _image_file(path, *, chunked: bool, indexed: bool, summary: bool = True):
+    rng = np.random.default_rng(1)
+    imgs = [rng.integers(0, 256, (4, 5, 3), dtype=np.uint8) for _ in range(5)]
+    with open(path, "wb") as f:
+        w = Writer(
+            f,
+            use_chunking=chunked,
+            chunk_size=200,
+            compression=CompressionType.LZ4,
+            index_types=IndexType.ALL if indexed else IndexType.NONE,
+            use_summary_offsets=summary,
+            use_statistics=summary,
+            repeat_channels=summary,
+            repeat_schemas=summary,
+        )
+        w.start("ros2", "test")
+        sid = w.register_schema(
+            "sensor_msgs/msg/Image", "ros2msg", ros2.SCHEMAS["sensor_msgs/msg/Image"].encode()
+        )
+        cid = w.register_channel("/im", "cdr", sid)
+        order = [0, 2, 1, 3, 4]  # written out of log-time order
+        for i in order:
+            msg = ImageMsg(i * 7, "c", 4, 5, "rgb8", False, 15, imgs[i].tobytes())
+            w.add_message(cid, i * 7, ros2.encode_image(msg), i * 7)
+        w.finish()
+    return imgs
+
+
+@pytest.mark.parametrize(
+    "chunked,indexed,summary",
+    [(True, True, True), (True, False, True), (False, False, True), (True, True, False)],
+)
+def test_container_variants(tmp_path, chunked, indexed, summary):
+    path = tmp_path / "v.mcap"
+    imgs = _image_file(path, chunked=chunked, indexed=indexed, summary=summary)
+    frames = list(ms.open(path))
+    assert [f.timestamp_ns for f in frames] == [0, 7, 14, 21, 28]  # log-time order
+    for f, img in zip(frames, imgs):
+        assert f.image.tobytes() == img.tobytes()
+
+
+def test_file_without_summary_is_scanned(tmp_path):
+    """Cutting the summary and footer off a complete file keeps every frame readable."""
+    path = tmp_path / "v.mcap"
+    imgs = _image_file(path, chunked=True, indexed=True)
+    from memix_stream.mcap_io import McapFile
+
+    with McapFile(path) as mf:
+        end = max(c.data_offset + c.compressed_size for c in mf.index.chunks)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[: end + 200])
+    s = ms.open(cut, on_damage="stop")
+    assert [f.image.tobytes() for f in s] == [i.tobytes() for i in imgs]
+
+
+def test_foxglove_json_encoding(tmp_path):
+    path = tmp_path / "j.mcap"
+    img = np.arange(24, dtype=np.uint8).reshape(2, 4, 3)
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start("", "test")
+        sid = w.register_schema("foxglove.RawImage", "jsonschema", b"{}")
+        cid = w.register_channel("/cam", "json", sid)
+        for i in range(2):
+            msg = {
+                "timestamp": {"sec": 0, "nsec": i},
+                "frame_id": "c",
+                "width": 4,
+                "height": 2,
+                "encoding": "rgb8",
+                "step": 12,
+                "data": base64.b64encode(img.tobytes()).decode(),
+            }
+            w.add_message(cid, i, json.dumps(msg).encode(), i)
+        w.finish()
+    frames = list(ms.open(path))
+    assert len(frames) == 2 and frames[1].image.tobytes() == img.tobytes()
