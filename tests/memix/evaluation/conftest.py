@@ -54,7 +54,28 @@ def make_stream(path: Path, frames: int, size: tuple[int, int] = (48, 64), seed:
     return path
 
 
+def synth_stream(path: Path, frames: int, seed: int = 0) -> Path:
+    """``memix stream synth`` (the stream helper's procedural scenes), 64x48."""
+    from memix_stream import Recorder
+    from memix_stream.synth import generate
+
+    with Recorder(path) as rec:
+        for frame in generate(frames, width=64, height=48, seed=seed):
+            rec.add(frame)
+    return path
+
+
 @pytest.fixture(scope="session")
 def streams(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    """Two short synthetic streams (memix_stream.synth scenes, seeds 0 and 1)."""
     d = tmp_path_factory.mktemp("streams")
-    return [make_stream(d / "room_a.mcap", 16, seed=0), make_stream(d / "room_b.mcap", 16, seed=1)]
+    return [
+        synth_stream(d / "room_a.mcap", 16, seed=0),
+        synth_stream(d / "room_b.mcap", 16, seed=1),
+    ]
+
+
+@pytest.fixture(scope="session")
+def box_stream(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A stream of the analytic box room above (independent of memix_stream.synth)."""
+    return make_stream(tmp_path_factory.mktemp("box") / "box.mcap", 8)

@@ -1,0 +1,71 @@
+"""Scoring conventions: an oracle prediction (GT up to a similarity) scores perfectly."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from memix.evaluation.runner import iter_stream
+from memix.evaluation.scoring import (
+    GroundTruth,
+    Prediction,
+    ScoringSettings,
+    backproject,
+    resize_to,
+    score_prefix,
+)
+
+
+def _gt(path) -> GroundTruth:
+    frames = list(iter_stream(str(path)))
+    return GroundTruth(
+        poses=np.stack([f.pose for f in frames]),
+        depth=np.stack([f.depth for f in frames]),
+        intrinsics=np.stack([f.intrinsics for f in frames]),
+    )
+
+
+def test_oracle_prediction_scores_perfectly(box_stream) -> None:
+    gt = _gt(box_stream)
+    n = gt.poses.shape[0]
+    # The prediction lives in the first camera's frame at half the metric scale.
+    s = 0.5
+    to_cam1 = np.linalg.inv(gt.poses[0])
+    poses = to_cam1 @ gt.poses
+    poses[:, :3, 3] *= s
+    world = backproject(gt.depth, gt.intrinsics, gt.poses)
+    pts = world @ to_cam1[:3, :3].T + to_cam1[:3, 3]
+    pred = Prediction(
+        poses=poses, depth=s * gt.depth, pts_world=s * pts, conf=np.ones_like(gt.depth)
+    )
+    out = score_prefix(
+        pred, gt, n, {"pose", "depth", "recon"}, ScoringSettings(recon_max_points=4000)
+    )
+    assert out["pose"]["ate"] == pytest.approx(0.0, abs=1e-6)
+    assert out["pose"]["rpe_rot_deg"] == pytest.approx(0.0, abs=1e-4)
+    assert out["pose"]["scale"] == pytest.approx(1 / s, rel=1e-6)
+    assert out["depth"]["abs_rel"] == pytest.approx(0.0, abs=1e-6)
+    assert out["depth"]["scale"] == pytest.approx(1 / s, rel=1e-5)
+    assert out["depth"]["delta_1"] == 1.0
+    assert max(out["depth"]["per_frame_abs_rel"]) < 1e-6
+    assert out["recon"]["acc"] < 1e-5 and out["recon"]["comp"] < 1e-5
+    assert out["recon"]["nc"] > 0.99
+    # A biased depth prediction is caught frame by frame.
+    pred.depth = pred.depth * np.linspace(1.0, 2.0, n)[:, None, None]
+    worse = score_prefix(pred, gt, n, {"depth"}, ScoringSettings())
+    assert worse["depth"]["abs_rel"] > 0.1
+
+
+def test_missing_ground_truth_is_skipped() -> None:
+    pred = Prediction(np.tile(np.eye(4), (3, 1, 1)), np.ones((3, 4, 4)), None, np.ones((3, 4, 4)))
+    out = score_prefix(
+        pred, GroundTruth(None, None, None), 3, {"pose", "depth", "recon"}, ScoringSettings()
+    )
+    assert all("skipped" in out[t] for t in ("pose", "depth", "recon"))
+
+
+def test_resize_to() -> None:
+    x = np.arange(12, dtype=np.float32).reshape(1, 3, 4)
+    assert resize_to(x, (3, 4)) is x
+    y = resize_to(np.ones((2, 3, 4, 3), np.float32), (6, 8), mode="nearest")
+    assert y.shape == (2, 6, 8, 3) and np.all(y == 1)
