@@ -25,7 +25,6 @@ from memix_stream.messages import matrix_to_quat, quat_to_matrix
 from memix_stream.reader import Frame
 
 _TEX = 128  # texels per texture side
-_UV = np.array([[1, 2], [0, 2], [0, 1]])  # texture axes for each hit-normal axis
 
 
 @dataclass(frozen=True)
@@ -186,77 +185,95 @@ def trajectory(
         yield np.concatenate([pos, q])
 
 
+def _safe_inv(d: np.ndarray) -> np.ndarray:
+    """1 / d with |d| < 1e-12 replaced by ±1e-12 (no infinities or NaN downstream)."""
+    return 1.0 / np.where(np.abs(d) < 1e-12, np.where(d < 0, -1e-12, 1e-12), d)
+
+
+def _argmin3(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(min, index of min) of three arrays, first index on ties."""
+    idx = np.where(a <= b, np.where(a <= c, 0, 2), np.where(b <= c, 1, 2))
+    return np.minimum(np.minimum(a, b), c), idx
+
+
+def _argmax3(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    idx = np.where(a >= b, np.where(a >= c, 0, 2), np.where(b >= c, 1, 2))
+    return np.maximum(np.maximum(a, b), c), idx
+
+
 def render(
     scene: Scene, pose7: np.ndarray, k: np.ndarray, width: int, height: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Render ``(rgb [H, W, 3] uint8, depth [H, W] float32 m)`` from pose ``[t, q(xyzw)]``."""
+    """Render ``(rgb [H, W, 3] uint8, depth [H, W] float32 m)`` from pose ``[t, q(xyzw)]``.
+
+    Vectorised ray casting (structure-of-arrays over pixels): room planes, yaw-rotated boxes
+    (slab test), spheres; nearest hit wins.
+    """
     rot = quat_to_matrix(pose7[3:])
     o = np.asarray(pose7[:3], dtype=np.float64)
-    jj, ii = np.mgrid[0:height, 0:width]
-    dc = np.stack(
-        [(ii - k[0, 2]) / k[0, 0], (jj - k[1, 2]) / k[1, 1], np.ones_like(ii, dtype=np.float64)], -1
-    )
-    d = dc.reshape(-1, 3) @ rot.T  # world directions; ray parameter t = camera z depth
-    n = d.shape[0]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / d
-        # room: exit through the nearest wall
-        tw = np.where(d > 0, (scene.room_hi - o) * inv, (scene.room_lo - o) * inv)
-        tw = np.where(np.isfinite(tw), tw, np.inf)
-    axis = np.argmin(tw, axis=1)
-    best = tw[np.arange(n), axis]
-    surf = axis * 2 + (d[np.arange(n), axis] > 0)
-    local = o + best[:, None] * d
-    normal = np.zeros((n, 3))
-    normal[np.arange(n), axis] = -np.sign(d[np.arange(n), axis])
-    uv_axes = _UV[axis]
-    u = local[np.arange(n), uv_axes[:, 0]]
-    v = local[np.arange(n), uv_axes[:, 1]]
+    cu = (np.arange(width, dtype=np.float64) - k[0, 2]) / k[0, 0]
+    cv = (np.arange(height, dtype=np.float64) - k[1, 2]) / k[1, 1]
+    u = np.tile(cu, height)
+    v = np.repeat(cv, width)
+    # world ray directions with camera z = 1, so the ray parameter t is the z depth
+    d = [rot[i, 0] * u + rot[i, 1] * v + rot[i, 2] for i in range(3)]
+    inv = [_safe_inv(c) for c in d]
+    lo, hi = scene.room_lo, scene.room_hi
+    tw = [np.where(d[a] > 0, (hi[a] - o[a]) * inv[a], (lo[a] - o[a]) * inv[a]) for a in range(3)]
+    best, axis = _argmin3(*tw)
+    px, py, pz = (o[a] + best * d[a] for a in range(3))
+    positive = np.choose(axis, [d[0] > 0, d[1] > 0, d[2] > 0])
+    surf = axis * 2 + positive
+    sign = np.where(positive, -1.0, 1.0)
+    nx, ny, nz = (np.where(axis == a, sign, 0.0) for a in range(3))
+    tu = np.where(axis == 0, py, px)
+    tv = np.where(axis == 2, py, pz)
     for bi, (c, hs, yaw) in enumerate(scene.boxes):
         cy, sy = np.cos(yaw), np.sin(yaw)
-        rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-        ol, dl = (o - c) @ rz, d @ rz
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t1, t2 = (-hs - ol) / dl, (hs - ol) / dl
-        tmin, tmax = np.fmin(t1, t2), np.fmax(t1, t2)
-        tnear, tfar = np.nanmax(tmin, axis=1), np.nanmin(tmax, axis=1)
+        ox, oy, oz = o - c
+        ol = (cy * ox + sy * oy, -sy * ox + cy * oy, oz)
+        dl = (cy * d[0] + sy * d[1], -sy * d[0] + cy * d[1], d[2])
+        il = (_safe_inv(dl[0]), _safe_inv(dl[1]), inv[2])
+        t1 = [(-hs[a] - ol[a]) * il[a] for a in range(3)]
+        t2 = [(hs[a] - ol[a]) * il[a] for a in range(3)]
+        tnear, ax = _argmax3(*(np.minimum(t1[a], t2[a]) for a in range(3)))
+        tfar = np.minimum(
+            np.minimum(np.maximum(t1[0], t2[0]), np.maximum(t1[1], t2[1])), np.maximum(t1[2], t2[2])
+        )
         hit = (tnear <= tfar) & (tnear > 1e-6) & (tnear < best)
         if not hit.any():
             continue
-        ax = np.nanargmax(tmin[hit], axis=1)
-        th = tnear[hit]
-        pl = ol + th[:, None] * dl[hit]
-        m = np.arange(len(th))
-        nl = np.zeros((len(th), 3))
-        nl[m, ax] = -np.sign(dl[hit][m, ax])
+        th, axh = tnear[hit], ax[hit]
+        q = [ol[a] + th * dl[a][hit] for a in range(3)]
+        sgn = np.where(np.choose(axh, [dl[0][hit], dl[1][hit], dl[2][hit]]) > 0, -1.0, 1.0)
+        nlx, nly, nlz = (np.where(axh == a, sgn, 0.0) for a in range(3))
         best[hit], surf[hit] = th, 6 + bi
-        normal[hit] = nl @ rz.T
-        u[hit], v[hit] = pl[m, _UV[ax, 0]] + ax * 7.0, pl[m, _UV[ax, 1]]
+        nx[hit], ny[hit], nz[hit] = cy * nlx - sy * nly, sy * nlx + cy * nly, nlz
+        tu[hit] = np.where(axh == 0, q[1], q[0]) + axh * 7.0  # each face its own texture patch
+        tv[hit] = np.where(axh == 2, q[1], q[2])
     for si, (c, r) in enumerate(scene.spheres):
         oc = o - c
-        a = np.einsum("ij,ij->i", d, d)
-        b = d @ oc
-        disc = b * b - a * (oc @ oc - r * r)
-        ok = disc > 0
-        t = np.full(n, np.inf)
-        t[ok] = (-b[ok] - np.sqrt(disc[ok])) / a[ok]
+        a2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+        b = d[0] * oc[0] + d[1] * oc[1] + d[2] * oc[2]
+        disc = b * b - a2 * (oc @ oc - r * r)
+        t = np.where(disc > 0, (-b - np.sqrt(np.maximum(disc, 0.0))) / a2, np.inf)
         hit = (t > 1e-6) & (t < best)
         if not hit.any():
             continue
-        p = o + t[hit, None] * d[hit] - c
-        best[hit], surf[hit] = t[hit], 6 + len(scene.boxes) + si
-        normal[hit] = p / r
-        u[hit], v[hit] = np.arctan2(p[:, 1], p[:, 0]) * r, p[:, 2]
+        th = t[hit]
+        p = [o[a] + th * d[a][hit] - c[a] for a in range(3)]
+        best[hit], surf[hit] = th, 6 + len(scene.boxes) + si
+        nx[hit], ny[hit], nz[hit] = p[0] / r, p[1] / r, p[2] / r
+        tu[hit], tv[hit] = np.arctan2(p[1], p[0]) * r, p[2]
     sc = scene.tex_scale[surf]
-    tu = np.floor(u * sc).astype(np.int64) % _TEX
-    tv = np.floor(v * sc).astype(np.int64) % _TEX
-    albedo = scene.textures[surf, tv, tu]
-    pt = o + best[:, None] * d
-    to_l = scene.light - pt
-    dist = np.linalg.norm(to_l, axis=1)
-    lam = np.clip(np.einsum("ij,ij->i", normal, to_l) / dist, 0.0, 1.0)
-    shade = 0.35 + 0.9 * lam / (1.0 + 0.04 * dist * dist)
-    rgb = np.clip(albedo * shade[:, None].astype(np.float32), 0.0, 1.0)
+    iu = np.floor(tu * sc).astype(np.int64) % _TEX
+    iv = np.floor(tv * sc).astype(np.int64) % _TEX
+    albedo = scene.textures[surf, iv, iu]
+    lx, ly, lz = (scene.light[a] - (o[a] + best * d[a]) for a in range(3))
+    dist = np.sqrt(lx * lx + ly * ly + lz * lz)
+    lam = np.clip((nx * lx + ny * ly + nz * lz) / dist, 0.0, 1.0)
+    shade = (0.35 + 0.9 * lam / (1.0 + 0.04 * dist * dist)).astype(np.float32)
+    rgb = np.clip(albedo * shade[:, None], 0.0, 1.0)
     rgb8 = (rgb * 255.0 + 0.5).astype(np.uint8).reshape(height, width, 3)
     return rgb8, best.astype(np.float32).reshape(height, width)
 
