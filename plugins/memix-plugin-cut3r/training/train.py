@@ -126,6 +126,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--val-every", type=int, default=250)
     ap.add_argument("--ckpt-every", type=int, default=200)
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument(
+        "--stop-after", type=int, default=None, help="checkpoint and exit after this step"
+    )
     args = ap.parse_args(argv)
 
     torch.set_num_threads(args.threads)
@@ -214,7 +217,8 @@ def main(argv: list[str] | None = None) -> int:
             v = validate(model, val_seqs)
             _append_csv(args.out / "val.csv", VAL_FIELDS, {"step": done, **v})
             print(f"val {done}: {json.dumps(v)}", flush=True)
-        if done % args.ckpt_every == 0 or done == args.steps:
+        stop = args.stop_after is not None and done >= args.stop_after
+        if done % args.ckpt_every == 0 or done == args.steps or stop:
             save_ckpt(ckpt_path, model, opt, done, args)
             try:
                 from plot_curves import plot
@@ -222,6 +226,9 @@ def main(argv: list[str] | None = None) -> int:
                 plot(args.out)
             except Exception as exc:  # plotting must never kill a run
                 print(f"plot failed: {exc}", flush=True)
+        if stop:
+            print(f"stopped after step {done} (--stop-after); continue with --resume", flush=True)
+            return 0
     save_weights(
         model,
         cfg,

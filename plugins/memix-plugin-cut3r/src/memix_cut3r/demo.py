@@ -11,8 +11,8 @@ here is unseen.
 (ATE and RPE after Sim(3) alignment, Abs Rel and δ<1.25 with one median scale per
 sequence, frames per second), and writes into ``out_dir``: ``results.json``,
 ``table.md``, ``trajectories.png`` (aligned camera paths and per-frame depth error), one
-``recon_<policy>.ply`` per policy and ``recon_gt.ply`` (points in the first camera's frame, metres; predictions
-scaled by their median-depth scale).
+``recon_<policy>.ply`` per policy and ``recon_gt.ply`` (points in the first camera's
+frame, metres; predictions scaled by their median-depth scale).
 
 Conventions: poses are camera-to-world [4, 4] float64; depth [H, W] float32 metres.
 """
@@ -284,3 +284,24 @@ def run_demo(
     tmp.replace(out / "results.json")
     echo(f"wrote {out}/ (results.json, table.md, trajectories.png, recon_*.ply)")
     return result
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m memix_cut3r.demo [OUT_DIR] [--frames N] [--seed S] [--threads T]``."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description="the shipped tiny CUT3R with four update rules")
+    ap.add_argument("out_dir", nargs="?", default="memix-demo")
+    ap.add_argument("--frames", type=int, default=96)
+    ap.add_argument("--seed", type=int, default=DEMO_SEED)
+    ap.add_argument("--policies", nargs="+", default=list(DEFAULT_POLICIES))
+    ap.add_argument("--weights", default=None)
+    ap.add_argument("--threads", type=int, default=1)
+    a = ap.parse_args(argv)
+    run_demo(a.out_dir, frames=a.frames, seed=a.seed, policies=a.policies, weights=a.weights,
+             threads=a.threads)  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
