@@ -38,6 +38,7 @@ from memix_stream.mcap_records import (
     McapIndex,
     MessageRefs,
     decompress,
+    decompress_partial,
     parse_channel,
     parse_message_index,
     parse_schema,
@@ -276,6 +277,8 @@ def _scan(f: BinaryIO, idx: McapIndex, pos: int) -> None:
                     else f"{name} record of {n} bytes is cut off at the file end {size} (truncated)"
                 )
                 idx.damage = Damage(pos, why)
+                if op == OP_CHUNK:
+                    _salvage(f, idx, pos, size, per_channel)
             break
         if op != OP_MESSAGE_INDEX and not close_pending():
             break
@@ -323,11 +326,36 @@ def _scan(f: BinaryIO, idx: McapIndex, pos: int) -> None:
     _finish_refs(idx, per_channel)
 
 
+def _salvage(f: BinaryIO, idx: McapIndex, pos: int, size: int, per_channel: dict) -> None:
+    """List the complete messages in the prefix of a chunk that the end of the file cuts."""
+    f.seek(pos)
+    head = f.read(min(size - pos, 1 << 16))
+    try:
+        b = Buf(head, 9, len(head))
+        t0, t1 = b.u64(), b.u64()
+        usize, _crc = b.u64(), b.u32()
+        comp = b.string()
+        csize = b.u64()
+    except Malformed:
+        return
+    if comp not in ("", "zstd", "lz4") or usize > 1 << 40:
+        return
+    avail = min(csize, size - (pos + b.pos))
+    idx.chunks.append(ChunkInfo(pos, pos + b.pos, avail, usize, 0, comp, t0, t1, partial=True))
+    try:
+        _list_chunk(f, idx, len(idx.chunks) - 1, per_channel)
+    except StreamCorruptError:
+        del idx.chunks[-1]
+
+
 def _list_chunk(f: BinaryIO, idx: McapIndex, ci: int, per_channel: dict) -> None:
     """Decompress chunk ``ci`` to learn its schemas, channels and message positions."""
     c = idx.chunks[ci]
     f.seek(c.data_offset)
     comp = f.read(c.compressed_size)
+    if c.partial:
+        _list_records(idx, ci, decompress_partial(c.compression, comp), per_channel, partial=True)
+        return
     try:
         data = decompress(c.compression, comp, c.uncompressed_size)
         if len(data) != c.uncompressed_size:
@@ -342,11 +370,25 @@ def _list_chunk(f: BinaryIO, idx: McapIndex, ci: int, per_channel: dict) -> None
             path=idx.path,
             position=c.offset,
         ) from None
+    _list_records(idx, ci, data, per_channel)
+
+
+def _list_records(
+    idx: McapIndex, ci: int, data: bytes, per_channel: dict, partial: bool = False
+) -> None:
+    """Register the schemas, channels and message positions in one chunk's records. For a
+    ``partial`` chunk, listing stops quietly at the first incomplete record."""
+    c = idx.chunks[ci]
     msgs: dict[int, list[tuple[int, int]]] = {}
     p = 0
     try:
         while p < len(data):
-            op, b0, b1 = record_at(data, p, len(data))
+            try:
+                op, b0, b1 = record_at(data, p, len(data))
+            except Malformed:
+                if partial:
+                    break
+                raise
             b = Buf(data, b0, b1)
             if op == OP_SCHEMA:
                 s = parse_schema(b)

@@ -37,6 +37,7 @@ from memix_stream.mcap_records import (
     RawMessage,
     Schema,
     decompress,
+    decompress_partial,
     record_at,
 )
 
@@ -116,6 +117,8 @@ class McapFile:
     def _load_chunk(self, i: int) -> bytes:
         c = self.index.chunks[i]
         comp = self._pread(c.data_offset, c.compressed_size)
+        if c.partial:  # cut by the end of the file: only complete records are indexed
+            return decompress_partial(c.compression, comp)
         if len(comp) != c.compressed_size:
             raise self._err(f"chunk {i} is cut off: file ends at {self.index.size}", c.offset)
         try:

@@ -103,6 +103,7 @@ class ChunkInfo:
     compression: str  # "", "zstd" or "lz4"
     start_time: int = 0  # message_start_time of the chunk header
     end_time: int = 2**64 - 1
+    partial: bool = False  # the file ends inside this chunk: only a prefix is available
 
 
 @dataclass
@@ -206,3 +207,22 @@ def decompress(compression: str, data: bytes, size: int) -> bytes:
         except (RuntimeError, OverflowError, MemoryError) as exc:
             raise ValueError(f"lz4: {exc}") from None
     raise ValueError(f"unsupported chunk compression {compression!r} (supported: none, zstd, lz4)")
+
+
+def decompress_partial(compression: str, data: bytes) -> bytes:
+    """Best-effort decompression of a chunk cut off by the end of the file: the bytes the
+    codec can produce from the prefix it has (complete records in it stay usable)."""
+    try:
+        if compression == "":
+            return data
+        if compression == "zstd":
+            import zstandard
+
+            return zstandard.ZstdDecompressor().decompressobj().decompress(data)
+        if compression == "lz4":
+            import lz4.frame
+
+            return lz4.frame.LZ4FrameDecompressor().decompress(data)
+    except Exception:  # the codecs raise assorted errors on a cut stream
+        return b""
+    return b""

@@ -82,3 +82,17 @@ def test_registration_does_not_import_torch():
         "assert 'torch' not in sys.modules, 'torch imported'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_info_reports_damage(tmp_path, capsys):
+    out = tmp_path / "s.mcap"
+    from memix_stream import synth
+
+    synth.write(out, 20)  # one zstd chunk of several blocks: the cut one is salvaged in part
+    data = out.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    assert _run(["stream", "info", str(cut), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["indexed_from"] == "scan" and "truncated" in d["damage"]["reason"]
+    assert 0 < d["stream"]["frames"] < 20

@@ -106,3 +106,40 @@ def test_reconstruction_mask_mode_check_env(synth_file):
     env = gym.make("memix/Reconstruction-v0", path=synth_file, action_mode="mask", max_frames=3)
     check_env(env.unwrapped)
     env.close()
+
+
+def test_reconstruction_pose_reward_and_missing_calibration(tmp_path):
+    from memix_stream import synth
+
+    path = tmp_path / "pose_only.mcap"
+    frames = list(synth.generate(3, width=16, height=12, seed=9))
+    with ms.Recorder(path) as rec:
+        for f in frames:
+            rec.add_frame(f.timestamp_ns, f.image, pose=f.pose)
+    env = gym.make("memix/Reconstruction-v0", path=str(path), action_mode="policy").unwrapped
+    obs, _ = env.reset()
+    assert not obs["intrinsics"].any()  # no calibration in the file → zeros
+    rewards = []
+    for _ in range(3):
+        _, r, term, _, info = env.step(None)
+        assert info["reward_kind"] == "pose"
+        assert r == pytest.approx(-(info["rot_err_rad"] + info["trans_dir_err_rad"]))
+        rewards.append(r)
+    assert term and rewards[0] <= 0.0
+    env.close()
+
+
+def test_replay_rejects_bad_reset_options(synth_file):
+    env = gym.make("memix/StreamReplay-v0", path=synth_file).unwrapped
+    with pytest.raises(ValueError, match="unknown reset options"):
+        env.reset(options={"begin": 1})
+    with pytest.raises(ValueError, match="max_frames"):
+        env.reset(options={"max_frames": 0})
+    obs, _ = env.reset(options={"max_frames": 1})
+    obs2, _, term, _, _ = env.step(0)  # one-frame episode: the frame again, terminated
+    assert (
+        term
+        and obs2["image"] is not obs["image"]
+        and obs2["image"].tobytes() == obs["image"].tobytes()
+    )
+    env.close()

@@ -182,3 +182,23 @@ def test_real_files_scan_and_summary_agree():
             assert {c: r.log_time.tolist() for c, r in scanned.messages.items()} == {
                 c: r.log_time.tolist() for c, r in mf.index.messages.items()
             }
+
+
+@pytest.mark.parametrize("compression", ["zstd", "none", "lz4"])
+def test_cut_inside_the_only_chunk_salvages_complete_messages(tmp_path, compression):
+    """A recording that died mid-chunk (no chunk end, no index, no summary) keeps the frames
+    whose messages were fully written."""
+    frames = random_frames(40, h=48, w=64, seed=2)
+    src = tmp_path / "one_chunk.mcap"
+    with ms.Recorder(src, chunk_size=64 << 20, compression=compression) as rec:
+        for f in frames:
+            rec.add_frame(f.timestamp_ns, f.image, depth=f.depth, pose=f.pose)
+    data = src.read_bytes()
+    bad = tmp_path / "cut.mcap"
+    bad.write_bytes(data[: int(len(data) * 0.6)])
+    got, err = _read_all(bad)
+    assert isinstance(err, ms.StreamCorruptError) and "truncated" in str(err)
+    assert len(got) >= 10
+    for a in got:
+        b = frames[a.index]
+        assert a.image.tobytes() == b.image.tobytes() and a.depth.tobytes() == b.depth.tobytes()
