@@ -126,13 +126,16 @@ def combine_mask_and_gate(mask: Tensor, gate: Tensor | None, dtype: torch.dtype)
     return torch.where(mask, g, torch.zeros((), dtype=dtype, device=mask.device))
 
 
-def blend(prev: Tensor, candidate: Tensor, gate: Tensor) -> Tensor:
+def blend(prev: Tensor, candidate: Tensor, gate: Tensor, scratch: Tensor | None = None) -> Tensor:
     """``G ⊙ Ŝ + (1 − G) ⊙ S_prev`` with exact copies where G is 0 or 1.
 
     Args:
         prev: S_{t−1}, [B, S, D].
         candidate: Ŝ_t, [B, S, D], same dtype/device as ``prev``.
         gate: G, [B, S] (any float dtype; cast to the state dtype).
+        scratch: optional reusable buffer shaped like ``prev`` for the ``(1 − G) ⊙ S_prev``
+            temporary (saves an allocation per frame; never part of the result). Ignored when
+            autograd records the blend.
 
     Returns:
         A new [B, S, D] tensor; inputs are not mutated. Tokens with G == 0 are bit-identical to
@@ -151,18 +154,34 @@ def blend(prev: Tensor, candidate: Tensor, gate: Tensor) -> Tensor:
     ):
         mixed = candidate * g + prev * (1 - g)
         return torch.where(keep, prev, torch.where(take, candidate, mixed))
+    if scratch is not None and (
+        scratch.shape != prev.shape or scratch.dtype != prev.dtype or scratch.device != prev.device
+    ):
+        scratch = None
     if prev.device.type == "cpu":
-        return _blend_rows(prev, candidate, g, keep, take)
-    return _blend_branch_free(prev, candidate, g, keep, take)
+        return _blend_rows(prev, candidate, g, keep, take, scratch)
+    return _blend_branch_free(prev, candidate, g, keep, take, scratch)
+
+
+def _prev_part(prev: Tensor, g: Tensor, scratch: Tensor | None) -> Tensor:
+    """``prev * (1 − g)``, written into ``scratch`` when given."""
+    if scratch is None:
+        return prev * (1 - g)
+    return torch.mul(prev, 1 - g, out=scratch)
 
 
 def _blend_branch_free(
-    prev: Tensor, candidate: Tensor, g: Tensor, keep: Tensor, take: Tensor
+    prev: Tensor,
+    candidate: Tensor,
+    g: Tensor,
+    keep: Tensor,
+    take: Tensor,
+    scratch: Tensor | None = None,
 ) -> Tensor:
     """Accelerator blend: no data-dependent branch, hence no device sync. ``g``, ``keep`` and
     ``take`` are [B, S, 1]. Same arithmetic as ``candidate * g + prev * (1 − g)``."""
     out = candidate * g
-    out.add_(prev * (1 - g))
+    out.add_(_prev_part(prev, g, scratch))
     torch.where(take, candidate, out, out=out)
     return torch.where(keep, prev, out, out=out)
 
@@ -175,7 +194,14 @@ def _copy_rows(out: Tensor, src: Tensor, rows: Tensor) -> None:
         out.view(-1, d).index_copy_(0, idx, src.reshape(-1, d).index_select(0, idx))
 
 
-def _blend_rows(prev: Tensor, candidate: Tensor, g: Tensor, keep: Tensor, take: Tensor) -> Tensor:
+def _blend_rows(
+    prev: Tensor,
+    candidate: Tensor,
+    g: Tensor,
+    keep: Tensor,
+    take: Tensor,
+    scratch: Tensor | None = None,
+) -> Tensor:
     """CPU blend: exact row copies by index instead of full-size ``where`` passes."""
     if bool((keep | take).all()):  # binary gate: start from the larger side, copy the other
         n_keep = int(keep.sum())
@@ -186,7 +212,7 @@ def _blend_rows(prev: Tensor, candidate: Tensor, g: Tensor, keep: Tensor, take: 
         _copy_rows(out, other, rows)
         return out
     out = candidate * g
-    out.add_(prev * (1 - g))
+    out.add_(_prev_part(prev, g, scratch))
     _copy_rows(out, candidate, take)
     _copy_rows(out, prev, keep)
     return out

@@ -220,6 +220,7 @@ class UpdateSession:
         )
         self._pot_cache: dict[torch.device, Tensor] = {}
         self._weights_cache: dict[tuple[int, torch.device, torch.dtype], Tensor] = {}
+        self._scratch: Tensor | None = None
         if self._patch_of_token.shape != (spec.num_tokens,):
             raise ValueError(
                 f"partition.patch_of_token has shape {tuple(self._patch_of_token.shape)}, "
@@ -395,6 +396,15 @@ class UpdateSession:
         if self.writer == "per_layer":
             fr.layer_stats[layer] = AttentionStats(stats.get(_MEAN), stats.get(_PER_KEY), 1)
 
+    def _scratch_like(self, t: Tensor) -> Tensor | None:
+        """A reusable state-sized temporary for the blend (None while autograd records)."""
+        if torch.is_grad_enabled():
+            return None
+        buf = self._scratch
+        if buf is None or buf.shape != t.shape or buf.dtype != t.dtype or buf.device != t.device:
+            buf = self._scratch = torch.empty_like(t, memory_format=torch.contiguous_format)
+        return buf
+
     def _key_weights(self, k: Tensor) -> Tensor:
         """Cached [1, K] row of 1/K (the key mean as a GEMV)."""
         key = (k.shape[2], k.device, k.dtype)
@@ -521,7 +531,7 @@ class UpdateSession:
         ctx = self._context(fr, layer_input, layer_output, fr.layer_stats.get(layer), layer)
         rec = self._decide(fr, ctx)
         fr.layer_records.append(rec)
-        return rule.blend(layer_input, layer_output, rec.gate)
+        return rule.blend(layer_input, layer_output, rec.gate, self._scratch_like(layer_input))
 
     def commit(self, prev_state: Tensor, candidate: Tensor) -> Tensor:
         """Frame-level write-back; see the module doc. Ends the frame."""
@@ -550,7 +560,7 @@ class UpdateSession:
         else:
             ctx = self._context(fr, prev_state, candidate, self._frame_stats(fr), None)
             rec = self._decide(fr, ctx)
-            out = rule.blend(prev_state, candidate, rec.gate)
+            out = rule.blend(prev_state, candidate, rec.gate, self._scratch_like(prev_state))
             written = rec.gate != 0
         rec.layer_calls = len(fr.layer_records)
         rec.attention_calls = fr.attention_calls

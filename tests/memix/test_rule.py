@@ -121,6 +121,8 @@ def test_both_blend_implementations_agree_bit_exactly(path, kind) -> None:
     g = gate[..., None]
     fn = rule._blend_rows if path == "rows" else rule._blend_branch_free
     out = fn(prev, cand, g, g == 0, g == 1)
+    scratch = torch.full_like(prev, 123.0)
+    assert torch.equal(_bits(fn(prev, cand, g, g == 0, g == 1, scratch)), _bits(out))
     keep, take = gate == 0, gate == 1
     assert torch.equal(_bits(out[keep]), _bits(prev[keep]))
     assert torch.equal(_bits(out[take]), _bits(cand[take]))
