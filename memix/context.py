@@ -11,14 +11,23 @@ K attention keys (``StateSpec.num_prefix_keys`` prefix keys first, then the N im
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from torch import Tensor
 
-    from memix.adapter import StateSpec
+    from memix.adapter import FrameTokens, StateSpec
+    from memix.records import StepRecord
 
-__all__ = ["AttentionStats", "GateContext", "ScoreContext", "UpdateContext"]
+__all__ = [
+    "AttentionStats",
+    "FrameState",
+    "GateContext",
+    "LazyTensor",
+    "ScoreContext",
+    "UpdateContext",
+]
 
 
 class AttentionStats:
@@ -125,3 +134,38 @@ ScoreContext = UpdateContext
 
 GateContext = UpdateContext
 """What a gate component receives (same object as :data:`ScoreContext`)."""
+
+
+class LazyTensor:
+    """Memoise a zero-argument tensor source for the duration of one frame."""
+
+    __slots__ = ("_fn", "_name", "_value")
+
+    def __init__(self, fn: Callable[[], Tensor] | None, name: str) -> None:
+        self._fn = fn
+        self._name = name
+        self._value: Tensor | None = None
+
+    def __call__(self) -> Tensor:
+        if self._value is None:
+            if self._fn is None:
+                raise RuntimeError(f"{self._name} are not available outside a frame")
+            self._value = self._fn()
+        return self._value
+
+
+@dataclass
+class FrameState:
+    """The session's scratch state for the frame in progress (between begin_frame and commit)."""
+
+    tokens: FrameTokens
+    first: bool
+    image: LazyTensor
+    decoded: LazyTensor
+    encoder: LazyTensor
+    attn_active: bool
+    override_mask: Tensor | None
+    override_k: int | None
+    attention_calls: int = 0
+    attention_shapes: list[tuple[tuple[int, ...], tuple[int, ...]]] = field(default_factory=list)
+    layer_records: list[StepRecord] = field(default_factory=list)

@@ -14,143 +14,27 @@ Where the blend sits:
   final state norm, so the last blend is ``G ⊙ LN_s(S^L) + (1 − G) ⊙ S^{L−1}`` (S^{L−1} being the
   already blended input of the last layer). ``commit`` returns the candidate unchanged.
 
-Attention statistics are reduced on the fly, one layer at a time, using linearity:
-``mean_keys(q·k) = q·mean_keys(k)`` gives the [B, S] logit mean without forming [B, H, S, K]; the
-[B, S, K] head-mean (TTSA3R) is one [B, S, H·d_h] × [B, H·d_h, K] product. Nothing larger than
-one layer's q and k is ever touched, and nothing at all is computed when no component needs it.
+Attention statistics are reduced on the fly, one layer at a time (:mod:`memix.reductions`):
+nothing larger than one layer's q and k is ever touched, and nothing at all is computed when no
+component needs it (``needs_attention`` is False and adapters capture nothing).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
 import torch
 from torch import Tensor
 
 from memix import rule
-from memix.context import AttentionStats, UpdateContext
+from memix.context import AttentionStats, FrameState, LazyTensor, UpdateContext
+from memix.records import Diagnostics, StepRecord
+from memix.reductions import AttentionAccumulator, statistics_needed
 
 if TYPE_CHECKING:
     from memix.adapter import FrameTokens, StateSpec
 
-__all__ = ["Diagnostics", "StepRecord", "UpdateSession"]
-
-_MEAN = "logit_mean"
-_PER_KEY = "logit_head_mean_per_key"
-_KNOWN_STATS = frozenset({_MEAN, _PER_KEY})
-
-
-@dataclass
-class StepRecord:
-    """What the session decided for one frame (or one layer, for ``per_layer``).
-
-    Attributes:
-        first_frame: whether the frame was a first frame.
-        scores: [B, S] float32 token scores, or None when the selector needed none (or the mask
-            came from the first-frame rule or an override).
-        mask: BoolTensor [B, S], the selector's token mask M (for a ``per_layer`` frame record:
-            True where any layer's mask was True).
-        gate: [B, S], the write gate G = M ⊙ β actually blended (for a ``per_layer`` frame
-            record: the last layer's).
-        frame: 0-based frame index within the stream.
-        layer: the layer of a per-layer record; None for a frame record.
-        layer_calls: number of ``layer()`` calls the adapter made this frame.
-        attention_calls: number of ``attention()`` calls the adapter made this frame.
-        attention_shapes: ``(q.shape, k.shape)`` of each attention report this frame.
-        layers: per-layer records (``per_layer`` writer only).
-    """
-
-    first_frame: bool
-    scores: Tensor | None
-    mask: Tensor
-    gate: Tensor
-    frame: int = 0
-    layer: int | None = None
-    layer_calls: int = 0
-    attention_calls: int = 0
-    attention_shapes: list[tuple[tuple[int, ...], tuple[int, ...]]] = field(default_factory=list)
-    layers: list[StepRecord] = field(default_factory=list)
-
-
-@dataclass
-class Diagnostics:
-    """Accumulated over committed frames (not cleared by :meth:`UpdateSession.reset`).
-
-    Attributes:
-        write_counts: LongTensor [S], frames in which each token was written (G ≠ 0; for
-            ``per_layer``: G ≠ 0 in any layer), summed over the batch.
-        frames: frames committed.
-        masks: per-frame BoolTensor [B, S] masks on the CPU (only with ``record=True``).
-        gates: per-frame [B, S] float32 gates G on the CPU (only with ``record=True``).
-    """
-
-    write_counts: Tensor
-    frames: int = 0
-    masks: list[Tensor] = field(default_factory=list)
-    gates: list[Tensor] = field(default_factory=list)
-
-
-class _Lazy:
-    """Memoise a zero-argument tensor source for the duration of one frame."""
-
-    __slots__ = ("_fn", "_name", "_value")
-
-    def __init__(self, fn: Callable[[], Tensor] | None, name: str) -> None:
-        self._fn = fn
-        self._name = name
-        self._value: Tensor | None = None
-
-    def __call__(self) -> Tensor:
-        if self._value is None:
-            if self._fn is None:
-                raise RuntimeError(f"{self._name} are not available outside a frame")
-            self._value = self._fn()
-        return self._value
-
-
-@dataclass
-class _Frame:
-    tokens: FrameTokens
-    first: bool
-    image: _Lazy
-    decoded: _Lazy
-    encoder: _Lazy
-    attn_active: bool
-    override_mask: Tensor | None
-    override_k: int | None
-    sums: dict[str, Tensor] = field(default_factory=dict)
-    n_layers: int = 0
-    layer_stats: dict[int, AttentionStats] = field(default_factory=dict)
-    attention_calls: int = 0
-    attention_shapes: list[tuple[tuple[int, ...], tuple[int, ...]]] = field(default_factory=list)
-    layer_records: list[StepRecord] = field(default_factory=list)
-
-
-def _logit_key_mean(q: Tensor, k: Tensor, weights: Tensor) -> Tensor:
-    """Σ_h mean_keys(q_h · k_hᵀ) = Σ_h q_h · mean_keys(k_h), as [B, S], without forming logits.
-
-    q: [B, H, S, d_h]; k: [B, H, K, d_h]; weights: [1, K] of 1/K. Uses one flat GEMV when the
-    tensors are head-interleaved views ([B, S, H, d_h] memory, as ``reshape + transpose``
-    produces), else one batched GEMV over the heads."""
-    b, h, s, d = q.shape
-    if k.transpose(1, 2).is_contiguous():
-        kbar = torch.matmul(weights, k.transpose(1, 2).reshape(b, k.shape[2], h * d))  # [B,1,Hd]
-    else:
-        kbar = torch.matmul(weights, k.reshape(b * h, k.shape[2], d)).reshape(b, 1, h * d)
-    if q.transpose(1, 2).is_contiguous():
-        flat = q.transpose(1, 2).reshape(b, s, h * d)
-        return torch.matmul(flat, kbar.reshape(b, h * d, 1)).reshape(b, s)
-    per_head = torch.bmm(q.reshape(b * h, s, d), kbar.reshape(b * h, d, 1))
-    return per_head.reshape(b, h, s).sum(dim=1)
-
-
-def _stats_needed(component: Any) -> frozenset[str]:
-    if not getattr(component, "needs_attention", False):
-        return frozenset()
-    declared = getattr(component, "attention_statistics", None)
-    return frozenset(declared) if declared is not None else _KNOWN_STATS
+__all__ = ["Diagnostics", "StepRecord", "UpdateSession"]  # records re-exported for convenience
 
 
 class UpdateSession:
@@ -219,7 +103,6 @@ class UpdateSession:
             self._patch_of_token.cpu(), self._num_patches
         )
         self._pot_cache: dict[torch.device, Tensor] = {}
-        self._weights_cache: dict[tuple[int, torch.device, torch.dtype], Tensor] = {}
         self._scratch: Tensor | None = None
         if self._patch_of_token.shape != (spec.num_tokens,):
             raise ValueError(
@@ -227,7 +110,7 @@ class UpdateSession:
                 f"expected ({spec.num_tokens},)"
             )
         self._score_stats = (
-            _stats_needed(self.score)
+            statistics_needed(self.score)
             if getattr(self.selector, "needs_scores", True)
             else frozenset()
         )
@@ -241,11 +124,14 @@ class UpdateSession:
                 "exist only after the whole decoder ran; the per_layer writer decides inside "
                 "the decoder, so use the score's tokens: image (X_t) with writer per_layer"
             )
-        self._gate_stats = _stats_needed(self.gate)
+        self._gate_stats = statistics_needed(self.gate)
         self._stats = self._score_stats | self._gate_stats
         self.needs_attention: bool = bool(self._stats)
+        self._attention = AttentionAccumulator(
+            self._stats, spec.num_tokens, keep_layers=self.writer == "per_layer"
+        )
         self._generator = torch.Generator(device="cpu")
-        self._frame: _Frame | None = None
+        self._frame: FrameState | None = None
         self._frame_index = 0
         self._override_mask: Tensor | None = None
         self._override_k: int | None = None
@@ -329,20 +215,21 @@ class UpdateSession:
                 self.gate, "attention_on_first_frame", True
             )
             active = score_on_first or gate_on_first
-        self._frame = _Frame(
+        self._frame = FrameState(
             tokens=tokens,
             first=first,
-            image=_Lazy(tokens.image_tokens, "image tokens"),
-            decoded=_Lazy(tokens.decoded_tokens, "decoded tokens"),
-            encoder=_Lazy(tokens.encoder_tokens, "encoder tokens"),
+            image=LazyTensor(tokens.image_tokens, "image tokens"),
+            decoded=LazyTensor(tokens.decoded_tokens, "decoded tokens"),
+            encoder=LazyTensor(tokens.encoder_tokens, "encoder tokens"),
             attn_active=active,
             override_mask=self._override_mask,
             override_k=self._override_k,
         )
         self._override_mask = None
         self._override_k = None
+        self._attention.start_frame()
 
-    def _require_frame(self, what: str) -> _Frame:
+    def _require_frame(self, what: str) -> FrameState:
         if self._frame is None:
             raise RuntimeError(
                 f"UpdateSession.{what}() called outside a frame: the adapter must call "
@@ -361,40 +248,8 @@ class UpdateSession:
         fr = self._require_frame("attention")
         fr.attention_calls += 1
         fr.attention_shapes.append((tuple(q.shape), tuple(k.shape)))
-        if not fr.attn_active:
-            return
-        s = self.spec.num_tokens
-        if q.dim() != 4 or k.dim() != 4 or q.shape[2] != s or q.shape[:2] != k.shape[:2]:
-            raise ValueError(
-                f"attention(layer={layer}): expected q [B, H, S={s}, d_h] and k [B, H, K, d_h] "
-                f"with matching B, H; got q {tuple(q.shape)}, k {tuple(k.shape)}"
-            )
-        if q.shape[3] != k.shape[3]:
-            raise ValueError(
-                f"attention(layer={layer}): q and k head widths differ ({q.shape[3]} vs "
-                f"{k.shape[3]})"
-            )
-        with torch.no_grad():
-            qf = q.detach().to(torch.float32)
-            kf = k.detach().to(torch.float32)
-            factor = float(scale) / q.shape[1]
-            stats: dict[str, Tensor] = {}
-            if _MEAN in self._stats:
-                stats[_MEAN] = _logit_key_mean(qf, kf, self._key_weights(kf)) * factor
-            if _PER_KEY in self._stats:
-                # Σ_h q_h k_hᵀ as one [B, S, H·d_h] × [B, H·d_h, K] product
-                stats[_PER_KEY] = torch.einsum("bhsd,bhkd->bsk", qf, kf) * factor
-        for name, value in stats.items():
-            prev = fr.sums.get(name)
-            if prev is not None and prev.shape != value.shape:
-                raise ValueError(
-                    f"attention(layer={layer}): {name} shape {tuple(value.shape)} differs from "
-                    f"earlier layers' {tuple(prev.shape)} this frame"
-                )
-            fr.sums[name] = value if prev is None else prev + value
-        fr.n_layers += 1
-        if self.writer == "per_layer":
-            fr.layer_stats[layer] = AttentionStats(stats.get(_MEAN), stats.get(_PER_KEY), 1)
+        if fr.attn_active:
+            self._attention.add(layer, q, k, scale)
 
     def _scratch_like(self, t: Tensor) -> Tensor | None:
         """A reusable state-sized temporary for the blend (None while autograd records)."""
@@ -405,30 +260,9 @@ class UpdateSession:
             buf = self._scratch = torch.empty_like(t, memory_format=torch.contiguous_format)
         return buf
 
-    def _key_weights(self, k: Tensor) -> Tensor:
-        """Cached [1, K] row of 1/K (the key mean as a GEMV)."""
-        key = (k.shape[2], k.device, k.dtype)
-        w = self._weights_cache.get(key)
-        if w is None:
-            w = torch.full((1, k.shape[2]), 1.0 / k.shape[2], dtype=k.dtype, device=k.device)
-            self._weights_cache = {key: w}
-        return w
-
-    def _frame_stats(self, fr: _Frame) -> AttentionStats | None:
-        if fr.n_layers == 0:
-            return None
-        n = float(fr.n_layers)
-        mean = fr.sums.get(_MEAN)
-        per_key = fr.sums.get(_PER_KEY)
-        return AttentionStats(
-            None if mean is None else mean / n,
-            None if per_key is None else per_key / n,
-            fr.n_layers,
-        )
-
     def _context(
         self,
-        fr: _Frame,
+        fr: FrameState,
         prev: Tensor,
         cand: Tensor,
         attention: AttentionStats | None,
@@ -468,7 +302,7 @@ class UpdateSession:
             pot = self._pot_cache[device] = self._patch_of_token.to(device)
         return pot
 
-    def _decide(self, fr: _Frame, ctx: UpdateContext) -> StepRecord:
+    def _decide(self, fr: FrameState, ctx: UpdateContext) -> StepRecord:
         cand = ctx.candidate
         b, s = cand.shape[:2]
         device = cand.device
@@ -528,7 +362,8 @@ class UpdateSession:
             return layer_output
         self._check_state(f"layer({layer}) input", layer_input)
         self._check_state(f"layer({layer}) output", layer_output, like=layer_input)
-        ctx = self._context(fr, layer_input, layer_output, fr.layer_stats.get(layer), layer)
+        stats = self._attention.per_layer.get(layer)
+        ctx = self._context(fr, layer_input, layer_output, stats, layer)
         rec = self._decide(fr, ctx)
         fr.layer_records.append(rec)
         return rule.blend(layer_input, layer_output, rec.gate, self._scratch_like(layer_input))
@@ -558,7 +393,7 @@ class UpdateSession:
             )
             out = candidate
         else:
-            ctx = self._context(fr, prev_state, candidate, self._frame_stats(fr), None)
+            ctx = self._context(fr, prev_state, candidate, self._attention.frame_stats(), None)
             rec = self._decide(fr, ctx)
             out = rule.blend(prev_state, candidate, rec.gate, self._scratch_like(prev_state))
             written = rec.gate != 0
