@@ -94,38 +94,41 @@ def make_scene(seed: int = 0) -> Scene:
     )
     half_min = float(min(size[:2]) / 2)
     r_in, r_out = 0.45 * half_min, 0.62 * half_min
+    sx, sy = size[0] / (2 * half_min), size[1] / (2 * half_min)  # path scale per axis (>= 1)
     boxes = []
-    for _ in range(int(rng.integers(4, 9))):
+    n_boxes = int(rng.integers(4, 10))
+    for _ in range(60):  # placement attempts
+        if len(boxes) == n_boxes:
+            break
         hs = np.array([rng.uniform(0.15, 0.6), rng.uniform(0.15, 0.6), rng.uniform(0.15, 0.9)])
         ext = float(np.hypot(hs[0], hs[1]))
-        if rng.random() < 0.5 and r_in - 0.3 - ext > 0.05:  # centre island
-            rad = rng.uniform(0.0, r_in - 0.3 - ext)
-        else:  # along the walls
-            rad = (
-                rng.uniform(r_out + 0.3 + ext, half_min - 0.05)
-                if r_out + 0.3 + ext < half_min - 0.05
-                else None
-            )
-            if rad is None:
-                continue
+        island = rng.random() < 0.45
+        if island:
+            rad = rng.uniform(0.0, max(0.0, r_in - 0.3 - ext))
+        else:  # along the walls (anywhere up to the wall; clipped inside below)
+            rad = rng.uniform(r_out + 0.3 + ext, half_min + 0.5)
         ang = rng.uniform(0, 2 * np.pi)
-        c = np.array(
-            [
-                rad * np.cos(ang) * size[0] / (2 * half_min),
-                rad * np.sin(ang) * size[1] / (2 * half_min),
-                0,
-            ]
-        )
+        c = np.array([rad * np.cos(ang) * sx, rad * np.sin(ang) * sy, 0.0])
         c[:2] = np.clip(c[:2], lo[:2] + ext, hi[:2] - ext)
-        c[2] = hs[2] if rng.random() < 0.75 else rng.uniform(hs[2] + 0.5, size[2] - hs[2] - 0.3)
+        # keep >= 0.3 m (+ the box's radius) between the box and the camera's band of paths:
+        # in path-normalised coordinates (x / sx, y / sy) distances only shrink
+        rho = float(np.hypot(c[0] / sx, c[1] / sy))
+        if not (rho <= r_in - 0.3 - ext or rho >= r_out + 0.3 + ext):
+            continue
+        float_top = size[2] - hs[2] - 0.3
+        if rng.random() < 0.25 and float_top > hs[2] + 0.5:  # a shelf-like floating box
+            c[2] = rng.uniform(hs[2] + 0.5, float_top)
+        else:
+            c[2] = hs[2]
         boxes.append((c, hs, float(rng.uniform(0, np.pi))))
     spheres = []
     for _ in range(int(rng.integers(1, 4))):
         r = rng.uniform(0.15, 0.4)
-        ang, rad = rng.uniform(0, 2 * np.pi), rng.uniform(0.0, max(0.05, r_in - 0.3 - r))
-        spheres.append(
-            (np.array([rad * np.cos(ang), rad * np.sin(ang), rng.uniform(r, 2.0)]), float(r))
-        )
+        if r_in - 0.3 - r <= 0:
+            continue
+        ang, rad = rng.uniform(0, 2 * np.pi), rng.uniform(0.0, r_in - 0.3 - r)
+        centre = np.array([rad * np.cos(ang) * sx, rad * np.sin(ang) * sy, rng.uniform(r, 2.0)])
+        spheres.append((centre, float(r)))
     n_surf = 6 + len(boxes) + len(spheres)
     textures = np.stack([_texture(rng) for _ in range(n_surf)])
     tex_scale = rng.uniform(20.0, 48.0, size=n_surf)
