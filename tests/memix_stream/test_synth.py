@@ -86,3 +86,20 @@ def test_write_round_trips_the_rendered_frames(tmp_path):
         assert got.pose.tobytes() == want.pose.tobytes()  # the exact quaternion is stored
     synth.write(path, 3, width=12, height=9, image_format="png")
     assert ms.open(path).topics.image == "/camera/color/image/compressed"
+
+
+def test_camera_keeps_clear_of_objects_on_long_trajectories():
+    for seed in range(5):
+        scene = synth.make_scene(seed)
+        assert 4 <= len(scene.boxes) <= 9 and 1 <= len(scene.spheres) <= 3
+        for revisits in (False, True):
+            p = np.array(list(synth.trajectory(scene, 900, revisits=revisits, seed=seed)))[:, :3]
+            assert ((p > scene.room_lo + 0.2) & (p < scene.room_hi - 0.2)).all()
+            for c, hs, yaw in scene.boxes:
+                q = p - c
+                lx = np.cos(yaw) * q[:, 0] + np.sin(yaw) * q[:, 1]
+                ly = -np.sin(yaw) * q[:, 0] + np.cos(yaw) * q[:, 1]
+                out = np.maximum(np.abs(np.stack([lx, ly, q[:, 2]], 1)) - hs, 0.0)
+                assert np.linalg.norm(out, axis=1).min() >= 0.3
+            for c, r in scene.spheres:
+                assert (np.linalg.norm(p - c, axis=1) - r).min() >= 0.3
