@@ -121,7 +121,17 @@ class Stream:
             self._mf.close()
             raise
 
-    def _setup(self, ch, start_ns, end_ns, stride, max_frames, tol, dtol, ptol) -> None:
+    def _setup(
+        self,
+        ch: dict[str, Channel],
+        start_ns: int | None,
+        end_ns: int | None,
+        stride: int,
+        max_frames: int | None,
+        tol: int,
+        dtol: int | None,
+        ptol: int | None,
+    ) -> None:
         idx = self._mf.index
         self._ch: dict[str, Channel] = ch
         self._dec = {role: make_decoder(idx, c) for role, c in ch.items()}
@@ -160,6 +170,13 @@ class Stream:
         for name, data in idx.metadata:
             if name == profile.METADATA_NAME:
                 self.metadata.update(data)
+
+    def __repr__(self) -> str:
+        gt = [n for n, ok in (("depth", self.has_depth), ("pose", self.has_pose),
+                              ("intrinsics", self.has_intrinsics)) if ok]  # fmt: skip
+        return (
+            f"<memix_stream.Stream {self.path!r}: {len(self)} frames, {self.topics.image}, gt={gt}>"
+        )
 
     # ------------------------------------------------------------------ properties
 
