@@ -113,9 +113,17 @@ def run_eval(
     from memix.evaluation.worker import execute
 
     say = log or (lambda msg: print(msg, file=sys.stderr))
+    from memix.evaluation.runner import stream_length
+
     for s in streams:
         if not Path(s).is_file():
             raise FileNotFoundError(f"--stream {s}: no such file")
+        have = stream_length(s, stride=stride)
+        if have < frames[-1]:
+            raise ValueError(
+                f"--stream {s}: {have} frames at stride {stride}, but --frames asks for "
+                f"{frames[-1]}; pass smaller --frames or a longer stream"
+            )
     labels = _policy_labels(policies)
     stream_labels = _unique([safe_name(s) for s in streams], "stream")
     score = ScoringSettings(**(scoring or {})).to_dict()

@@ -5,8 +5,8 @@
   each policy's Sim(3)-aligned trajectory at the largest N, one panel per stream.
 * ``depth_vs_horizon.png``: left, Abs Rel (mean over streams) against N; right, per-frame Abs Rel
   along the stream at the largest N (under that run's sequence alignment), first stream.
-* ``write_counts.png``: histogram of per-token write counts at the largest N (paper Fig. A1),
-  one curve per policy (first stream).
+* ``write_counts.png``: per-token write-count histogram and sorted write counts at the largest N
+  (paper Fig. A1; :func:`memix.diagnostics_io.plot_write_counts`), first stream.
 
 MeMix variants are drawn dashed in their base rule's colour.
 """
@@ -139,22 +139,15 @@ def write_plots(
         written.append(out / "depth_vs_horizon.png")
     counts = [r for r in results if r.get("write_counts")]
     if counts:
+        from memix.diagnostics_io import plot_write_counts
+
         s0 = sorted({r["stream"] for r in counts})[0]
-        fig, ax = plt.subplots(figsize=(6, 4))
+        runs = {}
         for p in policies:
             rs = [r for r in counts if r["stream"] == s0 and r["policy"] == p]
-            if not rs:
-                continue
-            r = max(rs, key=lambda x: int(x["frames"]))
-            c = np.asarray(r["write_counts"])
-            frames = int(r["frames"])
-            bins = np.arange(0, frames + 2) - 0.5 if frames <= 60 else 40
-            ax.hist(c, bins=bins, histtype="step", lw=1.5, label=f"{p} (N={frames})", **styles[p])
-        ax.set_xlabel("times a state token was written")
-        ax.set_ylabel("number of tokens")
-        ax.set_title(f"Per-token write counts ({s0})")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-        _save(fig, out / "write_counts.png")
+            if rs:
+                r = max(rs, key=lambda x: int(x["frames"]))
+                runs[f"{p} (N={int(r['frames'])})"] = np.asarray(r["write_counts"])
+        plot_write_counts(runs, out / "write_counts.png", title=f"Per-token write counts ({s0})")
         written.append(out / "write_counts.png")
     return written

@@ -192,6 +192,16 @@ def run_stream(
     }
     fp = _fingerprint(settings)
     total = stream_length(stream, stride=stride, max_frames=frames)
+    if total == 0:
+        run.close()
+        raise ValueError(f"--stream {stream}: no frames (stride {stride}, --frames {frames})")
+    done_path = out / "run.json"
+    if resume and done_path.exists() and not (work / "progress.json").exists():
+        prev = json.loads(done_path.read_text())
+        if prev.get("fingerprint") == fp:
+            run.close()
+            print(f"{out}: run already complete ({prev['frames']} frames)", file=sys.stderr)
+            return prev
     start = 0
     segments: list[str] = []
     run.reset()
@@ -274,6 +284,7 @@ def run_stream(
         run.close()
     elapsed = time.perf_counter() - t0
     summary: dict[str, Any] = {
+        "fingerprint": fp,
         "settings": settings,
         "policy": run.label,
         "frames": last,

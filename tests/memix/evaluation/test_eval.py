@@ -162,3 +162,15 @@ def test_registration_does_not_import_torch() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.stdout.strip() == "False", out.stderr
+
+
+def test_too_short_stream_is_refused_up_front(streams, tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="16 frames at stride 1, but --frames asks for 40"):
+        run_eval(
+            tasks=("pose",),
+            policies=["cut3r"],
+            streams=[str(streams[0])],
+            frames=(40,),
+            out=tmp_path,
+            log=lambda _m: None,
+        )

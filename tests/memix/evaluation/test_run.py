@@ -133,3 +133,13 @@ def test_cli_run(streams, tmp_path: Path) -> None:
     assert "frame/s" in proc.stderr or "fps=" in proc.stderr  # tqdm progress with fps
     for name in OUTPUTS:
         assert (tmp_path / name).exists()
+
+
+def test_resume_of_a_finished_run_is_a_no_op(full_run: Path, streams, tmp_path: Path) -> None:
+    import shutil
+
+    shutil.copytree(full_run, tmp_path / "r")
+    before = (tmp_path / "r" / "points.ply").stat().st_mtime_ns
+    summary = _run(streams[0], tmp_path / "r", resume=True)
+    assert summary["frames"] == 10
+    assert (tmp_path / "r" / "points.ply").stat().st_mtime_ns == before
