@@ -23,16 +23,15 @@ def random_init_(model: Cut3rModel, seed: int = 0) -> Cut3rModel:
     with torch.no_grad():
         for name, p in model.named_parameters():
             last = name.rsplit(".", 1)[-1]
-            n = torch.randn(p.shape, generator=g, dtype=torch.float32)
+            p.normal_(generator=g)  # in place: no second copy of a 3 GB model
             if last == "bias":
-                v = n * 0.02
+                p.mul_(0.02)
             elif "token" in name or last != "weight":
-                v = n
+                pass
             elif p.dim() == 1:
-                v = n * 0.1 + 1.0
+                p.mul_(0.1).add_(1.0)
             else:
-                v = n / math.sqrt(math.prod(p.shape[1:]))
-            p.copy_(v.to(p.dtype))
+                p.mul_(1.0 / math.sqrt(math.prod(p.shape[1:])))
     return model
 
 

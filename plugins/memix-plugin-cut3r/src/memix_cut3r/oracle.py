@@ -35,11 +35,12 @@ OUTPUT_KEYS = (
 
 # which official code tree ran the fixture → how our model and adapter must behave
 _TREE_BEHAVIOUR = {
-    # tree_kind: (pose query after reset, reset starts a new stream for the policy)
-    "cut3r": ("retriever", True),
-    "ttt3r": ("pose_token", True),
-    "ttsa3r": ("retriever", True),
-    "memix": ("retriever", False),
+    # tree_kind: (pose query after reset, reset starts a new stream for the policy,
+    #             state write rule)
+    "cut3r": ("retriever", True, "masked"),
+    "ttt3r": ("pose_token", True, "masked"),
+    "ttsa3r": ("retriever", True, "ttsa3r"),
+    "memix": ("retriever", False, "masked"),
 }
 
 
@@ -116,9 +117,10 @@ def fixture_model_config(fx: Fixture) -> Cut3rConfig:
     """Our config for a fixture: its model_config plus the numerics of the tree that ran it."""
     mc = dict(fx.config["model_config"])
     dtype = fx.config.get("numerics", {}).get("encoder_rope_qk_dtype", "float16")
-    pose_after_reset, _ = _TREE_BEHAVIOUR.get(fx.tree_kind, _TREE_BEHAVIOUR["cut3r"])
+    pose_after_reset, _, write_rule = _TREE_BEHAVIOUR.get(fx.tree_kind, _TREE_BEHAVIOUR["cut3r"])
     mc["encoder_rope_dtype"] = dtype
     mc["pose_query_after_reset"] = pose_after_reset
+    mc["state_write_rule"] = write_rule
     return Cut3rConfig.from_dict(mc)
 
 
@@ -152,6 +154,14 @@ def fixture_policy_overrides(fx: Fixture) -> dict[str, Any]:
         over["partition.params.num_patches"] = int(c["num_patches"])
     if c.get("topk") is not None:
         over["first_frame"] = "masked" if c.get("first_frame_masked") else "full"
+    setup = c.get("variant_setup", {})
+    if setup.get("mom_update_anchor") is False and setup.get("mom_anchor_idx") is not None:
+        over["selector.params.anchor"] = int(setup["mom_anchor_idx"])
+    if setup.get("mom_pose_sparse_read"):
+        raise NotImplementedError(
+            f"{fx.name}: MeMix's pose sparse read (mom_pose_sparse_read) changes the image "
+            "stream's cross-attention; memix policies do not model it"
+        )
     return over
 
 
@@ -243,7 +253,10 @@ def run_fixture(
     else:
         want = fixture_model_config(fx)
         model.set_encoder_rope_dtype(want.encoder_rope_dtype)
-        model.config = model.config.with_options(pose_query_after_reset=want.pose_query_after_reset)
+        model.config = model.config.with_options(
+            pose_query_after_reset=want.pose_query_after_reset,
+            state_write_rule=want.state_write_rule,
+        )
     policy_name = fx.config.get("policy", "cut3r")
     if use_memix is None:
         use_memix = policy_name != "cut3r"
@@ -257,7 +270,7 @@ def run_fixture(
         over = fixture_policy_overrides(fx)
         if over:
             policy = policy.override(over)
-        _, reset_starts_stream = _TREE_BEHAVIOUR.get(fx.tree_kind, _TREE_BEHAVIOUR["cut3r"])
+        _, reset_starts_stream, _ = _TREE_BEHAVIOUR.get(fx.tree_kind, _TREE_BEHAVIOUR["cut3r"])
         handle = memix.attach(
             model, policy, adapter=Cut3rAdapter(reset_starts_stream=reset_starts_stream)
         )
@@ -295,6 +308,8 @@ def run_fixture(
                     view["img_mask"].bool()
                     & view.get("update", torch.ones_like(view["img_mask"])).bool()
                 )
+                if model.config.state_write_rule == "ttsa3r" and before.frames > 0:
+                    u = u | ~before.after_reset  # TTSA3R: its gate is not multiplied by u
                 gate = u[:, None].float().expand(-1, before.state_feat.shape[1])
                 if handle is not None:
                     rec = handle.session.last_step

@@ -25,7 +25,15 @@ from .model import Cut3rModel, Cut3rState
 from .model.config import preprocess_size_for
 from .preprocess import preprocess
 
-_STATE_FIELDS = ("state_feat", "mem", "state_pos", "init_state_feat", "init_mem", "use_pose_token")
+_STATE_FIELDS = (
+    "state_feat",
+    "mem",
+    "state_pos",
+    "init_state_feat",
+    "init_mem",
+    "use_pose_token",
+    "after_reset",
+)
 
 
 class Cut3rStreamer:
@@ -171,6 +179,7 @@ class Cut3rStreamer:
                 )
             vals = {f: tensors[f"model.{f}"].to(self.device).clone() for f in _STATE_FIELDS}
             vals["use_pose_token"] = vals["use_pose_token"].bool()
+            vals["after_reset"] = vals["after_reset"].bool()
             self._rs = Cut3rState(**vals, frames=int(tensors["model.frames"].item()))
         else:
             self._rs = None

@@ -9,6 +9,10 @@ plus two inference-numerics options that are not part of the official config:
 * ``pose_query_after_reset``: the pose query of the frame after a ``reset``:
   ``"retriever"`` (CUT3R, MeMix, TTSA3R: query the reset pose memory) or ``"pose_token"``
   (TTT3R's streaming path: the learned pose token, like on frame 0).
+* ``state_write_rule``: ``"masked"`` (CUT3R, TTT3R, MeMix: the state is written only where
+  ``img_mask & update``) or ``"ttsa3r"`` (the TTSA3R repository: after the first frame of a
+  stream or of a reset, the state is written whatever ``img_mask``/``update`` say — its gate
+  is not multiplied by them; the pose memory stays masked).
 """
 
 from __future__ import annotations
@@ -63,6 +67,7 @@ class Cut3rConfig:
     # ---- inference options (not in the official config) ----
     encoder_rope_dtype: Literal["float16", "float32"] = "float16"
     pose_query_after_reset: Literal["retriever", "pose_token"] = "retriever"
+    state_write_rule: Literal["masked", "ttsa3r"] = "masked"
 
     def __post_init__(self) -> None:
         problems = []
@@ -94,6 +99,8 @@ class Cut3rConfig:
             problems.append(f"encoder_rope_dtype={self.encoder_rope_dtype!r}")
         if self.pose_query_after_reset not in ("retriever", "pose_token"):
             problems.append(f"pose_query_after_reset={self.pose_query_after_reset!r}")
+        if self.state_write_rule not in ("masked", "ttsa3r"):
+            problems.append(f"state_write_rule={self.state_write_rule!r}")
         if self.conf_mode is None or self.conf_mode[0] not in ("exp", "sigmoid"):
             problems.append(f"conf_mode={self.conf_mode!r}")
         if problems:

@@ -43,6 +43,7 @@ class Cut3rState:
         init_state_feat / init_mem: the values a ``reset`` restores.
         use_pose_token: [B] bool, the next frame's pose query is the learned pose token
             (frame 0; after a reset too if ``pose_query_after_reset == 'pose_token'``).
+        after_reset: [B] bool, the previous frame carried ``reset``.
         frames: frames processed since the stream started.
     """
 
@@ -52,6 +53,7 @@ class Cut3rState:
     init_state_feat: torch.Tensor
     init_mem: torch.Tensor
     use_pose_token: torch.Tensor
+    after_reset: torch.Tensor
     frames: int = 0
 
 
@@ -100,6 +102,7 @@ class Cut3rModel(EncoderMixin, DecoderMixin, nn.Module):
             init_state_feat=state_feat.clone(),
             init_mem=mem.clone(),
             use_pose_token=torch.ones(batch, dtype=torch.bool, device=device),
+            after_reset=torch.zeros(batch, dtype=torch.bool, device=device),
         )
 
     def _pose_query(self, global_feat: torch.Tensor, rs: Cut3rState) -> torch.Tensor:
@@ -158,11 +161,16 @@ class Cut3rModel(EncoderMixin, DecoderMixin, nn.Module):
         if update is not None:
             write = write & _mask(update, B, True, feat.device)
         w = write[:, None, None]
-        state_feat = torch.where(w, new_state, rs.state_feat)
+        w_state = w
+        if self.config.state_write_rule == "ttsa3r" and rs.frames > 0:
+            w_state = (write | ~rs.after_reset)[:, None, None]
+        state_feat = torch.where(w_state, new_state, rs.state_feat)
         mem = torch.where(w, new_mem, rs.mem)
         use_pose_token = torch.zeros_like(rs.use_pose_token)
+        after_reset = torch.zeros_like(rs.after_reset)
         if reset is not None:
             r = _mask(reset, B, False, feat.device)
+            after_reset = r.clone()
             if bool(r.any()):
                 state_feat = torch.where(r[:, None, None], rs.init_state_feat, state_feat)
                 mem = torch.where(r[:, None, None], rs.init_mem, mem)
@@ -175,6 +183,7 @@ class Cut3rModel(EncoderMixin, DecoderMixin, nn.Module):
             init_state_feat=rs.init_state_feat,
             init_mem=rs.init_mem,
             use_pose_token=use_pose_token,
+            after_reset=after_reset,
             frames=rs.frames + 1,
         )
         if return_aux:

@@ -1,0 +1,157 @@
+"""Per-frame latency and peak memory of CUT3R under four update rules, as ratios to ``cut3r``.
+
+The full ``cut3r-224-linear`` configuration (748 M parameters, random weights, float32, CPU)
+runs 224×224 frames. The four rules — ``cut3r``, ``cut3r_memix``, ``ttt3r``, ``ttt3r_memix``
+(memix presets, attached through the CUT3R hook file) — each get their own model instance
+sharing one set of weights and their own stream, and are stepped **interleaved**: every round
+runs one frame of each rule in turn (rotating the order), so machine load affects all alike.
+Per rule the script reports the median per-frame **CPU time of the computing thread**
+(``time.thread_time``; torch runs single-threaded by default here, so this is all of the
+frame's compute, and other processes on a shared machine do not inflate it as they do wall
+time; ratios use it), the median wall time, and the median per-frame peak RSS above the
+pre-frame RSS (Linux ``VmHWM`` reset through ``/proc/self/clear_refs`` before each frame: the
+transient working memory of one frame, the 3 GB of shared weights excluded), both as ratios
+to ``cut3r``; also each MeMix rule against its base rule.
+
+Targets: ``cut3r_memix``/``cut3r`` and ``ttt3r_memix``/``ttt3r`` ≤ 1.02 (latency and memory);
+``ttt3r``/``cut3r`` ≤ 1.10 (latency). The last line is ``memix_overhead: <worst MeMix/base
+ratio>`` over latency and memory.
+
+Usage: ``python benchmarks/bench_cut3r.py [--rounds N] [--warmup W] [--threads T]
+[--config NAME] [--size PX]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+
+import numpy as np
+import torch
+
+RULES = ("cut3r", "cut3r_memix", "ttt3r", "ttt3r_memix")
+BASES = {"cut3r_memix": "cut3r", "ttt3r_memix": "ttt3r"}
+
+
+def _status_kb(field: str) -> int:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith(field + ":"):
+                return int(line.split()[1])
+    raise RuntimeError(f"no {field} in /proc/self/status")
+
+
+def _reset_peak() -> bool:
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def _shared_instances(n: int, config: str, seed: int):
+    """``n`` Cut3rModel instances sharing the parameters of one randomly initialised model."""
+    from memix_cut3r.loading import build_model
+    from memix_cut3r.model import Cut3rModel
+
+    first = build_model(config, seed=seed)
+    models = [first]
+    sd = first.state_dict()
+    for _ in range(n - 1):
+        with torch.device("meta"):
+            m = Cut3rModel(first.config)
+        m.load_state_dict(sd, strict=True, assign=True)
+        models.append(m.eval())
+    return models
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default="cut3r-224-linear")
+    ap.add_argument("--size", type=int, default=224, help="square frame size (pixels)")
+    ap.add_argument("--rounds", type=int, default=6, help="timed frames per rule")
+    ap.add_argument("--warmup", type=int, default=2, help="untimed frames per rule first")
+    ap.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch intra-op threads (1: ratios of thread CPU time; more: of wall time)",
+    )
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    if os.environ.get("MALLOC_MMAP_THRESHOLD_") is None and sys.platform.startswith("linux"):
+        # a fixed mmap threshold makes glibc return freed blocks to the OS at once, so the
+        # per-frame peak RSS measures what the frame allocates (not what the allocator kept)
+        env = dict(os.environ, MALLOC_MMAP_THRESHOLD_="65536")
+        argv = sys.argv[1:] if argv is None else argv
+        os.execve(sys.executable, [sys.executable, os.path.abspath(__file__), *argv], env)
+    torch.set_num_threads(args.threads)
+
+    from memix_cut3r.streaming import Cut3rStreamer
+    from memix_cut3r.testing import make_frames
+
+    t0 = time.perf_counter()
+    models = _shared_instances(len(RULES), args.config, args.seed)
+    streams = {
+        rule: Cut3rStreamer(m, policy=rule, size=args.size) for rule, m in zip(RULES, models)
+    }
+    n_frames = args.warmup + args.rounds
+    frames = make_frames(n_frames, h=args.size, w=args.size, seed=args.seed)
+    print(
+        f"# {args.config}: {sum(p.numel() for p in models[0].parameters()) / 1e6:.0f} M "
+        f"parameters, {args.size}x{args.size} frames, {args.threads} thread(s), "
+        f"setup {time.perf_counter() - t0:.1f} s"
+    )
+    peak_ok = _reset_peak()
+    times: dict[str, list[float]] = {r: [] for r in RULES}
+    walls: dict[str, list[float]] = {r: [] for r in RULES}
+    mems: dict[str, list[float]] = {r: [] for r in RULES}
+    for i in range(n_frames):
+        order = RULES[i % len(RULES) :] + RULES[: i % len(RULES)]
+        for rule in order:
+            rss0 = _status_kb("VmRSS")
+            _reset_peak()
+            t, c = time.perf_counter(), time.thread_time()
+            pred = streams[rule].step(frames[i])
+            dc, dt = time.thread_time() - c, time.perf_counter() - t
+            extra = (_status_kb("VmHWM") - rss0) / 1024 if peak_ok else float("nan")
+            assert np.isfinite(pred.depth).all(), rule
+            if i >= args.warmup:
+                times[rule].append(dc if args.threads == 1 else dt)
+                walls[rule].append(dt)
+                mems[rule].append(extra)
+    for s in streams.values():
+        s.close()
+
+    med_t = {r: statistics.median(times[r]) for r in RULES}
+    median_t = {r: statistics.median(walls[r]) for r in RULES}
+    med_m = {r: statistics.median(mems[r]) for r in RULES}
+    print(
+        f"{'rule':<13} {'cpu ms':>9} {'x cut3r':>8} {'wall ms':>10} {'x cut3r':>8} "
+        f"{'frame MiB':>10} {'x cut3r':>8}"
+    )
+    for r in RULES:
+        print(
+            f"{r:<13} {1000 * med_t[r]:9.1f} {med_t[r] / med_t['cut3r']:8.3f} "
+            f"{1000 * median_t[r]:10.1f} {median_t[r] / median_t['cut3r']:8.3f} "
+            f"{med_m[r]:10.1f} {med_m[r] / med_m['cut3r']:8.3f}"
+        )
+    worst = 0.0
+    for memix_rule, base in BASES.items():
+        lat = med_t[memix_rule] / med_t[base]
+        mem = med_m[memix_rule] / med_m[base]
+        worst = max(worst, lat, mem if np.isfinite(mem) else 0.0)
+        print(
+            f"{memix_rule} / {base}: latency {lat:.3f}x, frame memory {mem:.3f}x (target <= 1.02)"
+        )
+    print(f"ttt3r / cut3r: latency {med_t['ttt3r'] / med_t['cut3r']:.3f}x (target <= 1.10)")
+    print(f"memix_overhead: {worst:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
