@@ -146,3 +146,14 @@ def test_cli_convert_and_info(official_ckpt, tmp_path, capsys):
     text = capsys.readouterr().out
     assert "cut3r-tiny-224linear" in text and "state_size: 56" in text
     assert cli.main(["cut3r", "info", str(tmp_path / "missing.safetensors")]) == 1
+
+
+def test_half_precision_file_loads_as_float32(tmp_path, tiny_linear):
+    from safetensors.torch import save_file
+
+    st = tmp_path / "half.safetensors"
+    save_file({k: v.half().contiguous() for k, v in tiny_linear.state_dict().items()}, str(st))
+    m = build_model("cut3r-tiny-224linear", weights=str(st))
+    w = m.decoder_embed.weight
+    assert w.dtype == torch.float32
+    assert torch.equal(w, tiny_linear.decoder_embed.weight.half().float())

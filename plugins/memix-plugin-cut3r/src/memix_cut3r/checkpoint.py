@@ -264,6 +264,11 @@ def load_safetensors(
     sd = load_file(str(path), device="cpu")  # memory-mapped
     expected = {k: tuple(v.shape) for k, v in model.state_dict().items()}
     check_state_dict(sd, expected, str(path))
+    # half-precision files are widened to the model's float32 (assign would adopt their dtype)
+    sd = {
+        k: v.float() if v.is_floating_point() and v.dtype != torch.float32 else v
+        for k, v in sd.items()
+    }
     model.load_state_dict(sd, strict=True, assign=assign)
 
 
