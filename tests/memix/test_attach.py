@@ -84,3 +84,20 @@ def test_import_memix_stays_cheap() -> None:
     code = "import sys, memix; memix.__version__; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_toy_build_loads_safetensors_weights(tmp_path) -> None:
+    from safetensors.torch import save_file
+
+    src = ToyRecurrentModel("toy-tiny")
+    with torch.no_grad():
+        for p in src.parameters():
+            p.add_(0.01)
+    path = tmp_path / "toy.safetensors"
+    save_file({k: v.contiguous() for k, v in src.state_dict().items()}, str(path))
+    built = ToyAdapter().build("toy-tiny", weights=str(path))
+    assert all(
+        torch.equal(a, b) for a, b in zip(src.state_dict().values(), built.state_dict().values())
+    )
+    with pytest.raises(ValueError, match="unknown config 'huge'"):
+        ToyAdapter().build("huge")

@@ -123,6 +123,12 @@ def test_random_k_same_seed_same_masks_other_seed_differs(b, p, seed) -> None:
     assert not all(torch.equal(x, y) for x, y in zip(a, d))
 
 
+def test_random_k_pinned_masks_for_seed_0() -> None:
+    # literal values: a change of algorithm or generator shows up here, on every machine
+    mask = _make(RandomKSelector, 3)(torch.zeros(2, 8), _gen(0))
+    assert mask.int().tolist() == [[0, 1, 0, 0, 0, 1, 0, 1], [1, 1, 0, 0, 0, 0, 0, 1]]
+
+
 def test_random_k_known_values_for_seed_0() -> None:
     # pins the draw (torch.rand on a CPU generator + topk): same masks on every machine
     mask = _make(RandomKSelector, 3)(torch.zeros(2, 8), _gen(0))

@@ -280,3 +280,25 @@ def test_gated_masks_keep_unselected_bits_and_soft_write_selected(b, k, seed, ga
     assert bool((step.gate[step.mask] > 0).all()) and bool((step.gate[keep] == 0).all())
     expect = cand * g + prev * (1 - g)
     assert torch.equal(_bits(out[soft]), _bits(expect[soft]))
+
+
+def test_random_k_session_reset_reseeds_and_seed_changes_masks() -> None:
+    policy = load_policy("ttt3r_memix_randomk").override({"gate": "none", "first_frame": "full"})
+    gen = torch.Generator().manual_seed(6)
+    prev, x = torch.randn(1, 12, 4, generator=gen), torch.randn(1, 6, 4, generator=gen)
+    cands = [torch.randn(1, 12, 4, generator=gen) for _ in range(4)]
+
+    def masks(session):
+        out = []
+        for t, c in enumerate(cands):
+            _step(session, prev, c, x, first=t == 0)
+            out.append(session.last_step.mask.clone())
+        return out
+
+    a = UpdateSession(policy, SPEC)
+    first = masks(a)
+    a.reset()
+    assert all(torch.equal(m, n) for m, n in zip(first, masks(a)))
+    other = masks(UpdateSession(policy.override({"seed": 1}), SPEC))
+    assert not all(torch.equal(m, n) for m, n in zip(first[1:], other[1:]))
+    assert all(int(m.sum()) == 11 for m in first[1:])
