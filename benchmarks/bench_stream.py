@@ -10,7 +10,10 @@
 The frames are a cycle of a few rendered synthetic views (rendering 1,000 distinct 512×384
 views would dominate the runtime); every message is still written, compressed and read.
 
-Usage: ``python benchmarks/bench_stream.py [--frames 1000] [--keep DIR]``.
+Timings alternate raw and replay passes over the same (page-cached) file and keep the best
+of each, so both see the same machine conditions.
+
+Usage: ``python benchmarks/bench_stream.py [--frames 1000] [--repeats 4] [--keep DIR]``.
 Last line: ``replay_vs_raw: <rgb8 ratio>``.
 """
 
@@ -100,6 +103,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=1000)
     ap.add_argument("--keep", help="write the files here instead of a temp dir")
+    ap.add_argument("--repeats", type=int, default=4, help="interleaved timing runs (rgb8)")
     args = ap.parse_args()
     tmp = args.keep or tempfile.mkdtemp(prefix="bench_stream_")
     os.makedirs(tmp, exist_ok=True)
@@ -114,8 +118,11 @@ def main() -> None:
             f"in {time.perf_counter() - t0:.1f} s"
         )
         raw_fps(path)  # warm the page cache
-        raw = max(raw_fps(path) for _ in range(2))
-        rep = max(replay_fps(path) for _ in range(2))
+        raws, reps = [], []
+        for _ in range(args.repeats if kind == "rgb8" else 2):  # interleaved: same conditions
+            raws.append(raw_fps(path))
+            reps.append(replay_fps(path))
+        raw, rep = max(raws), max(reps)  # best of n: least disturbed by other processes
         ratios[kind] = rep / raw
         print(
             f"[{kind}] raw mcap iteration {raw:8.1f} frames/s | "

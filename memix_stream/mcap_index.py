@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import struct
-import zlib
 from typing import BinaryIO
 
 import numpy as np
@@ -37,6 +36,7 @@ from memix_stream.mcap_records import (
     Malformed,
     McapIndex,
     MessageRefs,
+    crc32,
     decompress,
     decompress_partial,
     parse_channel,
@@ -94,7 +94,7 @@ def _from_summary(f: BinaryIO, idx: McapIndex) -> bool:
         return False
     f.seek(summary_start)
     summ = f.read(footer_pos - summary_start)
-    if summary_crc and zlib.crc32(tail[:-12], zlib.crc32(summ)) != summary_crc:
+    if summary_crc and crc32(tail[:-12], crc32(summ)) != summary_crc:
         return False
     chunk_idx: list[tuple[int, int, dict[int, int], int, str, int, int]] = []
     stats: dict[int, int] | None = None
@@ -362,7 +362,7 @@ def _list_chunk(f: BinaryIO, idx: McapIndex, ci: int, per_channel: dict) -> None
             raise ValueError(
                 f"decompresses to {len(data)} bytes, header says {c.uncompressed_size}"
             )
-        if c.uncompressed_crc and zlib.crc32(data) != c.uncompressed_crc:
+        if c.uncompressed_crc and crc32(data) != c.uncompressed_crc:
             raise ValueError("CRC mismatch (flipped or damaged bytes)")
     except ValueError as exc:
         raise StreamCorruptError(

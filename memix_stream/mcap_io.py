@@ -20,7 +20,6 @@ from __future__ import annotations
 import os
 import struct
 import threading
-import zlib
 from collections import OrderedDict
 from typing import BinaryIO
 
@@ -36,6 +35,7 @@ from memix_stream.mcap_records import (
     MessageRefs,
     RawMessage,
     Schema,
+    crc32,
     decompress,
     decompress_partial,
     record_at,
@@ -130,7 +130,7 @@ class McapFile:
                 f"chunk {i} decompresses to {len(data)} bytes, header says {c.uncompressed_size}",
                 c.offset,
             )
-        if self.validate_crcs and c.uncompressed_crc and zlib.crc32(data) != c.uncompressed_crc:
+        if self.validate_crcs and c.uncompressed_crc and crc32(data) != c.uncompressed_crc:
             raise self._err(f"chunk {i} fails its CRC check (flipped or damaged bytes)", c.offset)
         return data
 

@@ -11,6 +11,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+try:  # ISA-L's CRC-32 is ~15x faster than zlib's and gives identical values
+    from isal.isal_zlib import crc32 as _crc32
+except ImportError:  # pragma: no cover - isal is a dependency; zlib is the fallback
+    from zlib import crc32 as _crc32
+
+crc32 = _crc32
+"""CRC-32 (IEEE 802.3, as zlib.crc32) used for chunk and summary checks."""
+
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 1, 2, 3, 4, 5, 6
 OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_ATTACHMENT, OP_ATTACHMENT_INDEX = 7, 8, 9, 10
