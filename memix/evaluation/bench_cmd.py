@@ -47,6 +47,9 @@ def add_bench_parser(subparsers: Any) -> None:
     p.add_argument("--weights", default=None, help="weights file")
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
     p.add_argument("--threads", type=int, default=None, help="torch threads")
+    p.add_argument(
+        "--streamer-opt", action="append", default=[], metavar="KEY=VALUE", help="streamer option"
+    )
     p.add_argument("--frames", type=int, default=2000, help="stream length of the memory run")
     p.add_argument("--fps-frames", type=int, default=100, help="timed frames per policy")
     p.add_argument("--warmup", type=int, default=5, help="untimed frames first")
@@ -115,6 +118,7 @@ def measure(
     stream: str | None,
     checkpoints: tuple[int, ...] = (),
     threads: int | None = None,
+    streamer_options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Stream ``warmup + frames`` frames with ``policy``; fps and peak memory (this process)."""
     import torch
@@ -122,7 +126,13 @@ def measure(
     from memix.evaluation.runner import PolicyRun
 
     run = PolicyRun(
-        backbone, policy, config=config, weights=weights, device=device, threads=threads
+        backbone,
+        policy,
+        config=config,
+        weights=weights,
+        device=device,
+        threads=threads,
+        streamer_options=streamer_options,
     )
     cuda = device.startswith("cuda")
     run.reset()
@@ -162,6 +172,8 @@ def measure(
 def _child(
     args: argparse.Namespace, policy: str, frames: int, checkpoints: tuple[int, ...]
 ) -> dict[str, Any]:
+    from memix.evaluation.runner import parse_options
+
     spec = {
         "backbone": args.backbone,
         "policy": policy,
@@ -174,6 +186,7 @@ def _child(
         "stream": args.stream,
         "checkpoints": list(checkpoints),
         "threads": args.threads,
+        "streamer_options": parse_options(args.streamer_opt),
     }
     cmd = [sys.executable, "-m", "memix.cli", "bench", "--child", json.dumps(spec)]
     env = dict(os.environ)

@@ -74,6 +74,13 @@ def add_eval_parser(subparsers: Any) -> None:
         choices=["none", "numpy", "open3d"],
         help="ICP before recon metrics",
     )
+    p.add_argument(
+        "--streamer-opt",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="option for the backbone's streamer (repeat), e.g. crop=false for CUT3R depth",
+    )
     p.add_argument("--device", default="cpu", help="torch device for every job")
     p.add_argument(
         "--threads",
@@ -81,6 +88,13 @@ def add_eval_parser(subparsers: Any) -> None:
         default=1,
         help="torch threads per job (default 1: CPU numbers are then identical whatever "
         "--workers / --ray, since float reductions depend on the thread count)",
+    )
+    p.add_argument(
+        "--gt-crop",
+        default="center",
+        choices=["center", "none"],
+        help="when the prediction's aspect ratio differs (a cropping backbone), centre-crop "
+        "the GT to its field of view (default) or skip depth/recon",
     )
     p.add_argument("--title", default="memix evaluation", help="report title")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
@@ -105,6 +119,7 @@ def run_eval(
     plots: bool = True,
     device: str = "cpu",
     threads: int | None = 1,
+    streamer_options: dict[str, Any] | None = None,
     log: Any = None,
 ) -> dict[str, Any]:
     """Python entry point of ``memix eval`` (see module docstring); returns the table."""
@@ -127,7 +142,9 @@ def run_eval(
     labels = _policy_labels(policies)
     stream_labels = _unique([safe_name(s) for s in streams], "stream")
     score = ScoringSettings(**(scoring or {})).to_dict()
-    settings = EvalSettings(backbone, config, weights, tuple(tasks), stride, score)
+    settings = EvalSettings(
+        backbone, config, weights, tuple(tasks), stride, score, dict(streamer_options or {})
+    )
     store = JobStore(out, settings)
     store.bind()
     task_list = [
@@ -187,6 +204,8 @@ def _policy_labels(policies: list[str]) -> list[str]:
 
 
 def eval_main(args: argparse.Namespace) -> int:
+    from memix.evaluation.runner import parse_options
+
     tasks = TASKS if args.task == "all" else (args.task,)
     scoring = {
         "depth_align": args.depth_align,
@@ -194,6 +213,7 @@ def eval_main(args: argparse.Namespace) -> int:
         "post_clip_max": args.post_clip_max,
         "recon_max_points": args.recon_max_points,
         "icp": args.icp,
+        "gt_crop": args.gt_crop,
     }
     table = run_eval(
         tasks=tasks,
@@ -212,5 +232,6 @@ def eval_main(args: argparse.Namespace) -> int:
         plots=not args.no_plots,
         device=args.device,
         threads=args.threads,
+        streamer_options=parse_options(args.streamer_opt),
     )
     return 0 if table else 1

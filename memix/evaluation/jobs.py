@@ -40,6 +40,7 @@ class EvalSettings:
     tasks: tuple[str, ...]
     stride: int
     scoring: dict[str, Any]
+    streamer_options: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -49,6 +50,7 @@ class EvalSettings:
             "tasks": list(self.tasks),
             "stride": self.stride,
             "scoring": dict(self.scoring),
+            "streamer_options": dict(self.streamer_options),
         }
 
     def fingerprint(self) -> str:

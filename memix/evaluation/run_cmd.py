@@ -54,6 +54,13 @@ def add_run_parser(subparsers: Any) -> None:
     p.add_argument("--resume", action="store_true", help="continue from the last snapshot in --out")
     p.add_argument("--snapshot-every", type=int, default=50, help="frames between snapshots")
     p.add_argument("--device", default="cpu", help="torch device")
+    p.add_argument(
+        "--streamer-opt",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="option for the backbone's streamer (repeat), e.g. crop=false",
+    )
     p.add_argument("--threads", type=int, default=None, help="torch threads")
     p.add_argument("--points-per-frame", type=int, default=2000, help="PLY/MCAP points per frame")
     p.add_argument("--max-points", type=int, default=1_000_000, help="PLY points in all")
@@ -155,6 +162,7 @@ def run_stream(
     snapshot_every: int = 50,
     device: str = "cpu",
     threads: int | None = None,
+    streamer_options: dict[str, Any] | None = None,
     points_per_frame: int = 2000,
     max_points: int = 1_000_000,
     conf_quantile: float = 0.2,
@@ -177,7 +185,13 @@ def run_stream(
     if snapshot_every < 1:
         raise ValueError(f"--snapshot-every must be ≥ 1, got {snapshot_every}")
     run = PolicyRun(
-        backbone, policy, config=config, weights=weights, device=device, threads=threads
+        backbone,
+        policy,
+        config=config,
+        weights=weights,
+        device=device,
+        threads=threads,
+        streamer_options=streamer_options,
     )
     settings = {
         "backbone": backbone,
@@ -187,6 +201,7 @@ def run_stream(
         "stream": str(Path(stream).resolve()),
         "frames": frames,
         "stride": stride,
+        "streamer_options": dict(streamer_options or {}),
         "points_per_frame": points_per_frame,
         "conf_quantile": conf_quantile,
     }
@@ -343,6 +358,8 @@ def _assemble(out: Path, work: Path, segments: list[str], max_points: int) -> No
 
 
 def run_main(args: argparse.Namespace) -> int:
+    from memix.evaluation.runner import parse_options
+
     summary = run_stream(
         backbone=args.backbone,
         policy=args.policy,
@@ -356,6 +373,7 @@ def run_main(args: argparse.Namespace) -> int:
         snapshot_every=args.snapshot_every,
         device=args.device,
         threads=args.threads,
+        streamer_options=parse_options(args.streamer_opt),
         points_per_frame=args.points_per_frame,
         max_points=args.max_points,
         conf_quantile=args.conf_quantile,

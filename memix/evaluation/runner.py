@@ -18,7 +18,14 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["FrameData", "PolicyRun", "iter_stream", "policy_label", "stream_length"]
+__all__ = [
+    "FrameData",
+    "PolicyRun",
+    "iter_stream",
+    "parse_options",
+    "policy_label",
+    "stream_length",
+]
 
 
 @dataclass
@@ -93,6 +100,8 @@ class PolicyRun:
         device: torch device for the model (default CPU).
         threads: if given, ``torch.set_num_threads(threads)`` (process-wide). Tiny models on a
             busy CPU run far faster with 1 thread.
+        streamer_options: keyword arguments for the adapter's ``streamer(model, **options)``
+            (e.g. CUT3R's ``crop=False``, the official video-depth preprocessing).
     """
 
     def __init__(
@@ -104,6 +113,7 @@ class PolicyRun:
         weights: str | None = None,
         device: str = "cpu",
         threads: int | None = None,
+        streamer_options: dict[str, Any] | None = None,
     ) -> None:
         import memix
 
@@ -123,7 +133,7 @@ class PolicyRun:
         self.model = self.adapter.build(config, weights, **build_kw)
         self.model.eval()
         self.handle = memix.attach(self.model, self.policy, adapter=self.adapter)
-        self.streamer = self.adapter.streamer(self.model)
+        self.streamer = self.adapter.streamer(self.model, **(streamer_options or {}))
 
     @property
     def session(self) -> Any:
@@ -173,3 +183,16 @@ class PolicyRun:
     def close(self) -> None:
         """Detach the policy (the model is left as it was)."""
         self.handle.detach()
+
+
+def parse_options(items: list[str] | None, flag: str = "--streamer-opt") -> dict[str, Any]:
+    """``["crop=false", "size=512"]`` → ``{"crop": False, "size": 512}`` (values parsed as YAML)."""
+    import yaml
+
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"{flag} {item!r}: expected KEY=VALUE, e.g. crop=false")
+        out[key.strip()] = yaml.safe_load(value)
+    return out

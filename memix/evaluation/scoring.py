@@ -14,11 +14,13 @@ separate runs would give).
 
 Protocols (cut3r_reference §7): pose = ATE/RPE after Sim(3) Umeyama on the prefix (evo's
 definitions); depth = one per-sequence alignment (``depth_align``, default the official L1
-``scale``) over all valid pixels of the prefix, predictions resized to the GT size (bicubic);
-reconstruction = the CUT3R ``mv_recon`` median shift/scale alignment in the first GT camera's
-frame, then accuracy / completeness / NC on at most ``recon_max_points`` randomly sampled valid
-points per cloud (a documented speed deviation: the official scripts use every point), with
-optional ICP.
+``scale``) over all valid pixels of the prefix, predictions resized to the GT size (bicubic).
+When the prediction's aspect ratio differs from the GT's (the backbone centre-crops), the GT
+depth and intrinsics are first centre-cropped to the prediction's field of view
+(``gt_crop="center"``). Reconstruction = the CUT3R ``mv_recon`` median shift/scale alignment in
+the first GT camera's frame, then accuracy / completeness / NC on at most ``recon_max_points``
+randomly sampled valid points per cloud (a documented speed deviation: the official scripts use
+every point), with optional ICP.
 """
 
 from __future__ import annotations
@@ -62,6 +64,7 @@ class ScoringSettings:
     max_depth: float | None = 70.0
     post_clip_max: float | None = None
     recon_max_points: int = 20000
+    gt_crop: str = "center"
     icp: str = "none"
     icp_threshold: float = 0.1
 
@@ -141,6 +144,47 @@ def _score_recon(
     return m.to_dict()
 
 
+def center_crop_box(gt_hw: tuple[int, ...], pred_hw: tuple[int, ...]) -> tuple[int, int, int, int]:
+    """``(y0, x0, H', W')``: the centred GT window with the prediction's aspect ratio.
+
+    Matches a backbone preprocessing of "resize, then centre-crop" (DUSt3R/CUT3R's
+    ``crop=True`` and their square 224 inputs); the full image when the aspect ratios agree
+    within 2 %.
+    """
+    gh, gw = int(gt_hw[0]), int(gt_hw[1])
+    a, b = pred_hw[0] / pred_hw[1], gh / gw
+    if abs(a - b) / b <= 0.02:
+        return 0, 0, gh, gw
+    if b > a:  # GT is taller: crop rows
+        h = round(gw * a)
+        return (gh - h) // 2, 0, h, gw
+    w = round(gh / a)
+    return 0, (gw - w) // 2, gh, w
+
+
+def _crop_gt(gt: GroundTruth, pred_hw: tuple[int, ...], mode: str) -> GroundTruth | str:
+    """GT depth/intrinsics cropped to the prediction's field of view, or why that is refused."""
+    if gt.depth is None:
+        return gt
+    full = (0, 0, *gt.depth.shape[1:3])
+    y0, x0, h, w = center_crop_box(gt.depth.shape[1:3], pred_hw)
+    if (y0, x0, h, w) == full:
+        return gt
+    if mode != "center":
+        return (
+            f"prediction {pred_hw[1]}x{pred_hw[0]} has another aspect ratio than the GT "
+            f"{gt.depth.shape[2]}x{gt.depth.shape[1]} (the backbone crops) and gt_crop is "
+            f"{mode!r}; use gt_crop='center' or a resize-only preprocessing "
+            "(e.g. --streamer-opt crop=false)"
+        )
+    k = None
+    if gt.intrinsics is not None:
+        k = gt.intrinsics.copy()
+        k[:, 0, 2] -= x0
+        k[:, 1, 2] -= y0
+    return GroundTruth(gt.poses, gt.depth[:, y0 : y0 + h, x0 : x0 + w], k)
+
+
 def score_prefix(
     pred: Prediction, gt: GroundTruth, n: int, tasks: set[str], settings: ScoringSettings
 ) -> dict[str, Any]:
@@ -151,6 +195,10 @@ def score_prefix(
     Abs Rel under the sequence alignment (for error-vs-horizon plots).
     """
     out: dict[str, Any] = {}
+    cropped = _crop_gt(gt, pred.depth.shape[1:3], settings.gt_crop)
+    mismatch = cropped if isinstance(cropped, str) else None
+    if not isinstance(cropped, str):
+        gt = cropped
     if "pose" in tasks:
         if gt.poses is None:
             out["pose"] = {"skipped": "stream has no ground-truth poses"}
@@ -167,6 +215,8 @@ def score_prefix(
     if "depth" in tasks:
         if gt.depth is None:
             out["depth"] = {"skipped": "stream has no ground-truth depth"}
+        elif mismatch:
+            out["depth"] = {"skipped": mismatch}
         else:
             g = gt.depth[:n].astype(np.float64)
             p = resize_to(pred.depth[:n], g.shape[1:3]).astype(np.float64)
@@ -194,6 +244,8 @@ def score_prefix(
     if "recon" in tasks:
         if gt.depth is None or gt.poses is None or gt.intrinsics is None:
             out["recon"] = {"skipped": "stream lacks GT depth, poses or intrinsics"}
+        elif mismatch:
+            out["recon"] = {"skipped": mismatch}
         elif pred.pts_world is None:
             out["recon"] = {"skipped": "backbone gave no world point maps"}
         else:

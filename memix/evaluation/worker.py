@@ -39,6 +39,7 @@ def run_task(task: Task, frames: tuple[int, ...] | None = None) -> list[dict[str
         weights=s.weights,
         device=task.extra.get("device", "cpu"),
         threads=task.extra.get("threads"),
+        streamer_options=s.streamer_options,
     )
     try:
         run.reset()

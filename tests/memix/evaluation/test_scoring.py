@@ -69,3 +69,33 @@ def test_resize_to() -> None:
     assert resize_to(x, (3, 4)) is x
     y = resize_to(np.ones((2, 3, 4, 3), np.float32), (6, 8), mode="nearest")
     assert y.shape == (2, 6, 8, 3) and np.all(y == 1)
+
+
+def test_center_crop_of_the_ground_truth(box_stream) -> None:
+    from memix.evaluation.scoring import center_crop_box
+
+    assert center_crop_box((48, 64), (224, 224)) == (0, 8, 48, 48)
+    assert center_crop_box((64, 48), (16, 16)) == (8, 0, 48, 48)
+    assert center_crop_box((48, 64), (384, 512)) == (0, 0, 48, 64)
+    # An oracle that saw the centre-cropped 48x48 window scores perfectly.
+    gt = _gt(box_stream)
+    n = gt.poses.shape[0]
+    pred_depth = 2.0 * gt.depth[:, :, 8:56]
+    pred = Prediction(gt.poses, pred_depth, None, np.ones_like(pred_depth))
+    out = score_prefix(pred, gt, n, {"depth"}, ScoringSettings())
+    assert out["depth"]["abs_rel"] == pytest.approx(0.0, abs=1e-6)
+    assert out["depth"]["valid_pixels"] == n * 48 * 48
+    refused = score_prefix(pred, gt, n, {"depth"}, ScoringSettings(gt_crop="none"))
+    assert "crop=false" in refused["depth"]["skipped"]
+
+
+def test_parse_options() -> None:
+    from memix.evaluation.runner import parse_options
+
+    assert parse_options(["crop=false", "size=512", "mode=cross"]) == {
+        "crop": False,
+        "size": 512,
+        "mode": "cross",
+    }
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        parse_options(["crop"])
