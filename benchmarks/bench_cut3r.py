@@ -4,7 +4,10 @@ The full ``cut3r-224-linear`` configuration (748 M parameters, random weights, f
 runs 224×224 frames. The four rules — ``cut3r``, ``cut3r_memix``, ``ttt3r``, ``ttt3r_memix``
 (memix presets, attached through the CUT3R hook file) — each get their own model instance
 sharing one set of weights and their own stream, and are stepped **interleaved**: every round
-runs one frame of each rule in turn (rotating the order), so machine load affects all alike.
+runs one frame of each rule, each MeMix rule right next to its base rule (order
+``cut3r, cut3r_memix, ttt3r_memix, ttt3r``, reversed every other round), so machine load
+affects all alike. A ratio is the median over rounds of the per-round ratio of the two
+frames (paired: slow drifts of the machine's load cancel).
 Per rule the script reports the median per-frame **CPU time of the computing thread**
 (``time.thread_time``; torch runs single-threaded by default here, so this is all of the
 frame's compute, and other processes on a shared machine do not inflate it as they do wall
@@ -73,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="cut3r-224-linear")
     ap.add_argument("--size", type=int, default=224, help="square frame size (pixels)")
-    ap.add_argument("--rounds", type=int, default=6, help="timed frames per rule")
+    ap.add_argument("--rounds", type=int, default=12, help="timed frames per rule")
     ap.add_argument("--warmup", type=int, default=2, help="untimed frames per rule first")
     ap.add_argument(
         "--threads",
@@ -110,8 +113,9 @@ def main(argv: list[str] | None = None) -> int:
     times: dict[str, list[float]] = {r: [] for r in RULES}
     walls: dict[str, list[float]] = {r: [] for r in RULES}
     mems: dict[str, list[float]] = {r: [] for r in RULES}
+    pair_order = ("cut3r", "cut3r_memix", "ttt3r_memix", "ttt3r")
     for i in range(n_frames):
-        order = RULES[i % len(RULES) :] + RULES[: i % len(RULES)]
+        order = pair_order if i % 2 == 0 else pair_order[::-1]
         for rule in order:
             rss0 = _status_kb("VmRSS")
             _reset_peak()
@@ -127,6 +131,9 @@ def main(argv: list[str] | None = None) -> int:
     for s in streams.values():
         s.close()
 
+    def paired(a: str, b: str) -> float:
+        return statistics.median(x / y for x, y in zip(times[a], times[b], strict=True))
+
     med_t = {r: statistics.median(times[r]) for r in RULES}
     median_t = {r: statistics.median(walls[r]) for r in RULES}
     med_m = {r: statistics.median(mems[r]) for r in RULES}
@@ -136,19 +143,20 @@ def main(argv: list[str] | None = None) -> int:
     )
     for r in RULES:
         print(
-            f"{r:<13} {1000 * med_t[r]:9.1f} {med_t[r] / med_t['cut3r']:8.3f} "
+            f"{r:<13} {1000 * med_t[r]:9.1f} {paired(r, 'cut3r'):8.3f} "
             f"{1000 * median_t[r]:10.1f} {median_t[r] / median_t['cut3r']:8.3f} "
             f"{med_m[r]:10.1f} {med_m[r] / med_m['cut3r']:8.3f}"
         )
+
     worst = 0.0
     for memix_rule, base in BASES.items():
-        lat = med_t[memix_rule] / med_t[base]
+        lat = paired(memix_rule, base)
         mem = med_m[memix_rule] / med_m[base]
         worst = max(worst, lat, mem if np.isfinite(mem) else 0.0)
         print(
             f"{memix_rule} / {base}: latency {lat:.3f}x, frame memory {mem:.3f}x (target <= 1.02)"
         )
-    print(f"ttt3r / cut3r: latency {med_t['ttt3r'] / med_t['cut3r']:.3f}x (target <= 1.10)")
+    print(f"ttt3r / cut3r: latency {paired('ttt3r', 'cut3r'):.3f}x (target <= 1.10)")
     print(f"memix_overhead: {worst:.3f}")
     return 0
 
