@@ -62,33 +62,35 @@ def write_cycled(path: str, n: int, width: int, height: int, distinct: int, png:
             rec.add_frame(i * 33_333_333, img, depth=v.depth, intrinsics=v.intrinsics, pose=v.pose)
 
 
-def raw_fps(path: str) -> float:
+def raw_fps(path: str) -> tuple[float, float]:
+    """(frames per wall second, frames per CPU second) iterating every raw message."""
     from mcap.reader import make_reader
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     frames = 0
     with open(path, "rb") as f:
         for _schema, channel, msg in make_reader(f).iter_messages():
             _ = len(msg.data)
             frames += channel.topic.startswith("/camera/color/image")
-    return frames / (time.perf_counter() - t0)
+    return frames / (time.perf_counter() - t0), frames / (time.process_time() - c0)
 
 
-def replay_fps(path: str) -> float:
+def replay_fps(path: str) -> tuple[float, float]:
+    """(frames per wall second, frames per CPU second, all threads) through StreamReplay-v0."""
     import gymnasium as gym
 
     import memix_stream  # noqa: F401  (registers the env ids)
 
     env = gym.make("memix/StreamReplay-v0", path=path)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     env.reset()
     frames, done = 1, False
     while not done:
         _, _, done, _, _ = env.step(0)
         frames += 1
-    dt = time.perf_counter() - t0
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
     env.close()
-    return frames / dt
+    return frames / dt, frames / dc
 
 
 def peak_rss_kib(path: str) -> tuple[int, int]:
@@ -122,11 +124,13 @@ def main() -> None:
         for _ in range(args.repeats if kind == "rgb8" else 2):  # interleaved: same conditions
             raws.append(raw_fps(path))
             reps.append(replay_fps(path))
-        raw, rep = max(raws), max(reps)  # best of n: least disturbed by other processes
+        raw, rep = max(r[0] for r in raws), max(r[0] for r in reps)  # best of n (wall)
+        raw_cpu, rep_cpu = max(r[1] for r in raws), max(r[1] for r in reps)
         ratios[kind] = rep / raw
         print(
             f"[{kind}] raw mcap iteration {raw:8.1f} frames/s | "
-            f"StreamReplay-v0 {rep:8.1f} frames/s | ratio {rep / raw:.3f}"
+            f"StreamReplay-v0 {rep:8.1f} frames/s | ratio {rep / raw:.3f} "
+            f"(per CPU second: {raw_cpu:.1f} vs {rep_cpu:.1f}, ratio {rep_cpu / raw_cpu:.3f})"
         )
         os.unlink(path)
     rss = {}

@@ -54,6 +54,9 @@ __all__ = [
 ]
 
 
+_HAS_PREAD = hasattr(os, "pread")
+
+
 class McapFile:
     """An open MCAP file: its index plus random access to messages through a small chunk cache.
 
@@ -110,6 +113,20 @@ class McapFile:
         )
 
     def _pread(self, offset: int, n: int) -> bytes:
+        """``n`` bytes at ``offset`` (fewer at the end of the file); thread-safe."""
+        if _HAS_PREAD:
+            out = os.pread(self._f.fileno(), n, offset)
+            if len(out) == n or not out:
+                return out
+            parts = [out]  # pread may return short counts on some filesystems
+            got = len(out)
+            while got < n:
+                more = os.pread(self._f.fileno(), n - got, offset + got)
+                if not more:
+                    break
+                parts.append(more)
+                got += len(more)
+            return b"".join(parts)
         with self._lock:
             self._f.seek(offset)
             return self._f.read(n)

@@ -166,6 +166,8 @@ class Stream:
                 self._t, idx.messages[ch["calibration"].id].log_time
             )
         self._small: OrderedDict[tuple[str, int], object] = OrderedDict()
+        self._last_calib: tuple[int, bytes | None, np.ndarray | None] | None = None
+        self._calib_is_cdr = "calibration" in ch and ch["calibration"].message_encoding == "cdr"
         self.metadata: dict[str, str] = {}
         for name, data in idx.metadata:
             if name == profile.METADATA_NAME:
@@ -259,6 +261,22 @@ class Stream:
                 self._small.popitem(last=False)
         return hit
 
+    def _intrinsics(self, j: int) -> np.ndarray | None:
+        """K [3, 3] of calibration message ``j`` (None if uncalibrated). Consecutive messages
+        that differ only in their header (per-frame CameraInfo) are decoded once."""
+        if self._last_calib is not None and self._last_calib[0] == j:
+            return self._last_calib[2]
+        data = self._mf.read_message(self._ch["calibration"].id, j).data
+        body = _after_header(data) if self._calib_is_cdr else None
+        if body is not None and self._last_calib is not None and self._last_calib[1] == body:
+            k = self._last_calib[2]
+        else:
+            cal = self._dec["calibration"](data)
+            assert isinstance(cal, CalibrationMsg)
+            k = np.array(cal.k, dtype=np.float64).reshape(3, 3) if cal.k[0] != 0 else None
+        self._last_calib = (j, body, k)
+        return k
+
     def _pose(self, t: int) -> np.ndarray | None:
         lt = self._mf.index.messages[self._ch["pose"].id].log_time
         for j in nearest_candidates(t, lt, self._pose_tol).tolist():
@@ -283,10 +301,8 @@ class Stream:
             intr = None
             if self._calib_match is not None:
                 role = "calibration"
-                cal = self._small_msg("calibration", int(self._calib_match[k]))
-                assert isinstance(cal, CalibrationMsg)
-                if cal.k[0] != 0:
-                    intr = np.array(cal.k, dtype=np.float64).reshape(3, 3)
+                k_raw = self._intrinsics(int(self._calib_match[k]))
+                intr = None if k_raw is None else k_raw.copy()
             pose = None
             if "pose" in self._ch:
                 role = "pose"
@@ -324,6 +340,15 @@ class Stream:
             i = 0
         c = int(refs.chunk[i]) if i < len(refs) else -1
         return self._mf.index.chunks[c].offset if c >= 0 else int(refs.offset[i])
+
+
+def _after_header(data: bytes | memoryview) -> bytes | None:
+    """The bytes of a CDR message after its ``std_msgs/Header`` (None if not CDR-shaped)."""
+    if len(data) < 16 or data[0] != 0 or data[1] not in (0, 1):
+        return None
+    n = int.from_bytes(data[12:16], "little" if data[1] == 1 else "big")
+    end = 16 + n
+    return bytes(data[end:]) if end <= len(data) else None
 
 
 def open(path: str | os.PathLike, **options: object) -> Stream:
