@@ -135,16 +135,23 @@ class _Segment:
             np.savez(f, **arrays)
 
 
-def _k_at(intr: np.ndarray | None, src: tuple[int, int], dst: tuple[int, int]) -> np.ndarray:
-    """K scaled from image size ``src`` (H, W) to ``dst`` (pure resize assumed); NaN if absent."""
+def _k_at(intr: np.ndarray | None, src: tuple[int, ...], dst: tuple[int, ...]) -> np.ndarray:
+    """K of the prediction grid ``dst`` (H, W) from the input K at ``src``; NaN if absent.
+
+    Assumes "centre-crop to the prediction's aspect ratio, then resize" (the identity crop when
+    the aspect ratios agree), as :func:`memix.evaluation.scoring.center_crop_box`.
+    """
+    from memix.evaluation.scoring import center_crop_box
+
     if intr is None:
         return np.full((3, 3), np.nan)
+    y0, x0, h, w = center_crop_box(src, dst)
     k = np.asarray(intr, np.float64).copy()
-    sy, sx = dst[0] / src[0], dst[1] / src[1]
-    k[0] *= sx
-    k[1] *= sy
-    k[0, 2] = (intr[0, 2] + 0.5) * sx - 0.5
-    k[1, 2] = (intr[1, 2] + 0.5) * sy - 0.5
+    sy, sx = dst[0] / h, dst[1] / w
+    k[0, 0] *= sx
+    k[1, 1] *= sy
+    k[0, 2] = (k[0, 2] - x0 + 0.5) * sx - 0.5
+    k[1, 2] = (k[1, 2] - y0 + 0.5) * sy - 0.5
     return k
 
 

@@ -143,3 +143,27 @@ def test_resume_of_a_finished_run_is_a_no_op(full_run: Path, streams, tmp_path: 
     summary = _run(streams[0], tmp_path / "r", resume=True)
     assert summary["frames"] == 10
     assert (tmp_path / "r" / "points.ply").stat().st_mtime_ns == before
+
+
+def test_resume_is_identical_with_cut3r(streams, tmp_path: Path) -> None:
+    """CUT3R keeps a per-stream clock in its adapter; gates depend on it (first frame)."""
+    import memix
+
+    if "cut3r" not in memix.get_registries().backbones.names():
+        pytest.skip("memix-plugin-cut3r not installed")
+    kw = dict(
+        backbone="cut3r",
+        config="cut3r-mini",
+        policy="ttsa3r_memix",
+        stream=str(streams[0]),
+        frames=6,
+        snapshot_every=2,
+        threads=1,
+        progress=False,
+        points_per_frame=50,
+    )
+    run_stream(out=tmp_path / "full", **kw)
+    run_stream(out=tmp_path / "part", stop_after=3, **kw)
+    run_stream(out=tmp_path / "part", resume=True, **kw)
+    for name in ("predictions.mcap", "points.ply", "trajectory.tum"):
+        assert (tmp_path / "part" / name).read_bytes() == (tmp_path / "full" / name).read_bytes()
