@@ -4,8 +4,8 @@
    zstd chunks) through ``memix/StreamReplay-v0``, as a ratio to iterating the same file's raw
    MCAP messages with the ``mcap`` library in the same run. Two files: images as rgb8
    ``sensor_msgs/Image`` and as PNG ``CompressedImage`` (the PNG ratio includes PNG decoding).
-2. Peak memory (max RSS, measured in fresh subprocesses) replaying a 10,000-frame file vs a
-   100-frame file.
+2. Peak memory (max RSS, measured in fresh subprocesses) replaying a 10,000-frame 128×96
+   file vs a 100-frame one.
 
 The frames are a cycle of a few rendered synthetic views (rendering 1,000 distinct 512×384
 views would dominate the runtime); every message is still written, compressed and read.
@@ -136,7 +136,7 @@ def main() -> None:
     rss = {}
     for n in (100, 10_000):
         path = os.path.join(tmp, f"mem_{n}.mcap")
-        write_cycled(path, n, 64, 48, distinct=50, png=False)
+        write_cycled(path, n, 128, 96, distinct=50, png=False)
         steps, kib = peak_rss_kib(path)
         assert steps == n, (steps, n)
         rss[n] = kib
