@@ -94,6 +94,14 @@ def test_restore_refuses_a_mismatched_snapshot(tiny_linear, tiny_dpt, tmp_path):
         s2.load_state_tensors(broken)
 
 
+def test_run_yields_the_same_predictions_as_step(tiny_linear):
+    frames = make_frames(3, seed=9)
+    a = list(Cut3rStreamer(tiny_linear, size=64).run(iter(frames)))
+    s = Cut3rStreamer(tiny_linear, size=64)
+    b = [s.step(f) for f in frames]
+    assert len(a) == 3 and all(_preds_equal(x, y) for x, y in zip(a, b, strict=True))
+
+
 def test_reset_starts_a_new_stream(tiny_linear):
     frames = make_frames(3, seed=7)
     s = Cut3rStreamer(tiny_linear, size=64)

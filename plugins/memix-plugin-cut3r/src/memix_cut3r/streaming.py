@@ -7,6 +7,7 @@ snapshots (safetensors) that resume bit-identically.
 >>> stream = ad.streamer(model, policy="ttt3r_memix")
 >>> for frame in frames:                       # uint8 [H, W, 3] RGB numpy arrays
 ...     pred = stream.step(frame)              # memix.adapter.FramePrediction
+>>> for pred in stream.run(video_frames): ...  # or as a generator
 >>> stream.save_state("state.safetensors"); stream.load_state("state.safetensors")
 """
 
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any, Literal
 
@@ -122,6 +124,12 @@ class Cut3rStreamer:
                 self._start()
             res, self._rs = self.model.forward_step(view, self._rs)
         return self._prediction(res, rgb)
+
+    def run(self, frames: Iterable[Any]) -> Iterator[FramePrediction]:
+        """Yield one :class:`FramePrediction` per frame of ``frames`` (any iterable, e.g. a
+        video reader); nothing is kept between frames except the recurrent state."""
+        for frame in frames:
+            yield self.step(frame)
 
     def _prediction(self, res: dict[str, torch.Tensor], rgb: np.ndarray) -> FramePrediction:
         pts_self = res["pts3d_in_self_view"][0].float()
