@@ -5,7 +5,9 @@ cannot leak into the next):
 
 1. **Speed and memory** (paper Table 5 layout): for each base rule (``cut3r``, ``ttt3r``,
    ``ttsa3r``) and its MeMix variant (``<base>_memix``), frames per second over ``--fps-frames``
-   frames after ``--warmup`` frames, and the peak memory of the streaming loop.
+   frames after ``--warmup`` frames (median of ``--repeats`` runs, base and variant
+   interleaved so that load changes on a shared machine hit both), and the peak memory of the
+   streaming loop.
 2. **Memory against stream length**: one policy (``--growth-policy``, default ``ttt3r_memix``)
    streams ``--frames`` frames (≥ 2000 by default); peak memory is read at frames 100, 200, 500,
    1000, 2000, … The last line printed is ``memory_growth: <peak at the last frame / peak at 100>``.
@@ -53,6 +55,12 @@ def add_bench_parser(subparsers: Any) -> None:
     p.add_argument("--frames", type=int, default=2000, help="stream length of the memory run")
     p.add_argument("--fps-frames", type=int, default=100, help="timed frames per policy")
     p.add_argument("--warmup", type=int, default=5, help="untimed frames first")
+    p.add_argument(
+        "--repeats",
+        type=int,
+        default=3,
+        help="fresh-process measurements per policy, base and MeMix interleaved (median fps)",
+    )
     p.add_argument("--size", default="64x48", help="synthetic frame size WxH")
     p.add_argument(
         "--stream", default=None, help="stream .mcap to replay instead of synthetic frames"
@@ -196,6 +204,17 @@ def _child(
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+def _median_run(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Median fps over repeated runs; peak memory is the largest seen."""
+    import statistics
+
+    out = dict(runs[0])
+    out["fps"] = statistics.median(r["fps"] for r in runs)
+    out["fps_runs"] = [r["fps"] for r in runs]
+    out["peak_bytes"] = max(r["peak_bytes"] for r in runs)
+    return out
+
+
 def _mb(b: int) -> str:
     return f"{b / 2**20:.1f}"
 
@@ -215,12 +234,18 @@ def bench_main(args: argparse.Namespace) -> int:
     if not args.skip_table:
         rows = []
         print(f"# memix bench: backbone {args.backbone} config {args.config} device {args.device}")
-        print(f"# speed/memory over {args.fps_frames} frames after {args.warmup} warm-up frames")
+        print(
+            f"# speed/memory over {args.fps_frames} frames after {args.warmup} warm-up frames; "
+            f"median fps of {args.repeats} interleaved fresh-process runs"
+        )
         print("| Method | FPS | Peak mem (MB) | +MeMix FPS | +MeMix peak (MB) | ΔFPS | Δmem |")
         print("|---|---|---|---|---|---|---|")
         for base in [b for b in args.bases.split(",") if b]:
-            a = _child(args, base, args.fps_frames, ())
-            m = _child(args, f"{base}_memix", args.fps_frames, ())
+            runs_a, runs_m = [], []
+            for _ in range(max(1, args.repeats)):
+                runs_a.append(_child(args, base, args.fps_frames, ()))
+                runs_m.append(_child(args, f"{base}_memix", args.fps_frames, ()))
+            a, m = _median_run(runs_a), _median_run(runs_m)
             d_fps = (m["fps"] - a["fps"]) / a["fps"] * 100
             d_mem = (m["peak_bytes"] - a["peak_bytes"]) / a["peak_bytes"] * 100
             print(

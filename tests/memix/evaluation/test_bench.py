@@ -25,6 +25,7 @@ def test_bench_cli(tmp_path) -> None:
     cmd = [
         sys.executable, "-m", "memix.cli", "bench", "--backbone", "toy", "--frames", "200",
         "--fps-frames", "10", "--warmup", "2", "--bases", "cut3r", "--threads", "1",
+        "--repeats", "1",
         "--json", str(out),
     ]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True)
