@@ -1,6 +1,6 @@
 """``memix demo`` on the CPU toy model: every base preset over one short random stream.
 
-For each of the six base presets (method.md §5) the same toy model (same weights) reads the
+For each of the six base presets (docs/method.md §9) the same toy model (same weights) reads the
 same random frames with the policy attached through :func:`memix.attach`; the write
 statistics of :attr:`memix.session.UpdateSession.diagnostics` are printed as a table.
 With ``out_dir`` the diagnostics are also exported (``<preset>.npz``) and Fig. A1 is

@@ -35,7 +35,7 @@ Rules that hold for every hook below:
   arguments are only ever added (specs evolve additively), so accept only what you use.
 
 The ``register`` callback has the signature of :class:`RegisterFn`. Component classes must
-follow ``notes/core_spec.md`` for their kind: a nested ``Params`` pydantic model
+follow ``docs/architecture.md`` for their kind: a nested ``Params`` pydantic model
 (``extra="forbid"``) and ``__init__(self, params, spec: StateSpec)``.
 """
 

@@ -98,7 +98,7 @@ def _ref(name: str) -> Any:
 
 
 class UpdatePolicy(BaseModel):
-    """A state-update policy: S_t = G ⊙ Ŝ_t + (1 − G) ⊙ S_{t−1} with G = M ⊙ β (method.md §1).
+    """A state-update policy: S_t = G ⊙ Ŝ_t + (1 − G) ⊙ S_{t−1} with G = M ⊙ β (docs/method.md §1).
 
     Every field has a default, so ``UpdatePolicy()`` (YAML ``{}``) is the CUT3R rule.
     """

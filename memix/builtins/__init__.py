@@ -56,7 +56,7 @@ def register_backbones(register: RegisterFn) -> None:
 
 @hookimpl
 def register_scores(register: RegisterFn) -> None:
-    """``dot``, ``cos``, ``attn`` (method.md §2)."""
+    """``dot``, ``cos``, ``attn`` (docs/method.md §3.1)."""
     _register_all(register, SCORES)
 
 
@@ -74,7 +74,7 @@ def register_selectors(register: RegisterFn) -> None:
 
 @hookimpl
 def register_gates(register: RegisterFn) -> None:
-    """``none``, ``ttt3r``, ``ttsa3r`` (method.md §3)."""
+    """``none``, ``ttt3r``, ``ttsa3r`` (docs/method.md §4)."""
     _register_all(register, GATES)
 
 

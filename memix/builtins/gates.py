@@ -1,4 +1,4 @@
-"""Built-in gates: ``none``, ``ttt3r``, ``ttsa3r`` (method.md §3, cut3r_reference.md §4.3, §5.3).
+"""Built-in gates: ``none``, ``ttt3r``, ``ttsa3r`` (docs/method.md §4).
 
 A gate maps a :class:`~memix.context.GateContext` to a soft gate β [B, S] in [0, 1] (or None,
 meaning 1 everywhere). The write gate is ``G = M ⊙ β`` with M the selector's mask. Every
@@ -100,7 +100,7 @@ class Ttt3rGate:
 
 
 class Ttsa3rGate:
-    """TTSA3R: ``β = τ ⊙ σ`` (cut3r_reference.md §5.3), per batch item.
+    """TTSA3R: ``β = τ ⊙ σ`` (docs/method.md §4), per batch item.
 
     * Temporal: ``c_j = ‖Ŝ_t[j] − Ŝ_{t−1}[j]‖₂`` (Ŝ_{t−1} = the previous frame's *candidate*),
       ``τ_j = σ(c_j / mean_j c_j − 1.5)`` (no epsilon, as the reference).

@@ -1,4 +1,4 @@
-"""Built-in partitions: ``contiguous`` and ``grid`` (method.md §2 "Partition").
+"""Built-in partitions: ``contiguous`` and ``grid`` (docs/method.md §3.2).
 
 A partition groups the S state tokens into P patches; a selector then picks patches and every
 token of a picked patch is written. ``patch_of_token`` is a LongTensor [S] with values 0..P−1,

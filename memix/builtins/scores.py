@@ -1,4 +1,4 @@
-"""Built-in score components: ``dot``, ``cos``, ``attn`` (method.md §2 "Score").
+"""Built-in score components: ``dot``, ``cos``, ``attn`` (docs/method.md §3.1).
 
 A score maps an :class:`~memix.context.ScoreContext` to one float32 number per state token,
 [B, S]; higher means "better aligned with the current frame". Selectors decide whether high or

@@ -1,4 +1,4 @@
-"""Built-in selectors: ``bottom_k``, ``top_k``, ``random_k``, ``all``, ``none`` (method.md §2).
+"""Selectors: ``bottom_k``, ``top_k``, ``random_k``, ``all``, ``none`` (docs/method.md §3.3).
 
 A selector maps patch scores [B, P] to a write mask BoolTensor [B, P] (True = write), for every
 batch item independently, with tensor ops only (no Python loop over patches).

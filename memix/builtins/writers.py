@@ -1,4 +1,4 @@
-"""Built-in write-back modes: ``single`` and ``per_layer`` (method.md §4).
+"""Built-in write-back modes: ``single`` and ``per_layer`` (docs/method.md §6).
 
 A writer only declares *where* the blend happens; the blend itself is
 :func:`memix.rule.blend`, applied by :class:`memix.session.UpdateSession`.

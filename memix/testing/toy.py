@@ -1,6 +1,6 @@
 """A tiny CPU recurrent model shaped like CUT3R (written with no knowledge of memix).
 
-Per frame (cut3r_reference.md §3.4, miniaturised):
+Per frame (docs/cut3r.md "Model", miniaturised):
 
 1. ``encode``: patch embedding + learned positions → one transformer block → ``enc_norm``,
    giving ``feat`` [B, N, E].
