@@ -12,7 +12,7 @@ Because the backbones are causal, the prediction for the first N frames of a str
 on later frames; one run over ``max(N)`` frames is scored on every prefix N (exactly what N
 separate runs would give).
 
-Protocols (docs/cut3r.md "Evaluation protocols"): pose = ATE/RPE after Sim(3) Umeyama on the prefix (evo's
+Protocols (see docs/cut3r.md): pose = ATE/RPE after Sim(3) Umeyama on the prefix (evo's
 definitions); depth = one per-sequence alignment (``depth_align``, default the official L1
 ``scale``) over all valid pixels of the prefix, predictions resized to the GT size (bicubic).
 When the prediction's aspect ratio differs from the GT's (the backbone centre-crops), the GT
