@@ -1,4 +1,4 @@
-"""method.md §5 equivalences and the hook-file contract on the real CUT3R backbone (tiny)."""
+"""docs/method.md §10 equivalences and the hook-file contract on the real CUT3R backbone (tiny)."""
 
 from __future__ import annotations
 

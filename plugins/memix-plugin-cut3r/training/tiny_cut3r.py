@@ -1,7 +1,7 @@
 """A self-contained CUT3R-architecture network for training (fallback model).
 
 Used only when the plugin's own model package (``memix_cut3r.model``) is not importable.
-It follows cut3r_reference.md §1-3 exactly in structure and **state-dict key names**, so a
+It follows docs/cut3r.md ("Model") exactly in structure and **state-dict key names**, so a
 state dict trained here loads into the plugin's faithful implementation for the same
 configuration. Only the parts needed for image-only streams are exercised (the ray-map
 encoder exists for key compatibility; the linear head without the RGB branch is used).

@@ -4,7 +4,7 @@ Its ``state_dict`` has exactly the names and shapes of the released checkpoints 
 head's alias keys included). The model knows nothing of memix: the recurrent loop calls
 ``_recurrent_rollout`` (candidate state from the previous state, the image tokens and the
 pose query), then the pose-memory write, the heads, and the commit with the view's
-``img_mask & update`` and ``reset`` flags (§3.4 of cut3r_reference.md).
+``img_mask & update`` and ``reset`` flags (docs/cut3r.md, "Model").
 
 Views are dicts as in the official demos: ``img`` [B, 3, H, W] in [−1, 1], optionally
 ``ray_map`` [B, H, W, 6], ``img_mask``/``ray_mask``/``update``/``reset`` [B] bool.
