@@ -1,4 +1,4 @@
-"""Gates against direct implementations of cut3r_reference.md §4.3 (TTT3R) and §5.3 (TTSA3R),
+"""Gates against direct implementations of the TTT3R and TTSA3R formulas (docs/method.md §4),
 driven through UpdateSession so the on-the-fly attention reductions are covered too."""
 
 from __future__ import annotations

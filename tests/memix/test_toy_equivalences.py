@@ -1,4 +1,4 @@
-"""method.md §5 equivalences and write-back semantics on the toy model, end to end."""
+"""docs/method.md §10 equivalences and write-back semantics on the toy model, end to end."""
 
 from __future__ import annotations
 
