@@ -17,6 +17,7 @@ Two ways to build the index, with the same result:
 
 from __future__ import annotations
 
+import contextlib
 import os
 import struct
 import threading
@@ -100,6 +101,10 @@ class McapFile:
         self._pending.clear()
         self._f.close()
         self._cache.clear()
+
+    def __del__(self) -> None:  # an unclosed file still stops its read-ahead thread
+        with contextlib.suppress(Exception):
+            self.close()
 
     def __enter__(self) -> McapFile:
         return self
