@@ -39,3 +39,27 @@ def test_bench_cli(tmp_path) -> None:
     row = data["table"][0]
     assert row["base"]["policy"] == "cut3r" and row["memix"]["policy"] == "cut3r_memix"
     assert set(data["growth"]["checkpoints"]) == {"100", "200"}
+
+
+def test_growth_measure_catches_per_frame_retention(monkeypatch) -> None:
+    from memix.evaluation import bench_cmd
+    from memix.evaluation.runner import PolicyRun
+
+    kept = []
+    real_step = PolicyRun.step
+
+    def leaky_step(self, image):
+        kept.append(np.ones(2**20 // 8))  # retain 1 MiB per frame
+        return real_step(self, image)
+
+    common = dict(
+        config=None, weights=None, device="cpu", frames=200, warmup=2, size="16x16",
+        stream=None, checkpoints=(100, 200), threads=1,
+    )  # fmt: skip
+    clean = bench_cmd.measure("toy", "ttt3r_memix", **common)
+    monkeypatch.setattr(PolicyRun, "step", leaky_step)
+    leaky = bench_cmd.measure("toy", "ttt3r_memix", **common)
+    c, lk = clean["checkpoints"], leaky["checkpoints"]
+    assert c["200"] - c["100"] < 16 * 2**20
+    assert lk["200"] - lk["100"] > 80 * 2**20
+    kept.clear()
