@@ -55,7 +55,12 @@ def add_eval_parser(subparsers: Any) -> None:
     p.add_argument("--out", required=True, help="output folder (jobs/, report, plots)")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
     p.add_argument(
-        "--ray", default=None, metavar="ADDRESS", help="run jobs on Ray ('local' or an address)"
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="run jobs on Ray (extra 'ray'): 'local' starts a local instance, anything else goes "
+        "to ray.init(address=...), e.g. auto or ray://head:10001; streams must be readable at "
+        "the same paths on every node, results come back to this process",
     )
     p.add_argument(
         "--depth-align",
