@@ -33,15 +33,31 @@ OUTPUT_KEYS = (
     "conf",
 )
 
-# which official code tree ran the fixture → how our model and adapter must behave
-_TREE_BEHAVIOUR = {
-    # tree_kind: (pose query after reset, reset starts a new stream for the policy,
-    #             state write rule)
-    "cut3r": ("retriever", True, "masked"),
-    "ttt3r": ("pose_token", True, "masked"),
-    "ttsa3r": ("retriever", True, "ttsa3r"),
-    "memix": ("retriever", False, "masked"),
-}
+
+def tree_behaviour(fx: Fixture) -> tuple[str, bool, str]:
+    """How our model and adapter must behave to reproduce the code path that made ``fx``.
+
+    Returns ``(pose_query_after_reset, reset_starts_stream, state_write_rule)``:
+
+    * CUT3R (any path) and MeMix: the retriever answers after a reset; resets do not restart
+      the policy (MeMix ignores them in its gates); state written where ``img_mask & update``.
+    * TTT3R: its streaming path (``forward_recurrent_lighter``) uses the pose token and a full
+      write on the frame after a reset; its batched ``_forward_impl`` treats only frame 0 so.
+    * TTSA3R: the retriever after a reset; its streaming ``forward_recurrent`` restarts the
+      gate after a reset (``_forward_impl`` only at frame 0); its state gate is not multiplied
+      by ``img_mask & update`` after the first frame.
+    """
+    tree = fx.tree_kind
+    method = str(fx.config.get("entry_point", {}).get("model_method", ""))
+    streaming = "forward_recurrent" in method
+    if tree == "ttt3r":
+        lighter = "lighter" in method
+        return ("pose_token" if lighter else "retriever", lighter, "masked")
+    if tree == "ttsa3r":
+        return ("retriever", streaming, "ttsa3r")
+    if tree == "memix":
+        return ("retriever", False, "masked")
+    return ("retriever", True, "masked")
 
 
 def default_oracle_dir() -> Path:
@@ -117,7 +133,7 @@ def fixture_model_config(fx: Fixture) -> Cut3rConfig:
     """Our config for a fixture: its model_config plus the numerics of the tree that ran it."""
     mc = dict(fx.config["model_config"])
     dtype = fx.config.get("numerics", {}).get("encoder_rope_qk_dtype", "float16")
-    pose_after_reset, _, write_rule = _TREE_BEHAVIOUR.get(fx.tree_kind, _TREE_BEHAVIOUR["cut3r"])
+    pose_after_reset, _, write_rule = tree_behaviour(fx)
     mc["encoder_rope_dtype"] = dtype
     mc["pose_query_after_reset"] = pose_after_reset
     mc["state_write_rule"] = write_rule
@@ -270,7 +286,7 @@ def run_fixture(
         over = fixture_policy_overrides(fx)
         if over:
             policy = policy.override(over)
-        _, reset_starts_stream, _ = _TREE_BEHAVIOUR.get(fx.tree_kind, _TREE_BEHAVIOUR["cut3r"])
+        _, reset_starts_stream, _ = tree_behaviour(fx)
         handle = memix.attach(
             model, policy, adapter=Cut3rAdapter(reset_starts_stream=reset_starts_stream)
         )
