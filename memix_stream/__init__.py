@@ -34,3 +34,13 @@ __all__ = [
 from memix_stream.envs import register as _register_envs
 
 _register_envs()
+
+_SUBMODULES = ("synth", "convert", "info", "envs")
+
+
+def __getattr__(name: str):  # lazy submodules: memix_stream.synth.generate(...) etc.
+    if name in _SUBMODULES:
+        import importlib
+
+        return importlib.import_module(f"memix_stream.{name}")
+    raise AttributeError(f"module 'memix_stream' has no attribute {name!r}")

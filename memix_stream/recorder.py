@@ -177,8 +177,16 @@ class Recorder:
             self._put(profile.RGB_COMPRESSED_TOPIC, "sensor_msgs/msg/CompressedImage", t, msg)
         return w, h
 
-    def add_intrinsics(self, timestamp_ns: int, k: np.ndarray, width: int, height: int) -> None:
-        """Write a CameraInfo: pinhole ``k`` [3, 3] (pixels) of a ``width`` × ``height`` image."""
+    def add_intrinsics(
+        self,
+        timestamp_ns: int,
+        k: np.ndarray,
+        width: int,
+        height: int,
+        distortion: np.ndarray | None = None,
+    ) -> None:
+        """Write a CameraInfo: pinhole ``k`` [3, 3] (pixels) of a ``width`` × ``height`` image;
+        ``distortion`` = plumb_bob ``(k1, k2, p1, p2, k3)`` if the images are not rectified."""
         t = self._check(timestamp_ns)
         kk = np.asarray(k, dtype=np.float64)
         if kk.shape != (3, 3) or not np.isfinite(kk).all():
@@ -187,9 +195,10 @@ class Recorder:
             )
         p = np.zeros((3, 4))
         p[:, :3] = kk
+        d = np.zeros(5) if distortion is None else np.asarray(distortion, dtype=np.float64).ravel()
         cal = CalibrationMsg(
             t, profile.CAMERA_FRAME, int(height), int(width), "plumb_bob",
-            np.zeros(5), kk.ravel(), np.eye(3).ravel(), p.ravel(),
+            d, kk.ravel(), np.eye(3).ravel(), p.ravel(),
         )  # fmt: skip
         msg = ros2.encode_calibration(cal)
         self._put(profile.CAMERA_INFO_TOPIC, "sensor_msgs/msg/CameraInfo", t, msg)

@@ -29,7 +29,9 @@ TUM_INTRINSICS = {
     "freiburg1": (517.3, 516.5, 318.6, 255.3),
     "freiburg2": (520.9, 521.0, 325.1, 249.7),
     "freiburg3": (535.4, 539.2, 320.1, 247.6),
+    "rgbd_bonn": (542.822841, 542.576870, 315.593520, 237.756098),  # Bonn RGB-D Dynamic
 }
+BONN_DISTORTION = (0.039903, -0.099343, -0.000730, -0.000144, 0.0)  # k1 k2 p1 p2 k3
 DEPTH_SCALE = 5000.0
 
 
@@ -63,11 +65,17 @@ def convert(
         for key, (fx, fy, cx, cy) in TUM_INTRINSICS.items():
             if key in root.name:
                 k = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    bonn = "rgbd_bonn" in root.name
     meta = {
-        "source": "tum",
+        "source": "bonn" if bonn else "tum",
         "sequence": root.name,
         "depth_source": "16-bit PNG, 5000 = 1 m, 0 = missing",
         "association": "depth one-to-one and ground truth nearest within 20 ms (reader)",
+        "pose_frame_note": (
+            "Bonn ground truth is the mocap marker pose as given (no marker-to-camera transform)"
+            if bonn
+            else "ground truth is the colour camera's optical centre"
+        ),
         "intrinsics": "none"
         if k is None
         else "fx fy cx cy " + " ".join(f"{v:g}" for v in (k[0, 0], k[1, 1], k[0, 2], k[1, 2])),
@@ -85,7 +93,7 @@ def convert(
                 rec.add_image(t, data)
                 if k is not None:
                     w, h = image_size(data)
-                    rec.add_intrinsics(t, k, w, h)
+                    rec.add_intrinsics(t, k, w, h, BONN_DISTORTION if bonn else None)
             elif kind == 1:
                 rec.add_depth(t, read_depth_png(root / fields[0], DEPTH_SCALE))
             else:

@@ -256,3 +256,27 @@ def test_images_dir(tmp_path):
     empty.mkdir()
     with pytest.raises(ConvertError, match=r"no .*files"):
         convert("images", empty, out)
+
+
+def test_bonn_uses_tum_layout_with_its_calibration(tmp_path):
+    seq = tmp_path / "rgbd_bonn_balloon2"
+    (seq / "rgb").mkdir(parents=True)
+    t = "1548266469.07181"
+    _rgb(seq / "rgb" / f"{t}.png")
+    (seq / "rgb.txt").write_text(f"# rgb\n{t} rgb/{t}.png\n")
+    out = tmp_path / "bonn.mcap"
+    assert convert("tum", seq, out) == 1
+    s = ms.open(out)
+    assert s.metadata["source"] == "bonn" and "marker" in s.metadata["pose_frame_note"]
+    assert s[0].intrinsics[0, 0] == 542.822841 and s[0].depth is None and s[0].pose is None
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(out, "rb") as f:
+        (info,) = [
+            d
+            for *_, d in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                topics=["/camera/color/camera_info"]
+            )
+        ]
+    assert list(info.d) == [0.039903, -0.099343, -0.000730, -0.000144, 0.0]
