@@ -51,8 +51,8 @@ class StateSpec:
         dim: D, channels per state token.
         num_layers: L, number of state-decoder layers that rewrite the state each frame.
         grid: ``(rows, cols)`` if the state tokens lie on a 2D grid in row-major token order
-            (CUT3R: ``(S // 28, 28)`` from its state positions); ``None`` if they have no 2D
-            layout. Used by the ``grid`` partition.
+            (CUT3R: ``(ceil(S / 28), 28)`` from its state positions; the last row may be
+            partial); ``None`` if they have no 2D layout. Used by the ``grid`` partition.
         num_prefix_keys: number of non-image keys at the start of the image stream seen by
             the state-stream cross-attention (CUT3R: 1, the pose token).
     """

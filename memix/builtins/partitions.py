@@ -56,9 +56,11 @@ class GridParams(BaseModel):
 class GridPartition:
     """2D blocks over ``StateSpec.grid`` (row-major token order).
 
-    Token j at grid cell (r, c) = (j // cols, j % cols) belongs to patch
-    ``(r // block_r) · ceil(cols / block_c) + c // block_c``. Errors if the backbone declares
-    no grid or the grid does not cover exactly S tokens.
+    Token j at grid cell (r, c) = (j // cols, j % cols) belongs to block
+    ``(r // block_r) · ceil(cols / block_c) + c // block_c``. The last grid row may be partial
+    (CUT3R's 768 state tokens lie on a 28-wide grid: 27 full rows and 12 tokens), so the grid
+    must satisfy ``rows == ceil(S / cols)``; blocks that hold no token are dropped and the rest
+    renumbered in order, so every patch is non-empty. Errors if the backbone declares no grid.
     """
 
     Params = GridParams
@@ -73,15 +75,18 @@ class GridPartition:
                 "no 2D layout); use partition 'contiguous' instead"
             )
         rows, cols = spec.grid
-        if rows * cols != spec.num_tokens:
+        if cols < 1 or rows != -(-spec.num_tokens // cols):
             raise ValueError(
-                f"grid partition: StateSpec.grid {spec.grid} covers {rows * cols} tokens, "
-                f"but the state has {spec.num_tokens}"
+                f"grid partition: StateSpec.grid {spec.grid} does not lay out "
+                f"{spec.num_tokens} state tokens row-major (expected rows = "
+                f"ceil({spec.num_tokens} / {cols}) = {-(-spec.num_tokens // max(cols, 1))})"
             )
         br, bc = params.block
         if br < 1 or bc < 1:
             raise ValueError(f"grid partition: block must be positive, got {params.block}")
         j = torch.arange(spec.num_tokens, dtype=torch.long)
         per_row = -(-cols // bc)
-        self.patch_of_token = (j // cols // br) * per_row + (j % cols) // bc
-        self.num_patches = (-(-rows // br)) * per_row
+        block_of_token = (j // cols // br) * per_row + (j % cols) // bc
+        # Renumber so that blocks left empty by a partial last row do not become patches.
+        _, self.patch_of_token = torch.unique(block_of_token, sorted=True, return_inverse=True)
+        self.num_patches = int(self.patch_of_token.max()) + 1

@@ -167,9 +167,10 @@ class TopKSelector(_KSelector):
 class RandomKSelector(_KSelector):
     """Write k patches drawn uniformly without replacement, independently per batch item.
 
-    Uses only the passed generator: one ``torch.rand(B, P_eligible, generator=g)`` draw per
-    frame (on the generator's device; memix passes a CPU generator so the masks are the same
-    on every machine), ranked with ``topk``. Nothing is drawn when k writes none or all."""
+    Uses only the passed generator: one ``torch.rand(B, P, generator=g)`` draw per frame (on
+    the generator's device; memix passes a CPU generator so the masks are the same on every
+    machine), with the anchor's draw set below every uniform value, ranked with ``topk``.
+    Nothing is drawn when k writes none or all eligible patches."""
 
     needs_scores = False
 

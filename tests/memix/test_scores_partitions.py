@@ -85,8 +85,22 @@ def test_grid_partition_blocks_rows_and_cols() -> None:
     assert g3.patch_of_token.reshape(3, 4).tolist() == [[0, 0, 0, 1], [2, 2, 2, 3], [4, 4, 4, 5]]
     with pytest.raises(ValueError, match="grid is None"):
         GridPartition(GridPartition.Params(block=(2, 2)), StateSpec(12, 4, 2))
-    with pytest.raises(ValueError, match="covers 6 tokens"):
+    with pytest.raises(ValueError, match=r"expected rows = ceil\(12 / 3\) = 4"):
         GridPartition(GridPartition.Params(block=(1, 1)), StateSpec(12, 4, 2, grid=(2, 3)))
+
+
+def test_grid_partition_with_a_partial_last_row_has_no_empty_patch() -> None:
+    # CUT3R's layout: 768 tokens on a 28-wide grid = 27 full rows + 12 tokens.
+    spec = StateSpec(768, 8, 2, grid=(28, 28))
+    g = GridPartition(GridPartition.Params(block=(4, 4)), spec)
+    counts = torch.bincount(g.patch_of_token, minlength=g.num_patches)
+    assert g.num_patches == 7 * 7  # 7 block rows x 7 block cols, all populated
+    assert int(counts.min()) > 0 and int(counts.sum()) == 768
+    assert int(counts[-1]) == 3 * 4  # bottom-right block: rows 24-26 only (row 27 stops at col 12)
+    small = StateSpec(10, 4, 2, grid=(4, 3))  # rows of 3: [0,1,2] [3,4,5] [6,7,8] [9]
+    g1 = GridPartition(GridPartition.Params(block=(1, 2)), small)
+    assert g1.patch_of_token.tolist() == [0, 0, 1, 2, 2, 3, 4, 4, 5, 6]
+    assert g1.num_patches == 7
 
 
 def test_grid_partition_in_a_session_writes_whole_blocks() -> None:
