@@ -50,7 +50,8 @@ class ReconstructionEnv(StreamReplayEnv):
         path: the stream file.
         backbone: a registered backbone name (``toy`` is memix.testing's toy model).
         policy: a policy preset name, YAML path/text or ``UpdatePolicy``.
-        config, weights: passed to the adapter's ``build``.
+        config, weights: passed to the adapter's ``build`` (with ``build_options``).
+        model: an already built model of that backbone (then nothing is built).
         action_mode: ``dict`` | ``mask`` | ``k`` | ``policy``.
         render_mode: None or ``rgb_array``.
         stream_options: for :class:`memix_stream.Stream`.
@@ -65,6 +66,8 @@ class ReconstructionEnv(StreamReplayEnv):
         weights: str | None = None,
         action_mode: str = "dict",
         render_mode: str | None = None,
+        model: Any = None,
+        build_options: dict[str, Any] | None = None,
         **stream_options: Any,
     ):
         if action_mode not in MODES:
@@ -77,7 +80,9 @@ class ReconstructionEnv(StreamReplayEnv):
 
         self._torch = torch
         adapter = get_registries().backbones.get(backbone)()
-        self.model = adapter.build(config, weights)
+        if model is None:
+            model = adapter.build(config, weights, **(build_options or {}))
+        self.model = model
         self.handle = memix.attach(self.model, policy, adapter=adapter)
         self.session = self.handle.session
         self.streamer = adapter.streamer(self.model)
