@@ -152,7 +152,7 @@ def test_reconstruction_with_a_prebuilt_model(synth_file):
     env = gym.make("memix/Reconstruction-v0", path=synth_file, model=model, max_frames=2).unwrapped
     assert env.model is model and env.num_tokens == 32
     assert env.observation_space["scores"].shape == (32,)
-    obs, _ = env.reset()
+    env.reset()
     _, r, _, _, info = env.step({"mode": 1, "mask": np.ones(32, dtype=np.int8), "k": 0})
     assert info["tokens_written"] == 32 and r < 0
     env.close()
