@@ -140,3 +140,52 @@ def test_foxglove_json_encoding(tmp_path):
         w.finish()
     frames = list(ms.open(path))
     assert len(frames) == 2 and frames[1].image.tobytes() == img.tobytes()
+
+
+def _be_image(t_ns: int, img: np.ndarray) -> bytes:
+    """A big-endian CDR sensor_msgs/Image, laid out by hand (alignment from byte 4)."""
+    import struct
+
+    h, w, _ = img.shape
+    out = bytearray(b"\x00\x00\x00\x00")  # CDR_BE
+
+    def align(n):
+        out.extend(b"\x00" * ((-(len(out) - 4)) % n))
+
+    def string(s):
+        align(4)
+        out.extend(struct.pack(">I", len(s) + 1) + s.encode() + b"\x00")
+
+    out.extend(struct.pack(">iI", t_ns // 10**9, t_ns % 10**9))
+    string("cam")
+    align(4)
+    out.extend(struct.pack(">II", h, w))
+    string("rgb8")
+    out.append(1)  # is_bigendian (irrelevant for 8-bit data)
+    align(4)
+    out.extend(struct.pack(">I", 3 * w))
+    out.extend(struct.pack(">I", img.size) + img.tobytes())
+    return bytes(out)
+
+
+def test_big_endian_cdr(tmp_path):
+    img = np.arange(2 * 3 * 3, dtype=np.uint8).reshape(2, 3, 3)
+    path = tmp_path / "be.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start("ros2", "test")
+        sid = w.register_schema(
+            "sensor_msgs/msg/Image", "ros2msg", ros2.SCHEMAS["sensor_msgs/msg/Image"].encode()
+        )
+        cid = w.register_channel("/im", "cdr", sid)
+        w.add_message(cid, 5, _be_image(5, img), 5)
+        w.finish()
+    (fr,) = list(ms.open(path))
+    assert fr.image.tobytes() == img.tobytes() and fr.timestamp_ns == 5
+    msg = ros2.decode("image", _be_image(1_500_000_000, img))
+    assert (msg.stamp_ns, msg.frame_id, msg.encoding, msg.width) == (
+        1_500_000_000,
+        "cam",
+        "rgb8",
+        3,
+    )
