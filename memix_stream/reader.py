@@ -154,6 +154,12 @@ class Stream:
         if max_frames is not None:
             sel = sel[:max_frames]
         self._sel = sel
+        # the damage matters to this view only if the view would have gone on past it
+        self._cut_by_damage = (
+            idx.damage is not None
+            and (max_frames is None or len(sel) < max_frames)
+            and (end_ns is None or len(rgb_t) == 0 or end_ns > int(rgb_t[-1]))
+        )
         self._t = rgb_t[sel]
         self._depth_match = None
         if "depth" in ch:
@@ -225,7 +231,7 @@ class Stream:
         if k < 0:
             k += n
         if not 0 <= k < n:
-            extra = f"; {self._damage_text()}" if self.damage else ""
+            extra = f"; {self._damage_text()}" if self._cut_by_damage else ""
             raise IndexError(f"{self.path}: frame {k} out of range (stream has {n} frames{extra})")
         return self._frame(int(k))
 
@@ -236,7 +242,7 @@ class Stream:
         """Frames ``start, start+1, …`` in order (seeking to ``start`` costs one chunk read)."""
         for k in range(max(0, start), len(self)):
             yield self._frame(k)
-        if self.damage is not None and self.on_damage == "raise":
+        if self._cut_by_damage and self.on_damage == "raise":
             raise StreamCorruptError(
                 f"{self.path}: {self._damage_text()}",
                 path=self.path,

@@ -47,6 +47,11 @@ class StreamReplayEnv(gym.Env):
         if len(self._stream) == 0:
             self._stream.close()
             raise StreamError(f"{self._stream.path}: the stream has no frames to replay")
+        if self._stream.damage is not None:
+            gym.logger.warn(
+                f"{self._stream.path}: damaged at byte {self._stream.damage.position} "
+                f"({self._stream.damage.reason}); replaying the {len(self._stream)} readable frames"
+            )
         first = self._stream[0]
         self.height, self.width = first.image.shape[:2]
         self.observation_space = spaces.Dict(

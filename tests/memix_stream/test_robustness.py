@@ -202,3 +202,17 @@ def test_cut_inside_the_only_chunk_salvages_complete_messages(tmp_path, compress
     for a in got:
         b = frames[a.index]
         assert a.image.tobytes() == b.image.tobytes() and a.depth.tobytes() == b.depth.tobytes()
+
+
+def test_damage_beyond_the_requested_frames_is_not_an_error(tmp_path):
+    src = tmp_path / "full.mcap"
+    frames = _write(src, compression="none")
+    data = src.read_bytes()
+    bad = tmp_path / "cut.mcap"
+    bad.write_bytes(data[: int(len(data) * 0.7)])
+    n_ok = len(list(ms.open(bad, on_damage="stop")))
+    assert n_ok >= 3
+    got = list(ms.open(bad, max_frames=2))  # never reaches the damage: no error
+    assert [g.timestamp_ns for g in got] == [f.timestamp_ns for f in frames[:2]]
+    with pytest.raises(ms.StreamCorruptError):
+        list(ms.open(bad, max_frames=len(frames)))
