@@ -207,6 +207,8 @@ def detect(
             except (DecodeError, StreamCorruptError):
                 continue  # damage is reported when (if) the frame that needs it is read
             children += [t.child for t in tfs if isinstance(t, TransformMsg)]
+            if img_frame and img_frame in children:
+                break  # found the camera's transform: no need to read further chunks
         if img_frame and img_frame in children:
             frame = img_frame
         elif len(set(children)) == 1:

@@ -189,3 +189,28 @@ def test_big_endian_cdr(tmp_path):
         "rgb8",
         3,
     )
+
+
+def test_index_and_seek_decompress_no_more_than_needed(tmp_path, monkeypatch):
+    """The index comes from the summary and message indexes: opening decompresses nothing;
+    opening a stream peeks at its first messages; seeking reads only the frame's chunks."""
+    from memix_stream import mcap_io, mcap_records
+
+    path = tmp_path / "big.mcap"
+    frames = random_frames(30, h=48, w=64, seed=4)
+    with ms.Recorder(path, chunk_size=20_000) as rec:
+        for f in frames:
+            rec.add_frame(
+                f.timestamp_ns, f.image, depth=f.depth, intrinsics=f.intrinsics, pose=f.pose
+            )
+    calls = []
+    real = mcap_records.decompress
+    monkeypatch.setattr(mcap_io, "decompress", lambda *a: calls.append(1) or real(*a))
+    with mcap_io.McapFile(path, prefetch=False) as mf:
+        assert mf.index.used_summary and len(mf.index.chunks) > 20 and calls == []
+    s = ms.open(path)
+    s._mf._prefetch = False
+    opened = len(calls)
+    assert opened <= 2
+    f = s[25]
+    assert len(calls) - opened <= 3 and f.image.tobytes() == frames[25].image.tobytes()
