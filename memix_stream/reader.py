@@ -65,6 +65,8 @@ class Stream:
             (the first one for frames before it).
         validate_crcs: check chunk CRCs when present (detects flipped bytes).
         cache_chunks: decompressed chunks kept in memory.
+        prefetch: read and decompress the next chunk in a background thread while frames are
+            decoded (one extra chunk in memory).
         on_damage: ``"raise"``: iterating past the last readable frame of a damaged file raises
             :class:`StreamCorruptError`; ``"stop"``: iteration just ends there.
     """
@@ -87,6 +89,7 @@ class Stream:
         pose_tolerance_ns: int | None = None,
         validate_crcs: bool = True,
         cache_chunks: int = 4,
+        prefetch: bool = True,
         on_damage: str = "raise",
     ):
         if stride < 1:
@@ -96,7 +99,9 @@ class Stream:
         if on_damage not in ("raise", "stop"):
             raise ValueError(f"on_damage must be 'raise' or 'stop', got {on_damage!r}")
         self.on_damage = on_damage
-        self._mf = McapFile(path, validate_crcs=validate_crcs, cache_chunks=cache_chunks)
+        self._mf = McapFile(
+            path, validate_crcs=validate_crcs, cache_chunks=cache_chunks, prefetch=prefetch
+        )
         self.path = self._mf.path
         try:
             self.topics, ch = detect(

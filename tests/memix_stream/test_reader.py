@@ -208,8 +208,7 @@ def test_index_and_seek_decompress_no_more_than_needed(tmp_path, monkeypatch):
     monkeypatch.setattr(mcap_io, "decompress", lambda *a: calls.append(1) or real(*a))
     with mcap_io.McapFile(path, prefetch=False) as mf:
         assert mf.index.used_summary and len(mf.index.chunks) > 20 and calls == []
-    s = ms.open(path)
-    s._mf._prefetch = False
+    s = ms.open(path, prefetch=False)
     opened = len(calls)
     assert opened <= 2
     f = s[25]
