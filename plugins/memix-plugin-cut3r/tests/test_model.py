@@ -106,3 +106,14 @@ def test_rope_matches_the_formula_and_float16_rounds():
     assert h.dtype == torch.float32
     assert torch.equal(h, h.half().float())  # values are float16-representable
     assert (h.double() - ref).abs().max() > 1e-5  # and differ from the float32 path
+
+
+@pytest.mark.parametrize("hw", [(64, 48), (80, 48), (48, 80)])
+def test_dpt_head_handles_portrait_and_odd_token_grids(tiny_dpt, hw):
+    h, w = hw
+    with torch.no_grad():
+        res, _ = tiny_dpt.forward_step({"img": torch.rand(1, 3, h, w) * 2 - 1})
+    for k in ("pts3d_in_self_view", "pts3d_in_other_view", "rgb"):
+        assert tuple(res[k].shape) == (1, h, w, 3)
+    assert tuple(res["conf"].shape) == (1, h, w)
+    assert torch.isfinite(res["pts3d_in_other_view"]).all()
