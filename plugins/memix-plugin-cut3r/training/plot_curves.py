@@ -19,6 +19,17 @@ def _read(path: Path) -> dict[str, list[float]]:
     return {k: [float(r[k]) for r in rows] for k in (rows[0] if rows else {})}
 
 
+def _smooth(y: list[float], k: int = 10) -> list[float]:
+    """Trailing moving average over k logged points (the logged values are single batches)."""
+    out, acc = [], []
+    for v in y:
+        acc.append(v)
+        if len(acc) > k:
+            acc.pop(0)
+        out.append(sum(acc) / len(acc))
+    return out
+
+
 def plot(run: Path) -> Path:
     import matplotlib
 
@@ -30,12 +41,13 @@ def plot(run: Path) -> Path:
     if log:
         s = log["step"]
         for k in ("loss", "self_pts", "world_pts"):
-            ax[0].plot(s, log[k], label=k)
-        ax[0].set_title("training loss (conf-weighted)")
+            (line,) = ax[0].plot(s, _smooth(log[k]), label=k)
+            ax[0].plot(s, log[k], color=line.get_color(), alpha=0.15)
+        ax[0].set_title("training loss (conf-weighted; moving average of 10 logs)")
         for k in ("self_err", "world_err", "pose_t", "pose_q"):
-            ax[1].plot(s, log[k], label=k)
+            ax[1].plot(s, _smooth(log[k]), label=k)
         ax[1].set_yscale("log")
-        ax[1].set_title("normalised errors / pose terms")
+        ax[1].set_title("normalised errors / pose terms (moving average)")
     if val:
         s = val["step"]
         ax[2].plot(s, val["abs_rel"], "o-", label="Abs Rel (model)")

@@ -117,6 +117,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames-per-batch", type=int, default=32)
     ap.add_argument("--max-stride", type=int, default=3)
     ap.add_argument("--data", choices=["synth", "rooms"], default="synth")
+    ap.add_argument(
+        "--cache",
+        type=Path,
+        default=None,
+        help="training-sequence cache (default OUT/train_cache.npz)",
+    )
     ap.add_argument("--num-seqs", type=int, default=360)
     ap.add_argument("--seq-len", type=int, default=48)
     ap.add_argument("--pose-weight", type=float, default=1.0)
@@ -151,7 +157,8 @@ def main(argv: list[str] | None = None) -> int:
         for p in (args.out / "log.csv", args.out / "val.csv"):
             p.unlink(missing_ok=True)
 
-    cache = build_cache(args.out / "train_cache.npz", args.num_seqs, args.seq_len, args.data)
+    cache_path = args.cache or args.out / "train_cache.npz"
+    cache = build_cache(cache_path, args.num_seqs, args.seq_len, args.data)
     val_seqs = [render_sequence(args.data, s, 16) for s in VAL_SEEDS]
     n_params = sum(p.numel() for p in model.parameters())
     print(f"config {args.config}: {n_params / 1e6:.2f} M params; {json.dumps(cfg)}", flush=True)
