@@ -157,3 +157,20 @@ def test_half_precision_file_loads_as_float32(tmp_path, tiny_linear):
     w = m.decoder_embed.weight
     assert w.dtype == torch.float32
     assert torch.equal(w, tiny_linear.decoder_embed.weight.half().float())
+
+
+def test_weights_are_memory_mapped_copy_on_write(official_ckpt, tmp_path, tiny_linear):
+    from safetensors.torch import load_file
+
+    from memix_cut3r.checkpoint import mmap_safetensors
+
+    out = tmp_path / "mm.safetensors"
+    convert(official_ckpt, out)
+    mapped = mmap_safetensors(out)
+    ref = load_file(str(out))
+    assert set(mapped) == set(ref) and all(torch.equal(mapped[k], ref[k]) for k in ref)
+    m = build_model(weights=str(out))
+    with torch.no_grad():
+        m.decoder_embed.weight.add_(1.0)  # in-place change of an adopted, mapped tensor
+    again = load_file(str(out))["decoder_embed.weight"]
+    assert torch.equal(again, tiny_linear.decoder_embed.weight)  # the file is untouched

@@ -249,19 +249,83 @@ def config_from_file(path: str | os.PathLike) -> Cut3rConfig | None:
     return Cut3rConfig.from_dict(json.loads(meta[META_CONFIG]))
 
 
+_ST_DTYPES = {
+    "F64": torch.float64,
+    "F32": torch.float32,
+    "F16": torch.float16,
+    "BF16": torch.bfloat16,
+    "I64": torch.int64,
+    "I32": torch.int32,
+    "I16": torch.int16,
+    "I8": torch.int8,
+    "U8": torch.uint8,
+    "BOOL": torch.bool,
+}
+
+
+def mmap_safetensors(path: str | os.PathLike) -> dict[str, torch.Tensor]:
+    """Tensors of a safetensors file backed by a private (copy-on-write) memory map.
+
+    Nothing is read until a tensor's pages are touched, and in-place changes never reach the
+    file. A tensor whose offset is not aligned to its element size is copied instead.
+    """
+    import mmap
+    import struct
+
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such file")
+    with open(path, "rb") as f:
+        try:
+            (n,) = struct.unpack("<Q", f.read(8))
+            header = json.loads(f.read(n))
+        except Exception as e:
+            raise CheckpointError(f"{path}: not a safetensors file ({e})") from None
+        size = os.fstat(f.fileno()).st_size
+        mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_COPY) if size > 8 + n else None
+    out: dict[str, torch.Tensor] = {}
+    base = 8 + n
+    for name, entry in header.items():
+        if name == "__metadata__":
+            continue
+        dtype = _ST_DTYPES.get(entry.get("dtype"))
+        if dtype is None:
+            raise CheckpointError(
+                f"{path}: tensor {name} has unsupported dtype {entry.get('dtype')}"
+            )
+        shape = tuple(int(d) for d in entry["shape"])
+        start, end = (int(x) for x in entry["data_offsets"])
+        count = 1
+        for d in shape:
+            count *= d
+        itemsize = torch.empty((), dtype=dtype).element_size()
+        if end - start != count * itemsize or base + end > size:
+            raise CheckpointError(f"{path}: tensor {name}: data offsets do not match its shape")
+        if count == 0 or mm is None:
+            out[name] = torch.empty(shape, dtype=dtype)
+            continue
+        offset = base + start
+        if offset % itemsize:
+            t = torch.frombuffer(bytearray(mm[offset : base + end]), dtype=dtype)
+        else:
+            t = torch.frombuffer(mm, dtype=dtype, count=count, offset=offset)
+        out[name] = t.view(shape)
+    return out
+
+
 def load_safetensors(
     model: torch.nn.Module, path: str | os.PathLike, *, assign: bool = False
 ) -> None:
     """Load weights into ``model`` from a memory-mapped safetensors file, strictly.
 
-    ``assign=True`` (for a model built on the meta device) adopts the file's tensors instead
-    of copying them into existing parameters."""
-    from safetensors.torch import load_file
+    ``assign=True`` (for a model built on the meta device) adopts the mapped tensors instead
+    of copying them into existing parameters: float32 weights are then never copied."""
+    import warnings
 
     path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such file")
-    sd = load_file(str(path), device="cpu")  # memory-mapped
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # frombuffer on a copy-on-write map
+        sd = mmap_safetensors(path)
     expected = {k: tuple(v.shape) for k, v in model.state_dict().items()}
     check_state_dict(sd, expected, str(path))
     # half-precision files are widened to the model's float32 (assign would adopt their dtype)
