@@ -53,3 +53,13 @@ def test_parity(path):
     assert cmp.passed, "\n".join(cmp.failures[:20])
     # everything the fixture holds was compared
     assert set(cmp.worst) >= {f"outputs.{k}" for k in fx.outputs}
+
+
+def test_parity_cli(capsys):
+    cli = pytest.importorskip("memix.cli")
+    if not any(p.name == "cut3r_tiny224linear" for p in FIXTURES):
+        pytest.skip("no cut3r_tiny224linear fixture")
+    assert cli.main(["cut3r", "parity", "--only", "cut3r_tiny224linear"]) == 0
+    out = capsys.readouterr().out
+    assert "PASS  cut3r_tiny224linear" in out and "1/1 fixtures pass" in out
+    assert cli.main(["cut3r", "parity", "--only", "no-such-fixture"]) == 1

@@ -5,6 +5,7 @@ heavy is imported) and the CLI commands::
 
     memix cut3r convert IN.pth OUT.safetensors   # official checkpoint → safetensors
     memix cut3r info FILE                         # configuration and tensor summary
+    memix cut3r parity [DIR]                      # replay the oracle parity fixtures
 """
 
 from __future__ import annotations
@@ -39,6 +40,12 @@ def register_commands(subparsers: argparse._SubParsersAction) -> None:
     i.add_argument("file", metavar="FILE", help=".safetensors (converted) or official .pth")
     i.add_argument("--json", action="store_true", help="print JSON")
     i.set_defaults(func=_cmd_info)
+    q = sub.add_parser(
+        "parity", help="replay oracle parity fixtures (official-code outputs) and compare"
+    )
+    q.add_argument("dir", nargs="?", default=None, help="fixture root (default: $MEMIX_ORACLE_DIR)")
+    q.add_argument("--only", default=None, help="run only fixtures whose name contains this")
+    q.set_defaults(func=_cmd_parity)
 
 
 def _cmd_convert(args: argparse.Namespace) -> int:
@@ -77,3 +84,27 @@ def _cmd_info(args: argparse.Namespace) -> int:
         for p in d["problems"]:
             print(f"  {p}")
     return 0
+
+
+def _cmd_parity(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from . import oracle
+
+    root = Path(args.dir) if args.dir else oracle.default_oracle_dir()
+    paths = [p for p in oracle.discover_fixtures(root) if not args.only or args.only in p.name]
+    if not paths:
+        print(f"memix cut3r parity: no fixture under {root}")
+        return 1
+    failed = 0
+    for p in paths:
+        fx = oracle.load_fixture(p)
+        cmp = oracle.compare(fx, oracle.run_fixture(fx))
+        worst = max(cmp.worst.values(), default=0.0)
+        status = "PASS" if cmp.passed else "FAIL"
+        print(f"{status}  {fx.name:<32} {cmp.statistic} worst {worst:.3g} (rtol {cmp.rtol:g})")
+        for line in cmp.failures[:10]:
+            print(f"      {line}")
+        failed += not cmp.passed
+    print(f"{len(paths) - failed}/{len(paths)} fixtures pass")
+    return 1 if failed else 0
