@@ -96,10 +96,11 @@ def add_eval_parser(subparsers: Any) -> None:
     )
     p.add_argument(
         "--gt-crop",
-        default="center",
-        choices=["center", "none"],
-        help="when the prediction's aspect ratio differs (a cropping backbone), centre-crop "
-        "the GT to its field of view (default) or skip depth/recon",
+        default="auto",
+        choices=["auto", "center", "resize", "none"],
+        help="when the prediction's aspect ratio differs from the GT's: detect whether the "
+        "backbone centre-crops or stretches (auto, default), centre-crop the GT (center), "
+        "compare whole frames (resize), or skip depth/recon (none)",
     )
     p.add_argument("--title", default="memix evaluation", help="report title")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")

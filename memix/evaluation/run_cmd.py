@@ -135,17 +135,20 @@ class _Segment:
             np.savez(f, **arrays)
 
 
-def _k_at(intr: np.ndarray | None, src: tuple[int, ...], dst: tuple[int, ...]) -> np.ndarray:
+def _k_at(
+    intr: np.ndarray | None, src: tuple[int, ...], dst: tuple[int, ...], mode: str
+) -> np.ndarray:
     """K of the prediction grid ``dst`` (H, W) from the input K at ``src``; NaN if absent.
 
-    Assumes "centre-crop to the prediction's aspect ratio, then resize" (the identity crop when
-    the aspect ratios agree), as :func:`memix.evaluation.scoring.center_crop_box`.
+    ``mode`` is the backbone's detected preprocessing
+    (:func:`memix.evaluation.scoring.detect_preprocessing`): ``"center"`` = centre-crop to the
+    prediction's aspect ratio, then resize; ``"resize"`` = stretch the whole frame.
     """
     from memix.evaluation.scoring import center_crop_box
 
     if intr is None:
         return np.full((3, 3), np.nan)
-    y0, x0, h, w = center_crop_box(src, dst)
+    y0, x0, h, w = center_crop_box(src, dst) if mode == "center" else (0, 0, *src[:2])
     k = np.asarray(intr, np.float64).copy()
     sy, sx = dst[0] / h, dst[1] / w
     k[0, 0] *= sx
@@ -184,6 +187,7 @@ def run_stream(
     from safetensors.torch import load_file, save_file
 
     from memix.evaluation.runner import PolicyRun, iter_stream, stream_length
+    from memix.evaluation.scoring import detect_preprocessing
 
     out = Path(out)
     work = out / ".work"
@@ -250,6 +254,7 @@ def run_stream(
 
         bar = tqdm(total=total, initial=start, unit="frame", desc=run.label, dynamic_ncols=True)
     seg = _Segment(start)
+    preprocessing: str | None = None
     t0 = time.perf_counter()
     done_here = 0
     stopped = False
@@ -257,6 +262,8 @@ def run_stream(
     try:
         for fr in iter_stream(stream, stride=stride, max_frames=frames, start=start):
             pred = run.step(fr.image)
+            if preprocessing is None:
+                preprocessing = detect_preprocessing(fr.image, np.asarray(pred.rgb))
             pts, cols = _select_points(
                 np.asarray(pred.pts3d_world),
                 np.asarray(pred.conf),
@@ -273,7 +280,9 @@ def run_stream(
                 conf=np.asarray(pred.conf, np.float32),
                 pose=np.asarray(pred.camera_pose, np.float64),
                 gt_pose=np.full((4, 4), np.nan) if fr.pose is None else fr.pose,
-                intrinsics=_k_at(fr.intrinsics, fr.image.shape[:2], np.asarray(pred.depth).shape),
+                intrinsics=_k_at(
+                    fr.intrinsics, fr.image.shape[:2], np.asarray(pred.depth).shape, preprocessing
+                ),
                 counts=run.write_counts(),
                 mask=np.zeros(0, bool) if mask is None else mask,
                 points=pts,

@@ -15,12 +15,14 @@ separate runs would give).
 Protocols (see docs/cut3r.md): pose = ATE/RPE after Sim(3) Umeyama on the prefix (evo's
 definitions); depth = one per-sequence alignment (``depth_align``, default the official L1
 ``scale``) over all valid pixels of the prefix, predictions resized to the GT size (bicubic).
-When the prediction's aspect ratio differs from the GT's (the backbone centre-crops), the GT
-depth and intrinsics are first centre-cropped to the prediction's field of view
-(``gt_crop="center"``). Reconstruction = the CUT3R ``mv_recon`` median shift/scale alignment in
-the first GT camera's frame, then accuracy / completeness / NC on at most ``recon_max_points``
-randomly sampled valid points per cloud (a documented speed deviation: the official scripts use
-every point), with optional ICP.
+When the prediction's aspect ratio differs from the GT's, ``gt_crop`` decides: ``"auto"``
+(default) detects from the first frame whether the backbone centre-cropped or stretched the
+image (:func:`detect_preprocessing`); ``"center"`` centre-crops the GT depth and intrinsics to
+the prediction's field of view; ``"resize"`` compares whole frames; ``"none"`` skips.
+Reconstruction = the CUT3R ``mv_recon`` median shift/scale alignment in the first GT camera's
+frame, then accuracy / completeness / NC on at most ``recon_max_points`` randomly sampled valid
+points per cloud (a documented speed deviation: the official scripts use every point), with
+optional ICP.
 """
 
 from __future__ import annotations
@@ -45,6 +47,8 @@ class Prediction:
     depth: np.ndarray
     pts_world: np.ndarray | None
     conf: np.ndarray
+    preprocessing: str | None = None
+    """``"center"`` / ``"resize"`` as detected by :func:`detect_preprocessing` (or None)."""
 
 
 @dataclass
@@ -64,7 +68,7 @@ class ScoringSettings:
     max_depth: float | None = 70.0
     post_clip_max: float | None = None
     recon_max_points: int = 20000
-    gt_crop: str = "center"
+    gt_crop: str = "auto"
     icp: str = "none"
     icp_threshold: float = 0.1
 
@@ -162,20 +166,43 @@ def center_crop_box(gt_hw: tuple[int, ...], pred_hw: tuple[int, ...]) -> tuple[i
     return 0, (gw - w) // 2, gh, w
 
 
+def detect_preprocessing(image: np.ndarray, seen: np.ndarray) -> str:
+    """``"center"`` if the backbone centre-cropped ``image`` to get ``seen``, else ``"resize"``.
+
+    Compares the image the backbone reports it saw (``FramePrediction.rgb``) with the input
+    resized as a whole (stretched) and centre-cropped then resized; the closer one wins.
+    """
+    hw = seen.shape[:2]
+    y0, x0, h, w = center_crop_box(image.shape[:2], hw)
+    if (h, w) == image.shape[:2]:
+        return "resize"
+    img = image.astype(np.float32)[None]
+    ref = seen.astype(np.float32)
+    stretched = resize_to(img, hw, mode="bilinear")[0]
+    cropped = resize_to(img[:, y0 : y0 + h, x0 : x0 + w], hw, mode="bilinear")[0]
+    e_stretch = float(np.mean(np.abs(stretched - ref)))
+    e_crop = float(np.mean(np.abs(cropped - ref)))
+    return "center" if e_crop < e_stretch else "resize"
+
+
 def _crop_gt(gt: GroundTruth, pred_hw: tuple[int, ...], mode: str) -> GroundTruth | str:
-    """GT depth/intrinsics cropped to the prediction's field of view, or why that is refused."""
+    """GT depth/intrinsics cropped to the prediction's field of view, or why that is refused.
+
+    ``mode``: ``"center"`` (the backbone centre-crops: crop the GT alike), ``"resize"`` (the
+    backbone stretches the whole frame: compare whole frames) or ``"none"`` (refuse when the
+    aspect ratios differ). ``"auto"`` must be resolved by the caller (:func:`detect_preprocessing`).
+    """
     if gt.depth is None:
         return gt
     full = (0, 0, *gt.depth.shape[1:3])
     y0, x0, h, w = center_crop_box(gt.depth.shape[1:3], pred_hw)
-    if (y0, x0, h, w) == full:
+    if (y0, x0, h, w) == full or mode == "resize":
         return gt
     if mode != "center":
         return (
             f"prediction {pred_hw[1]}x{pred_hw[0]} has another aspect ratio than the GT "
-            f"{gt.depth.shape[2]}x{gt.depth.shape[1]} (the backbone crops) and gt_crop is "
-            f"{mode!r}; use gt_crop='center' or a resize-only preprocessing "
-            "(e.g. --streamer-opt crop=false)"
+            f"{gt.depth.shape[2]}x{gt.depth.shape[1]} and gt_crop is {mode!r}; use "
+            "--gt-crop center (cropping backbone) or resize (stretching backbone)"
         )
     k = None
     if gt.intrinsics is not None:
@@ -195,7 +222,8 @@ def score_prefix(
     Abs Rel under the sequence alignment (for error-vs-horizon plots).
     """
     out: dict[str, Any] = {}
-    cropped = _crop_gt(gt, pred.depth.shape[1:3], settings.gt_crop)
+    mode = settings.gt_crop if settings.gt_crop != "auto" else (pred.preprocessing or "center")
+    cropped = _crop_gt(gt, pred.depth.shape[1:3], mode)
     mismatch = cropped if isinstance(cropped, str) else None
     if not isinstance(cropped, str):
         gt = cropped

@@ -28,7 +28,13 @@ def run_task(task: Task, frames: tuple[int, ...] | None = None) -> list[dict[str
     shorter than a requested prefix.
     """
     from memix.evaluation.runner import PolicyRun, iter_stream
-    from memix.evaluation.scoring import GroundTruth, Prediction, ScoringSettings, score_prefix
+    from memix.evaluation.scoring import (
+        GroundTruth,
+        Prediction,
+        ScoringSettings,
+        detect_preprocessing,
+        score_prefix,
+    )
 
     wanted = tuple(sorted(frames if frames is not None else task.frames))
     s = task.settings
@@ -47,9 +53,12 @@ def run_task(task: Task, frames: tuple[int, ...] | None = None) -> list[dict[str
         poses, depth, pts, conf = [], [], [], []
         gt_pose, gt_depth, gt_k = [], [], []
         counts_at: dict[int, list[int]] = {}
+        preprocessing = None
         t0 = time.perf_counter()
         for fr in iter_stream(task.stream, stride=s.stride, max_frames=n_max):
             pred = run.step(fr.image)
+            if fr.index == 0:
+                preprocessing = detect_preprocessing(fr.image, np.asarray(pred.rgb))
             poses.append(np.asarray(pred.camera_pose, dtype=np.float64))
             depth.append(np.asarray(pred.depth, dtype=np.float32))
             conf.append(np.asarray(pred.conf, dtype=np.float32))
@@ -77,6 +86,7 @@ def run_task(task: Task, frames: tuple[int, ...] | None = None) -> list[dict[str
         depth=np.stack(depth),
         pts_world=np.stack(pts) if pts else None,
         conf=np.stack(conf),
+        preprocessing=preprocessing,
     )
     gt = GroundTruth(poses=stack(gt_pose), depth=stack(gt_depth), intrinsics=stack(gt_k))
     settings = ScoringSettings(**s.scoring)
@@ -92,6 +102,7 @@ def run_task(task: Task, frames: tuple[int, ...] | None = None) -> list[dict[str
                 "stride": s.stride,
                 "metrics": score_prefix(prediction, gt, n, set(s.tasks), settings),
                 "write_counts": counts_at[n],
+                "preprocessing": preprocessing,
                 "timing": {"frames_run": got, "seconds": elapsed, "fps": got / max(elapsed, 1e-9)},
             }
         )

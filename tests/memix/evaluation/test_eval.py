@@ -72,6 +72,8 @@ def test_full_eval_writes_every_file(reference: Path) -> None:
     job = json.loads((reference / "jobs/room_a/ttt3r_memix/n8.json").read_text())
     assert len(job["write_counts"]) == 12 and max(job["write_counts"]) <= 8  # toy-tiny: S = 12
     assert len(job["metrics"]["pose"]["positions_pred"]) == 8
+    assert job["preprocessing"] == "resize"  # the toy streamer stretches 64x48 to 16x16
+    assert job["metrics"]["depth"]["valid_pixels"] <= 8 * 48 * 64
     assert len(job["metrics"]["depth"]["per_frame_abs_rel"]) == 8
     # CUT3R writes every token every frame.
     cut3r = json.loads((reference / "jobs/room_a/cut3r/n8.json").read_text())

@@ -86,7 +86,25 @@ def test_center_crop_of_the_ground_truth(box_stream) -> None:
     assert out["depth"]["abs_rel"] == pytest.approx(0.0, abs=1e-6)
     assert out["depth"]["valid_pixels"] == n * 48 * 48
     refused = score_prefix(pred, gt, n, {"depth"}, ScoringSettings(gt_crop="none"))
-    assert "crop=false" in refused["depth"]["skipped"]
+    assert "--gt-crop center" in refused["depth"]["skipped"]
+    # A stretching backbone: the whole frame is compared.
+    pred.preprocessing = "resize"
+    stretched = score_prefix(pred, gt, n, {"depth"}, ScoringSettings())
+    assert stretched["depth"]["valid_pixels"] == n * 48 * 64
+
+
+def test_detect_preprocessing() -> None:
+    from memix.evaluation.scoring import detect_preprocessing
+
+    rng = np.random.default_rng(0)
+    img = (rng.random((48, 64, 3)) * 255).astype(np.uint8)
+    smooth = resize_to(resize_to(img[None].astype(np.float32), (12, 16)), (48, 64))[0]
+    img = smooth.clip(0, 255).astype(np.uint8)
+    stretched = resize_to(img[None].astype(np.float32), (16, 16), mode="bilinear")[0]
+    cropped = resize_to(img[None, :, 8:56].astype(np.float32), (16, 16), mode="bilinear")[0]
+    assert detect_preprocessing(img, stretched.round().astype(np.uint8)) == "resize"
+    assert detect_preprocessing(img, cropped.round().astype(np.uint8)) == "center"
+    assert detect_preprocessing(img, np.zeros((24, 32, 3), np.uint8)) == "resize"
 
 
 def test_parse_options() -> None:
