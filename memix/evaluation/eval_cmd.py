@@ -35,6 +35,19 @@ def _frames(text: str) -> tuple[int, ...]:
     return vals
 
 
+def _align_modes(text: str) -> str:
+    from memix.metrics.depth import ALIGN_MODES
+
+    modes = [m.strip() for m in text.split(",") if m.strip()]
+    bad = [m for m in modes if m not in ALIGN_MODES]
+    if not modes or bad:
+        raise argparse.ArgumentTypeError(
+            f"--depth-align: {', '.join(bad) or 'nothing'} is not a mode; valid: "
+            f"{', '.join(ALIGN_MODES)} (comma-separated)"
+        )
+    return ",".join(dict.fromkeys(modes))
+
+
 def add_eval_parser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "eval",
@@ -65,8 +78,9 @@ def add_eval_parser(subparsers: Any) -> None:
     p.add_argument(
         "--depth-align",
         default="scale",
-        choices=["metric", "median", "scale", "scale&shift"],
-        help="per-sequence depth alignment (default: scale, the official L1 IRLS)",
+        type=_align_modes,
+        help="per-sequence depth alignment: metric, median, scale (default, the official L1 "
+        "IRLS) or 'scale&shift'; a comma-separated list scores each (first = primary)",
     )
     p.add_argument("--max-depth", type=float, default=70.0, help="GT depth cap in m (≤ 0: none)")
     p.add_argument(

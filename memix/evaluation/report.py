@@ -38,6 +38,20 @@ TASK_TITLES = {"pose": "Camera pose", "depth": "Video depth", "recon": "3D recon
 MEAN = "mean"
 
 
+def _base_task(task: str) -> str:
+    """``depth@scale&shift`` → ``depth`` (extra depth alignment modes share depth's metrics)."""
+    return task.split("@", 1)[0]
+
+
+def _task_order(task: str) -> int:
+    return list(METRICS).index(_base_task(task))
+
+
+def _title(task: str) -> str:
+    base, _, mode = task.partition("@")
+    return TASK_TITLES[base] + (f" ({mode} alignment)" if mode else "")
+
+
 def base_policy(policy: str, policies: Sequence[str]) -> str | None:
     """The base rule of a MeMix variant (``x_memix`` → ``x``) if it is evaluated too."""
     if policy.endswith("_memix") and policy[: -len("_memix")] in policies:
@@ -46,11 +60,14 @@ def base_policy(policy: str, policies: Sequence[str]) -> str | None:
 
 
 def _aggregate(task: str, cells: list[dict[str, Any]]) -> dict[str, float]:
-    if task == "depth":
+    if _base_task(task) == "depth":
         w = [c.get("valid_pixels", 1) for c in cells]
         total = sum(w)
-        return {k: sum(wi * c[k] for wi, c in zip(w, cells)) / total for k, _, _ in METRICS[task]}
-    return {k: sum(c[k] for c in cells) / len(cells) for k, _, _ in METRICS[task]}
+        return {
+            k: sum(wi * c[k] for wi, c in zip(w, cells)) / total
+            for k, _, _ in METRICS[_base_task(task)]
+        }
+    return {k: sum(c[k] for c in cells) / len(cells) for k, _, _ in METRICS[_base_task(task)]}
 
 
 def build_table(results: list[dict[str, Any]], policies: Sequence[str]) -> dict[str, Any]:
@@ -61,7 +78,8 @@ def build_table(results: list[dict[str, Any]], policies: Sequence[str]) -> dict[
     """
     table: dict[str, Any] = {}
     skipped: dict[str, list[str]] = {}
-    tasks = sorted({t for r in results for t in r["metrics"]}, key=list(METRICS).index)
+    seen = dict.fromkeys(t for r in results for t in r["metrics"])  # first-seen order
+    tasks = sorted(seen, key=_task_order)  # stable: depth modes keep the --depth-align order
     for task in tasks:
         per: dict[str, dict[int, dict[str, dict[str, float]]]] = {}
         for r in results:
@@ -92,7 +110,7 @@ def build_table(results: list[dict[str, Any]], policies: Sequence[str]) -> dict[
                         continue
                     base = base_policy(p, policies)
                     entry = {}
-                    for key, _, _ in METRICS[task]:
+                    for key, _, _ in METRICS[_base_task(task)]:
                         v = float(data[n][p][key])
                         bv = float(data[n][base][key]) if base and base in data[n] else None
                         rel = (v - bv) / abs(bv) * 100.0 if bv not in (None, 0.0) else None
@@ -113,7 +131,7 @@ def _fmt(v: float) -> str:
 
 
 def _md_block(task: str, block: dict[int, dict[str, Any]], policies: Sequence[str]) -> str:
-    metrics = METRICS[task]
+    metrics = METRICS[_base_task(task)]
     horizons = sorted(block)
     head = ["Policy"] + [f"N={n} {label}" for n in horizons for _, label, _ in metrics]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -154,10 +172,8 @@ def render_markdown(
         "identical settings. Percentages: relative change of each MeMix variant to its base rule."
     )
     out.append("")
-    for task in METRICS:
-        if task not in table:
-            continue
-        out.append(f"## {TASK_TITLES[task]}")
+    for task in (t for t in table if t != "skipped"):
+        out.append(f"## {_title(task)}")
         out.append("")
         blocks = list(table[task].items())
         if len(blocks) == 2:  # a single stream: its table is the mean
@@ -168,7 +184,7 @@ def render_markdown(
             out.append(_md_block(task, block, policies))
             out.append("")
     for task, reasons in table.get("skipped", {}).items():
-        out.append(f"_{TASK_TITLES[task]} skipped for_ " + "; ".join(reasons))
+        out.append(f"_{_title(task)} skipped for_ " + "; ".join(reasons))
         out.append("")
     return "\n".join(out)
 
@@ -191,8 +207,8 @@ def table_csv(table: dict[str, Any]) -> str:
             "rel_change_pct",
         ]
     )
-    for task in METRICS:
-        for stream, block in table.get(task, {}).items():
+    for task in (t for t in table if t != "skipped"):
+        for stream, block in table[task].items():
             for n, row in block.items():
                 for p, entry in row.items():
                     for key, e in entry.items():

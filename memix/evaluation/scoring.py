@@ -14,7 +14,8 @@ separate runs would give).
 
 Protocols (see docs/cut3r.md): pose = ATE/RPE after Sim(3) Umeyama on the prefix (evo's
 definitions); depth = one per-sequence alignment (``depth_align``, default the official L1
-``scale``) over all valid pixels of the prefix, predictions resized to the GT size (bicubic).
+``scale``; a comma-separated list scores each mode, the first as ``depth``, the others as
+``depth@<mode>``) over all valid pixels of the prefix, predictions resized to the GT size (bicubic).
 When the prediction's aspect ratio differs from the GT's, ``gt_crop`` decides: ``"auto"``
 (default) detects from the first frame whether the backbone centre-cropped or stretched the
 image (:func:`detect_preprocessing`); ``"center"`` centre-crops the GT depth and intrinsics to
@@ -212,6 +213,32 @@ def _crop_gt(gt: GroundTruth, pred_hw: tuple[int, ...], mode: str) -> GroundTrut
     return GroundTruth(gt.poses, gt.depth[:, y0 : y0 + h, x0 : x0 + w], k)
 
 
+def _score_depth(
+    p: np.ndarray, g: np.ndarray, mode: str, settings: ScoringSettings
+) -> dict[str, Any]:
+    """Sequence metrics under one alignment ``mode`` plus the per-frame Abs Rel."""
+    m = evaluate_depth(
+        p,
+        g,
+        mode,  # type: ignore[arg-type]
+        max_depth=settings.max_depth,
+        post_clip_max=settings.post_clip_max,
+    )
+    per_frame = []
+    for i in range(p.shape[0]):
+        mask = g[i] > 0
+        if settings.max_depth is not None:
+            mask &= g[i] < settings.max_depth
+        if not mask.any():
+            per_frame.append(float("nan"))
+            continue
+        pi = m.scale * p[i][mask] + m.shift
+        if settings.post_clip_max is not None:
+            pi = np.minimum(pi, settings.post_clip_max)
+        per_frame.append(depth_metrics(pi, g[i][mask]).abs_rel)
+    return {**m.to_dict(), "alignment": mode, "per_frame_abs_rel": per_frame}
+
+
 def score_prefix(
     pred: Prediction, gt: GroundTruth, n: int, tasks: set[str], settings: ScoringSettings
 ) -> dict[str, Any]:
@@ -241,34 +268,19 @@ def score_prefix(
                 "positions_gt": gt.poses[:n, :3, 3].round(6).tolist(),
             }
     if "depth" in tasks:
+        modes = [m.strip() for m in settings.depth_align.split(",") if m.strip()]
+        keys = ["depth"] + [f"depth@{m}" for m in modes[1:]]
         if gt.depth is None:
-            out["depth"] = {"skipped": "stream has no ground-truth depth"}
+            for key in keys:
+                out[key] = {"skipped": "stream has no ground-truth depth"}
         elif mismatch:
-            out["depth"] = {"skipped": mismatch}
+            for key in keys:
+                out[key] = {"skipped": mismatch}
         else:
-            g = gt.depth[:n].astype(np.float64)
+            g = np.nan_to_num(gt.depth[:n].astype(np.float64), nan=0.0)
             p = resize_to(pred.depth[:n], g.shape[1:3]).astype(np.float64)
-            m = evaluate_depth(
-                p,
-                np.nan_to_num(g, nan=0.0),
-                settings.depth_align,  # type: ignore[arg-type]
-                max_depth=settings.max_depth,
-                post_clip_max=settings.post_clip_max,
-            )
-            per_frame = []
-            for i in range(n):
-                gi = np.nan_to_num(g[i], nan=0.0)
-                mask = gi > 0
-                if settings.max_depth is not None:
-                    mask &= gi < settings.max_depth
-                if not mask.any():
-                    per_frame.append(float("nan"))
-                    continue
-                pi = m.scale * p[i][mask] + m.shift
-                if settings.post_clip_max is not None:
-                    pi = np.minimum(pi, settings.post_clip_max)
-                per_frame.append(depth_metrics(pi, gi[mask]).abs_rel)
-            out["depth"] = {**m.to_dict(), "per_frame_abs_rel": per_frame}
+            for key, mode in zip(keys, modes):
+                out[key] = _score_depth(p, g, mode, settings)
     if "recon" in tasks:
         if gt.depth is None or gt.poses is None or gt.intrinsics is None:
             out["recon"] = {"skipped": "stream lacks GT depth, poses or intrinsics"}

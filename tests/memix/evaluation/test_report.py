@@ -82,3 +82,14 @@ def test_skipped_tasks_are_reported(tmp_path) -> None:
     assert "skipped" in (tmp_path / "report.md").read_text()
     data = json.loads((tmp_path / "table.json").read_text())
     assert data["policies"] == ["cut3r"] and "pose" in data["table"]
+
+
+def test_extra_depth_alignment_tables() -> None:
+    r = _result("a", "cut3r", 5, 0.1, 0.2, 10)
+    r["metrics"]["depth@metric"] = {"abs_rel": 0.5, "delta_1": 0.4, "valid_pixels": 10}
+    t = build_table([r], ["cut3r"])
+    assert list(t) == ["pose", "depth", "depth@metric"]
+    md = render_markdown(t, ["cut3r"], SETTINGS, "T")
+    assert "## Video depth (metric alignment)" in md
+    assert md.index("## Video depth\n") < md.index("## Video depth (metric alignment)")
+    assert "depth@metric,mean,5,cut3r,abs_rel,0.5" in table_csv(t)

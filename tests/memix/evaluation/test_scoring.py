@@ -117,3 +117,13 @@ def test_parse_options() -> None:
     }
     with pytest.raises(ValueError, match="KEY=VALUE"):
         parse_options(["crop"])
+
+
+def test_several_depth_alignments(box_stream) -> None:
+    gt = _gt(box_stream)
+    n = gt.poses.shape[0]
+    pred = Prediction(gt.poses, 0.5 * gt.depth + 0.1, None, np.ones_like(gt.depth))
+    out = score_prefix(pred, gt, n, {"depth"}, ScoringSettings(depth_align="metric,scale&shift"))
+    assert set(out) == {"depth", "depth@scale&shift"}
+    assert out["depth"]["alignment"] == "metric" and out["depth"]["scale"] == 1.0
+    assert out["depth@scale&shift"]["abs_rel"] < out["depth"]["abs_rel"]
