@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from memix.metrics import AlignmentError, Sim3, align_trajectory, ate, evaluate_poses, rpe, umeyama
@@ -177,3 +179,19 @@ def test_tum_roundtrip_and_evo_reader(tmp_path) -> None:
     bad.write_text("0 1 2 3\n")
     with pytest.raises(ValueError, match=r"bad\.txt:1"):
         read_tum(bad)
+
+
+@given(
+    rotvec=st.lists(st.floats(-3.0, 3.0), min_size=3, max_size=3),
+    shift=st.lists(st.floats(-100.0, 100.0), min_size=3, max_size=3),
+    scale=st.floats(1e-2, 1e2),
+    seed=st.integers(0, 2**16),
+)
+@settings(max_examples=60, deadline=None)
+def test_umeyama_property_exact_recovery(rotvec, shift, scale, seed) -> None:
+    x = np.random.default_rng(seed).normal(size=(12, 3))
+    truth = Sim3(Rotation.from_rotvec(rotvec).as_matrix(), np.array(shift), scale)
+    est = umeyama(x, truth.apply(x))
+    np.testing.assert_allclose(est.apply(x), truth.apply(x), atol=1e-8 * max(1.0, scale, 100.0))
+    assert est.scale == pytest.approx(scale, rel=1e-9)
+    assert np.linalg.det(est.rotation) == pytest.approx(1.0)
