@@ -1,7 +1,8 @@
 """memix plugin registration for CUT3R (entry point ``memix: cut3r``).
 
 Registers the backbone ``cut3r`` lazily (``"memix_cut3r.adapter:Cut3rAdapter"``; nothing
-heavy is imported) and the CLI commands::
+heavy is imported), the ``cut3r`` demo of ``memix demo`` (the shipped tiny weights on a
+held-out synthetic stream) and the CLI commands::
 
     memix cut3r convert IN.pth OUT.safetensors   # official checkpoint → safetensors
     memix cut3r info FILE                         # configuration and tensor summary
@@ -18,6 +19,11 @@ from memix import hookimpl
 @hookimpl
 def register_backbones(register) -> None:
     register("cut3r", "memix_cut3r.adapter:Cut3rAdapter")
+
+
+@hookimpl
+def register_demos(register) -> None:
+    register("cut3r", "memix_cut3r.demo_entry:run")
 
 
 @hookimpl

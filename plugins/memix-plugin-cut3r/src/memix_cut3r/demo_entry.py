@@ -1,0 +1,23 @@
+"""The ``cut3r`` entry of ``memix demo`` (registered through the ``register_demos`` hook).
+
+Runs :func:`memix_cut3r.demo.run_demo` with the shipped tiny CUT3R weights: a held-out
+synthetic stream under ``cut3r``, ``ttt3r``, ``cut3r_memix`` and ``ttt3r_memix``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def run(options: Any) -> int:
+    """Run the demo for ``memix demo`` (``options``: :class:`memix.demo.DemoOptions`).
+
+    ``options.seed`` offsets the held-out scene seed, so seed 0 is the documented demo scene.
+    """
+    from memix_cut3r.demo import DEMO_SEED, run_demo
+
+    kwargs: dict[str, Any] = {"seed": DEMO_SEED + int(options.seed)}
+    if options.frames is not None:
+        kwargs["frames"] = int(options.frames)
+    run_demo(options.out_dir, **kwargs)
+    return 0
