@@ -117,3 +117,15 @@ def test_dpt_head_handles_portrait_and_odd_token_grids(tiny_dpt, hw):
         assert tuple(res[k].shape) == (1, h, w, 3)
     assert tuple(res["conf"].shape) == (1, h, w)
     assert torch.isfinite(res["pts3d_in_other_view"]).all()
+
+
+def test_build_options_reach_the_config_and_unknown_ones_are_refused():
+    from memix_cut3r.checkpoint import config_name_of
+    from memix_cut3r.loading import build_model
+
+    m = build_model("cut3r-tiny-224linear", state_write_rule="ttsa3r", encoder_rope_dtype="float32")
+    assert m.config.state_write_rule == "ttsa3r"
+    assert m.config.encoder_rope_dtype == "float32"
+    assert config_name_of(m.config) == "cut3r-tiny-224linear"
+    with pytest.raises(TypeError, match=r"unknown build options \['state_write'\]"):
+        build_model("cut3r-tiny-224linear", state_write="ttsa3r")

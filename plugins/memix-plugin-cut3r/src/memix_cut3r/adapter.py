@@ -258,7 +258,8 @@ class Cut3rAdapter(BackboneAdapter):
             weights: a ``.safetensors`` file written by ``memix cut3r convert`` (memory-mapped,
                 strict: missing / unexpected / mis-shaped tensors are listed in the error).
                 None → random weights (seeded by ``options['seed']``, default 0).
-            options: ``encoder_rope_dtype``, ``pose_query_after_reset``, ``seed``, ``device``.
+            options: ``encoder_rope_dtype``, ``pose_query_after_reset``, ``state_write_rule``,
+                ``seed``, ``device``.
         """
         from .loading import build_model
 

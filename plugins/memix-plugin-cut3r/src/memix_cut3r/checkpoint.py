@@ -152,6 +152,7 @@ def config_name_of(cfg: Cut3rConfig) -> str | None:
         ref = Cut3rConfig.from_dict(kw).with_options(
             encoder_rope_dtype=cfg.encoder_rope_dtype,
             pose_query_after_reset=cfg.pose_query_after_reset,
+            state_write_rule=cfg.state_write_rule,
             freeze=cfg.freeze,
         )
         if ref == cfg.with_options(img_size=ref.img_size):

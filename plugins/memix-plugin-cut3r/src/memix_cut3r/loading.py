@@ -13,7 +13,7 @@ from .model import Cut3rConfig, Cut3rModel, get_config
 
 DEFAULT_CONFIG = "cut3r-512-dpt"
 
-_OPTION_KEYS = ("encoder_rope_dtype", "pose_query_after_reset")
+_OPTION_KEYS = ("encoder_rope_dtype", "pose_query_after_reset", "state_write_rule")
 
 
 def random_init_(model: Cut3rModel, seed: int = 0) -> Cut3rModel:
@@ -52,7 +52,8 @@ def build_model(
         seed: seed of the random weights.
         device: where to put the model.
         options: ``encoder_rope_dtype`` ('float16' official / 'float32' MeMix),
-            ``pose_query_after_reset`` ('retriever' / 'pose_token').
+            ``pose_query_after_reset`` ('retriever' / 'pose_token'), ``state_write_rule``
+            ('masked' / 'ttsa3r').
     """
     unknown = sorted(set(options) - set(_OPTION_KEYS))
     if unknown:
