@@ -26,7 +26,7 @@ def test_write_statistics(preset):
 
 
 def test_demo_command_prints_a_row_per_preset(tmp_path, capsys):
-    assert main(["demo", "--frames", "2", "--out", str(tmp_path)]) == 0
+    assert main(["demo", "toy", "--frames", "2", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     rows = [line.split()[0] for line in out.splitlines()[3:] if line.strip()][: len(DEMO_PRESETS)]
     assert rows == list(DEMO_PRESETS)
