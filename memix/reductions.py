@@ -45,26 +45,42 @@ def statistics_needed(component: Any) -> frozenset[str]:
     return frozenset(declared) if declared is not None else KNOWN_STATISTICS
 
 
-def logit_key_mean(q: Tensor, k: Tensor, weights: Tensor) -> Tensor:
-    """``Σ_h mean_keys(q_h · k_hᵀ) = Σ_h q_h · mean_keys(k_h)`` as [B, S], without logits.
+def _key_means(k: Tensor, weights: Tensor) -> Tensor:
+    """``mean_keys(k_h)`` per head as [B·H, 1, d_h]: one batched GEMV over the flattened heads
+    (a view for contiguous [B, H, K, d_h] and for head-interleaved [B, K, H, d_h] memory, what
+    ``reshape + transpose`` produces). ``weights`` is [1, K] filled with 1/K."""
+    b, h, n_keys, d = k.shape
+    if k.transpose(1, 2).is_contiguous():
+        kbar = torch.matmul(weights, k.transpose(1, 2).reshape(b, n_keys, h * d))  # [B, 1, H·d]
+        return kbar.view(b * h, 1, d)
+    return torch.matmul(weights, k.reshape(b * h, n_keys, d))
+
+
+def _is_interleaved(q: Tensor) -> bool:
+    """q [B, H, S, d_h] lies in [B, S, H, d_h] memory (and not also in [B, H, S, d_h])."""
+    return q.transpose(1, 2).is_contiguous() and not q.is_contiguous()
+
+
+def logit_key_mean(q: Tensor, k: Tensor, weights: Tensor, scale: float = 1.0) -> Tensor:
+    """``scale · Σ_h mean_keys(q_h · k_hᵀ) = Σ_h q_h · (scale · mean_keys(k_h))`` as [B, S].
 
     Args:
         q: [B, H, S, d_h]; k: [B, H, K, d_h]; weights: [1, K] filled with 1/K.
+        scale: folded into the [B, H, d_h] key means (cheaper than scaling [B, S]).
 
-    Uses one flat GEMV when q/k are head-interleaved views ([B, S, H, d_h] memory, what
-    ``reshape + transpose`` produces), else one batched GEMV over the heads. Not scaled.
+    Query products: for head-interleaved q one flat GEMV over H·d_h; for contiguous q one
+    batched ``k̄_h q_hᵀ`` row-times-matrix product (MKL streams q once, about twice as fast as
+    ``q_h k̄_h`` with a one-column right-hand side), then a sum over the heads.
     """
     b, h, s, d = q.shape
-    n_keys = k.shape[2]
-    if k.transpose(1, 2).is_contiguous():
-        kbar = torch.matmul(weights, k.transpose(1, 2).reshape(b, n_keys, h * d))  # [B, 1, H·d]
-    else:
-        kbar = torch.matmul(weights, k.reshape(b * h, n_keys, d)).reshape(b, 1, h * d)
-    if q.transpose(1, 2).is_contiguous():
+    kbar = _key_means(k, weights)
+    if scale != 1.0:
+        kbar.mul_(scale)
+    if _is_interleaved(q):
         flat = q.transpose(1, 2).reshape(b, s, h * d)
-        return torch.matmul(flat, kbar.reshape(b, h * d, 1)).reshape(b, s)
-    per_head = torch.bmm(q.reshape(b * h, s, d), kbar.reshape(b * h, d, 1))
-    return per_head.reshape(b, h, s).sum(dim=1)
+        return torch.matmul(flat, kbar.view(b, h * d, 1)).view(b, s)
+    per_head = torch.bmm(kbar, q.reshape(b * h, s, d).transpose(1, 2))  # [B·H, 1, S]
+    return per_head.view(b, h, s).sum(dim=1)
 
 
 def logit_head_sum_per_key(q: Tensor, k: Tensor) -> Tensor:
@@ -79,6 +95,10 @@ class AttentionAccumulator:
         statistics: names from :data:`KNOWN_STATISTICS` to accumulate.
         num_tokens: S, checked against every q.
         keep_layers: also keep each layer's own statistics (for ``per_layer`` decisions).
+
+    Without ``keep_layers`` the logit mean is accumulated inside the GEMM
+    (``acc += α · k̄ qᵀ`` with α = scale / H, MKL's ``beta = 1``): per layer that is two
+    memory-bound GEMVs and nothing else; the heads are summed once, in :meth:`frame_stats`.
     """
 
     def __init__(self, statistics: frozenset[str], num_tokens: int, keep_layers: bool) -> None:
@@ -90,12 +110,17 @@ class AttentionAccumulator:
         self.statistics = statistics
         self.num_tokens = num_tokens
         self.keep_layers = keep_layers
+        self._fused_mean = LOGIT_MEAN in statistics and not keep_layers
         self._weights: dict[tuple[int, torch.device, torch.dtype], Tensor] = {}
+        self._checked_shapes: tuple[torch.Size, torch.Size] | None = None
         self.start_frame()
 
     def start_frame(self) -> None:
         """Forget the previous frame's sums."""
         self._sums: dict[str, Tensor] = {}
+        # fused logit-mean sums: [B·H, 1, S] for contiguous q, [B, S, 1] for interleaved q
+        self._mean_acc: dict[tuple[bool, int], Tensor] = {}
+        self._batch: int | None = None
         self.layers = 0
         self.per_layer: dict[int, AttentionStats] = {}
 
@@ -107,8 +132,7 @@ class AttentionAccumulator:
             self._weights = {key: w}
         return w
 
-    def add(self, layer: int, q: Tensor, k: Tensor, scale: float) -> None:
-        """Reduce one layer's ``scale · q kᵀ`` into the sums (float32, no autograd)."""
+    def _check(self, layer: int, q: Tensor, k: Tensor) -> None:
         s = self.num_tokens
         if q.dim() != 4 or k.dim() != 4 or q.shape[2] != s or q.shape[:2] != k.shape[:2]:
             raise ValueError(
@@ -120,35 +144,85 @@ class AttentionAccumulator:
                 f"attention(layer={layer}): q and k head widths differ ({q.shape[3]} vs "
                 f"{k.shape[3]})"
             )
+
+    def _accumulate_mean(self, q: Tensor, k: Tensor, alpha: float) -> None:
+        """``acc += alpha · k̄_h q_hᵀ`` for every head, in place (see the class doc)."""
+        b, h, s, d = q.shape
+        kbar = _key_means(k, self._key_weights(k))  # [B·H, 1, d]
+        interleaved = _is_interleaved(q)
+        key = (interleaved, b * h)
+        acc = self._mean_acc.get(key)
+        if interleaved:
+            if acc is None:
+                acc = self._mean_acc[key] = q.new_zeros(b, s, 1)
+            flat = q.transpose(1, 2).reshape(b, s, h * d)
+            acc.baddbmm_(flat, kbar.view(b, h * d, 1), alpha=alpha)
+        else:
+            if acc is None:
+                acc = self._mean_acc[key] = q.new_zeros(b * h, 1, s)
+            acc.baddbmm_(kbar, q.reshape(b * h, s, d).transpose(1, 2), alpha=alpha)
+
+    def add(self, layer: int, q: Tensor, k: Tensor, scale: float) -> None:
+        """Reduce one layer's ``scale · q kᵀ`` into the sums (float32, no autograd)."""
+        shapes = (q.shape, k.shape)
+        if shapes != self._checked_shapes:  # validate once per shape pair, not per layer
+            self._check(layer, q, k)
+            self._checked_shapes = shapes
+        if self._batch is None:
+            self._batch = q.shape[0]
+        elif q.shape[0] != self._batch:
+            raise ValueError(
+                f"attention(layer={layer}): batch {q.shape[0]} differs from earlier layers' "
+                f"{self._batch} this frame"
+            )
         with torch.no_grad():
-            qf = q.detach().to(torch.float32)
-            kf = k.detach().to(torch.float32)
+            if q.dtype != torch.float32:
+                q = q.to(torch.float32)
+            if k.dtype != torch.float32:
+                k = k.to(torch.float32)
             factor = float(scale) / q.shape[1]
             stats: dict[str, Tensor] = {}
-            if LOGIT_MEAN in self.statistics:
-                stats[LOGIT_MEAN] = logit_key_mean(qf, kf, self._key_weights(kf)) * factor
+            if self._fused_mean:
+                self._accumulate_mean(q, k, factor)
+            elif LOGIT_MEAN in self.statistics:
+                stats[LOGIT_MEAN] = logit_key_mean(q, k, self._key_weights(k), factor)
             if LOGIT_HEAD_MEAN_PER_KEY in self.statistics:
-                stats[LOGIT_HEAD_MEAN_PER_KEY] = logit_head_sum_per_key(qf, kf) * factor
-        for name, value in stats.items():
-            prev = self._sums.get(name)
-            if prev is not None and prev.shape != value.shape:
-                raise ValueError(
-                    f"attention(layer={layer}): {name} shape {tuple(value.shape)} differs from "
-                    f"earlier layers' {tuple(prev.shape)} this frame"
-                )
-            self._sums[name] = value if prev is None else prev + value
+                stats[LOGIT_HEAD_MEAN_PER_KEY] = logit_head_sum_per_key(q, k).mul_(factor)
+            for name, value in stats.items():
+                prev = self._sums.get(name)
+                if prev is None:
+                    # per_layer keeps each layer's own tensor: the running sum is a copy
+                    self._sums[name] = value.clone() if self.keep_layers else value
+                elif prev.shape != value.shape:
+                    raise ValueError(
+                        f"attention(layer={layer}): {name} shape {tuple(value.shape)} differs "
+                        f"from earlier layers' {tuple(prev.shape)} this frame"
+                    )
+                else:
+                    prev.add_(value)
         self.layers += 1
         if self.keep_layers:
             self.per_layer[layer] = AttentionStats(
                 stats.get(LOGIT_MEAN), stats.get(LOGIT_HEAD_MEAN_PER_KEY), 1
             )
 
+    def _logit_mean_sum(self) -> Tensor | None:
+        if not self._fused_mean:
+            return self._sums.get(LOGIT_MEAN)
+        total: Tensor | None = None
+        for (interleaved, _), acc in self._mean_acc.items():
+            b = self._batch
+            assert b is not None
+            part = acc.view(b, -1) if interleaved else acc.view(b, -1, self.num_tokens).sum(1)
+            total = part if total is None else total + part
+        return total
+
     def frame_stats(self) -> AttentionStats | None:
         """Means over the layers reported so far this frame (None if none were)."""
         if self.layers == 0:
             return None
         n = float(self.layers)
-        mean = self._sums.get(LOGIT_MEAN)
+        mean = self._logit_mean_sum()
         per_key = self._sums.get(LOGIT_HEAD_MEAN_PER_KEY)
         return AttentionStats(
             None if mean is None else mean / n,
