@@ -1,6 +1,7 @@
 """Plot a training run's ``log.csv`` / ``val.csv`` to ``curves.png`` (atomic write).
 
-Usage: ``python plot_curves.py RUN_DIR``.
+Usage: ``python plot_curves.py RUN_DIR [--mark STEP ...] [--out PNG]`` (``--mark`` draws
+vertical lines, e.g. at phase changes or the shipped checkpoint).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ def _smooth(y: list[float], k: int = 10) -> list[float]:
     return out
 
 
-def plot(run: Path) -> Path:
+def plot(run: Path, marks: tuple[int, ...] = (), out: Path | None = None) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -56,13 +57,15 @@ def plot(run: Path) -> Path:
         ax[2].plot(s, val["ate_identity"], ":", label="ATE (identity poses)")
         ax[2].set_title("held-out validation (16 frames)")
     for a in ax:
+        for m in marks:
+            a.axvline(m, color="grey", ls=":", lw=1)
         a.set_xlabel("step")
         a.grid(alpha=0.3)
         if a.lines:
             a.legend(fontsize=8)
     fig.tight_layout()
-    out = run / "curves.png"
-    tmp = run / "curves.tmp.png"
+    out = out or run / "curves.png"
+    tmp = out.with_name(out.stem + ".tmp.png")
     fig.savefig(tmp, dpi=90)
     plt.close(fig)
     os.replace(tmp, out)
@@ -70,4 +73,11 @@ def plot(run: Path) -> Path:
 
 
 if __name__ == "__main__":
-    print(plot(Path(sys.argv[1])))
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("run", type=Path)
+    ap.add_argument("--mark", type=int, nargs="*", default=[])
+    ap.add_argument("--out", type=Path, default=None)
+    a = ap.parse_args(sys.argv[1:])
+    print(plot(a.run, tuple(a.mark), a.out))

@@ -5,7 +5,9 @@
 Held-out ``memix stream synth`` scenes (seeds fixed below, all < 10 000, never used in
 training) at 50, 200 and 500 frames, each run with every policy and the shipped weights
 (default) or ``--weights``. Per run: ATE, RPE (Sim(3), evo definitions), Abs Rel and
-δ<1.25 (one median scale per sequence), fps. Writes ``results.json``, ``results.md``
+δ<1.25 (one median scale per sequence), fps. ``ttt3r_memix_no_update`` (k = 0: the state
+is never written) is a control: it shows how much the network's outputs depend on its
+recurrent state at all. Writes ``results.json``, ``results.md``
 (mean over scenes per length, and the MeMix − base change), ``ate_vs_length.png``,
 ``absrel_vs_length.png`` and ``per_frame_500.png`` (per-frame depth error and
 position error on the 500-frame streams).
@@ -26,7 +28,15 @@ import numpy as np
 
 SEEDS = (101, 202, 303)
 LENGTHS = (50, 200, 500)
-POLICIES = ("cut3r", "cut3r_memix", "ttt3r", "ttt3r_memix", "ttsa3r", "ttsa3r_memix")
+POLICIES = (
+    "cut3r",
+    "cut3r_memix",
+    "ttt3r",
+    "ttt3r_memix",
+    "ttsa3r",
+    "ttsa3r_memix",
+    "ttt3r_memix_no_update",  # control: the state is never written (k = 0)
+)
 PAIRS = (("cut3r", "cut3r_memix"), ("ttt3r", "ttt3r_memix"), ("ttsa3r", "ttsa3r_memix"))
 METRICS = ("ate", "rpe_trans", "rpe_rot_deg", "abs_rel", "delta_1", "fps")
 

@@ -248,10 +248,14 @@ def run_demo(
     seed: int = DEMO_SEED,
     policies: Sequence[str] = DEFAULT_POLICIES,
     weights: str | Path | None = None,
-    threads: int | None = None,
+    threads: int | None = 1,
     echo: Callable[[str], Any] = print,
 ) -> dict[str, Any]:
-    """Run the demo (module docstring); returns ``{"scores", "baselines", "files"}``."""
+    """Run the demo (module docstring); returns ``{"scores", "baselines", "files"}``.
+
+    ``threads``: torch intra-op threads (process-wide; None leaves torch's default). One
+    thread is as fast for this tiny model and far faster on a busy machine.
+    """
     import torch
 
     if threads is not None:
