@@ -258,6 +258,8 @@ def run_demo(
     """
     import torch
 
+    if frames < 3:
+        raise ValueError(f"the demo needs at least 3 frames (Sim(3) alignment), got {frames}")
     if threads is not None:
         torch.set_num_threads(int(threads))
     out = Path(out_dir)
