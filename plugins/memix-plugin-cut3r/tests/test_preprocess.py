@@ -57,3 +57,12 @@ def test_normalisation_to_minus_one_one():
 def test_clear_errors(image, kw, exc, match):
     with pytest.raises(exc, match=match):
         preprocess(image, **kw)
+
+
+def test_default_preprocessing_size_follows_the_official_rule_and_small_models():
+    from memix_cut3r.model.config import get_config, preprocess_size_for
+
+    assert preprocess_size_for(get_config("cut3r-224-linear")) == 224
+    assert preprocess_size_for(get_config("cut3r-512-dpt")) == 512
+    small = get_config("cut3r-224-linear").with_options(img_size=(48, 64))
+    assert preprocess_size_for(small) == 64  # never upsample past what the model was built for

@@ -311,5 +311,11 @@ def get_config(name: str, **options: Any) -> Cut3rConfig:
 
 
 def preprocess_size_for(cfg: Cut3rConfig) -> int:
-    """The official preprocessing ``size`` for a config: 224 for linear heads, else 512."""
-    return 224 if cfg.head_type == "linear" else 512
+    """The default preprocessing ``size`` for a config.
+
+    The official rule: 224 for linear heads, else 512. A model built for smaller images
+    (``img_size`` below that, e.g. the shipped 64×48 synthetic-room model) is given its own
+    long side instead, so frames are not upsampled beyond what it was trained on.
+    """
+    official = 224 if cfg.head_type == "linear" else 512
+    return min(official, max(cfg.img_size))
