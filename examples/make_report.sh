@@ -2,15 +2,19 @@
 # Regenerate examples/report/: every base rule and its MeMix variant on two synthetic streams
 # (`memix stream synth`), scored for pose, depth and reconstruction at several horizons.
 #
-#   examples/make_report.sh                                  # toy backbone (random weights)
-#   BACKBONE=cut3r CONFIG=cut3r-mini WEIGHTS=w.safetensors examples/make_report.sh
+#   examples/make_report.sh                      # the shipped tiny CUT3R (memix-plugin-cut3r)
+#   BACKBONE=cut3r WEIGHTS=w.safetensors examples/make_report.sh   # your converted checkpoint
+#   BACKBONE=toy CONFIG=toy-small examples/make_report.sh          # the random-weight toy model
 #
-# Environment: BACKBONE (toy), CONFIG (toy-small), WEIGHTS (none), FRAMES (50,100,200,300),
-# WORKERS (1), OUT (examples/report).
+# Environment: BACKBONE (cut3r), CONFIG (none: from the weights' metadata), WEIGHTS (the
+# shipped synthetic-room weights), FRAMES (50,100,200,300), WORKERS (1), OUT (examples/report).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-BACKBONE=${BACKBONE:-toy}
-CONFIG=${CONFIG:-toy-small}
+BACKBONE=${BACKBONE:-cut3r}
+CONFIG=${CONFIG:-}
+if [ "$BACKBONE" = cut3r ] && [ -z "${WEIGHTS:-}" ] && [ -z "$CONFIG" ]; then
+  WEIGHTS=$(python -c "from memix_cut3r.demo import shipped_weights; print(shipped_weights())")
+fi
 FRAMES=${FRAMES:-50,100,200,300}
 WORKERS=${WORKERS:-1}
 OUT=${OUT:-examples/report}
@@ -19,8 +23,10 @@ trap 'rm -rf "$work"' EXIT
 max=${FRAMES##*,}
 memix stream synth "$work/synth_seed0.mcap" --frames "$max" --seed 0
 memix stream synth "$work/synth_seed1_revisits.mcap" --frames "$max" --seed 1 --revisits
-args=(eval all --backbone "$BACKBONE" --config "$CONFIG" --frames "$FRAMES" --workers "$WORKERS"
-      --out "$work/eval" --title "memix sample report ($BACKBONE / $CONFIG, synthetic streams)")
+label=${CONFIG:-$(basename "${WEIGHTS:-random}" .safetensors)}
+args=(eval all --backbone "$BACKBONE" --frames "$FRAMES" --workers "$WORKERS"
+      --out "$work/eval" --title "memix sample report ($BACKBONE / $label, synthetic streams)")
+[ -n "$CONFIG" ] && args+=(--config "$CONFIG")
 [ -n "${WEIGHTS:-}" ] && args+=(--weights "$WEIGHTS")
 for p in cut3r cut3r_memix ttt3r ttt3r_memix ttsa3r ttsa3r_memix; do args+=(--policy "$p"); done
 args+=(--stream "$work/synth_seed0.mcap" --stream "$work/synth_seed1_revisits.mcap")

@@ -17,6 +17,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import os
 from collections.abc import Sequence
 from typing import Any
 
@@ -166,8 +167,11 @@ def render_markdown(
     """The report as markdown (see module docstring)."""
     out = [f"# {title}", ""]
     s = settings
+    model = f"config `{s['config']}`" if s.get("config") else "configuration from the weights"
+    if s.get("weights"):
+        model += f", weights `{os.path.basename(str(s['weights']))}`"
     out.append(
-        f"Backbone `{s['backbone']}` (config `{s['config']}`), stride {s['stride']}, "
+        f"Backbone `{s['backbone']}` ({model}), stride {s['stride']}, "
         f"depth alignment `{s['scoring']['depth_align']}`; every policy ran every stream under "
         "identical settings. Percentages: relative change of each MeMix variant to its base rule."
     )
