@@ -16,6 +16,7 @@ Fractional gates use the same arithmetic order as CUT3R/TTT3R's commit,
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -148,19 +149,88 @@ def blend(prev: Tensor, candidate: Tensor, gate: Tensor, scratch: Tensor | None 
     if gate.shape != prev.shape[:2]:
         raise ValueError(f"gate has shape {tuple(gate.shape)}, expected {tuple(prev.shape[:2])}")
     g = gate.to(device=prev.device, dtype=candidate.dtype).unsqueeze(-1)
-    keep, take = g == 0, g == 1
     if torch.is_grad_enabled() and (
         candidate.requires_grad or prev.requires_grad or g.requires_grad
     ):
+        keep, take = g == 0, g == 1
         mixed = candidate * g + prev * (1 - g)
         return torch.where(keep, prev, torch.where(take, candidate, mixed))
     if scratch is not None and (
         scratch.shape != prev.shape or scratch.dtype != prev.dtype or scratch.device != prev.device
     ):
         scratch = None
+    if _numpy_ok(prev, candidate, g):
+        return _blend_rows_numpy(prev, candidate, g, scratch)
+    keep, take = g == 0, g == 1
     if prev.device.type == "cpu":
         return _blend_rows(prev, candidate, g, keep, take, scratch)
     return _blend_branch_free(prev, candidate, g, keep, take, scratch)
+
+
+_NUMPY_DTYPES = (torch.float32, torch.float64)
+_CHUNK_BYTES = 192 * 1024  # per-chunk working set of one operand: stays in L2 across 3 passes
+
+
+def _numpy_ok(*ts: Tensor) -> bool:
+    """Plain CPU float32/float64 tensors without autograd: NumPy views share their memory."""
+    return all(
+        type(t) is torch.Tensor
+        and t.device.type == "cpu"
+        and t.dtype in _NUMPY_DTYPES
+        and not t.requires_grad
+        for t in ts
+    )
+
+
+def _blend_rows_numpy(
+    prev: Tensor, candidate: Tensor, g: Tensor, scratch: Tensor | None = None
+) -> Tensor:
+    """CPU blend through NumPy views of the tensors (same memory, no copies).
+
+    The arithmetic is the same IEEE sequence as :func:`_blend_rows` — ``candidate * g``,
+    ``prev * (1 − g)``, their sum, each rounded (separate ufuncs, no fused multiply-add) — so the
+    bits are identical; what changes is the traffic: the rows are processed in L2-sized chunks,
+    so each input is read from memory once and the result written once, and NumPy's calls cost
+    about a microsecond each. Rows with G == 0 / G == 1 are then copied exactly. ``g`` is
+    [B, S, 1]."""
+    d = prev.shape[-1]
+    n = prev.numel() // d if d else 0
+    out = torch.empty(prev.shape, dtype=prev.dtype)
+    if n == 0 or d == 0:
+        return out
+    o = out.view(n, d).numpy()
+    c = candidate.reshape(n, d).numpy()
+    p = prev.reshape(n, d).numpy()
+    gn = g.reshape(n, 1).numpy()
+    flat = gn.reshape(n)
+    keep = np.flatnonzero(flat == 0)
+    take = np.flatnonzero(flat == 1)
+    if keep.size + take.size == n:  # binary gate: start from the larger side, copy the other
+        base, other, rows = (p, c, take) if 2 * keep.size >= n else (c, p, keep)
+        np.copyto(o, base)
+        if rows.size:
+            o[rows] = other[rows]
+        return out
+    one_minus = np.subtract(gn.dtype.type(1), gn)  # the same rounding as torch's ``1 - g``
+    rows_per_chunk = max(1, min(n, _CHUNK_BYTES // (d * o.itemsize)))
+    if scratch is not None:
+        tmp = scratch.view(n, d)[:rows_per_chunk].numpy()
+    else:
+        tmp = np.empty((rows_per_chunk, d), dtype=o.dtype)
+    mul, add = np.multiply, np.add
+    with np.errstate(all="ignore"):  # inf · 0 etc. give NaN silently, as in torch
+        for start in range(0, n, rows_per_chunk):
+            stop = start + rows_per_chunk
+            ob = o[start:stop]
+            tb = tmp[: ob.shape[0]]
+            mul(c[start:stop], gn[start:stop], out=ob)  # Ŝ · G
+            mul(p[start:stop], one_minus[start:stop], out=tb)  # S_prev · (1 − G)
+            add(ob, tb, out=ob)  # Ŝ · G + S_prev · (1 − G), in this operand order
+    if take.size:
+        o[take] = c[take]
+    if keep.size:
+        o[keep] = p[keep]
+    return out
 
 
 def _prev_part(prev: Tensor, g: Tensor, scratch: Tensor | None) -> Tensor:
@@ -211,7 +281,7 @@ def _blend_rows(
         out = base.contiguous().clone()
         _copy_rows(out, other, rows)
         return out
-    out = candidate * g
+    out = (candidate * g).contiguous()  # a strided candidate gives a strided product
     out.add_(_prev_part(prev, g, scratch))
     _copy_rows(out, candidate, take)
     _copy_rows(out, prev, keep)
