@@ -112,6 +112,7 @@ class AttentionAccumulator:
         self.keep_layers = keep_layers
         self._fused_mean = LOGIT_MEAN in statistics and not keep_layers
         self._weights: dict[tuple[int, torch.device, torch.dtype], Tensor] = {}
+        self._mean_weights: dict[tuple[int, int, torch.device, torch.dtype], Tensor] = {}
         self._checked_shapes: tuple[torch.Size, torch.Size] | None = None
         self.start_frame()
 
@@ -206,14 +207,24 @@ class AttentionAccumulator:
                 stats.get(LOGIT_MEAN), stats.get(LOGIT_HEAD_MEAN_PER_KEY), 1
             )
 
-    def _logit_mean_sum(self) -> Tensor | None:
-        if not self._fused_mean:
-            return self._sums.get(LOGIT_MEAN)
+    def _fused_logit_mean(self) -> Tensor | None:
+        """The fused sums' mean over layers: for contiguous q, heads summed and divided by the
+        layer count in one batched GEMV (the GEMM kernel is already warm from the layers, two
+        cold elementwise kernels are not)."""
+        b, s, n = self._batch, self.num_tokens, self.layers
         total: Tensor | None = None
-        for (interleaved, _), acc in self._mean_acc.items():
-            b = self._batch
+        for (interleaved, bh), acc in self._mean_acc.items():
             assert b is not None
-            part = acc.view(b, -1) if interleaved else acc.view(b, -1, self.num_tokens).sum(1)
+            if interleaved:
+                part = acc.view(b, s) / float(n)
+            else:
+                h = bh // b
+                key = (h, n, acc.device, acc.dtype)
+                w = self._mean_weights.get(key)
+                if w is None:
+                    w = torch.full((1, h), 1.0 / n, dtype=acc.dtype, device=acc.device)
+                    self._mean_weights = {key: w}
+                part = torch.matmul(w, acc.view(b, h, s)).view(b, s)
             total = part if total is None else total + part
         return total
 
@@ -222,10 +233,14 @@ class AttentionAccumulator:
         if self.layers == 0:
             return None
         n = float(self.layers)
-        mean = self._logit_mean_sum()
+        if self._fused_mean:
+            mean = self._fused_logit_mean()
+        else:
+            mean = self._sums.get(LOGIT_MEAN)
+            mean = None if mean is None else mean / n
         per_key = self._sums.get(LOGIT_HEAD_MEAN_PER_KEY)
         return AttentionStats(
-            None if mean is None else mean / n,
+            mean,
             None if per_key is None else per_key / n,
             self.layers,
         )

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any, Literal
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -320,9 +321,14 @@ class UpdateSession:
                         f"score {type(self.score).__name__} returned shape "
                         f"{tuple(scores.shape)} at {ctx.describe()}, expected [B, S] = ({b}, {s})"
                     )
-                patch = rule.patch_scores(
-                    scores, self._pot_on(device), p, identity=self._identity_partition
-                )
+                if self._identity_partition and scores.dim() == 2:
+                    # one token per patch: the patch scores are the token scores (no copy;
+                    # selectors only rank them)
+                    patch = scores if scores.dtype == torch.float32 else scores.float()
+                else:
+                    patch = rule.patch_scores(
+                        scores, self._pot_on(device), p, identity=self._identity_partition
+                    )
             else:
                 patch = torch.zeros(b, p, dtype=torch.float32, device=device)
             if fr.override_k is not None:
@@ -335,7 +341,10 @@ class UpdateSession:
                     f"{patch_mask.dtype} {tuple(patch_mask.shape)} at {ctx.describe()}, "
                     f"expected a BoolTensor [B, P] = ({b}, {p})"
                 )
-            mask = rule.token_mask(patch_mask, self._pot_on(device))
+            if self._identity_partition:
+                mask = patch_mask  # one token per patch, in order: already the token mask
+            else:
+                mask = rule.token_mask(patch_mask, self._pot_on(device))
         beta = self.gate(ctx)
         if beta is not None and tuple(beta.shape) != (b, s):
             raise ValueError(
@@ -345,9 +354,9 @@ class UpdateSession:
         g = rule.combine_mask_and_gate(mask, beta, cand.dtype)
         return StepRecord(
             first_frame=fr.first,
-            scores=None if scores is None else scores.detach(),
+            scores=scores.detach() if scores is not None and scores.requires_grad else scores,
             mask=mask,
-            gate=g.detach(),
+            gate=g.detach() if g.requires_grad else g,
             frame=self._frame_index,
             layer=ctx.layer,
         )
@@ -396,7 +405,7 @@ class UpdateSession:
             ctx = self._context(fr, prev_state, candidate, self._attention.frame_stats(), None)
             rec = self._decide(fr, ctx)
             out = rule.blend(prev_state, candidate, rec.gate, self._scratch_like(prev_state))
-            written = rec.gate != 0
+            written = rec.gate
         rec.layer_calls = len(fr.layer_records)
         rec.attention_calls = fr.attention_calls
         rec.attention_shapes = fr.attention_shapes
@@ -406,16 +415,38 @@ class UpdateSession:
         self._frame_index += 1
         return out
 
-    def _account(self, rec: StepRecord, written_mask: Tensor) -> None:
+    def _account(self, rec: StepRecord, written: Tensor) -> None:
+        """Add one frame to the diagnostics; ``written`` is a bool mask [B, S] or a gate
+        [B, S] (written where ≠ 0)."""
+        d = self._diagnostics
+        if (
+            written.device.type == "cpu"
+            and d.write_counts.device.type == "cpu"
+            and type(written) is torch.Tensor
+            and written.dtype in (torch.bool, torch.float32, torch.float64)
+            and not written.requires_grad
+        ):
+            # NumPy on [B, S]-sized arrays: microseconds, where torch's ne/sum/add kernels
+            # cost tens of microseconds each when cold after the decoder
+            w = written.numpy()
+            hit = w if w.dtype == np.bool_ else w != 0
+            per_token = hit[0] if hit.shape[0] == 1 else np.count_nonzero(hit, axis=0)
+            d.write_counts = torch.from_numpy(d.write_counts.numpy() + per_token)
+        else:
+            if written.dtype != torch.bool:
+                written = written != 0
+            self._add_counts(written)
+        d.frames += 1
+        if self.record:
+            d.masks.append(rec.mask.detach().cpu().clone())
+            d.gates.append(rec.gate.detach().to(torch.float32).cpu().clone())
+
+    def _add_counts(self, written_mask: Tensor) -> None:
         d = self._diagnostics
         written = written_mask.sum(dim=0).to(torch.long)
         if d.write_counts.device != written.device:
             d.write_counts = d.write_counts.to(written.device)
         d.write_counts = d.write_counts + written
-        d.frames += 1
-        if self.record:
-            d.masks.append(rec.mask.detach().cpu().clone())
-            d.gates.append(rec.gate.detach().to(torch.float32).cpu().clone())
 
     # ------------------------------------------------------------------ snapshots
     def state_tensors(self) -> dict[str, Tensor]:
