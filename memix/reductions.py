@@ -113,6 +113,7 @@ class AttentionAccumulator:
         self._fused_mean = LOGIT_MEAN in statistics and not keep_layers
         self._weights: dict[tuple[int, torch.device, torch.dtype], Tensor] = {}
         self._mean_weights: dict[tuple[int, int, torch.device, torch.dtype], Tensor] = {}
+        self._plans: dict[tuple[Any, ...], tuple[bool, bool, Tensor]] = {}
         self._checked_shapes: tuple[torch.Size, torch.Size] | None = None
         self.start_frame()
 
@@ -146,22 +147,45 @@ class AttentionAccumulator:
                 f"{k.shape[3]})"
             )
 
+    def _plan(self, q: Tensor, k: Tensor) -> tuple[Tensor, Tensor, bool, Tensor]:
+        """Per-layout views for the fused mean: (k as [B·H, K, d] or [B, K, H·d], the matching
+        key weights expanded for ``bmm``, whether q is head-interleaved, and q's GEMM operand:
+        [B·H, d, S] or [B, S, H·d]). The layout tests run once per (shape, stride) pair."""
+        b, h, s, d = q.shape
+        n_keys = k.shape[2]
+        layout = (q.shape, q.stride(), k.shape, k.stride(), q.device, q.dtype)
+        cached = self._plans.get(layout)
+        if cached is None:
+            k_inter = bool(k.transpose(1, 2).is_contiguous())
+            q_inter = _is_interleaved(q)
+            batch = b if k_inter else b * h
+            w = self._key_weights(k).expand(batch, 1, n_keys)
+            cached = self._plans[layout] = (k_inter, q_inter, w)
+            if len(self._plans) > 8:
+                self._plans = {layout: cached}
+        k_inter, q_inter, w = cached
+        k3 = k.transpose(1, 2).reshape(b, n_keys, h * d) if k_inter else k.reshape(b * h, n_keys, d)
+        if q_inter:
+            q3 = q.transpose(1, 2).reshape(b, s, h * d)
+        else:
+            q3 = q.reshape(b * h, s, d).transpose(1, 2)
+        return k3, w, q_inter, q3
+
     def _accumulate_mean(self, q: Tensor, k: Tensor, alpha: float) -> None:
         """``acc += alpha · k̄_h q_hᵀ`` for every head, in place (see the class doc)."""
         b, h, s, d = q.shape
-        kbar = _key_means(k, self._key_weights(k))  # [B·H, 1, d]
-        interleaved = _is_interleaved(q)
+        k3, w, interleaved, q3 = self._plan(q, k)
+        kbar = torch.bmm(w, k3)  # [B·H, 1, d] or [B, 1, H·d]: the key means
         key = (interleaved, b * h)
         acc = self._mean_acc.get(key)
         if interleaved:
             if acc is None:
                 acc = self._mean_acc[key] = q.new_zeros(b, s, 1)
-            flat = q.transpose(1, 2).reshape(b, s, h * d)
-            acc.baddbmm_(flat, kbar.view(b, h * d, 1), alpha=alpha)
+            acc.baddbmm_(q3, kbar.view(b, h * d, 1), alpha=alpha)
         else:
             if acc is None:
                 acc = self._mean_acc[key] = q.new_zeros(b * h, 1, s)
-            acc.baddbmm_(kbar, q.reshape(b * h, s, d).transpose(1, 2), alpha=alpha)
+            acc.baddbmm_(kbar.view(b * h, 1, d), q3, alpha=alpha)
 
     def add(self, layer: int, q: Tensor, k: Tensor, scale: float) -> None:
         """Reduce one layer's ``scale · q kᵀ`` into the sums (float32, no autograd)."""
