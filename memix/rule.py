@@ -11,7 +11,10 @@ The update rule is ``S_t = G ⊙ Ŝ_t + (1 − G) ⊙ S_{t−1}`` with one gate 
 * where ``G == 1`` the token is exactly ``Ŝ_t``.
 
 Fractional gates use the same arithmetic order as CUT3R/TTT3R's commit,
-``Ŝ_t · G + S_{t−1} · (1 − G)``.
+``Ŝ_t · G + S_{t−1} · (1 − G)``: every product and the sum rounded separately (never a fused
+multiply-add). On the CPU, float32/float64 blends run through NumPy views of the same memory
+in L2-sized row chunks (one read of each input, one write of the result), bit-identical to
+the torch expression.
 """
 
 from __future__ import annotations
@@ -124,7 +127,7 @@ def combine_mask_and_gate(mask: Tensor, gate: Tensor | None, dtype: torch.dtype)
             "must return [B, S]"
         )
     g = gate.to(device=mask.device, dtype=dtype)
-    return torch.where(mask, g, torch.zeros((), dtype=dtype, device=mask.device))
+    return torch.where(mask, g, 0.0)  # a Python scalar: no zero tensor to build per frame
 
 
 def blend(prev: Tensor, candidate: Tensor, gate: Tensor, scratch: Tensor | None = None) -> Tensor:
