@@ -181,6 +181,7 @@ def _numpy_ok(*ts: Tensor) -> bool:
         and t.device.type == "cpu"
         and t.dtype in _NUMPY_DTYPES
         and not t.requires_grad
+        and not t.is_neg()
         for t in ts
     )
 
