@@ -6,6 +6,7 @@ import argparse
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import memix_stream as ms
 from memix_stream import plugin
@@ -69,7 +70,8 @@ def test_synth_info_convert(tmp_path, capsys):
 
 
 def test_info_on_a_file_without_images(capsys):
-    assert _run(["stream", "info", "/work/shared/mcap/talker.mcap"]) == 2
+    talker = Path(__file__).resolve().parents[2] / ".." / "shared" / "mcap" / "talker.mcap"
+    assert _run(["stream", "info", str(talker)]) == 2
     out = capsys.readouterr().out
     assert "/rosout" in out and "no image topic" in out
 

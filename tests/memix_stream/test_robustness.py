@@ -12,9 +12,7 @@ from memix_stream.mcap_io import McapFile
 
 from .conftest import random_frames
 
-SHARED = Path(__file__).resolve().parents[2] / ".." / "shared" / "mcap"
-if not SHARED.is_dir():
-    SHARED = Path("/work/shared/mcap")
+SHARED = Path(__file__).resolve().parents[2] / ".." / "shared" / "mcap"  # shared/ beside the repo
 
 
 def _write(path, n=8, **kw):
