@@ -200,35 +200,33 @@ class EmptyParams(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
 
-class AllSelector:
+class _ConstantSelector:
+    """A selector whose mask ignores the scores: every patch written, or none."""
+
+    Params = EmptyParams
+    supports_k: ClassVar[bool] = False
+    needs_scores: ClassVar[bool] = False
+    write: ClassVar[bool]
+
+    def __init__(self, params: EmptyParams, spec: StateSpec) -> None:
+        self.params = params
+
+    def __call__(self, patch_scores: Tensor, generator: torch.Generator) -> Tensor:
+        import torch
+
+        _check_scores(patch_scores)
+        return torch.full(
+            patch_scores.shape, self.write, dtype=torch.bool, device=patch_scores.device
+        )
+
+
+class AllSelector(_ConstantSelector):
     """Write every patch (the CUT3R/TTT3R/TTSA3R rule)."""
 
-    Params = EmptyParams
-    supports_k: ClassVar[bool] = False
-    needs_scores: ClassVar[bool] = False
-
-    def __init__(self, params: EmptyParams, spec: StateSpec) -> None:
-        self.params = params
-
-    def __call__(self, patch_scores: Tensor, generator: torch.Generator) -> Tensor:
-        import torch
-
-        _check_scores(patch_scores)
-        return torch.ones(patch_scores.shape, dtype=torch.bool, device=patch_scores.device)
+    write = True
 
 
-class NoneSelector:
+class NoneSelector(_ConstantSelector):
     """Write nothing: the state is frozen (paper "no-update" ablation)."""
 
-    Params = EmptyParams
-    supports_k: ClassVar[bool] = False
-    needs_scores: ClassVar[bool] = False
-
-    def __init__(self, params: EmptyParams, spec: StateSpec) -> None:
-        self.params = params
-
-    def __call__(self, patch_scores: Tensor, generator: torch.Generator) -> Tensor:
-        import torch
-
-        _check_scores(patch_scores)
-        return torch.zeros(patch_scores.shape, dtype=torch.bool, device=patch_scores.device)
+    write = False
