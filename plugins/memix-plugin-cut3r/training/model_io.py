@@ -39,6 +39,20 @@ CONFIGS: dict[str, dict] = {
         encoder_rope_dtype="float32",
     ),
 }
+CONFIGS["micro"] = {
+    # ~0.6 M parameters: the same structure at toy widths, for the trainer's own tests.
+    **CONFIGS["tiny"],
+    "enc_embed_dim": 64,
+    "enc_depth": 1,
+    "enc_num_heads": 2,
+    "dec_embed_dim": 32,
+    "dec_depth": 1,
+    "dec_num_heads": 2,
+    "state_dec_num_heads": 2,
+    "state_size": 16,
+    "local_mem_size": 4,
+    "ray_enc_depth": 1,
+}
 
 
 def tiny_config_from(cfg: dict) -> TinyConfig:

@@ -73,7 +73,8 @@ def _append_csv(path: Path, fields: list[str], row: dict) -> None:
 
 @torch.no_grad()
 def validate(model, val_seqs) -> dict:
-    """Held-out 16-frame streams: Abs Rel (median scale) and ATE (Sim(3)) vs trivial baselines."""
+    """Held-out streams (``--val-frames`` long): Abs Rel (median scale), ATE (Sim(3)),
+    and the same metrics of the trivial baselines (constant depth, identity poses)."""
     model.eval()
     ar, at, arc, ati = [], [], [], []
     for s in val_seqs:
@@ -92,6 +93,28 @@ def validate(model, val_seqs) -> dict:
         "abs_rel_const": float(np.mean(arc)),
         "ate_identity": float(np.mean(ati)),
     }
+
+
+def load_init(model: torch.nn.Module, path: Path) -> None:
+    """Load model weights only from a ``.safetensors`` weights file or a ``ckpt.pt``."""
+    if not path.is_file():
+        raise SystemExit(f"--init: no file at {path}")
+    if path.suffix == ".safetensors":
+        from safetensors.torch import load_file
+
+        state = load_file(str(path))
+    else:
+        state = torch.load(path, map_location="cpu", weights_only=False)["model"]
+    own = model.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    resized = sorted(k for k in set(own) & set(state) if own[k].shape != state[k].shape)
+    if missing or unexpected or resized:
+        raise SystemExit(
+            f"--init {path}: weights do not fit --config (missing {missing[:3]}, "
+            f"unexpected {unexpected[:3]}, other shapes {resized[:3]})"
+        )
+    model.load_state_dict(state)
 
 
 def save_ckpt(path: Path, model, opt, step: int, args) -> None:
@@ -133,6 +156,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ckpt-every", type=int, default=200)
     ap.add_argument("--resume", action="store_true")
     ap.add_argument(
+        "--init",
+        type=Path,
+        default=None,
+        help="start a new run (step 0, fresh optimiser and schedule) from these weights "
+        "(a weights .safetensors or a ckpt.pt); the architecture must match --config",
+    )
+    ap.add_argument(
+        "--val-frames", type=int, default=16, help="frames per held-out validation stream"
+    )
+    ap.add_argument(
+        "--keep-val-weights",
+        action="store_true",
+        help="also write weights_stepN.safetensors at every validation, for checkpoint choice",
+    )
+    ap.add_argument(
         "--stop-after", type=int, default=None, help="checkpoint and exit after this step"
     )
     args = ap.parse_args(argv)
@@ -154,12 +192,15 @@ def main(argv: list[str] | None = None) -> int:
         start = int(ck["step"])
         print(f"resumed at step {start}", flush=True)
     else:
+        if args.init is not None:
+            load_init(model, args.init)
+            print(f"initialised from {args.init}", flush=True)
         for p in (args.out / "log.csv", args.out / "val.csv"):
             p.unlink(missing_ok=True)
 
     cache_path = args.cache or args.out / "train_cache.npz"
     cache = build_cache(cache_path, args.num_seqs, args.seq_len, args.data)
-    val_seqs = [render_sequence(args.data, s, 16) for s in VAL_SEEDS]
+    val_seqs = [render_sequence(args.data, s, args.val_frames) for s in VAL_SEEDS]
     n_params = sum(p.numel() for p in model.parameters())
     print(f"config {args.config}: {n_params / 1e6:.2f} M params; {json.dumps(cfg)}", flush=True)
 
@@ -224,6 +265,9 @@ def main(argv: list[str] | None = None) -> int:
             v = validate(model, val_seqs)
             _append_csv(args.out / "val.csv", VAL_FIELDS, {"step": done, **v})
             print(f"val {done}: {json.dumps(v)}", flush=True)
+            if args.keep_val_weights:
+                extra = {"steps": str(done), "seed": str(args.seed)}
+                save_weights(model, cfg, args.out / f"weights_step{done}.safetensors", extra)
         stop = args.stop_after is not None and done >= args.stop_after
         if done % args.ckpt_every == 0 or done == args.steps or stop:
             save_ckpt(ckpt_path, model, opt, done, args)

@@ -1,0 +1,165 @@
+"""The trainer of the shipped weights (``training/``): objective, batches, resume, init, choice.
+
+Runs ``train.py`` on the ``micro`` configuration (same structure as ``tiny``, toy widths)
+with a two-scene cache, so a few steps take seconds. Checks the properties issue #6 asks
+of the training script: deterministic by seed, resumable bit-identically, and that the
+objective is CUT3R's (scale-invariant, confidence-weighted).
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+TRAINING_DIR = Path(__file__).resolve().parents[1] / "training"
+
+
+@pytest.fixture(scope="module")
+def tr():
+    """The training modules, imported from training/ (then removed from sys.path)."""
+    sys.path.insert(0, str(TRAINING_DIR))
+    try:
+        mods = {n: importlib.import_module(n) for n in ("train", "objective", "data", "model_io")}
+        mods["select_weights"] = importlib.import_module("select_weights")
+    finally:
+        sys.path.remove(str(TRAINING_DIR))
+    return mods
+
+
+def _train(tr, out: Path, *extra: str) -> int:
+    args = [
+        "--out", str(out), "--config", "micro", "--cache", str(out.parent / "cache.npz"),
+        "--num-seqs", "2", "--seq-len", "8", "--min-frames", "2", "--max-frames", "4",
+        "--frames-per-batch", "4", "--val-frames", "3", "--log-every", "2",
+        "--val-every", "3", "--ckpt-every", "100", "--warmup", "2",
+        "--threads", str(torch.get_num_threads()),
+    ]  # fmt: skip
+    return tr["train"].main([*args, *extra])
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def test_stopped_and_resumed_run_equals_uninterrupted_run(tr, tmp_path: Path) -> None:
+    assert _train(tr, tmp_path / "full", "--steps", "6") == 0
+    assert _train(tr, tmp_path / "cut", "--steps", "6", "--stop-after", "3") == 0
+    assert _train(tr, tmp_path / "cut", "--steps", "6", "--resume") == 0
+    a = torch.load(tmp_path / "full" / "ckpt.pt", weights_only=False)
+    b = torch.load(tmp_path / "cut" / "ckpt.pt", weights_only=False)
+    assert a["step"] == b["step"] == 6
+    for k, v in a["model"].items():
+        assert torch.equal(v, b["model"][k]), k
+    loss = [(r["step"], r["loss"]) for r in _rows(tmp_path / "full" / "log.csv")]
+    assert loss == [(r["step"], r["loss"]) for r in _rows(tmp_path / "cut" / "log.csv")]
+    assert [r["step"] for r in _rows(tmp_path / "full" / "val.csv")] == ["3", "6"]
+    assert (tmp_path / "full" / "weights.safetensors").is_file()
+    assert (tmp_path / "full" / "curves.png").is_file()
+
+
+def test_resume_without_checkpoint_is_a_clear_error(tr, tmp_path: Path, capsys) -> None:
+    assert _train(tr, tmp_path / "none", "--steps", "2", "--resume") == 2
+    assert "no checkpoint" in capsys.readouterr().err
+
+
+def test_init_loads_weights_and_refuses_another_architecture(tr, tmp_path: Path) -> None:
+    assert _train(tr, tmp_path / "a", "--steps", "3", "--keep-val-weights") == 0
+    weights = tmp_path / "a" / "weights_step3.safetensors"
+    model, _ = tr["model_io"].build_model("micro")
+    tr["train"].load_init(model, weights)
+    saved = torch.load(tmp_path / "a" / "ckpt.pt", weights_only=False)["model"]
+    for k, v in model.state_dict().items():
+        assert torch.equal(v, saved[k]), k
+    other, _ = tr["model_io"].build_model("tiny")
+    with pytest.raises(SystemExit, match="do not fit --config"):
+        tr["train"].load_init(other, weights)
+    with pytest.raises(SystemExit, match="no file"):
+        tr["train"].load_init(model, tmp_path / "missing.safetensors")
+    # a new run from --init starts at step 0 and trains (its first val is at step 3)
+    assert _train(tr, tmp_path / "b", "--steps", "3", "--init", str(weights)) == 0
+    assert torch.load(tmp_path / "b" / "ckpt.pt", weights_only=False)["step"] == 3
+
+
+def _targets(tr, b: int = 1, t: int = 3):
+    rng = np.random.default_rng(0)
+    depth = torch.from_numpy(rng.uniform(1.0, 4.0, (b, t, 6, 8)).astype(np.float32))
+    c2w = np.tile(np.eye(4), (b, t, 1, 1))
+    c2w[:, :, :3, 3] = rng.normal(size=(b, t, 3))
+    c2w[:, 0] = np.eye(4)
+    K = torch.tensor([[6.0, 0, 4], [0, 6.0, 3], [0, 0, 1]], dtype=torch.float64)
+    return tr["objective"].make_targets(depth, torch.from_numpy(c2w), K)
+
+
+def test_objective_is_scale_invariant_and_confidence_weighted(tr) -> None:
+    obj = tr["objective"]
+    gt = _targets(tr)
+    one = torch.ones(gt.pts_self.shape[:-1])
+    pose = gt.rel_pose.clone()
+    pose[..., :3] *= 2.5
+    # a prediction that is the ground truth at another scale has zero loss (c = 1)
+    terms = obj.cut3r_loss(2.5 * gt.pts_self, one, 2.5 * gt.pts_world, one, pose, gt)
+    assert float(terms.total) == pytest.approx(0.0, abs=1e-6)
+    # exact prediction with confidence 2: each point term is −α·log 2
+    terms = obj.cut3r_loss(gt.pts_self, 2 * one, gt.pts_world, 2 * one, gt.rel_pose, gt)
+    assert float(terms.self_pts) == pytest.approx(-0.2 * np.log(2), rel=1e-6)
+    assert float(terms.total) == pytest.approx(-0.4 * np.log(2), rel=1e-6)
+    # a unit offset of every self-view point: error 1/z_gt, times the confidence
+    shifted = gt.pts_self + torch.tensor([1.0, 0.0, 0.0])
+    z_gt = float(gt.pts_world.norm(dim=-1).mean())
+    terms = obj.cut3r_loss(shifted, 3 * one, gt.pts_world, one, gt.rel_pose, gt)
+    want = 3 / z_gt - 0.2 * np.log(3)
+    assert float(terms.self_pts) == pytest.approx(want, rel=1e-5)
+
+
+def test_targets_put_the_first_camera_at_the_origin(tr) -> None:
+    gt = _targets(tr)
+    torch.testing.assert_close(gt.pts_world[:, 0], gt.pts_self[:, 0])
+    torch.testing.assert_close(gt.rel_pose[:, 0], torch.tensor([[0.0, 0, 0, 1, 0, 0, 0]]))
+
+
+def test_batches_are_a_function_of_seed_and_step(tr) -> None:
+    data = tr["data"]
+    n, length = 3, 10
+    rng = np.random.default_rng(1)
+    cache = data.Cache(
+        rng.integers(0, 255, (n, length, 6, 8, 3), dtype=np.uint8),
+        rng.uniform(1, 2, (n, length, 6, 8)).astype(np.float32),
+        np.tile(np.eye(4), (n, length, 1, 1)),
+        np.eye(3),
+    )
+    for step in range(20):
+        a = data.sample_batch(cache, 0, step, 4, 8, 16, 3)
+        b = data.sample_batch(cache, 0, step, 4, 8, 16, 3)
+        assert torch.equal(a.imgs, b.imgs)
+        bsz, t = a.imgs.shape[:2]
+        assert 4 <= t <= 8 and bsz == max(1, 16 // t)
+        assert float(a.imgs.min()) >= -1.0 and float(a.imgs.max()) <= 1.0
+    c = data.sample_batch(cache, 1, 0, 4, 8, 16, 3)
+    d = data.sample_batch(cache, 0, 0, 4, 8, 16, 3)
+    assert c.imgs.shape != d.imgs.shape or not torch.equal(c.imgs, d.imgs)
+
+
+def test_select_weights_takes_the_smallest_ratio_sum(tr, tmp_path: Path, capsys) -> None:
+    rows = [
+        "step,abs_rel,ate,abs_rel_const,ate_identity",
+        "250,0.30,0.10,0.60,0.40",  # 0.50 + 0.25 = 0.75
+        "500,0.24,0.20,0.60,0.40",  # 0.40 + 0.50 = 0.90
+        "750,0.27,0.12,0.60,0.40",  # 0.45 + 0.30 = 0.75 (tie: the earlier step wins)
+        "1000,0.06,0.04,0.60,0.40",  # best, but its weights were not kept
+    ]
+    (tmp_path / "val.csv").write_text("\n".join(rows) + "\n")
+    for step in (250, 500, 750):
+        (tmp_path / f"weights_step{step}.safetensors").write_bytes(str(step).encode())
+    out = tmp_path / "chosen.safetensors"
+    assert tr["select_weights"].main([str(tmp_path), "--copy", str(out)]) == 0
+    assert capsys.readouterr().out.strip().splitlines()[-1] == "chosen step: 250"
+    assert out.read_bytes() == b"250"
+    with pytest.raises(SystemExit, match=r"val\.csv"):
+        tr["select_weights"].main([str(tmp_path / "nowhere")])

@@ -1,0 +1,82 @@
+"""Choose a run's checkpoint on validation, by a rule fixed before looking at test numbers.
+
+Usage::
+
+    python plugins/memix-plugin-cut3r/training/select_weights.py RUN_DIR [--copy OUT.safetensors]
+
+Reads ``RUN_DIR/val.csv`` (written by ``train.py``; run it with ``--val-frames 32
+--keep-val-weights`` so every validated step also has ``weights_stepN.safetensors``) and
+scores each validated step by the sum of two ratios on the validation streams (seeds
+9000–9003, never the test seeds): Abs Rel / constant-depth Abs Rel plus ATE / identity-pose
+ATE. Lower is better; both trivial baselines score 1 each. Prints the table (Markdown),
+then the chosen step as its last line, and with ``--copy`` copies that step's weights.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import shutil
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+
+@dataclass(frozen=True)
+class Scored:
+    step: int
+    depth_ratio: float
+    ate_ratio: float
+
+    @property
+    def total(self) -> float:
+        return self.depth_ratio + self.ate_ratio
+
+
+def read_scores(run: Path) -> list[Scored]:
+    """One :class:`Scored` per row of ``run/val.csv`` whose weights file exists."""
+    path = run / "val.csv"
+    if not path.is_file():
+        raise SystemExit(f"{path}: no validation log (train.py writes it every --val-every)")
+    out = []
+    with path.open() as f:
+        for row in csv.DictReader(f):
+            step = int(row["step"])
+            if not (run / f"weights_step{step}.safetensors").is_file():
+                continue
+            out.append(
+                Scored(
+                    step,
+                    float(row["abs_rel"]) / float(row["abs_rel_const"]),
+                    float(row["ate"]) / float(row["ate_identity"]),
+                )
+            )
+    if not out:
+        raise SystemExit(
+            f"{run}: no validated step has weights_stepN.safetensors; train with --keep-val-weights"
+        )
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("run", type=Path)
+    ap.add_argument("--copy", type=Path, default=None, help="copy the chosen weights here")
+    a = ap.parse_args(argv)
+    scores = read_scores(a.run)
+    best = min(scores, key=lambda s: (s.total, s.step))
+    print("| step | Abs Rel / constant | ATE / identity | sum |")
+    print("|---|---|---|---|")
+    for s in scores:
+        mark = "**" if s is best else ""
+        print(f"| {s.step} | {s.depth_ratio:.3f} | {s.ate_ratio:.3f} | {mark}{s.total:.3f}{mark} |")
+    if a.copy is not None:
+        tmp = a.copy.with_name(a.copy.name + ".tmp")
+        shutil.copyfile(a.run / f"weights_step{best.step}.safetensors", tmp)
+        tmp.replace(a.copy)
+    print(f"chosen step: {best.step}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
