@@ -25,8 +25,8 @@ def tr():
     """The training modules, imported from training/ (then removed from sys.path)."""
     sys.path.insert(0, str(TRAINING_DIR))
     try:
-        mods = {n: importlib.import_module(n) for n in ("train", "objective", "data", "model_io")}
-        mods["select_weights"] = importlib.import_module("select_weights")
+        names = ("train", "objective", "data", "model_io", "select_weights", "depth_error_bins")
+        mods = {n: importlib.import_module(n) for n in names}
     finally:
         sys.path.remove(str(TRAINING_DIR))
     return mods
@@ -116,6 +116,34 @@ def test_objective_is_scale_invariant_and_confidence_weighted(tr) -> None:
     terms = obj.cut3r_loss(shifted, 3 * one, gt.pts_world, one, gt.rel_pose, gt)
     want = 3 / z_gt - 0.2 * np.log(3)
     assert float(terms.self_pts) == pytest.approx(want, rel=1e-5)
+
+
+def test_objective_variants_vanish_at_the_solution_and_weight_near_points(tr) -> None:
+    obj = tr["objective"]
+    gt = _targets(tr)
+    one = torch.ones(gt.pts_self.shape[:-1])
+    pose = gt.rel_pose.clone()
+    pose[..., :3] *= 0.5
+    scaled = (0.5 * gt.pts_self, one, 0.5 * gt.pts_world, one, pose, gt)
+    for kw in ({"loss_in_log": True}, {"log_depth_weight": 2.0}):
+        assert float(obj.cut3r_loss(*scaled, **kw).total) == pytest.approx(0.0, abs=1e-6)
+    x = torch.tensor([[3.0, 0.0, 4.0]])  # radius 5
+    torch.testing.assert_close(obj.log_norm(x), x / 5 * np.log(6.0))
+    # the log-depth term is the mean |log ẑ − log z|: every depth 10 % too deep gives log 1.1
+    deeper = gt.pts_self.clone()
+    deeper[..., 2] *= 1.1
+    plain = obj.cut3r_loss(deeper, one, gt.pts_world, one, gt.rel_pose, gt)
+    extra = obj.cut3r_loss(deeper, one, gt.pts_world, one, gt.rel_pose, gt, log_depth_weight=2.0)
+    assert float(extra.total - plain.total) == pytest.approx(2 * np.log(1.1), rel=1e-4)
+
+
+def test_depth_error_bins_split_abs_rel_by_nearness(tr) -> None:
+    gt = np.array([[[1.0, 1.0, 1.0, 0.25]]])  # median 1: three pixels at q = 1, one at 0.25
+    pred = np.array([[[1.0, 1.0, 1.0, 1.0]]])  # scale 1; the near pixel is 4x too deep
+    bins = tr["depth_error_bins"].error_bins(pred, gt)
+    assert bins[0] == pytest.approx((0.25, 3.0, 0.75))  # q < 0.5: error 3, adds 3/4
+    assert bins[2] == pytest.approx((0.75, 0.0, 0.0))
+    assert sum(c for _, _, c in bins) == pytest.approx(0.75)  # = Abs Rel
 
 
 def test_targets_put_the_first_camera_at_the_origin(tr) -> None:

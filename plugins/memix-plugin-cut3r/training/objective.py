@@ -178,6 +178,12 @@ class LossTerms:
     world_err: torch.Tensor
 
 
+def log_norm(x: torch.Tensor) -> torch.Tensor:
+    """x [..., 3] → x / ‖x‖ · log(1 + ‖x‖) (direction kept, radius log-compressed)."""
+    r = x.norm(dim=-1, keepdim=True)
+    return x / r.clamp_min(1e-8) * torch.log1p(r)
+
+
 def cut3r_loss(
     pred_self: torch.Tensor,
     conf_self: torch.Tensor,
@@ -187,21 +193,34 @@ def cut3r_loss(
     gt: Targets,
     alpha: float = 0.2,
     pose_weight: float = 1.0,
+    loss_in_log: bool = False,
+    log_depth_weight: float = 0.0,
 ) -> LossTerms:
-    """The objective of the module docstring. Returns the total and its terms (scalars)."""
+    """The objective of the module docstring. Returns the total and its terms (scalars).
+
+    ``loss_in_log`` (off in CUT3R; MASt3R's ``loss_in_log`` option) compares the normalised
+    point maps after mapping each point x to x / ‖x‖ · log(1 + ‖x‖), which weights near
+    points more than far ones. ``log_depth_weight`` (not in CUT3R) adds that weight times
+    mean |log ẑ − log z| of the normalised self-view depths, a relative-error term.
+    """
     dims = (1, 2, 3)
     z_gt = gt.pts_world.norm(dim=-1).mean(dims).clamp_min(1e-8)  # [B]
     z_pr = pred_world.norm(dim=-1).mean(dims).clamp_min(1e-8)
     sg = z_gt[:, None, None, None, None]
     sp = z_pr[:, None, None, None, None]
-    d_self = (pred_self / sp - gt.pts_self / sg).norm(dim=-1)
-    d_world = (pred_world / sp - gt.pts_world / sg).norm(dim=-1)
+    warp = log_norm if loss_in_log else (lambda x: x)
+    d_self = (warp(pred_self / sp) - warp(gt.pts_self / sg)).norm(dim=-1)
+    d_world = (warp(pred_world / sp) - warp(gt.pts_world / sg)).norm(dim=-1)
     l_self = (d_self * conf_self - alpha * conf_self.log()).mean()
     l_world = (d_world * conf_world - alpha * conf_world.log()).mean()
     t_err = pred_pose[..., :3] / z_pr[:, None, None] - gt.rel_pose[..., :3] / z_gt[:, None, None]
     l_t = t_err.norm(dim=-1).mean()
     l_q = (pred_pose[..., 3:] - gt.rel_pose[..., 3:]).norm(dim=-1).mean()
     total = l_self + l_world + pose_weight * (l_t + l_q)
+    if log_depth_weight:
+        z_hat = (pred_self[..., 2] / sp[..., 0]).clamp_min(1e-4)
+        z = (gt.pts_self[..., 2] / sg[..., 0]).clamp_min(1e-4)
+        total = total + log_depth_weight * (z_hat.log() - z.log()).abs().mean()
     return LossTerms(
         total, l_self, l_world, l_t, l_q, d_self.mean().detach(), d_world.mean().detach()
     )

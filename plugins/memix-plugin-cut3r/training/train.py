@@ -150,6 +150,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seq-len", type=int, default=48)
     ap.add_argument("--pose-weight", type=float, default=1.0)
     ap.add_argument("--alpha", type=float, default=0.2)
+    ap.add_argument(
+        "--loss-in-log",
+        action="store_true",
+        help="compare points after x/|x|·log(1+|x|) (MASt3R's option; CUT3R does not)",
+    )
+    ap.add_argument(
+        "--log-depth-weight",
+        type=float,
+        default=0.0,
+        help="weight of an extra mean |log ẑ − log z| self-view depth term (not in CUT3R)",
+    )
     ap.add_argument("--config", default="tiny", help="architecture preset (see model_io.CONFIGS)")
     ap.add_argument("--log-every", type=int, default=20)
     ap.add_argument("--val-every", type=int, default=250)
@@ -230,6 +241,8 @@ def main(argv: list[str] | None = None) -> int:
             gt,
             alpha=args.alpha,
             pose_weight=args.pose_weight,
+            loss_in_log=args.loss_in_log,
+            log_depth_weight=args.log_depth_weight,
         )
         if not torch.isfinite(terms.total):
             print(f"non-finite loss at step {step}; skipping batch", flush=True)
