@@ -97,7 +97,8 @@ def test_ate_at_most_half_of_identity_poses(measured) -> None:
     strict=True,
     reason="issue #6 bar not reached: the shipped weights give mean Abs Rel "
     "0.434 vs 0.687 for constant depth (ratio 0.63 > 0.5); see "
-    "docs/experiments.md §3. Remove this marker once better weights pass.",
+    "docs/experiments.md §3, and §2.4 for fine-tunes that did not close the gap. "
+    "Remove this marker once better weights pass.",
 )
 def test_abs_rel_at_most_half_of_constant_depth(measured) -> None:
     assert measured["abs_rel"] <= 0.5 * measured["abs_rel_constant_depth"], measured

@@ -8,7 +8,8 @@ Per sequence of T frames (B sequences in a batch):
 * scale normalisation (``avg_dis``): the GT is divided by z_gt = the mean distance to the
   origin of all GT world points of the sequence; the prediction by z_pr, the same mean over
   the predicted world (cross-view) points. The same factor divides that side's self-view
-  points and pose translations;
+  points and pose translations. (CUT3R's code averages over self-view and world points
+  together, weighted by the detached log-confidence; see docs/experiments.md §2.2);
 * confidence-weighted regression (``ConfLoss(L21)``) for both point maps:
   ``mean(‖x̂ − x‖ · c − α · log c)`` with c ≥ 1 the head's confidence, α = 0.2;
 * pose loss: ``mean_t ‖t̂_t − t_t‖ + ‖q̂_t − q_t‖`` after the same normalisation.
