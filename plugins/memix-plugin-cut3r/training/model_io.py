@@ -39,6 +39,18 @@ CONFIGS: dict[str, dict] = {
         encoder_rope_dtype="float32",
     ),
 }
+CONFIGS["tiny-encoder"] = {
+    # ~5.2 M parameters (as tiny): D = 64 shrinks the pose retriever (width 2D) and frees the budget for
+    # a wider, deeper image encoder (docs/experiments.md §2.5).
+    **CONFIGS["tiny"],
+    "enc_embed_dim": 192,
+    "enc_depth": 6,
+    "enc_num_heads": 6,
+    "dec_embed_dim": 64,
+    "dec_num_heads": 4,
+    "state_dec_num_heads": 4,
+    "ray_enc_depth": 1,
+}
 CONFIGS["micro"] = {
     # ~0.6 M parameters: the same structure at toy widths, for the trainer's own tests.
     **CONFIGS["tiny"],
