@@ -187,7 +187,15 @@ def test_select_weights_takes_the_smallest_ratio_sum(tr, tmp_path: Path, capsys)
         (tmp_path / f"weights_step{step}.safetensors").write_bytes(str(step).encode())
     out = tmp_path / "chosen.safetensors"
     assert tr["select_weights"].main([str(tmp_path), "--copy", str(out)]) == 0
-    assert capsys.readouterr().out.strip().splitlines()[-1] == "chosen step: 250"
+    assert capsys.readouterr().out.strip().splitlines()[-1] == f"chosen: {tmp_path.name} step 250"
     assert out.read_bytes() == b"250"
+    # across runs: a second run with a better kept step wins
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "val.csv").write_text(rows[0] + "\n" + "500,0.12,0.08,0.60,0.40\n")  # 0.2 + 0.2
+    (other / "weights_step500.safetensors").write_bytes(b"other500")
+    assert tr["select_weights"].main([str(tmp_path), str(other), "--copy", str(out)]) == 0
+    assert capsys.readouterr().out.strip().splitlines()[-1] == "chosen: other step 500"
+    assert out.read_bytes() == b"other500"
     with pytest.raises(SystemExit, match=r"val\.csv"):
         tr["select_weights"].main([str(tmp_path / "nowhere")])

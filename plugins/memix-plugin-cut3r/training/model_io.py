@@ -40,8 +40,8 @@ CONFIGS: dict[str, dict] = {
     ),
 }
 CONFIGS["tiny-encoder"] = {
-    # ~5.2 M parameters (as tiny): D = 64 shrinks the pose retriever (width 2D) and frees the budget for
-    # a wider, deeper image encoder (docs/experiments.md §2.5).
+    # ~5.2 M parameters (as tiny): D = 64 shrinks the pose retriever (width 2D) and frees
+    # the budget for a wider, deeper image encoder (docs/experiments.md §2.5).
     **CONFIGS["tiny"],
     "enc_embed_dim": 192,
     "enc_depth": 6,

@@ -2,14 +2,16 @@
 
 Usage::
 
-    python plugins/memix-plugin-cut3r/training/select_weights.py RUN_DIR [--copy OUT.safetensors]
+    python plugins/memix-plugin-cut3r/training/select_weights.py RUN_DIR [RUN_DIR ...] \
+        [--copy OUT.safetensors]
 
-Reads ``RUN_DIR/val.csv`` (written by ``train.py``; run it with ``--val-frames 32
+Reads each ``RUN_DIR/val.csv`` (written by ``train.py``; run it with ``--val-frames 32
 --keep-val-weights`` so every validated step also has ``weights_stepN.safetensors``) and
 scores each validated step by the sum of two ratios on the validation streams (seeds
 9000–9003, never the test seeds): Abs Rel / constant-depth Abs Rel plus ATE / identity-pose
 ATE. Lower is better; both trivial baselines score 1 each. Prints the table (Markdown),
-then the chosen step as its last line, and with ``--copy`` copies that step's weights.
+then the chosen run and step as its last line, and with ``--copy`` copies that step's
+weights. Ties go to the run listed first, then to the earlier step.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from pathlib import Path
 
 @dataclass(frozen=True)
 class Scored:
+    run: Path
     step: int
     depth_ratio: float
     ate_ratio: float
@@ -46,6 +49,7 @@ def read_scores(run: Path) -> list[Scored]:
                 continue
             out.append(
                 Scored(
+                    run,
                     step,
                     float(row["abs_rel"]) / float(row["abs_rel_const"]),
                     float(row["ate"]) / float(row["ate_identity"]),
@@ -60,21 +64,24 @@ def read_scores(run: Path) -> list[Scored]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("run", type=Path)
+    ap.add_argument("runs", type=Path, nargs="+")
     ap.add_argument("--copy", type=Path, default=None, help="copy the chosen weights here")
     a = ap.parse_args(argv)
-    scores = read_scores(a.run)
-    best = min(scores, key=lambda s: (s.total, s.step))
-    print("| step | Abs Rel / constant | ATE / identity | sum |")
-    print("|---|---|---|---|")
+    scores = [s for run in a.runs for s in read_scores(run)]
+    best = min(scores, key=lambda s: (s.total, a.runs.index(s.run), s.step))
+    print("| run | step | Abs Rel / constant | ATE / identity | sum |")
+    print("|---|---|---|---|---|")
     for s in scores:
         mark = "**" if s is best else ""
-        print(f"| {s.step} | {s.depth_ratio:.3f} | {s.ate_ratio:.3f} | {mark}{s.total:.3f}{mark} |")
+        print(
+            f"| {s.run.name} | {s.step} | {s.depth_ratio:.3f} | {s.ate_ratio:.3f} | "
+            f"{mark}{s.total:.3f}{mark} |"
+        )
     if a.copy is not None:
         tmp = a.copy.with_name(a.copy.name + ".tmp")
-        shutil.copyfile(a.run / f"weights_step{best.step}.safetensors", tmp)
+        shutil.copyfile(best.run / f"weights_step{best.step}.safetensors", tmp)
         tmp.replace(a.copy)
-    print(f"chosen step: {best.step}")
+    print(f"chosen: {best.run.name} step {best.step}")
     return 0
 
 
