@@ -1,7 +1,7 @@
 """``memix demo``: the shipped tiny CUT3R on a held-out synthetic stream, four update rules.
 
 The plugin ships ``weights/cut3r-synth-tiny.safetensors``: a tiny CUT3R-architecture
-network (5.3 M parameters, 64×48 input, patch 8, S = 64 state tokens) trained on
+network (5.2 M parameters, 64×48 input, patch 8, S = 64 state tokens) trained on
 ``memix stream synth`` scenes by ``plugins/memix-plugin-cut3r/training/train.py``. Training
 used scene seeds ≥ 10 000; the demo and the tests use seeds below that, so every stream
 here is unseen.
