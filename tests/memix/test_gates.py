@@ -18,14 +18,7 @@ from memix.builtins.selectors import AllSelector
 from memix.builtins.writers import SingleWriter
 from memix.session import UpdateSession
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """Tiny tensors: one thread avoids OpenMP spin contention on small shared CPUs."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _session(gate_cls, spec: StateSpec) -> UpdateSession:

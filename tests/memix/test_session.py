@@ -11,14 +11,7 @@ from memix.adapter import FrameTokens, StateSpec
 from memix.policy import UpdatePolicy, load_policy
 from memix.session import UpdateSession
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """Tiny tensors: one thread avoids OpenMP spin contention on small shared CPUs."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 SPEC = StateSpec(num_tokens=12, dim=4, num_layers=2, grid=(3, 4), num_prefix_keys=1)
