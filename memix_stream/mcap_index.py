@@ -80,6 +80,19 @@ def build_index(f: BinaryIO, path: str) -> McapIndex:
     return idx
 
 
+def _add_definition(idx: McapIndex, op: int, b: Buf) -> bool:
+    """Register a Schema or Channel record's body into ``idx``; False (ignored) for other ops."""
+    if op == OP_SCHEMA:
+        schema = parse_schema(b)
+        idx.schemas[schema.id] = schema
+    elif op == OP_CHANNEL:
+        channel = parse_channel(b)
+        idx.channels[channel.id] = channel
+    else:
+        return False
+    return True
+
+
 def _from_summary(f: BinaryIO, idx: McapIndex) -> bool:
     size = idx.size
     if size < 8 + FOOTER_LEN + 8:
@@ -103,13 +116,7 @@ def _from_summary(f: BinaryIO, idx: McapIndex) -> bool:
         while pos < len(summ):
             op, b0, b1 = record_at(summ, pos, len(summ))
             b = Buf(summ, b0, b1)
-            if op == OP_SCHEMA:
-                s = parse_schema(b)
-                idx.schemas[s.id] = s
-            elif op == OP_CHANNEL:
-                c = parse_channel(b)
-                idx.channels[c.id] = c
-            elif op == OP_CHUNK_INDEX:
+            if op == OP_CHUNK_INDEX:
                 b.u64(), b.u64()
                 start, length = b.u64(), b.u64()
                 mio: dict[int, int] = {}
@@ -143,6 +150,8 @@ def _from_summary(f: BinaryIO, idx: McapIndex) -> bool:
                     idx.problems.append(
                         f"metadata record at byte {moff} is damaged ({exc}); skipped"
                     )
+            else:
+                _add_definition(idx, op, b)
             pos = b1
     except (Malformed, struct.error):
         return False
@@ -298,13 +307,7 @@ def _scan(f: BinaryIO, idx: McapIndex, pos: int) -> None:
                     pending_ix.append((cid, arr))
             elif op in (OP_SCHEMA, OP_CHANNEL, OP_METADATA):
                 b = Buf(f.read(n))
-                if op == OP_SCHEMA:
-                    s = parse_schema(b)
-                    idx.schemas[s.id] = s
-                elif op == OP_CHANNEL:
-                    c = parse_channel(b)
-                    idx.channels[c.id] = c
-                else:
+                if not _add_definition(idx, op, b):
                     try:
                         idx.metadata.append((b.string(), b.str_map()))
                     except Malformed as exc:
@@ -390,15 +393,11 @@ def _list_records(
                     break
                 raise
             b = Buf(data, b0, b1)
-            if op == OP_SCHEMA:
-                s = parse_schema(b)
-                idx.schemas[s.id] = s
-            elif op == OP_CHANNEL:
-                ch = parse_channel(b)
-                idx.channels[ch.id] = ch
-            elif op == OP_MESSAGE:
+            if op == OP_MESSAGE:
                 cid, _seq, lt = b.u16(), b.u32(), b.u64()
                 msgs.setdefault(cid, []).append((lt, p))
+            else:
+                _add_definition(idx, op, b)
             p = b1
     except Malformed as exc:
         raise StreamCorruptError(
