@@ -35,25 +35,10 @@ import time
 import numpy as np
 import torch
 
+from memix.evaluation.procmem import reset_peak_rss, status_kb
+
 RULES = ("cut3r", "cut3r_memix", "ttt3r", "ttt3r_memix")
 BASES = {"cut3r_memix": "cut3r", "ttt3r_memix": "ttt3r"}
-
-
-def _status_kb(field: str) -> int:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith(field + ":"):
-                return int(line.split()[1])
-    raise RuntimeError(f"no {field} in /proc/self/status")
-
-
-def _reset_peak() -> bool:
-    try:
-        with open("/proc/self/clear_refs", "w") as f:
-            f.write("5")
-        return True
-    except OSError:
-        return False
 
 
 def _shared_instances(n: int, config: str, seed: int):
@@ -109,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         f"parameters, {args.size}x{args.size} frames, {args.threads} thread(s), "
         f"setup {time.perf_counter() - t0:.1f} s"
     )
-    peak_ok = _reset_peak()
+    peak_ok = reset_peak_rss()
     times: dict[str, list[float]] = {r: [] for r in RULES}
     walls: dict[str, list[float]] = {r: [] for r in RULES}
     mems: dict[str, list[float]] = {r: [] for r in RULES}
@@ -117,12 +102,12 @@ def main(argv: list[str] | None = None) -> int:
     for i in range(n_frames):
         order = pair_order if i % 2 == 0 else pair_order[::-1]
         for rule in order:
-            rss0 = _status_kb("VmRSS")
-            _reset_peak()
+            rss0 = status_kb("VmRSS")
+            reset_peak_rss()
             t, c = time.perf_counter(), time.thread_time()
             pred = streams[rule].step(frames[i])
             dc, dt = time.thread_time() - c, time.perf_counter() - t
-            extra = (_status_kb("VmHWM") - rss0) / 1024 if peak_ok else float("nan")
+            extra = (status_kb("VmHWM") - rss0) / 1024 if peak_ok else float("nan")
             assert np.isfinite(pred.depth).all(), rule
             if i >= args.warmup:
                 times[rule].append(dc if args.threads == 1 else dt)

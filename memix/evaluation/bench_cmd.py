@@ -31,6 +31,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from memix.evaluation.procmem import peak_rss_bytes, reset_peak_rss
+
 __all__ = ["add_bench_parser", "bench_main", "measure"]
 
 BASES = ("cut3r", "ttt3r", "ttsa3r")
@@ -71,23 +73,6 @@ def add_bench_parser(subparsers: Any) -> None:
     p.add_argument("--json", default=None, help="also write the results to this JSON file")
     p.add_argument("--child", default=None, help=argparse.SUPPRESS)
     p.set_defaults(func=bench_main)
-
-
-def _peak_rss_bytes() -> int:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) * 1024
-    raise RuntimeError("VmHWM not found in /proc/self/status")
-
-
-def _reset_peak_rss() -> bool:
-    try:
-        with open("/proc/self/clear_refs", "w") as f:
-            f.write("5")
-        return True
-    except OSError:
-        return False
 
 
 def _frames(size: str, stream: str | None, n: int) -> Any:
@@ -150,10 +135,10 @@ def measure(
     if cuda:
         torch.cuda.synchronize()
         torch.cuda.reset_peak_memory_stats()
-    rss_reset = _reset_peak_rss()
+    rss_reset = reset_peak_rss()
 
     def peak() -> int:
-        return int(torch.cuda.max_memory_allocated()) if cuda else _peak_rss_bytes()
+        return int(torch.cuda.max_memory_allocated()) if cuda else peak_rss_bytes()
 
     marks: dict[int, int] = {}
     t0 = time.perf_counter()

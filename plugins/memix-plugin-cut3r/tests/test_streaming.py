@@ -7,19 +7,11 @@ import gc
 import numpy as np
 import pytest
 import torch
+from memix.evaluation.procmem import peak_rss_bytes
 
 from memix_cut3r.adapter import Cut3rAdapter
 from memix_cut3r.streaming import Cut3rStreamer
 from memix_cut3r.testing import make_frames
-
-
-def _peak_rss_bytes() -> int:
-    """Peak resident set size of this process (VmHWM)."""
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) * 1024
-    raise RuntimeError("no VmHWM in /proc/self/status")
 
 
 def _preds_equal(a, b) -> bool:
@@ -140,10 +132,10 @@ def test_memory_is_flat_over_500_frames(tiny_linear):
     with Cut3rStreamer(tiny_linear, policy="ttt3r_memix", size=64) as s:
         for _ in range(100):
             s.step(frame)
-        n0, peak0 = live_tensors(), _peak_rss_bytes()
+        n0, peak0 = live_tensors(), peak_rss_bytes()
         for _ in range(400):
             s.step(frame)
-        n1, peak1 = live_tensors(), _peak_rss_bytes()
+        n1, peak1 = live_tensors(), peak_rss_bytes()
         assert s.frames == 500
     assert n1 == n0, f"live tensors grew from {n0} to {n1} over 400 frames"
     # keeping every frame's state would cost 400 x 33 KB = 13 MiB; allow allocator noise only

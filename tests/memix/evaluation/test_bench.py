@@ -8,17 +8,6 @@ import sys
 
 import numpy as np
 
-from memix.evaluation.bench_cmd import _peak_rss_bytes, _reset_peak_rss
-
-
-def test_peak_rss_probe_sees_an_allocation() -> None:
-    assert _reset_peak_rss()
-    before = _peak_rss_bytes()
-    block = np.ones(64 * 2**20 // 8)  # 64 MiB, touched
-    after = _peak_rss_bytes()
-    assert after - before >= 48 * 2**20
-    del block
-
 
 def test_bench_cli(tmp_path) -> None:
     out = tmp_path / "bench.json"
