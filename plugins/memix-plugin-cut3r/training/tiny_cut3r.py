@@ -1,10 +1,11 @@
-"""A self-contained CUT3R-architecture network for training (fallback model).
+"""The training network: a self-contained CUT3R-architecture module (``train.py`` builds it).
 
-Used only when the plugin's own model package (``memix_cut3r.model``) is not importable.
 It follows docs/cut3r.md ("Model") exactly in structure and **state-dict key names**, so a
-state dict trained here loads into the plugin's faithful implementation for the same
-configuration. Only the parts needed for image-only streams are exercised (the ray-map
-encoder exists for key compatibility; the linear head without the RGB branch is used).
+state dict trained here loads into the plugin's faithful implementation
+(``memix_cut3r.model``) for the same configuration; ``tests/test_shipped_weights.py``
+checks that both compute the same outputs with the shipped weights. Only the parts needed
+for image-only streams are exercised (the ray-map encoder exists for key compatibility; the
+linear head without the RGB branch is used).
 
 Shapes: B batch, T frames, N = (H/p)(W/p) patch tokens, S state tokens, E encoder width,
 D decoder width, M local-memory tokens.
