@@ -25,7 +25,16 @@ def tr():
     """The training modules, imported from training/ (then removed from sys.path)."""
     sys.path.insert(0, str(TRAINING_DIR))
     try:
-        names = ("train", "objective", "data", "model_io", "select_weights", "depth_error_bins")
+        names = (
+            "train",
+            "objective",
+            "data",
+            "model_io",
+            "select_weights",
+            "depth_error_bins",
+            "validation",
+            "revalidate",
+        )
         mods = {n: importlib.import_module(n) for n in names}
     finally:
         sys.path.remove(str(TRAINING_DIR))
@@ -199,3 +208,52 @@ def test_select_weights_takes_the_smallest_ratio_sum(tr, tmp_path: Path, capsys)
     assert out.read_bytes() == b"other500"
     with pytest.raises(SystemExit, match=r"val\.csv"):
         tr["select_weights"].main([str(tmp_path / "nowhere")])
+    # --val-csv: the same rule on another validation file (here it prefers another step)
+    (other / "weights_step250.safetensors").write_bytes(b"other250")
+    (other / "val16.csv").write_text(
+        rows[0] + "\n" + "250,0.30,0.20,0.60,0.40\n" + "500,0.54,0.36,0.60,0.40\n"
+    )  # 1.0 and 1.8
+    assert tr["select_weights"].main([str(other), "--val-csv", "val16.csv"]) == 0
+    assert capsys.readouterr().out.strip().splitlines()[-1] == "chosen: other step 250"
+    with pytest.raises(SystemExit, match=r"val16\.csv.*revalidate"):
+        tr["select_weights"].main([str(tmp_path), "--val-csv", "val16.csv"])
+
+
+def test_validation_seeds_are_held_out(tr) -> None:
+    v = tr["validation"]
+    assert v.val_seeds(4) == (9000, 9001, 9002, 9003)
+    assert max(v.val_seeds(v.MAX_VAL_STREAMS)) < tr["data"].TRAIN_SEED_BASE
+    for bad in (0, v.MAX_VAL_STREAMS + 1):
+        with pytest.raises(ValueError, match="validation streams"):
+            v.val_seeds(bad)
+
+
+def test_revalidate_scores_kept_checkpoints_like_training_and_resumes(
+    tr, tmp_path: Path, capsys
+) -> None:
+    run = tmp_path / "run"
+    assert _train(tr, run, "--steps", "6", "--keep-val-weights") == 0
+    assert sorted(p.name for p in run.glob("weights_step*")) == [
+        "weights_step3.safetensors",
+        "weights_step6.safetensors",
+    ]
+    reval = tr["revalidate"].main
+    common = ["--streams", "4", "--frames", "3", "--threads", str(torch.get_num_threads())]
+    # with the training run's validation streams, the rows reproduce val.csv
+    assert reval([str(run), *common, "--name", "again.csv"]) == 0
+    want = _rows(run / "val.csv")
+    got = _rows(run / "again.csv")
+    assert [r["step"] for r in got] == ["3", "6"]
+    for w, g in zip(want, got, strict=True):
+        for k in ("abs_rel", "ate", "abs_rel_const", "ate_identity"):
+            assert float(g[k]) == pytest.approx(float(w[k]), rel=1e-6), (k, w, g)
+    # resumable: a second call scores nothing new; --min-step filters
+    assert reval([str(run), *common, "--name", "again.csv"]) == 0
+    assert len(_rows(run / "again.csv")) == 2
+    assert reval([str(run), *common, "--name", "late.csv", "--min-step", "4"]) == 0
+    assert [r["step"] for r in _rows(run / "late.csv")] == ["6"]
+    assert "0 checkpoints" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="--keep-val-weights"):
+        reval([str(run), *common, "--min-step", "7"])
+    with pytest.raises(SystemExit, match="--streams"):
+        reval([str(run), "--streams", "0"])

@@ -3,15 +3,16 @@
 Usage::
 
     python plugins/memix-plugin-cut3r/training/select_weights.py RUN_DIR [RUN_DIR ...] \
-        [--copy OUT.safetensors]
+        [--val-csv val.csv] [--copy OUT.safetensors]
 
 Reads each ``RUN_DIR/val.csv`` (written by ``train.py``; run it with ``--val-frames 32
---keep-val-weights`` so every validated step also has ``weights_stepN.safetensors``) and
-scores each validated step by the sum of two ratios on the validation streams (seeds
-9000–9003, never the test seeds): Abs Rel / constant-depth Abs Rel plus ATE / identity-pose
-ATE. Lower is better; both trivial baselines score 1 each. Prints the table (Markdown),
-then the chosen run and step as its last line, and with ``--copy`` copies that step's
-weights. Ties go to the run listed first, then to the earlier step.
+--keep-val-weights`` so every validated step also has ``weights_stepN.safetensors``), or
+the file named by ``--val-csv`` in the same format (``revalidate.py`` writes one on a wider
+validation set). Scores each validated step by the sum of two ratios on the validation
+streams (seeds 9000, 9001, …, never the test seeds): Abs Rel / constant-depth Abs Rel plus
+ATE / identity-pose ATE. Lower is better; both trivial baselines score 1 each. Prints the
+table (Markdown), then the chosen run and step as its last line, and with ``--copy``
+copies that step's weights. Ties go to the run listed first, then to the earlier step.
 """
 
 from __future__ import annotations
@@ -36,11 +37,14 @@ class Scored:
         return self.depth_ratio + self.ate_ratio
 
 
-def read_scores(run: Path) -> list[Scored]:
-    """One :class:`Scored` per row of ``run/val.csv`` whose weights file exists."""
-    path = run / "val.csv"
+def read_scores(run: Path, val_csv: str = "val.csv") -> list[Scored]:
+    """One :class:`Scored` per row of ``run/val_csv`` whose weights file exists."""
+    path = run / val_csv
     if not path.is_file():
-        raise SystemExit(f"{path}: no validation log (train.py writes it every --val-every)")
+        raise SystemExit(
+            f"{path}: no validation log (train.py writes val.csv every --val-every; "
+            "revalidate.py writes valN.csv)"
+        )
     out = []
     with path.open() as f:
         for row in csv.DictReader(f):
@@ -66,8 +70,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("runs", type=Path, nargs="+")
     ap.add_argument("--copy", type=Path, default=None, help="copy the chosen weights here")
+    ap.add_argument("--val-csv", default="val.csv", help="validation file in each run")
     a = ap.parse_args(argv)
-    scores = [s for run in a.runs for s in read_scores(run)]
+    scores = [s for run in a.runs for s in read_scores(run, a.val_csv)]
     best = min(scores, key=lambda s: (s.total, a.runs.index(s.run), s.step))
     print("| run | step | Abs Rel / constant | ATE / identity | sum |")
     print("|---|---|---|---|---|")

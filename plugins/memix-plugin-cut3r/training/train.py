@@ -29,13 +29,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import numpy as np
 import torch
-from data import build_cache, render_sequence, sample_batch, to_batch
+from data import build_cache, sample_batch
 from model_io import build_model, save_weights
 from objective import cut3r_loss, make_targets
 from rollout import rollout
-from valmetrics import abs_rel, ate
+from validation import VAL_FIELDS, val_streams, validate
 
 LOG_FIELDS = [
     "step",
@@ -51,8 +50,6 @@ LOG_FIELDS = [
     "world_err",
     "it_per_s",
 ]
-VAL_FIELDS = ["step", "abs_rel", "ate", "abs_rel_const", "ate_identity"]
-VAL_SEEDS = (9000, 9001, 9002, 9003)  # held-out (training seeds start at 10_000)
 
 
 def lr_at(step: int, base: float, total: int, warmup: int) -> float:
@@ -69,30 +66,6 @@ def _append_csv(path: Path, fields: list[str], row: dict) -> None:
         if new:
             w.writeheader()
         w.writerow(row)
-
-
-@torch.no_grad()
-def validate(model, val_seqs) -> dict:
-    """Held-out streams (``--val-frames`` long): Abs Rel (median scale), ATE (Sim(3)),
-    and the same metrics of the trivial baselines (constant depth, identity poses)."""
-    model.eval()
-    ar, at, arc, ati = [], [], [], []
-    for s in val_seqs:
-        b = to_batch(s.rgb[None], s.depth[None], s.c2w[None], s.K)
-        r = rollout(model, b.imgs)
-        depth = r.pts_self[0, ..., 2].numpy()
-        ar.append(abs_rel(depth, s.depth))
-        arc.append(abs_rel(np.ones_like(s.depth), s.depth))
-        gt_c = (np.linalg.inv(s.c2w[0]) @ s.c2w)[:, :3, 3]
-        at.append(ate(r.pose[0, :, :3].double().numpy(), gt_c))
-        ati.append(ate(np.zeros_like(gt_c), gt_c))
-    model.train()
-    return {
-        "abs_rel": float(np.mean(ar)),
-        "ate": float(np.mean(at)),
-        "abs_rel_const": float(np.mean(arc)),
-        "ate_identity": float(np.mean(ati)),
-    }
 
 
 def load_init(model: torch.nn.Module, path: Path) -> None:
@@ -177,6 +150,12 @@ def main(argv: list[str] | None = None) -> int:
         "--val-frames", type=int, default=16, help="frames per held-out validation stream"
     )
     ap.add_argument(
+        "--val-streams",
+        type=int,
+        default=4,
+        help="number of held-out validation streams (seeds 9000, 9001, …)",
+    )
+    ap.add_argument(
         "--keep-val-weights",
         action="store_true",
         help="also write weights_stepN.safetensors at every validation, for checkpoint choice",
@@ -211,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
 
     cache_path = args.cache or args.out / "train_cache.npz"
     cache = build_cache(cache_path, args.num_seqs, args.seq_len, args.data)
-    val_seqs = [render_sequence(args.data, s, args.val_frames) for s in VAL_SEEDS]
+    val_seqs = val_streams(args.data, args.val_streams, args.val_frames)
     n_params = sum(p.numel() for p in model.parameters())
     print(f"config {args.config}: {n_params / 1e6:.2f} M params; {json.dumps(cfg)}", flush=True)
 
