@@ -31,13 +31,24 @@ def _smooth(y: list[float], k: int = 10) -> list[float]:
     return out
 
 
-def plot(run: Path, marks: tuple[int, ...] = (), out: Path | None = None) -> Path:
+def plot(
+    run: Path,
+    marks: tuple[int, ...] = (),
+    out: Path | None = None,
+    val_csv: str = "val.csv",
+    val_label: str = "",
+) -> Path:
+    """Draw ``run``'s curves into ``out`` (default ``run/curves.png``); returns the path.
+
+    ``val_csv`` names the validation file drawn in the third panel, ``val_label`` describes
+    its streams in the panel's title (e.g. ``"4 streams × 32 frames"``).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    log, val = _read(run / "log.csv"), _read(run / "val.csv")
+    log, val = _read(run / "log.csv"), _read(run / val_csv)
     fig, ax = plt.subplots(1, 3, figsize=(15, 4))
     if log:
         s = log["step"]
@@ -55,7 +66,7 @@ def plot(run: Path, marks: tuple[int, ...] = (), out: Path | None = None) -> Pat
         ax[2].plot(s, val["abs_rel_const"], "--", label="Abs Rel (constant depth)")
         ax[2].plot(s, val["ate"], "s-", label="ATE (model)")
         ax[2].plot(s, val["ate_identity"], ":", label="ATE (identity poses)")
-        ax[2].set_title("held-out validation (16 frames)")
+        ax[2].set_title(f"held-out validation ({val_label or val_csv})")
     for a in ax:
         for m in marks:
             a.axvline(m, color="grey", ls=":", lw=1)
@@ -79,5 +90,7 @@ if __name__ == "__main__":
     ap.add_argument("run", type=Path)
     ap.add_argument("--mark", type=int, nargs="*", default=[])
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--val-csv", default="val.csv", help="validation file to draw")
+    ap.add_argument("--val-label", default="", help="what the validation streams are")
     a = ap.parse_args(sys.argv[1:])
-    print(plot(a.run, tuple(a.mark), a.out))
+    print(plot(a.run, tuple(a.mark), a.out, a.val_csv, a.val_label))

@@ -266,7 +266,7 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 from plot_curves import plot
 
-                plot(args.out)
+                plot(args.out, val_label=f"{args.val_streams} streams × {args.val_frames} frames")
             except Exception as exc:  # plotting must never kill a run
                 print(f"plot failed: {exc}", flush=True)
         if stop:
