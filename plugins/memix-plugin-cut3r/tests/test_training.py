@@ -228,6 +228,12 @@ def test_validation_seeds_are_held_out(tr) -> None:
             v.val_seeds(bad)
 
 
+def test_train_refuses_a_bad_number_of_validation_streams(tr, tmp_path: Path, capsys) -> None:
+    with pytest.raises(SystemExit):
+        _train(tr, tmp_path / "run", "--steps", "1", "--val-streams", "0")
+    assert "--val-streams must be in 1..1000, got 0" in capsys.readouterr().err
+
+
 def test_revalidate_scores_kept_checkpoints_like_training_and_resumes(
     tr, tmp_path: Path, capsys
 ) -> None:

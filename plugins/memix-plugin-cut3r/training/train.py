@@ -34,7 +34,7 @@ from data import build_cache, sample_batch
 from model_io import build_model, save_weights
 from objective import cut3r_loss, make_targets
 from rollout import rollout
-from validation import VAL_FIELDS, val_streams, validate
+from validation import MAX_VAL_STREAMS, VAL_FIELDS, val_streams, validate
 
 LOG_FIELDS = [
     "step",
@@ -164,6 +164,8 @@ def main(argv: list[str] | None = None) -> int:
         "--stop-after", type=int, default=None, help="checkpoint and exit after this step"
     )
     args = ap.parse_args(argv)
+    if not 1 <= args.val_streams <= MAX_VAL_STREAMS:
+        ap.error(f"--val-streams must be in 1..{MAX_VAL_STREAMS}, got {args.val_streams}")
 
     torch.set_num_threads(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)

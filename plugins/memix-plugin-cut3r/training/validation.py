@@ -1,7 +1,8 @@
 """Held-out validation of a training network: the streams and the metrics on them.
 
 Validation streams are ``memix stream synth`` scenes with seeds 9000, 9001, … (held out:
-training seeds start at 10 000; the tests, demo and experiment use seeds below 1000). Each
+training seeds start at 10 000; the tests, the demo's default and the experiment use seeds
+below 1000). Each
 stream is scored with Abs Rel (one median scale per sequence) and ATE (Sim(3)), and so are
 the trivial baselines on the same stream (a constant depth map, identity poses). The
 reported numbers are means over the streams.
