@@ -106,14 +106,20 @@ def _targets(tr, b: int = 1, t: int = 3):
     return tr["objective"].make_targets(depth, torch.from_numpy(c2w), K)
 
 
+def _scaled_prediction(gt, scale: float) -> tuple:
+    """``cut3r_loss`` arguments predicting the ground truth ``gt`` at ``scale``, confidence 1."""
+    one = torch.ones(gt.pts_self.shape[:-1])
+    pose = gt.rel_pose.clone()
+    pose[..., :3] *= scale
+    return (scale * gt.pts_self, one, scale * gt.pts_world, one, pose, gt)
+
+
 def test_objective_is_scale_invariant_and_confidence_weighted(tr) -> None:
     obj = tr["objective"]
     gt = _targets(tr)
     one = torch.ones(gt.pts_self.shape[:-1])
-    pose = gt.rel_pose.clone()
-    pose[..., :3] *= 2.5
     # a prediction that is the ground truth at another scale has zero loss (c = 1)
-    terms = obj.cut3r_loss(2.5 * gt.pts_self, one, 2.5 * gt.pts_world, one, pose, gt)
+    terms = obj.cut3r_loss(*_scaled_prediction(gt, 2.5))
     assert float(terms.total) == pytest.approx(0.0, abs=1e-6)
     # exact prediction with confidence 2: each point term is −α·log 2
     terms = obj.cut3r_loss(gt.pts_self, 2 * one, gt.pts_world, 2 * one, gt.rel_pose, gt)
@@ -131,9 +137,7 @@ def test_objective_variants_vanish_at_the_solution_and_weight_near_points(tr) ->
     obj = tr["objective"]
     gt = _targets(tr)
     one = torch.ones(gt.pts_self.shape[:-1])
-    pose = gt.rel_pose.clone()
-    pose[..., :3] *= 0.5
-    scaled = (0.5 * gt.pts_self, one, 0.5 * gt.pts_world, one, pose, gt)
+    scaled = _scaled_prediction(gt, 0.5)
     for kw in ({"loss_in_log": True}, {"log_depth_weight": 2.0}):
         assert float(obj.cut3r_loss(*scaled, **kw).total) == pytest.approx(0.0, abs=1e-6)
     x = torch.tensor([[3.0, 0.0, 4.0]])  # radius 5

@@ -27,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import torch
 from model_io import load_weights
+from train import append_csv
 from validation import VAL_FIELDS, val_streams, validate
 
 _STEP_FILE = re.compile(r"weights_step(\d+)\.safetensors$")
@@ -84,13 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     for i, (run, step) in enumerate(todo, 1):
         model, _ = load_weights(run / f"weights_step{step}.safetensors")
         v = validate(model, streams)
-        out = run / name
-        new = not out.exists()
-        with out.open("a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=VAL_FIELDS)
-            if new:
-                w.writeheader()
-            w.writerow({"step": step, **v})
+        append_csv(run / name, VAL_FIELDS, {"step": step, **v})
         eta = (time.time() - t0) / i * (len(todo) - i)
         print(
             f"[{i}/{len(todo)}] {run.name} step {step}: depth ratio "

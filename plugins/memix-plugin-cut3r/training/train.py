@@ -59,7 +59,8 @@ def lr_at(step: int, base: float, total: int, warmup: int) -> float:
     return base * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(1.0, p))))
 
 
-def _append_csv(path: Path, fields: list[str], row: dict) -> None:
+def append_csv(path: Path, fields: list[str], row: dict) -> None:
+    """Append ``row`` to the CSV at ``path``, writing the header first if the file is new."""
     new = not path.exists()
     with path.open("a", newline="") as f:
         w = csv.DictWriter(f, fieldnames=fields)
@@ -248,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
             }
             for k in LOG_FIELDS[4:-1]:
                 row[k] = round(float(getattr(terms, "total" if k == "loss" else k).detach()), 5)
-            _append_csv(args.out / "log.csv", LOG_FIELDS, row)
+            append_csv(args.out / "log.csv", LOG_FIELDS, row)
             print(
                 f"step {done}/{args.steps} loss {row['loss']:.4f} self {row['self_err']:.4f} "
                 f"world {row['world_err']:.4f} t {row['pose_t']:.4f} q {row['pose_q']:.4f} "
@@ -257,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
             )
         if done % args.val_every == 0 or done == args.steps:
             v = validate(model, val_seqs)
-            _append_csv(args.out / "val.csv", VAL_FIELDS, {"step": done, **v})
+            append_csv(args.out / "val.csv", VAL_FIELDS, {"step": done, **v})
             print(f"val {done}: {json.dumps(v)}", flush=True)
             if args.keep_val_weights:
                 extra = {"steps": str(done), "seed": str(args.seed)}
