@@ -267,3 +267,31 @@ def test_revalidate_scores_kept_checkpoints_like_training_and_resumes(
         reval([str(run), *common, "--min-step", "7"])
     with pytest.raises(SystemExit, match="--streams"):
         reval([str(run), "--streams", "0"])
+
+
+@pytest.mark.parametrize("name", ["tiny", "tiny-encoder", "tiny-fine", "micro"])
+def test_every_preset_fits_the_budget_and_runs_the_same_in_the_plugin(
+    tr, name: str, tmp_path: Path
+) -> None:
+    """Each preset is ≤ 25 MB float32, and the plugin's model computes what the trainer does."""
+    from memix_cut3r.demo import held_out_stream, load_model, run_policy
+
+    sys.path.insert(0, str(TRAINING_DIR))
+    try:
+        from rollout import rollout
+    finally:
+        sys.path.remove(str(TRAINING_DIR))
+    torch.manual_seed(0)
+    net, cfg = tr["model_io"].build_model(name)
+    assert sum(p.numel() for p in net.parameters()) * 4 <= 25e6
+    path = tmp_path / "w.safetensors"
+    tr["model_io"].save_weights(net, cfg, path, {"steps": "0", "seed": "0"})
+    stream = held_out_stream(3, 0)
+    b = tr["data"].to_batch(stream.rgb[None], stream.depth[None], stream.poses[None], stream.K)
+    with torch.no_grad():
+        r = rollout(net.eval(), b.imgs)
+    adapter, model = load_model(path)
+    out = run_policy(adapter, model, "cut3r", stream.rgb)
+    np.testing.assert_allclose(out.depth, r.pts_self[0, ..., 2].numpy(), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(out.world, r.pts_world[0].numpy(), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(out.poses[:, :3, 3], r.pose[0, :, :3].numpy(), atol=1e-4)

@@ -51,6 +51,13 @@ CONFIGS["tiny-encoder"] = {
     "state_dec_num_heads": 4,
     "ray_enc_depth": 1,
 }
+CONFIGS["tiny-fine"] = {
+    # ~5.0 M parameters: tiny-encoder on a 4-pixel patch grid (16×12 = 192 tokens per
+    # frame), so near objects and boundaries span several tokens (docs/experiments.md §2.7).
+    # About 1.6× the step time of tiny-encoder on one CPU thread.
+    **CONFIGS["tiny-encoder"],
+    "patch_size": 4,
+}
 CONFIGS["micro"] = {
     # ~0.6 M parameters: the same structure at toy widths, for the trainer's own tests.
     **CONFIGS["tiny"],
