@@ -54,7 +54,7 @@ CONFIGS["tiny-encoder"] = {
 CONFIGS["tiny-fine"] = {
     # ~5.0 M parameters: tiny-encoder on a 4-pixel patch grid (16×12 = 192 tokens per
     # frame), so near objects and boundaries span several tokens (docs/experiments.md §2.7).
-    # About 1.6× the step time of tiny-encoder on one CPU thread.
+    # A training step takes about 2.5× as long as tiny-encoder's on one CPU thread.
     **CONFIGS["tiny-encoder"],
     "patch_size": 4,
 }
