@@ -269,7 +269,10 @@ def test_revalidate_scores_kept_checkpoints_like_training_and_resumes(
         reval([str(run), "--streams", "0"])
 
 
-@pytest.mark.parametrize("name", ["tiny", "tiny-encoder", "tiny-fine", "micro"])
+PRESETS = ("tiny", "tiny-encoder", "tiny-fine", "micro")
+
+
+@pytest.mark.parametrize("name", PRESETS)
 def test_every_preset_fits_the_budget_and_runs_the_same_in_the_plugin(
     tr, name: str, tmp_path: Path
 ) -> None:
@@ -281,6 +284,7 @@ def test_every_preset_fits_the_budget_and_runs_the_same_in_the_plugin(
         from rollout import rollout
     finally:
         sys.path.remove(str(TRAINING_DIR))
+    assert set(PRESETS) == set(tr["model_io"].CONFIGS), "PRESETS must list every preset"
     torch.manual_seed(0)
     net, cfg = tr["model_io"].build_model(name)
     assert sum(p.numel() for p in net.parameters()) * 4 <= 25e6
