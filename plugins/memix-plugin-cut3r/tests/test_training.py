@@ -34,6 +34,7 @@ def tr():
             "depth_error_bins",
             "validation",
             "revalidate",
+            "rollout",
         )
         mods = {n: importlib.import_module(n) for n in names}
     finally:
@@ -279,11 +280,6 @@ def test_every_preset_fits_the_budget_and_runs_the_same_in_the_plugin(
     """Each preset is ≤ 25 MB float32, and the plugin's model computes what the trainer does."""
     from memix_cut3r.demo import held_out_stream, load_model, run_policy
 
-    sys.path.insert(0, str(TRAINING_DIR))
-    try:
-        from rollout import rollout
-    finally:
-        sys.path.remove(str(TRAINING_DIR))
     assert set(PRESETS) == set(tr["model_io"].CONFIGS), "PRESETS must list every preset"
     torch.manual_seed(0)
     net, cfg = tr["model_io"].build_model(name)
@@ -293,7 +289,7 @@ def test_every_preset_fits_the_budget_and_runs_the_same_in_the_plugin(
     stream = held_out_stream(3, 0)
     b = tr["data"].to_batch(stream.rgb[None], stream.depth[None], stream.poses[None], stream.K)
     with torch.no_grad():
-        r = rollout(net.eval(), b.imgs)
+        r = tr["rollout"].rollout(net.eval(), b.imgs)
     adapter, model = load_model(path)
     out = run_policy(adapter, model, "cut3r", stream.rgb)
     np.testing.assert_allclose(out.depth, r.pts_self[0, ..., 2].numpy(), rtol=1e-4, atol=1e-4)

@@ -2,10 +2,9 @@
 
 Validation streams are ``memix stream synth`` scenes with seeds 9000, 9001, … (held out:
 training seeds start at 10 000; the tests, the demo's default and the experiment use seeds
-below 1000). Each
-stream is scored with Abs Rel (one median scale per sequence) and ATE (Sim(3)), and so are
-the trivial baselines on the same stream (a constant depth map, identity poses). The
-reported numbers are means over the streams.
+below 1000). Each stream is scored with Abs Rel (one median scale per sequence) and ATE
+(Sim(3)), and so are the trivial baselines on the same stream (a constant depth map,
+identity poses). The reported numbers are means over the streams.
 """
 
 from __future__ import annotations
