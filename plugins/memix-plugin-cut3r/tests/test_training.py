@@ -32,6 +32,7 @@ def tr():
             "model_io",
             "select_weights",
             "depth_error_bins",
+            "state_use",
             "validation",
             "revalidate",
             "rollout",
@@ -186,6 +187,68 @@ def test_batches_are_a_function_of_seed_and_step(tr) -> None:
     c = data.sample_batch(cache, 1, 0, 4, 8, 16, 3)
     d = data.sample_batch(cache, 0, 0, 4, 8, 16, 3)
     assert c.imgs.shape != d.imgs.shape or not torch.equal(c.imgs, d.imgs)
+
+
+def test_mask_patches_blanks_whole_patches_after_the_first_frame(tr) -> None:
+    data = tr["data"]
+    imgs = torch.rand(3, 4, 3, 48, 64) * 2 - 1 + 1e-3  # no exact zeros before masking
+    out = data.mask_patches(imgs, 0.4, 8, 0, 7)
+    assert torch.equal(out[:, 0], imgs[:, 0])  # a window always starts from a full view
+    blank = (out == 0).all(dim=2)  # [B, T, H, W]: all three channels blanked together
+    assert torch.equal(out[~(out == 0)], imgs[~(out == 0)])
+    grid = blank.reshape(3, 4, 6, 8, 8, 8)  # every patch is blanked whole or kept whole
+    per_patch = grid.float().mean(dim=(3, 5))
+    assert set(per_patch.unique().tolist()) <= {0.0, 1.0}
+    assert 0.25 < float(per_patch[:, 1:].mean()) < 0.55
+    assert torch.equal(out, data.mask_patches(imgs, 0.4, 8, 0, 7))  # same step, same mask
+    assert not torch.equal(out, data.mask_patches(imgs, 0.4, 8, 0, 8))
+    assert data.mask_patches(imgs, 0.0, 8, 0, 7) is imgs
+    with pytest.raises(ValueError, match=r"mask fraction must be in \[0, 1\)"):
+        data.mask_patches(imgs, 1.0, 8, 0, 7)
+    with pytest.raises(ValueError, match="not a whole number of 5-pixel patches"):
+        data.mask_patches(imgs, 0.5, 5, 0, 7)
+
+
+def test_train_with_masked_patches_runs_and_refuses_a_bad_fraction(
+    tr, tmp_path: Path, capsys
+) -> None:
+    assert _train(tr, tmp_path / "run", "--steps", "2", "--mask-patches", "0.5") == 0
+    assert (tmp_path / "run" / "weights.safetensors").is_file()
+    with pytest.raises(SystemExit):
+        _train(tr, tmp_path / "bad", "--steps", "1", "--mask-patches", "1.5")
+    assert "--mask-patches must be in [0, 1), got 1.5" in capsys.readouterr().err
+
+
+def test_state_use_summary_on_a_hand_computed_case(tr) -> None:
+    su = tr["state_use"]
+    gt = np.ones((4, 1, 4))
+    gt[:, 0, 3] = 0.25  # one near pixel per frame (median 1)
+    pred = np.ones((4, 1, 4))  # scale 1; the near pixel is 4x too deep: error 3
+    pred[3, 0, 0] = 1.5  # one far pixel of the last frame off by 0.5
+    got = su.summary(pred, gt)
+    assert got["abs_rel"] == pytest.approx((4 * 3 + 0.5) / 16)
+    assert got["near"] == pytest.approx(3.0)
+    assert got["first"] == pytest.approx(3 / 4)
+    assert got["last"] == pytest.approx(3.5 / 4)
+    assert np.isnan(su.summary(np.ones((4, 1, 2)), np.ones((4, 1, 2)))["near"])
+
+
+def test_isolated_depth_runs_each_frame_from_the_initial_state(tr, tmp_path: Path) -> None:
+    from memix_cut3r.demo import held_out_stream, load_model, run_policy
+
+    su = tr["state_use"]
+    torch.manual_seed(0)
+    net, cfg = tr["model_io"].build_model("micro")
+    tr["model_io"].save_weights(net, cfg, tmp_path / "w.safetensors", {"steps": "0"})
+    adapter, plugin_model = load_model(tmp_path / "w.safetensors")
+    st = held_out_stream(3, 1)
+    alone = su.isolated_depth(adapter, plugin_model, st.rgb)
+    streamed = run_policy(adapter, plugin_model, "cut3r", st.rgb).depth
+    for t in range(3):
+        first = run_policy(adapter, plugin_model, "cut3r", st.rgb[t : t + 1]).depth[0]
+        np.testing.assert_array_equal(alone[t], first)
+    np.testing.assert_array_equal(alone[0], streamed[0])  # frame 0 sees the initial state
+    assert not np.allclose(alone[1:], streamed[1:])  # later frames read a written state
 
 
 def test_select_weights_takes_the_smallest_ratio_sum(tr, tmp_path: Path, capsys) -> None:

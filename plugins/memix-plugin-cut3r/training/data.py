@@ -161,3 +161,28 @@ def sample_batch(
     depth = np.stack([cache.depth[s, f] for s, f in idx])
     c2w = np.stack([cache.c2w[s, f] for s, f in idx])
     return to_batch(rgb, depth, c2w, cache.K)
+
+
+def mask_patches(imgs: torch.Tensor, frac: float, patch: int, seed: int, step: int) -> torch.Tensor:
+    """Blank a random ``frac`` of the patch grid in every frame but each window's first.
+
+    ``imgs`` [B, T, 3, H, W] in [-1, 1]; blanked patches are set to 0 (mid grey), the
+    same for all three channels. Frame 0 is never masked, so a window always starts from
+    a complete view. A masked patch carries no image evidence, so its depth can only come
+    from what the state holds of earlier frames: an input augmentation that rewards the
+    network for reading its state (the loss is unchanged). Drawn from
+    ``default_rng((seed, step, 1))``, so masks are the same on a resumed run.
+    Returns a new tensor; ``frac`` = 0 returns ``imgs`` itself.
+    """
+    if not 0.0 <= frac < 1.0:
+        raise ValueError(f"mask fraction must be in [0, 1), got {frac}")
+    if frac == 0.0 or imgs.shape[1] < 2:
+        return imgs
+    b, t, _, h, w = imgs.shape
+    if h % patch or w % patch:
+        raise ValueError(f"image {h}x{w} is not a whole number of {patch}-pixel patches")
+    rng = np.random.default_rng((seed, step, 1))
+    keep = rng.random((b, t, 1, h // patch, w // patch)) >= frac
+    keep[:, 0] = True
+    keep_px = torch.from_numpy(keep).repeat_interleave(patch, 3).repeat_interleave(patch, 4)
+    return imgs * keep_px.to(imgs.dtype)

@@ -30,7 +30,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import torch
-from data import build_cache, sample_batch
+from data import build_cache, mask_patches, sample_batch
 from model_io import build_model, save_weights
 from objective import cut3r_loss, make_targets
 from rollout import rollout
@@ -135,6 +135,13 @@ def main(argv: list[str] | None = None) -> int:
         default=0.0,
         help="weight of an extra mean |log ẑ − log z| self-view depth term (not in CUT3R)",
     )
+    ap.add_argument(
+        "--mask-patches",
+        type=float,
+        default=0.0,
+        help="blank this fraction of the patches of every frame after a window's first "
+        "(input augmentation that rewards reading the state; not in CUT3R)",
+    )
     ap.add_argument("--config", default="tiny", help="architecture preset (see model_io.CONFIGS)")
     ap.add_argument("--log-every", type=int, default=20)
     ap.add_argument("--val-every", type=int, default=250)
@@ -165,6 +172,8 @@ def main(argv: list[str] | None = None) -> int:
         "--stop-after", type=int, default=None, help="checkpoint and exit after this step"
     )
     args = ap.parse_args(argv)
+    if not 0.0 <= args.mask_patches < 1.0:
+        ap.error(f"--mask-patches must be in [0, 1), got {args.mask_patches}")
     if not 1 <= args.val_streams <= MAX_VAL_STREAMS:
         ap.error(f"--val-streams must be in 1..{MAX_VAL_STREAMS}, got {args.val_streams}")
 
@@ -213,7 +222,8 @@ def main(argv: list[str] | None = None) -> int:
             args.max_stride,
         )
         gt = make_targets(b.depth, b.c2w, b.K)
-        r = rollout(model, b.imgs)
+        imgs = mask_patches(b.imgs, args.mask_patches, cfg["patch_size"], args.seed, step)
+        r = rollout(model, imgs)
         terms = cut3r_loss(
             r.pts_self,
             r.conf_self,
