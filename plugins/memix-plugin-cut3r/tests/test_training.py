@@ -231,6 +231,25 @@ def test_state_use_summary_on_a_hand_computed_case(tr) -> None:
     assert got["first"] == pytest.approx(3 / 4)
     assert got["last"] == pytest.approx(3.5 / 4)
     assert np.isnan(su.summary(np.ones((4, 1, 2)), np.ones((4, 1, 2)))["near"])
+    where = np.zeros((4, 1, 4), bool)
+    where[3, 0, :2] = True  # the last frame's first two pixels: errors 0.5 and 0
+    got = su.summary(pred, gt, where)
+    assert got["abs_rel"] == pytest.approx(0.25) and got["last"] == pytest.approx(0.25)
+    assert np.isnan(got["near"]) and np.isnan(got["first"])
+
+
+def test_state_use_blanks_whole_patches_after_the_first_frame(tr) -> None:
+    su = tr["state_use"]
+    rgb = np.random.default_rng(0).integers(0, 128, (5, 16, 24, 3), dtype=np.uint8)
+    out, blank = su.blank_patches(rgb, 0.5, 8, 3)
+    assert not blank[0].any() and blank[1:].any()
+    assert (out[blank] == 128).all() and np.array_equal(out[~blank], rgb[~blank])
+    per_patch = blank.reshape(5, 2, 8, 3, 8).mean(axis=(2, 4))
+    assert set(np.unique(per_patch)) <= {0.0, 1.0}
+    again, _ = su.blank_patches(rgb, 0.5, 8, 3)
+    assert np.array_equal(out, again) and not (rgb == 128).any()
+    with pytest.raises(ValueError, match="not a whole number of 5-pixel patches"):
+        su.blank_patches(rgb, 0.5, 5, 3)
 
 
 def test_isolated_depth_runs_each_frame_from_the_initial_state(tr, tmp_path: Path) -> None:

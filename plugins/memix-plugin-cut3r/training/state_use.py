@@ -3,7 +3,7 @@
 Usage::
 
     python plugins/memix-plugin-cut3r/training/state_use.py [--weights W] \
-        [--seeds 9000 ... 9007] [--frames 32]
+        [--seeds 9000 ... 9007] [--frames 32] [--blank F]
 
 For each held-out stream (policy ``cut3r``) the depth maps are predicted twice: once as a
 stream (frame t sees the state written by frames 0..t-1) and once with every frame run as
@@ -13,6 +13,11 @@ half the sequence median, where §2.4 found most of the error). If the two colum
 the depth head is a single-frame predictor and the state adds nothing to depth. The last
 columns split the streamed Abs Rel (same scale) over the first and the last quarter of
 the frames. Defaults: the shipped weights and validation seeds (not the test seeds).
+
+``--blank F`` first blanks a random fraction ``F`` of the model's patches (mid grey) in
+every frame but the first (:func:`blank_patches`, as ``train.py --mask-patches`` does in
+training), and scores only the blanked pixels: there the image shows nothing, so a
+streamed prediction better than the frame-alone one is depth read from the state.
 """
 
 from __future__ import annotations
@@ -32,17 +37,45 @@ def rel_errors(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
     return np.abs(median_scale(pred, gt) * pred - gt) / gt
 
 
-def summary(pred: np.ndarray, gt: np.ndarray) -> dict[str, float]:
-    """Abs Rel over all pixels, near pixels (NaN if none) and the first / last quarter."""
+def _mean(err: np.ndarray, where: np.ndarray) -> float:
+    return float(err[where].mean()) if where.any() else float("nan")
+
+
+def summary(pred: np.ndarray, gt: np.ndarray, where: np.ndarray | None = None) -> dict[str, float]:
+    """Abs Rel over all pixels, near pixels and the first / last quarter of the frames.
+
+    The scale is fitted on all pixels; ``where`` ([T, H, W] bool, default all) restricts
+    every mean to those pixels. A mean over no pixels is NaN.
+    """
     err = rel_errors(pred, gt)
+    where = np.ones(gt.shape, bool) if where is None else where
     near = gt < NEAR * np.median(gt)
     q = max(1, gt.shape[0] // 4)
     return {
-        "abs_rel": float(err.mean()),
-        "near": float(err[near].mean()) if near.any() else float("nan"),
-        "first": float(err[:q].mean()),
-        "last": float(err[-q:].mean()),
+        "abs_rel": _mean(err, where),
+        "near": _mean(err, where & near),
+        "first": _mean(err[:q], where[:q]),
+        "last": _mean(err[-q:], where[-q:]),
     }
+
+
+def blank_patches(
+    rgb: np.ndarray, frac: float, patch: int, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(``rgb`` with a random ``frac`` of its patches set to 128, blanked-pixel mask).
+
+    ``rgb`` [T, H, W, 3] uint8, H and W multiples of ``patch``; frame 0 is never blanked.
+    The patches are drawn from ``default_rng(seed)``; the mask is [T, H, W] bool.
+    """
+    t, h, w, _ = rgb.shape
+    if h % patch or w % patch:
+        raise ValueError(f"frames {h}x{w} are not a whole number of {patch}-pixel patches")
+    keep = np.random.default_rng(seed).random((t, h // patch, w // patch)) >= frac
+    keep[0] = True
+    blank = ~keep.repeat(patch, 1).repeat(patch, 2)
+    out = rgb.copy()
+    out[blank] = 128
+    return out, blank
 
 
 def isolated_depth(adapter, model, rgb: np.ndarray) -> np.ndarray:
@@ -59,9 +92,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--weights", type=Path, default=None)
     ap.add_argument("--seeds", type=int, nargs="+", default=list(range(9000, 9008)))
     ap.add_argument("--frames", type=int, default=32)
+    ap.add_argument("--blank", type=float, default=0.0, help="fraction of patches to blank")
     a = ap.parse_args(argv)
     if a.frames < 4:
         ap.error(f"--frames must be at least 4 (quarters of the stream), got {a.frames}")
+    if not 0.0 <= a.blank < 1.0:
+        ap.error(f"--blank must be in [0, 1), got {a.blank}")
     import torch
 
     from memix_cut3r.demo import held_out_stream, load_model, run_policy
@@ -75,8 +111,11 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for seed in a.seeds:
         st = held_out_stream(a.frames, seed)
-        s = summary(run_policy(adapter, model, "cut3r", st.rgb).depth, st.depth)
-        i = summary(isolated_depth(adapter, model, st.rgb), st.depth)
+        rgb, where = st.rgb, None
+        if a.blank > 0:
+            rgb, where = blank_patches(st.rgb, a.blank, model.config.patch_size, seed)
+        s = summary(run_policy(adapter, model, "cut3r", rgb).depth, st.depth, where)
+        i = summary(isolated_depth(adapter, model, rgb), st.depth, where)
         rows.append((s, i))
         print(
             f"| {seed} | {s['abs_rel']:.3f} | {i['abs_rel']:.3f} | {s['near']:.2f} | "
