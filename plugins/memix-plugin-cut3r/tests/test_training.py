@@ -252,6 +252,20 @@ def test_state_use_blanks_whole_patches_after_the_first_frame(tr) -> None:
         su.blank_patches(rgb, 0.5, 5, 3)
 
 
+def test_state_use_refuses_bad_arguments_clearly(tr, tmp_path: Path, capsys) -> None:
+    main = tr["state_use"].main
+    with pytest.raises(SystemExit):
+        main(["--seeds", "10001"])
+    assert "--seeds must be held-out scene seeds in [0, 10000), got [10001]" in (
+        capsys.readouterr().err
+    )
+    with pytest.raises(SystemExit):
+        main(["--blank", "1.0"])
+    assert "--blank must be in [0, 1), got 1.0" in capsys.readouterr().err
+    with pytest.raises(SystemExit, match=r"--weights: .*missing\.safetensors: no such file"):
+        main(["--weights", str(tmp_path / "missing.safetensors")])
+
+
 def test_isolated_depth_runs_each_frame_from_the_initial_state(tr, tmp_path: Path) -> None:
     from memix_cut3r.demo import held_out_stream, load_model, run_policy
 

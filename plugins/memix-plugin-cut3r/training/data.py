@@ -168,11 +168,11 @@ def mask_patches(imgs: torch.Tensor, frac: float, patch: int, seed: int, step: i
 
     ``imgs`` [B, T, 3, H, W] in [-1, 1]; blanked patches are set to 0 (mid grey), the
     same for all three channels. Frame 0 is never masked, so a window always starts from
-    a complete view. A masked patch carries no image evidence, so its depth can only come
-    from what the state holds of earlier frames: an input augmentation that rewards the
-    network for reading its state (the loss is unchanged). Drawn from
-    ``default_rng((seed, step, 1))``, so masks are the same on a resumed run.
-    Returns a new tensor; ``frac`` = 0 returns ``imgs`` itself.
+    a complete view. A masked patch carries no image evidence, so its depth can come only
+    from the frame's other patches or from what the state holds of earlier frames: an
+    input augmentation that rewards the network for reading its state (the loss is
+    unchanged). Drawn from ``default_rng((seed, step, 1))``, so masks are the same on a
+    resumed run. Returns a new tensor; ``frac`` = 0 or a one-frame window returns ``imgs``.
     """
     if not 0.0 <= frac < 1.0:
         raise ValueError(f"mask fraction must be in [0, 1), got {frac}")

@@ -98,12 +98,18 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--frames must be at least 4 (quarters of the stream), got {a.frames}")
     if not 0.0 <= a.blank < 1.0:
         ap.error(f"--blank must be in [0, 1), got {a.blank}")
+    if any(seed >= 10_000 or seed < 0 for seed in a.seeds):
+        ap.error(f"--seeds must be held-out scene seeds in [0, 10000), got {a.seeds}")
     import torch
 
+    from memix_cut3r.checkpoint import CheckpointError
     from memix_cut3r.demo import held_out_stream, load_model, run_policy
 
     torch.set_num_threads(1)
-    adapter, model = load_model(a.weights)
+    try:
+        adapter, model = load_model(a.weights)
+    except CheckpointError as exc:
+        raise SystemExit(f"--weights: {exc}") from None
     print(
         "| seed | streamed | alone | streamed, near | alone, near | first quarter | last quarter |"
     )
