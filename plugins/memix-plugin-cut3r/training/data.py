@@ -163,6 +163,23 @@ def sample_batch(
     return to_batch(rgb, depth, c2w, cache.K)
 
 
+def blanked_pixels(
+    rng: np.random.Generator, b: int, t: int, h: int, w: int, frac: float, patch: int
+) -> np.ndarray:
+    """[B, T, H, W] bool: True on a random ``frac`` of the ``patch``-pixel patches.
+
+    Frame 0 of each window is never blanked. The draw is ``rng.random((B, T, H/p, W/p))``,
+    so B = 1 gives the same mask as a [T, H, W] stream drawn from the same generator.
+    """
+    if not 0.0 <= frac < 1.0:
+        raise ValueError(f"mask fraction must be in [0, 1), got {frac}")
+    if h % patch or w % patch:
+        raise ValueError(f"image {h}x{w} is not a whole number of {patch}-pixel patches")
+    blank = rng.random((b, t, h // patch, w // patch)) < frac
+    blank[:, 0] = False
+    return blank.repeat(patch, 2).repeat(patch, 3)
+
+
 def mask_patches(imgs: torch.Tensor, frac: float, patch: int, seed: int, step: int) -> torch.Tensor:
     """Blank a random ``frac`` of the patch grid in every frame but each window's first.
 
@@ -179,10 +196,5 @@ def mask_patches(imgs: torch.Tensor, frac: float, patch: int, seed: int, step: i
     if frac == 0.0 or imgs.shape[1] < 2:
         return imgs
     b, t, _, h, w = imgs.shape
-    if h % patch or w % patch:
-        raise ValueError(f"image {h}x{w} is not a whole number of {patch}-pixel patches")
-    rng = np.random.default_rng((seed, step, 1))
-    keep = rng.random((b, t, 1, h // patch, w // patch)) >= frac
-    keep[:, 0] = True
-    keep_px = torch.from_numpy(keep).repeat_interleave(patch, 3).repeat_interleave(patch, 4)
-    return imgs * keep_px.to(imgs.dtype)
+    blank = blanked_pixels(np.random.default_rng((seed, step, 1)), b, t, h, w, frac, patch)
+    return imgs * torch.from_numpy(~blank)[:, :, None].to(imgs.dtype)

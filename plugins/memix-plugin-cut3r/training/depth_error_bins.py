@@ -19,15 +19,14 @@ import itertools
 from pathlib import Path
 
 import numpy as np
-from valmetrics import median_scale
+from valmetrics import rel_errors
 
 BINS = (0.0, 0.5, 0.8, 1.25, 2.0, np.inf)
 
 
 def error_bins(pred: np.ndarray, gt: np.ndarray) -> list[tuple[float, float, float]]:
     """(fraction, mean |s·d̂ − d| / d, contribution) per bin of ``BINS``; shapes [T, H, W]."""
-    s = median_scale(pred, gt)
-    err = np.abs(s * pred - gt) / gt
+    err = rel_errors(pred, gt)
     q = gt / np.median(gt)
     out = []
     for lo, hi in itertools.pairwise(BINS):

@@ -26,15 +26,11 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from valmetrics import median_scale
+from data import blanked_pixels
+from valmetrics import rel_errors
 
 NEAR = 0.5
 """Near pixels: GT depth below this fraction of the sequence's median GT depth."""
-
-
-def rel_errors(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
-    """|s·d̂ − d| / d per pixel, s the sequence's median scale; shapes [T, H, W]."""
-    return np.abs(median_scale(pred, gt) * pred - gt) / gt
 
 
 def _mean(err: np.ndarray, where: np.ndarray) -> float:
@@ -65,14 +61,11 @@ def blank_patches(
     """(``rgb`` with a random ``frac`` of its patches set to 128, blanked-pixel mask).
 
     ``rgb`` [T, H, W, 3] uint8, H and W multiples of ``patch``; frame 0 is never blanked.
-    The patches are drawn from ``default_rng(seed)``; the mask is [T, H, W] bool.
+    The patches are drawn from ``default_rng(seed)`` by :func:`data.blanked_pixels`, the
+    grid ``train.py --mask-patches`` uses; the mask is [T, H, W] bool.
     """
     t, h, w, _ = rgb.shape
-    if h % patch or w % patch:
-        raise ValueError(f"frames {h}x{w} are not a whole number of {patch}-pixel patches")
-    keep = np.random.default_rng(seed).random((t, h // patch, w // patch)) >= frac
-    keep[0] = True
-    blank = ~keep.repeat(patch, 1).repeat(patch, 2)
+    blank = blanked_pixels(np.random.default_rng(seed), 1, t, h, w, frac, patch)[0]
     out = rgb.copy()
     out[blank] = 128
     return out, blank

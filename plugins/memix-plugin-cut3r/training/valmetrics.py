@@ -18,9 +18,13 @@ def median_scale(pred: np.ndarray, gt: np.ndarray) -> float:
     return float(np.median(gt) / max(np.median(pred), 1e-12))
 
 
+def rel_errors(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """|s·d̂ − d| / d per pixel, s the sequence's median scale; shapes [T, H, W]."""
+    return np.abs(median_scale(pred, gt) * pred - gt) / gt
+
+
 def abs_rel(pred: np.ndarray, gt: np.ndarray) -> float:
-    s = median_scale(pred, gt)
-    return float(np.mean(np.abs(s * pred - gt) / gt))
+    return float(np.mean(rel_errors(pred, gt)))
 
 
 def delta_125(pred: np.ndarray, gt: np.ndarray) -> float:
