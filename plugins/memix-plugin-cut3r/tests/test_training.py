@@ -36,6 +36,7 @@ def tr():
             "validation",
             "revalidate",
             "rollout",
+            "throughput",
         )
         mods = {n: importlib.import_module(n) for n in names}
     finally:
@@ -282,6 +283,22 @@ def test_isolated_depth_runs_each_frame_from_the_initial_state(tr, tmp_path: Pat
         np.testing.assert_array_equal(alone[t], first)
     np.testing.assert_array_equal(alone[0], streamed[0])  # frame 0 sees the initial state
     assert not np.allclose(alone[1:], streamed[1:])  # later frames read a written state
+
+
+def test_throughput_times_every_case_and_ends_on_the_ratio(tr, capsys) -> None:
+    main = tr["throughput"].main
+    args = ["--config", "micro", "--threads", "1", "--shapes", "1x2", "2x2", "--steps", "1"]
+    assert main(args) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    rows = [line for line in lines if line.startswith("| 1 |")]
+    assert [r.split("|")[2].strip() for r in rows] == ["1 × 2", "2 × 2"]
+    rates = [float(r.split("|")[4]) for r in rows]
+    name, value = lines[-1].split(": ")
+    assert name == "frames_per_s_ratio"
+    assert float(value) == pytest.approx(rates[1] / rates[0], abs=0.01 + 0.01 * rates[1] / rates[0])
+    with pytest.raises(SystemExit):
+        main(["--shapes", "8by16"])
+    assert "shape must be BxT with B, T >= 1 (e.g. 8x16), got '8by16'" in capsys.readouterr().err
 
 
 def test_select_weights_takes_the_smallest_ratio_sum(tr, tmp_path: Path, capsys) -> None:
