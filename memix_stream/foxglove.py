@@ -44,78 +44,126 @@ def _get(m: Any, name: str, default: Any = None) -> Any:
     return getattr(m, name, default)
 
 
+def _int(m: Any, name: str, default: int = 0) -> int:
+    """Integer field ``name`` (a JSON number may be written as 4.0, never 4.5 or "4")."""
+    v = _get(m, name)
+    if v is None:
+        return default
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer)) or v != int(v):
+        raise DecodeError(f"field {name!r} is {v!r}, expected an integer")
+    return int(v)
+
+
+def _str(m: Any, name: str) -> str:
+    v = _get(m, name)
+    if v is None:
+        return ""
+    if not isinstance(v, str):
+        raise DecodeError(f"field {name!r} is {v!r}, expected a string")
+    return v
+
+
 def _stamp(m: Any, field: str = "timestamp") -> int:
+    """Nanoseconds of a Time field: protobuf ``seconds``/``nanos``, JSON ``sec``/``nsec``."""
     ts = _get(m, field)
     if ts is None:
         return 0
-    return int(_get(ts, "seconds", 0) or 0) * 1_000_000_000 + int(_get(ts, "nanos", 0) or 0)
+    if isinstance(ts, dict):  # JSON encoding
+        sec = _int(ts, "sec", _int(ts, "seconds"))
+        return sec * 1_000_000_000 + _int(ts, "nsec", _int(ts, "nanos"))
+    return _int(ts, "seconds") * 1_000_000_000 + _int(ts, "nanos")
 
 
-def _bytes(v: Any) -> bytes:
+def _bytes(m: Any, name: str = "data") -> bytes:
+    v = _get(m, name)
     if isinstance(v, str):  # JSON encoding: base64
         try:
             return base64.b64decode(v, validate=True)
         except ValueError as exc:
-            raise DecodeError(f"bytes field is not valid base64 ({exc})") from None
-    return bytes(v or b"")
+            raise DecodeError(f"field {name!r} is not valid base64 ({exc})") from None
+    if isinstance(v, (bytes, bytearray, memoryview)) or v is None:
+        return bytes(v or b"")
+    if isinstance(v, list):  # JSON written as a list of byte values
+        try:
+            return bytes(v)
+        except (TypeError, ValueError):
+            pass
+    raise DecodeError(f"field {name!r} is not bytes (base64 text or a list of 0..255)")
 
 
-def _floats(v: Any, n: int | None = None) -> np.ndarray:
-    a = np.array(list(v or ()), dtype=np.float64)
-    if n is not None and a.size != n:
-        raise DecodeError(f"expected {n} numbers, got {a.size}")
+def _floats(m: Any, name: str, n: int | None = None) -> np.ndarray:
+    v = _get(m, name)
+    try:
+        a = np.array(list(v or ()), dtype=np.float64)
+    except (TypeError, ValueError):
+        raise DecodeError(f"field {name!r} is {v!r}, expected a list of numbers") from None
+    if a.ndim != 1 or (n is not None and a.size != n):
+        raise DecodeError(f"field {name!r} has {a.size} numbers, expected {n}")
     return a
+
+
+def _float(m: Any, name: str, default: float) -> float:
+    v = _get(m, name)
+    if v is None:
+        return default
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.number)):
+        raise DecodeError(f"field {name!r} is {v!r}, expected a number")
+    return float(v)
 
 
 def _transform(t: Any) -> TransformMsg:
     tr, rot = _get(t, "translation") or {}, _get(t, "rotation") or {}
     return TransformMsg(
         _stamp(t),
-        str(_get(t, "parent_frame_id", "")),
-        str(_get(t, "child_frame_id", "")),
-        tuple(float(_get(tr, k, 0.0) or 0.0) for k in "xyz"),
+        _str(t, "parent_frame_id"),
+        _str(t, "child_frame_id"),
+        (_float(tr, "x", 0.0), _float(tr, "y", 0.0), _float(tr, "z", 0.0)),
         (
-            *(float(_get(rot, k, 0.0) or 0.0) for k in "xyz"),
-            float(_get(rot, "w")) if _get(rot, "w") is not None else 1.0,
+            _float(rot, "x", 0.0),
+            _float(rot, "y", 0.0),
+            _float(rot, "z", 0.0),
+            _float(rot, "w", 1.0),
         ),
     )
 
 
 def convert(kind: str, schema_name: str, m: Any) -> object:
-    """Map a decoded Foxglove message (protobuf object or JSON dict) to a neutral record."""
+    """Map a decoded Foxglove message (protobuf object or JSON dict) to a neutral record.
+
+    Raises :class:`DecodeError` naming the field when one has the wrong type.
+    """
     if kind == IMAGE:
         return ImageMsg(
             _stamp(m),
-            str(_get(m, "frame_id", "")),
-            int(_get(m, "height", 0)),
-            int(_get(m, "width", 0)),
-            str(_get(m, "encoding", "")),
+            _str(m, "frame_id"),
+            _int(m, "height"),
+            _int(m, "width"),
+            _str(m, "encoding"),
             False,  # Foxglove RawImage multi-byte encodings are little-endian
-            int(_get(m, "step", 0)),
-            _bytes(_get(m, "data")),
+            _int(m, "step"),
+            _bytes(m),
         )
     if kind == COMPRESSED:
-        return CompressedMsg(
-            _stamp(m),
-            str(_get(m, "frame_id", "")),
-            str(_get(m, "format", "")),
-            _bytes(_get(m, "data")),
-        )
+        return CompressedMsg(_stamp(m), _str(m, "frame_id"), _str(m, "format"), _bytes(m))
     if kind == CALIBRATION:
+        r, p = _floats(m, "R"), _floats(m, "P")
         return CalibrationMsg(
             _stamp(m),
-            str(_get(m, "frame_id", "")),
-            int(_get(m, "height", 0)),
-            int(_get(m, "width", 0)),
-            str(_get(m, "distortion_model", "")),
-            _floats(_get(m, "D")),
-            _floats(_get(m, "K"), 9),
-            _floats(_get(m, "R")) if len(list(_get(m, "R") or ())) == 9 else np.eye(3).ravel(),
-            _floats(_get(m, "P")) if len(list(_get(m, "P") or ())) == 12 else np.zeros(12),
+            _str(m, "frame_id"),
+            _int(m, "height"),
+            _int(m, "width"),
+            _str(m, "distortion_model"),
+            _floats(m, "D"),
+            _floats(m, "K", 9),
+            r if r.size == 9 else np.eye(3).ravel(),
+            p if p.size == 12 else np.zeros(12),
         )
     if kind == TRANSFORM:
         if schema_name == "foxglove.FrameTransforms":
-            return [_transform(t) for t in (_get(m, "transforms") or ())]
+            ts = _get(m, "transforms") or ()
+            if isinstance(ts, (str, dict)):
+                raise DecodeError(f"field 'transforms' is {ts!r}, expected a list")
+            return [_transform(t) for t in ts]
         return [_transform(m)]
     raise DecodeError(f"no Foxglove decoder for message kind {kind!r}")
 
@@ -165,7 +213,10 @@ def make_decoder(
                 raise DecodeError(f"malformed JSON {schema_name} message ({exc})") from None
             if not isinstance(obj, dict):
                 raise DecodeError(f"JSON {schema_name} message is not an object")
-            return convert(kind, schema_name, obj)
+            try:
+                return convert(kind, schema_name, obj)
+            except (TypeError, ValueError, AttributeError) as exc:  # a field of an odd type
+                raise DecodeError(f"malformed JSON {schema_name} message ({exc})") from None
 
         return dec_json
     raise DecodeError(

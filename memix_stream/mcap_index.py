@@ -31,11 +31,13 @@ from memix_stream.mcap_records import (
     OP_STATISTICS,
     OPCODE_NAMES,
     Buf,
+    Channel,
     ChunkInfo,
     Damage,
     Malformed,
     McapIndex,
     MessageRefs,
+    Schema,
     crc32,
     decompress,
     decompress_partial,
@@ -71,13 +73,39 @@ def build_index(f: BinaryIO, path: str) -> McapIndex:
             f"{path}: the MCAP header record at byte 8 is damaged ({exc})"
         ) from None
     data_start = 8 + 9 + n
-    if not _from_summary(f, idx):
+    summary = _Summary()
+    if not _from_summary(f, idx, summary):
         idx.schemas.clear()
         idx.channels.clear()
         idx.chunks.clear()
         idx.metadata.clear()
-        _scan(f, idx, data_start)
+        _scan(f, idx, data_start, summary.chunk_offsets)
+        # a valid summary also lists channels that have no message in the data section (a
+        # writer may put a channel without messages only there)
+        for sid, schema in summary.schemas.items():
+            idx.schemas.setdefault(sid, schema)
+        for cid, channel in summary.channels.items():
+            idx.channels.setdefault(cid, channel)
     return idx
+
+
+INT64_MAX = 2**63 - 1
+"""Largest log time the index holds (int64 ns, the year 2262); later ones are refused."""
+
+
+class _Summary:
+    """What a complete, CRC-valid summary section held, kept for an index built by scanning."""
+
+    def __init__(self) -> None:
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.chunk_offsets: frozenset[int] = frozenset()
+
+
+def _log_time(lt: int) -> int:
+    if lt > INT64_MAX:
+        raise Malformed(f"message log time {lt} ns is beyond 2^63 - 1 ns (the year 2262)")
+    return lt
 
 
 def _add_definition(idx: McapIndex, op: int, b: Buf) -> bool:
@@ -93,7 +121,7 @@ def _add_definition(idx: McapIndex, op: int, b: Buf) -> bool:
     return True
 
 
-def _from_summary(f: BinaryIO, idx: McapIndex) -> bool:
+def _from_summary(f: BinaryIO, idx: McapIndex, summary: _Summary) -> bool:
     size = idx.size
     if size < 8 + FOOTER_LEN + 8:
         return False
@@ -155,6 +183,8 @@ def _from_summary(f: BinaryIO, idx: McapIndex) -> bool:
             pos = b1
     except (Malformed, struct.error):
         return False
+    summary.schemas, summary.channels = dict(idx.schemas), dict(idx.channels)
+    summary.chunk_offsets = frozenset(c[0] for c in chunk_idx)
     if not chunk_idx:
         return False  # unchunked file or no chunk index: scan the data section instead
     chunk_idx.sort(key=lambda c: c[0])
@@ -213,7 +243,7 @@ def _check_entries(arr: np.ndarray, c: ChunkInfo) -> None:
     """Message-index entries must lie inside their chunk's time range and records."""
     if len(arr) and (
         int(arr[:, 0].min()) < c.start_time
-        or int(arr[:, 0].max()) > c.end_time
+        or int(arr[:, 0].max()) > min(c.end_time, INT64_MAX)
         or int(arr[:, 1].max()) >= c.uncompressed_size
     ):
         raise Malformed("message index entries fall outside their chunk")
@@ -237,8 +267,14 @@ def _chunk_info(head: bytes, offset: int, size: int) -> ChunkInfo | None:
     return ChunkInfo(offset, offset + b.pos, csize, usize, crc, comp, t0, t1)
 
 
-def _scan(f: BinaryIO, idx: McapIndex, pos: int) -> None:
-    """Linear pass over the data section; stops at the first damaged record."""
+def _scan(
+    f: BinaryIO, idx: McapIndex, pos: int, chunk_offsets: frozenset[int] = frozenset()
+) -> None:
+    """Linear pass over the data section; stops at the first damaged record.
+
+    Records with opcodes 0x80-0xFF (reserved by the spec for application extensions) are
+    skipped, except where the summary's chunk index (``chunk_offsets``) says a chunk starts.
+    """
     size = idx.size
     per_channel: dict[int, list[tuple[np.ndarray, int]]] = {}
     direct: dict[int, list[tuple[int, int]]] = {}
@@ -278,6 +314,9 @@ def _scan(f: BinaryIO, idx: McapIndex, pos: int) -> None:
         head = f.read(9)
         op, n = struct.unpack_from("<BQ", head)
         name = OPCODE_NAMES.get(op)
+        if op >= 0x80 and pos not in chunk_offsets and pos + 9 + n <= size:
+            pos += 9 + n  # an extension record this reader does not know
+            continue
         if name is None or op == OP_HEADER or pos + 9 + n > size:
             if close_pending(complete=False):
                 why = (
@@ -317,7 +356,7 @@ def _scan(f: BinaryIO, idx: McapIndex, pos: int) -> None:
             elif op == OP_MESSAGE:
                 b = Buf(f.read(min(n, 22)))
                 cid, _seq, lt = b.u16(), b.u32(), b.u64()
-                direct.setdefault(cid, []).append((lt, pos))
+                direct.setdefault(cid, []).append((_log_time(lt), pos))
         except Malformed as exc:
             if close_pending(complete=False):
                 idx.damage = Damage(pos, f"damaged {name} record: {exc}")
@@ -395,7 +434,7 @@ def _list_records(
             b = Buf(data, b0, b1)
             if op == OP_MESSAGE:
                 cid, _seq, lt = b.u16(), b.u32(), b.u64()
-                msgs.setdefault(cid, []).append((lt, p))
+                msgs.setdefault(cid, []).append((_log_time(lt), p))
             else:
                 _add_definition(idx, op, b)
             p = b1

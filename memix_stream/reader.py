@@ -18,7 +18,12 @@ import numpy as np
 from memix_stream import profile
 from memix_stream.association import associate_one_to_one, latest_at_or_before, nearest_candidates
 from memix_stream.codec import make_decoder
-from memix_stream.errors import DecodeError, StreamCorruptError, UnsupportedEncodingError
+from memix_stream.errors import (
+    DecodeError,
+    StreamCorruptError,
+    StreamError,
+    UnsupportedEncodingError,
+)
 from memix_stream.imaging import color_array, depth_array
 from memix_stream.mcap_io import Channel, McapFile
 from memix_stream.messages import CalibrationMsg, TransformMsg, pose_matrix
@@ -297,6 +302,8 @@ class Stream:
         return None
 
     def _frame(self, k: int) -> Frame:
+        if self._mf.closed:
+            raise StreamError(f"{self.path}: the stream is closed (frame {k} requested)")
         t = int(self._t[k])
         role = "image"
         try:

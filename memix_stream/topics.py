@@ -59,7 +59,8 @@ def _first(mf: McapFile, ch: Channel) -> object:
         c = int(refs.chunk[0])
         pos = mf.index.chunks[c].offset if c >= 0 else int(refs.offset[0])
         raise StreamCorruptError(
-            f"{mf.path}: the first {ch.topic} message cannot be decoded: {exc} (byte {pos})",
+            f"{mf.path}: the first {ch.topic} message (message 0, log time "
+            f"{int(refs.log_time[0])} ns) cannot be decoded: {exc} (byte {pos})",
             path=mf.path,
             position=pos,
             frame=0,
@@ -127,10 +128,13 @@ def detect(
         chosen["image"] = _by_topic(mf, image_topic, "image", (IMAGE, COMPRESSED))
     else:
         cands = []
+        odd: list[str] = []  # raw image topics whose encoding is neither colour nor depth
         for ch in usable[IMAGE]:
-            msg = _first(mf, ch)
-            if getattr(msg, "encoding", "") in COLOR_ENCODINGS and "depth" not in ch.topic.lower():
+            enc = getattr(_first(mf, ch), "encoding", "")
+            if enc in COLOR_ENCODINGS and "depth" not in ch.topic.lower():
                 cands.append((ch, 1))
+            elif enc not in COLOR_ENCODINGS and enc not in DEPTH_ENCODINGS:
+                odd.append(f"{ch.topic!r} has encoding {enc!r}")
         for ch in usable[COMPRESSED]:
             fmt = str(getattr(_first(mf, ch), "format", ""))
             if "depth" not in ch.topic.lower() and "compresseddepth" not in fmt.lower():
@@ -141,6 +145,14 @@ def detect(
                     f"{mf.path}: no readable image topic; unsupported message encoding: "
                     + "; ".join(bad)
                     + f" (supported: {', '.join(SUPPORTED_ENCODINGS)})\ntopics present:\n"
+                    + describe_topics(mf)
+                )
+            if odd:
+                raise UnsupportedEncodingError(
+                    f"{mf.path}: no readable image topic; unsupported image encoding: "
+                    + "; ".join(odd)
+                    + f" (colour: {', '.join(sorted(COLOR_ENCODINGS))}; depth: "
+                    + f"{', '.join(sorted(DEPTH_ENCODINGS))})\ntopics present:\n"
                     + describe_topics(mf)
                 )
             raise _missing(

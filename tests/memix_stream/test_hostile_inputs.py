@@ -1,0 +1,158 @@
+"""Files other writers produce and odd payloads: each is read exactly or refused clearly."""
+
+from __future__ import annotations
+
+import base64
+import json
+import struct
+
+import numpy as np
+import pytest
+from mcap.writer import Writer
+
+import memix_stream as ms
+from memix_stream import foxglove, ros2
+from memix_stream.messages import IMAGE, ImageMsg
+
+IMG = np.arange(4 * 6 * 3, dtype=np.uint8).reshape(4, 6, 3)
+
+
+def _cdr_image(t: int, encoding: str = "rgb8") -> bytes:
+    return ros2.encode_image(ImageMsg(t, "c", 4, 6, encoding, False, 18, IMG.tobytes()))
+
+
+def _ros2_writer(f, **kw) -> tuple[Writer, int]:
+    w = Writer(f, **kw)
+    w.start("ros2", "test")
+    sid = w.register_schema(
+        "sensor_msgs/msg/Image", "ros2msg", ros2.SCHEMAS["sensor_msgs/msg/Image"].encode()
+    )
+    return w, w.register_channel("/cam/image", "cdr", sid)
+
+
+def _json_file(path, msgs: list[dict]) -> None:
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start("", "test")
+        cid = w.register_channel(
+            "/cam", "json", w.register_schema("foxglove.RawImage", "jsonschema", b"{}")
+        )
+        for i, m in enumerate(msgs):
+            w.add_message(cid, 7 + i, json.dumps(m).encode(), 7 + i)
+        w.finish()
+
+
+def _raw_json(**fields) -> dict:
+    m = {"width": 6, "height": 4, "encoding": "rgb8", "step": 18}
+    m["data"] = base64.b64encode(IMG.tobytes()).decode()
+    m.update(fields)
+    return m
+
+
+@pytest.mark.parametrize(
+    "fields,error",
+    [
+        ({"height": "x"}, "field 'height' is 'x', expected an integer"),
+        ({"width": 6.5}, "field 'width' is 6.5, expected an integer"),
+        ({"data": [300] * 72}, "field 'data' is not bytes"),
+        ({"data": {"a": 1}}, "field 'data' is not bytes"),
+        ({"encoding": 3}, "field 'encoding' is 3, expected a string"),
+    ],
+)
+def test_json_fields_of_the_wrong_type_are_clear_errors(tmp_path, fields, error):
+    """These raised bare TypeError/ValueError from deep inside the Foxglove converter."""
+    path = tmp_path / "j.mcap"
+    _json_file(path, [_raw_json(**fields)])
+    with pytest.raises(ms.StreamCorruptError) as ei:
+        ms.open(path)
+    msg = str(ei.value)
+    assert str(path) in msg and "/cam" in msg and error in msg
+    assert "message 0, log time 7 ns" in msg
+
+
+def test_json_image_data_as_a_byte_list_and_json_timestamps(tmp_path):
+    path = tmp_path / "j.mcap"
+    _json_file(path, [_raw_json(data=IMG.ravel().tolist(), width=6.0)])
+    (fr,) = list(ms.open(path))
+    assert fr.image.tobytes() == IMG.tobytes() and fr.timestamp_ns == 7
+    dec = foxglove.make_decoder(IMAGE, 1, "foxglove.RawImage", "jsonschema", b"", "json")
+    stamp = {"timestamp": {"sec": 3, "nsec": 5}}  # Foxglove's JSON Time is sec/nsec
+    assert dec(json.dumps(_raw_json(**stamp)).encode()).stamp_ns == 3_000_000_005
+
+
+def test_image_topic_with_an_unsupported_encoding_is_named(tmp_path):
+    path = tmp_path / "yuv.mcap"
+    with open(path, "wb") as f:
+        w, cid = _ros2_writer(f)
+        w.add_message(cid, 1, _cdr_image(1, "yuv422"), 1)
+        w.finish()
+    with pytest.raises(ms.UnsupportedEncodingError) as ei:
+        ms.open(path)
+    msg = str(ei.value)
+    assert str(path) in msg and "'/cam/image' has encoding 'yuv422'" in msg
+    assert "rgb8" in msg and "32FC1" in msg  # what would be valid
+    assert "/cam/image [sensor_msgs/msg/Image, cdr] 1 messages" in msg
+
+
+def test_channel_listed_only_in_the_summary(tmp_path):
+    """mcap's writer puts a channel without messages only in the summary section."""
+    path = tmp_path / "empty.mcap"
+    with open(path, "wb") as f:
+        w, _ = _ros2_writer(f)
+        w.finish()
+    with pytest.raises(ms.TopicNotFoundError, match="image topic '/cam/image' has no messages"):
+        ms.open(path, image_topic="/cam/image")
+    with pytest.raises(ms.TopicNotFoundError) as ei:
+        ms.open(path)
+    assert "/cam/image [sensor_msgs/msg/Image, cdr] 0 messages" in str(ei.value)
+
+
+@pytest.mark.parametrize("chunked", [False, True])
+def test_log_time_beyond_int64_is_damage_not_overflow(tmp_path, chunked):
+    """MCAP log times are uint64; the index is int64 ns. This used to be an OverflowError
+    (or, through the summary, a wrapped negative time)."""
+    path = tmp_path / "late.mcap"
+    with open(path, "wb") as f:
+        w, cid = _ros2_writer(f, use_chunking=chunked, chunk_size=100)
+        w.add_message(cid, 5, _cdr_image(5), 5)
+        w.add_message(cid, 2**63 + 5, _cdr_image(6), 6)
+        w.finish()
+    got, err = [], None
+    try:
+        with ms.open(path) as s:
+            got.extend(fr.timestamp_ns for fr in s)
+    except ms.StreamError as exc:
+        err = exc
+    assert got == [5]
+    assert isinstance(err, ms.StreamCorruptError) and str(path) in str(err)
+    assert f"log time {2**63 + 5} ns is beyond 2^63 - 1 ns" in str(err)
+
+
+def test_extension_records_in_the_data_section_are_skipped(tmp_path):
+    """Opcodes 0x80-0xFF are reserved for application extensions; readers skip them."""
+    path = tmp_path / "ext.mcap"
+    with open(path, "wb") as f:
+        w, cid = _ros2_writer(f, use_chunking=False)
+        w.add_message(cid, 1, _cdr_image(1), 1)
+        f.write(bytes([0x80]) + struct.pack("<Q", 3) + b"abc")
+        w.add_message(cid, 2, _cdr_image(2), 2)
+        w.finish()
+    data = path.read_bytes()
+    ext = data.index(b"\x80\x03\x00\x00\x00\x00\x00\x00\x00abc")
+    assert data.index(IMG.tobytes()) < ext < data.rindex(IMG.tobytes())  # between the two
+    frames = list(ms.open(path))
+    assert [f.timestamp_ns for f in frames] == [1, 2]
+    assert all(f.image.tobytes() == IMG.tobytes() for f in frames)
+
+
+def test_closed_stream_says_so(tmp_path):
+    path = tmp_path / "s.mcap"
+    with open(path, "wb") as f:
+        w, cid = _ros2_writer(f)
+        w.add_message(cid, 1, _cdr_image(1), 1)
+        w.finish()
+    s = ms.open(path)
+    s.close()
+    with pytest.raises(ms.StreamError, match="the stream is closed") as ei:
+        s[0]
+    assert not isinstance(ei.value, ms.StreamCorruptError)  # not reported as file damage
