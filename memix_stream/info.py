@@ -10,8 +10,12 @@ from memix_stream.errors import StreamError
 from memix_stream.mcap_io import McapFile
 
 
-def describe(path: str | os.PathLike) -> dict[str, Any]:
-    """A JSON-ready summary of ``path``; frame fields are None when no image topic is usable."""
+def describe(path: str | os.PathLike, **topics: str | None) -> dict[str, Any]:
+    """A JSON-ready summary of ``path``; frame fields are None when no image topic is usable.
+
+    ``topics``: ``image_topic``, ``depth_topic``, ``calibration_topic``, ``pose_topic``
+    overrides for :class:`memix_stream.Stream` (None = auto-detect).
+    """
     from memix_stream.reader import Stream
 
     with McapFile(path) as mf:
@@ -44,7 +48,7 @@ def describe(path: str | os.PathLike) -> dict[str, Any]:
             "metadata": {name: data for name, data in idx.metadata},
         }
     try:
-        with Stream(path, on_damage="stop") as s:
+        with Stream(path, on_damage="stop", **topics) as s:  # type: ignore[arg-type]
             t = s.timestamps
             first = s[0] if len(s) else None
             out["stream"] = {

@@ -18,6 +18,7 @@ if hookimpl is None:  # pragma: no cover - memix always exports it
     hookimpl = pluggy.HookimplMarker("memix")
 
 DATASETS = ("tum", "7scenes", "kitti", "scannet", "images")
+TOPIC_ROLES = ("image", "depth", "calibration", "pose")
 
 
 def _convert(args: argparse.Namespace) -> int:
@@ -47,8 +48,9 @@ def _info(args: argparse.Namespace) -> int:
     from memix_stream.errors import StreamError
     from memix_stream.info import describe, format_text
 
+    topics = {f"{role}_topic": getattr(args, f"{role}_topic") for role in TOPIC_ROLES}
     try:
-        d = describe(args.file)
+        d = describe(args.file, **topics)
     except StreamError as exc:
         print(f"memix stream info: {exc}", file=sys.stderr)
         return 1
@@ -105,6 +107,12 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     )
     i.add_argument("file")
     i.add_argument("--json", action="store_true", help="print JSON")
+    for role in TOPIC_ROLES:
+        i.add_argument(
+            f"--{role}-topic",
+            metavar="TOPIC",
+            help=f"read this {role} topic instead of detecting one ('' = none)",
+        )
     i.set_defaults(func=_info)
 
     s = sub.add_parser("synth", help="render a procedural scene with exact depth and poses")

@@ -82,6 +82,8 @@ class Recorder:
         self.path = os.fspath(path)
         self.image_format = image_format
         d = os.path.dirname(os.path.abspath(self.path))
+        if not os.path.isdir(d):
+            raise FileNotFoundError(f"cannot write {self.path}: the directory {d} does not exist")
         fd, self._tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".mcap", dir=d)
         self._f: BinaryIO = os.fdopen(fd, "wb")
         self._w = Writer(self._f, chunk_size=chunk_size, compression=comp[compression])

@@ -15,6 +15,7 @@ so the pose read back from a file is bit-identical to the one rendered.
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -295,12 +296,19 @@ def generate(
 
     Timestamps are ``i * round(1e9 / fps)`` ns; intrinsics, depth and poses are exact.
     """
-    if frames < 0 or width < 2 or height < 2:
-        raise ValueError(
-            f"need frames >= 0 and an image of at least 2x2, got {frames}, {width}x{height}"
-        )
+    _check_args(frames, width, height, fps, min_frames=0)
     for fr, _ in _frames(frames, width, height, seed, revisits, fps, fov_deg):
         yield fr
+
+
+def _check_args(frames: int, width: int, height: int, fps: float, *, min_frames: int) -> None:
+    if frames < min_frames or width < 2 or height < 2:
+        raise ValueError(
+            f"need frames >= {min_frames} and an image of at least 2x2, got {frames} frames, "
+            f"{width}x{height}"
+        )
+    if not math.isfinite(fps) or fps <= 0:
+        raise ValueError(f"fps must be a positive number, got {fps}")
 
 
 def _frames(
@@ -336,6 +344,7 @@ def write(
     """
     from memix_stream.recorder import Recorder
 
+    _check_args(frames, width, height, fps, min_frames=1)  # a stream file has a frame
     meta = {
         "source": "synth",
         "sequence": f"seed{seed}",

@@ -32,6 +32,7 @@ the episode's first frame; else 0. ``info`` holds ``abs_rel`` / ``rot_err_rad`` 
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -41,6 +42,14 @@ from memix_stream.envs.metrics import abs_rel_median, pose_errors
 from memix_stream.envs.replay import StreamReplayEnv
 
 MODES = ("dict", "mask", "k", "policy")
+
+
+def _integer(v: Any, what: str) -> int:
+    """``v`` as an int (Python or numpy integer, or a 0-d integer array); no silent rounding."""
+    a = np.asarray(v)
+    if a.shape != () or not np.issubdtype(a.dtype, np.integer):
+        raise ValueError(f"{what} must be an integer, got {v!r}")
+    return int(a)
 
 
 class ReconstructionEnv(StreamReplayEnv):
@@ -128,17 +137,32 @@ class ReconstructionEnv(StreamReplayEnv):
         if action is None or self.action_mode == "policy":
             return
         if self.action_mode == "dict":
-            mode = int(action["mode"])
+            if not isinstance(action, Mapping) or "mode" not in action:
+                raise ValueError(
+                    "action must be None or a dict with 'mode' (0 policy, 1 mask, 2 k) and the "
+                    f"'mask' / 'k' it uses, got {action!r}"
+                )
+            mode = _integer(action["mode"], "action mode")
             if mode == 1:
+                if "mask" not in action:
+                    raise ValueError("action mode 1 (mask) needs a 'mask' entry")
                 self._mask(action["mask"])
             elif mode == 2:
-                self.session.override_next_frame(k=int(action["k"]))
+                if "k" not in action:
+                    raise ValueError("action mode 2 (k) needs a 'k' entry")
+                self._k(action["k"])
             elif mode != 0:
                 raise ValueError(f"action mode must be 0 (policy), 1 (mask) or 2 (k), got {mode}")
         elif self.action_mode == "mask":
             self._mask(action)
         else:
-            self.session.override_next_frame(k=int(action))
+            self._k(action)
+
+    def _k(self, k: Any) -> None:
+        n = _integer(k, "action k")
+        if not 0 <= n <= self.num_patches:
+            raise ValueError(f"action k must be in 0..{self.num_patches} (patches), got {n}")
+        self.session.override_next_frame(k=n)
 
     def _mask(self, m: Any) -> None:
         arr = np.asarray(m).reshape(-1)

@@ -20,6 +20,7 @@ into new arrays; a frame returned twice is copied).
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -30,6 +31,16 @@ from memix_stream.errors import StreamError
 from memix_stream.reader import Frame, Stream
 
 INT64_MAX = np.iinfo(np.int64).max
+
+
+def _int_option(opts: Mapping[str, Any], name: str, default: int | None) -> Any:
+    """Integer reset option ``name`` (``default`` when absent or None); no silent rounding."""
+    v = opts.get(name)
+    if v is None:
+        return default
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+        raise ValueError(f"reset option {name} must be an integer, got {v!r}")
+    return int(v)
 
 
 class StreamReplayEnv(gym.Env):
@@ -74,6 +85,10 @@ class StreamReplayEnv(gym.Env):
         return self._stream
 
     def _episode(self, options: dict[str, Any] | None) -> np.ndarray:
+        if options is not None and not isinstance(options, Mapping):
+            raise ValueError(
+                f"reset options must be a dict (keys: start, stride, max_frames), got {options!r}"
+            )
         opts = dict(options or {})
         unknown = set(opts) - {"start", "stride", "max_frames"}
         if unknown:
@@ -81,17 +96,17 @@ class StreamReplayEnv(gym.Env):
                 f"unknown reset options {sorted(unknown)} (valid: start, stride, max_frames)"
             )
         n = len(self._stream)
-        start, stride = int(opts.get("start", 0)), int(opts.get("stride", 1))
+        start, stride = _int_option(opts, "start", 0), _int_option(opts, "stride", 1)
         if not 0 <= start < n:
             raise ValueError(f"reset option start={start} out of range: the stream has {n} frames")
         if stride < 1:
             raise ValueError(f"reset option stride must be >= 1, got {stride}")
         frames = np.arange(start, n, stride)
-        mf = opts.get("max_frames")
+        mf = _int_option(opts, "max_frames", None)
         if mf is not None:
-            if int(mf) < 1:
+            if mf < 1:
                 raise ValueError(f"reset option max_frames must be >= 1, got {mf}")
-            frames = frames[: int(mf)]
+            frames = frames[:mf]
         return frames
 
     def _load(self, pos: int) -> Frame:

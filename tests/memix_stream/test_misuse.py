@@ -1,0 +1,103 @@
+"""Wrong arguments to the environments, ``synth`` and ``memix stream``: clear errors, never
+silent rounding or a file that cannot be read back."""
+
+from __future__ import annotations
+
+import argparse
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from memix_stream import plugin, synth
+
+
+def _run(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="memix")
+    plugin.register_commands(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+@pytest.mark.parametrize(
+    "options,error",
+    [
+        ({"start": 1.7}, "reset option start must be an integer, got 1.7"),
+        ({"start": "1"}, "reset option start must be an integer, got '1'"),
+        ({"stride": 2.5}, "reset option stride must be an integer, got 2.5"),
+        ({"max_frames": True}, "reset option max_frames must be an integer, got True"),
+        ("start", "reset options must be a dict"),
+    ],
+)
+def test_replay_reset_options_are_integers(synth_file, options, error):
+    env = gym.make("memix/StreamReplay-v0", path=synth_file).unwrapped
+    with pytest.raises(ValueError, match=error):
+        env.reset(options=options)
+    _, info = env.reset(options={"start": np.int64(2), "stride": 3, "max_frames": None})
+    assert info["frame_index"] == 2
+    assert env.step(0)[4]["frame_index"] == 5
+    env.close()
+
+
+def test_replay_after_close_says_closed(synth_file):
+    env = gym.make("memix/StreamReplay-v0", path=synth_file).unwrapped
+    env.reset()
+    env.close()
+    with pytest.raises(Exception, match="the stream is closed") as ei:
+        env.reset()
+    assert "cannot decode" not in str(ei.value)
+
+
+def test_reconstruction_rejects_malformed_actions(synth_file):
+    env = gym.make(
+        "memix/Reconstruction-v0", path=synth_file, policy="ttt3r_memix_topk", max_frames=3
+    ).unwrapped
+    p = env.num_patches
+    env.reset(seed=0)
+    bad = [
+        (7, "action must be None or a dict with 'mode'"),
+        ({"mask": np.ones(env.num_tokens)}, "action must be None or a dict with 'mode'"),
+        ({"mode": 1}, "action mode 1 \\(mask\\) needs a 'mask' entry"),
+        ({"mode": 2, "k": p + 1}, f"action k must be in 0..{p} \\(patches\\), got {p + 1}"),
+        ({"mode": 2, "k": -1}, f"action k must be in 0..{p}"),
+        ({"mode": 2, "k": 1.5}, "action k must be an integer, got 1.5"),
+        ({"mode": 1.0, "mask": 0}, "action mode must be an integer"),
+    ]
+    for action, error in bad:
+        with pytest.raises(ValueError, match=error):
+            env.step(action)
+    _, _, _, _, info = env.step({"mode": 2, "mask": 0, "k": np.int64(p)})  # still usable
+    assert info["tokens_written"] is not None
+    env.close()
+
+
+@pytest.mark.parametrize(
+    "args,error",
+    [
+        (["--frames", "0"], "need frames >= 1"),
+        (["--frames", "2", "--width", "0"], "image of at least 2x2, got 2 frames, 0x48"),
+        (["--frames", "2", "--fps", "0"], "fps must be a positive number, got 0.0"),
+    ],
+)
+def test_synth_refuses_what_it_cannot_write(tmp_path, capsys, args, error):
+    out = tmp_path / "s.mcap"
+    assert _run(["stream", "synth", str(out), *args]) == 1
+    assert error in capsys.readouterr().err and not out.exists()
+
+
+def test_synth_into_a_missing_directory_names_it(tmp_path, capsys):
+    out = tmp_path / "nodir" / "s.mcap"
+    assert _run(["stream", "synth", str(out), "--frames", "1"]) == 1
+    err = capsys.readouterr().err
+    assert f"cannot write {out}: the directory {out.parent} does not exist" in err
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        synth.write(out, 1)
+
+
+def test_info_with_a_wrong_topic_lists_the_topics(synth_file, capsys):
+    assert _run(["stream", "info", synth_file, "--image-topic", "/nope"]) == 2
+    out = capsys.readouterr().out
+    assert "image topic '/nope' not found" in out
+    assert "/camera/color/image [sensor_msgs/msg/Image, cdr] 12 messages" in out
+    assert _run(["stream", "info", synth_file, "--json", "--depth-topic", ""]) == 0
+    assert '"depth": null' in capsys.readouterr().out
