@@ -156,6 +156,8 @@ def _from_summary(f: BinaryIO, idx: McapIndex, summary: _Summary) -> bool:
                 mil = b.u64()
                 comp = b.string()
                 csize, usize = b.u64(), b.u64()
+                if not 8 < start <= start + length + mil <= summary_start:
+                    raise Malformed(f"chunk index points outside the data section ({start})")
                 chunk_idx.append((start, length, mio, mil, comp, csize, usize))
             elif op == OP_STATISTICS:
                 b.u64(), b.u16(), b.u32(), b.u32(), b.u32(), b.u32(), b.u64(), b.u64()
@@ -167,6 +169,8 @@ def _from_summary(f: BinaryIO, idx: McapIndex, summary: _Summary) -> bool:
                     stats[cid] = sub.u64()
             elif op == OP_METADATA_INDEX:
                 moff, mlen = b.u64(), b.u64()
+                if not 8 < moff <= moff + mlen <= summary_start:
+                    raise Malformed(f"metadata index points outside the data section ({moff})")
                 f.seek(moff)
                 rec = f.read(mlen)
                 try:

@@ -156,3 +156,38 @@ def test_closed_stream_says_so(tmp_path):
     with pytest.raises(ms.StreamError, match="the stream is closed") as ei:
         s[0]
     assert not isinstance(ei.value, ms.StreamCorruptError)  # not reported as file damage
+
+
+def _summary_records(data: bytes) -> list[tuple[int, int]]:
+    """(opcode, file offset) of each record in the summary section."""
+    summary_start = struct.unpack_from("<Q", data, len(data) - 8 - 20)[0]
+    footer = len(data) - 8 - 29
+    out, pos = [], summary_start
+    while pos < footer:
+        op, n = struct.unpack_from("<BQ", data, pos)
+        out.append((op, pos))
+        pos += 9 + n
+    return out
+
+
+@pytest.mark.parametrize("field", ["chunk_start", "metadata_offset"])
+def test_summary_index_pointing_past_the_file_falls_back_to_a_scan(tmp_path, field):
+    """Without a summary CRC a damaged index offset used to reach seek/read (OSError,
+    MemoryError, OverflowError); now the summary is distrusted and the file scanned."""
+    path = tmp_path / "s.mcap"
+    with open(path, "wb") as f:
+        w, cid = _ros2_writer(f, enable_crcs=False, chunk_size=100)
+        for t in range(3):
+            w.add_message(cid, t, _cdr_image(t), t)
+        w.add_metadata("memix.dataset", {"source": "test"})
+        w.finish()
+    data = bytearray(path.read_bytes())
+    op = 0x08 if field == "chunk_start" else 0x0D  # ChunkIndex / MetadataIndex
+    pos = next(p for o, p in _summary_records(bytes(data)) if o == op)
+    at = pos + 9 + (16 if op == 0x08 else 0)  # chunk_start_offset / offset
+    struct.pack_into("<Q", data, at, 2**64 - 2)
+    path.write_bytes(bytes(data))
+    with ms.open(path) as s:
+        assert not s._mf.index.used_summary
+        assert [f.timestamp_ns for f in s] == [0, 1, 2]
+        assert s.metadata == {"source": "test"}
