@@ -39,6 +39,8 @@ def pose_to_tq(pose: Any) -> tuple[tuple[float, float, float], tuple[float, floa
     if not np.isfinite(p).all():
         raise ValueError("pose has non-finite values; pass pose=None for frames without one")
     if p.shape == (7,):
+        if float(p[3:] @ p[3:]) < 1e-12:
+            raise ValueError(f"pose quaternion {tuple(p[3:].tolist())} has no orientation (zero)")
         return (p[0], p[1], p[2]), (p[3], p[4], p[5], p[6])
     if p.shape != (4, 4):
         raise ValueError(f"pose must be [4, 4] camera-to-world or a 7-vector, got shape {p.shape}")

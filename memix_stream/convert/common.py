@@ -97,12 +97,17 @@ def parse_intrinsics(text: str | None) -> np.ndarray | None:
         fx, fy, cx, cy = (float(v) for v in text.split(","))
     except ValueError:
         raise ConvertError(f"--intrinsics must be 'fx,fy,cx,cy', got {text!r}") from None
+    if not (np.isfinite([fx, fy, cx, cy]).all() and fx > 0 and fy > 0):
+        raise ConvertError(
+            f"--intrinsics must be finite 'fx,fy,cx,cy' with fx, fy > 0 (pixels), got {text!r}"
+        )
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
 
 def frame_period_ns(fps: float) -> int:
-    if fps <= 0:
-        raise ConvertError(f"fps must be > 0, got {fps}")
+    """Whole nanoseconds between frames at ``fps`` (at least 1 ns)."""
+    if not fps > 0 or not np.isfinite(fps) or round(1e9 / fps) < 1:
+        raise ConvertError(f"fps must be a finite number in (0, 2e9], got {fps}")
     return round(1e9 / fps)
 
 

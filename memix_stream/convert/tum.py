@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import heapq
 import os
+from pathlib import Path
 
 import numpy as np
 
@@ -53,6 +54,8 @@ def convert(
     """Convert one TUM sequence directory; returns the number of RGB frames."""
     root = require_dir(src)
     rgb = _timed(read_list(root / "rgb.txt"), root / "rgb.txt", 2)
+    if not rgb:
+        raise ConvertError(f"{root / 'rgb.txt'}: lists no images")
     depth = (
         _timed(read_list(root / "depth.txt"), root / "depth.txt", 2)
         if (root / "depth.txt").is_file()
@@ -86,21 +89,37 @@ def convert(
     events = heapq.merge(
         ((t, 0, f) for t, f in rgb), ((t, 1, f) for t, f in depth), ((t, 2, f) for t, f in gt)
     )
+    lists = ("rgb.txt", "depth.txt", "groundtruth.txt")
     with Recorder(out, metadata=meta) as rec:
         for t, kind, fields in events:
-            if kind == 0:
-                data = image_bytes(root / fields[0])
-                rec.add_image(t, data)
-                if k is not None:
-                    w, h = image_size(data)
-                    rec.add_intrinsics(t, k, w, h, BONN_DISTORTION if bonn else None)
-            elif kind == 1:
-                rec.add_depth(t, read_depth_png(root / fields[0], DEPTH_SCALE))
-            else:
-                try:
-                    p7 = np.array([float(v) for v in fields[:7]], dtype=np.float64)
-                except ValueError:
-                    raise ConvertError(f"{gt_path}: bad pose at t={t} ns: {fields}") from None
-                if np.isfinite(p7).all():
-                    rec.add_pose(t, p7)
+            try:
+                _record(rec, root, t, kind, fields, k, bonn)
+            except ValueError as exc:  # duplicate timestamps, unreadable images, bad poses
+                raise ConvertError(
+                    f"{root / lists[kind]}: entry at {t} ns ({' '.join(fields)}): {exc}"
+                ) from None
     return len(rgb)
+
+
+def _record(
+    rec: Recorder,
+    root: Path,
+    t: int,
+    kind: int,
+    fields: list[str],
+    k: np.ndarray | None,
+    bonn: bool,
+) -> None:
+    """Write one rgb.txt (kind 0), depth.txt (1) or groundtruth.txt (2) entry."""
+    if kind == 0:
+        data = image_bytes(root / fields[0])
+        rec.add_image(t, data)
+        if k is not None:
+            w, h = image_size(data)
+            rec.add_intrinsics(t, k, w, h, BONN_DISTORTION if bonn else None)
+    elif kind == 1:
+        rec.add_depth(t, read_depth_png(root / fields[0], DEPTH_SCALE))
+    else:
+        p7 = np.array([float(v) for v in fields[:7]], dtype=np.float64)  # ValueError: bad pose
+        if np.isfinite(p7).all():
+            rec.add_pose(t, p7)

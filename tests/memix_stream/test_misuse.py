@@ -8,8 +8,11 @@ import argparse
 import gymnasium as gym
 import numpy as np
 import pytest
+from PIL import Image
 
+import memix_stream as ms
 from memix_stream import plugin, synth
+from memix_stream.convert import ConvertError, convert
 
 
 def _run(argv: list[str]) -> int:
@@ -101,3 +104,67 @@ def test_info_with_a_wrong_topic_lists_the_topics(synth_file, capsys):
     assert "/camera/color/image [sensor_msgs/msg/Image, cdr] 12 messages" in out
     assert _run(["stream", "info", synth_file, "--json", "--depth-topic", ""]) == 0
     assert '"depth": null' in capsys.readouterr().out
+
+
+def _tum_dir(root, rgb_lines: list[str], gt_lines: list[str] | None = None, bad: int = -1):
+    (root / "rgb").mkdir(parents=True)
+    for i in range(3):
+        path = root / "rgb" / f"{i}.png"
+        if i == bad:
+            path.write_bytes(b"not an image")
+        else:
+            Image.new("RGB", (4, 3), (i, 0, 0)).save(path)
+    (root / "rgb.txt").write_text("# timestamp filename\n" + "".join(f"{x}\n" for x in rgb_lines))
+    if gt_lines is not None:
+        (root / "groundtruth.txt").write_text("".join(f"{x}\n" for x in gt_lines))
+    return root
+
+
+RGB_LINES = ["1.0 rgb/0.png", "1.1 rgb/1.png", "1.2 rgb/2.png"]
+
+
+@pytest.mark.parametrize(
+    "rgb,gt,bad,error",
+    [
+        ([], None, -1, "rgb.txt: lists no images"),
+        (
+            ["1.0 rgb/0.png", "1.0 rgb/1.png"],
+            None,
+            -1,
+            "rgb.txt: entry at 1000000000 ns (rgb/1.png)",
+        ),
+        (RGB_LINES, None, 1, "rgb.txt: entry at 1100000000 ns (rgb/1.png): image bytes start"),
+        (RGB_LINES, ["1.0 1 2 3 0 0 0 0"], -1, "groundtruth.txt: entry at 1000000000 ns"),
+        (RGB_LINES, ["1.0 1 2 3 0 0 x 1"], -1, "could not convert string to float: 'x'"),
+    ],
+)
+def test_tum_errors_name_the_list_file_and_entry(tmp_path, rgb, gt, bad, error):
+    """Previously: an empty rgb.txt wrote an unreadable 0-frame file; duplicate timestamps and
+    unreadable images failed without naming the list file; a zero quaternion was stored and
+    broke the reader later."""
+    src = _tum_dir(tmp_path / "seq", rgb, gt, bad)
+    out = tmp_path / "o.mcap"
+    with pytest.raises(ConvertError) as ei:
+        convert("tum", src, out)
+    assert str(src) in str(ei.value) and error in str(ei.value) and not out.exists()
+
+
+@pytest.mark.parametrize("fps", ["nan", "inf", "1e10", "-3"])
+def test_convert_fps_must_give_whole_nanosecond_periods(tmp_path, capsys, fps):
+    src = _tum_dir(tmp_path / "imgs", RGB_LINES) / "rgb"
+    assert (
+        _run(["stream", "convert", "images", str(src), str(tmp_path / "o.mcap"), "--fps", fps]) == 1
+    )
+    assert "fps must be a finite number in (0, 2e9]" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("k", ["nan,2,3,4", "0,500,3,4", "500,-1,3,4"])
+def test_convert_intrinsics_must_be_finite_and_positive(tmp_path, k):
+    src = _tum_dir(tmp_path / "imgs", RGB_LINES) / "rgb"
+    with pytest.raises(ConvertError, match="fx, fy > 0"):
+        convert("images", src, tmp_path / "o.mcap", intrinsics=k)
+
+
+def test_recorder_refuses_a_zero_quaternion(tmp_path):
+    with ms.Recorder(tmp_path / "o.mcap") as rec, pytest.raises(ValueError, match="no orientation"):
+        rec.add_pose(0, [1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.0])
