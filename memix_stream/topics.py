@@ -223,7 +223,7 @@ def detect(
                 break  # found the camera's transform: no need to read further chunks
         if img_frame and img_frame in children:
             frame = img_frame
-        elif len(set(children)) == 1:
+        elif len(set(children)) == 1 and not img_frame:  # the image names no frame
             frame = children[0]
         else:
             notes.append(

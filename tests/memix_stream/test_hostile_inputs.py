@@ -191,3 +191,37 @@ def test_summary_index_pointing_past_the_file_falls_back_to_a_scan(tmp_path, fie
         assert not s._mf.index.used_summary
         assert [f.timestamp_ns for f in s] == [0, 1, 2]
         assert s.metadata == {"source": "test"}
+
+
+def _tf_file(path, image_frame: str) -> None:
+    from memix_stream.messages import TransformMsg
+
+    with open(path, "wb") as f:
+        w, cid = _ros2_writer(f)
+        tf_sid = w.register_schema(
+            "tf2_msgs/msg/TFMessage", "ros2msg", ros2.SCHEMAS["tf2_msgs/msg/TFMessage"].encode()
+        )
+        tf_cid = w.register_channel("/tf", "cdr", tf_sid)
+        for t in range(2):
+            img = ImageMsg(t, image_frame, 4, 6, "rgb8", False, 18, IMG.tobytes())
+            w.add_message(cid, t, ros2.encode_image(img), t)
+            odom = TransformMsg(t, "odom", "base_link", (float(t), 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+            w.add_message(tf_cid, t, ros2.encode_transforms([odom]), t)
+        w.finish()
+
+
+def test_a_transform_of_another_frame_is_not_taken_as_the_camera_pose(tmp_path):
+    """A bag whose /tf holds only odom -> base_link: that is not the pose of the camera
+    frame the images name (it used to be returned as camera-to-world)."""
+    path = tmp_path / "tf.mcap"
+    _tf_file(path, "camera_color_optical_frame")
+    with ms.open(path) as s:
+        assert not s.has_pose and s[0].pose is None
+        (note,) = s.topics.notes
+        assert "['base_link']" in note and "'camera_color_optical_frame'" in note
+        assert "pose_frame=" in note
+    with ms.open(path, pose_frame="base_link") as s:  # asked for explicitly: given
+        assert s[1].pose[0, 3] == 1.0
+    _tf_file(path, "")  # images that name no frame: the only transform is used
+    with ms.open(path) as s:
+        assert s.topics.pose_frame == "base_link" and s[1].pose[0, 3] == 1.0
