@@ -12,6 +12,7 @@ import os
 from collections import OrderedDict
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import overload
 
 import numpy as np
 
@@ -234,10 +235,17 @@ class Stream:
 
     # ------------------------------------------------------------------ frames
 
-    def __getitem__(self, k: int) -> Frame:
+    @overload
+    def __getitem__(self, k: int) -> Frame: ...
+    @overload
+    def __getitem__(self, k: slice) -> list[Frame]: ...
+    def __getitem__(self, k: int | slice) -> Frame | list[Frame]:
+        """Frame ``k`` (negative counts from the end), or the frames of a slice as a list."""
         n = len(self)
-        if not isinstance(k, (int, np.integer)):
-            raise TypeError(f"frame index must be an int, got {type(k).__name__}")
+        if isinstance(k, slice):
+            return [self._frame(i) for i in range(*k.indices(n))]
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
+            raise TypeError(f"frame index must be an int or a slice, got {type(k).__name__}")
         if k < 0:
             k += n
         if not 0 <= k < n:

@@ -225,3 +225,17 @@ def test_a_transform_of_another_frame_is_not_taken_as_the_camera_pose(tmp_path):
     _tf_file(path, "")  # images that name no frame: the only transform is used
     with ms.open(path) as s:
         assert s.topics.pose_frame == "base_link" and s[1].pose[0, 3] == 1.0
+
+
+def test_stream_slices_as_its_docstring_says(tmp_path):
+    path = tmp_path / "s.mcap"
+    with open(path, "wb") as f:
+        w, cid = _ros2_writer(f)
+        for t in range(5):
+            w.add_message(cid, t, _cdr_image(t), t)
+        w.finish()
+    with ms.open(path) as s:
+        assert [f.timestamp_ns for f in s[1:4]] == [1, 2, 3]
+        assert [f.index for f in s[::-2]] == [4, 2, 0] and s[7:] == []
+        with pytest.raises(TypeError, match="an int or a slice, got str"):
+            s["1"]
