@@ -103,7 +103,12 @@ def decode_compressed(data: bytes | memoryview, fmt: str = "") -> np.ndarray:
             if im.mode != "RGB":
                 im = im.convert("RGB")
             return np.array(im, dtype=np.uint8)  # one fresh copy
-    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
+    except UnidentifiedImageError:
+        raise DecodeError(
+            f"cannot decode {fmt or 'compressed'} image bytes: not a PNG, JPEG or WebP image "
+            f"({len(data)} bytes starting {bytes(data[:8])!r})"
+        ) from None
+    except (OSError, ValueError, SyntaxError, Image.DecompressionBombError) as exc:
         raise DecodeError(f"cannot decode {fmt or 'compressed'} image bytes ({exc})") from None
 
 

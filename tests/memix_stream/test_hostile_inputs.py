@@ -239,3 +239,43 @@ def test_stream_slices_as_its_docstring_says(tmp_path):
         assert [f.index for f in s[::-2]] == [4, 2, 0] and s[7:] == []
         with pytest.raises(TypeError, match="an int or a slice, got str"):
             s["1"]
+
+
+def _png_header_only(width: int, height: int) -> bytes:
+    """A PNG whose IHDR claims ``width`` x ``height`` (8-bit grey) and holds no pixels."""
+    import zlib
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        return (
+            struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+        )
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IEND", b"")
+
+
+@pytest.mark.parametrize(
+    "data,error",
+    [
+        (b"garbage!!", "not a PNG, JPEG or WebP image (9 bytes starting b'garbage!')"),
+        (_png_header_only(30000, 30000), "could be decompression bomb"),
+    ],
+)
+def test_undecodable_compressed_images_are_frame_errors(tmp_path, data, error):
+    """A decompression bomb used to escape as PIL's DecompressionBombError."""
+    from memix_stream.messages import CompressedMsg
+
+    path = tmp_path / "c.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start("ros2", "test")
+        schema = ros2.SCHEMAS["sensor_msgs/msg/CompressedImage"].encode()
+        sid = w.register_schema("sensor_msgs/msg/CompressedImage", "ros2msg", schema)
+        cid = w.register_channel("/cam/image/compressed", "cdr", sid)
+        w.add_message(cid, 3, ros2.encode_compressed(CompressedMsg(3, "c", "png", data)), 3)
+        w.finish()
+    with ms.open(path) as s, pytest.raises(ms.StreamCorruptError) as ei:
+        s[0]
+    msg = str(ei.value)
+    assert str(path) in msg and "frame 0 (t=3 ns)" in msg and "/cam/image/compressed" in msg
+    assert error in msg
