@@ -98,10 +98,23 @@ class Stream:
         prefetch: bool = True,
         on_damage: str = "raise",
     ):
-        if stride < 1:
-            raise ValueError(f"stride must be >= 1, got {stride}")
-        if max_frames is not None and max_frames < 0:
-            raise ValueError(f"max_frames must be >= 0, got {max_frames}")
+        ints = {
+            "stride": (stride, 1),
+            "max_frames": (max_frames, 0),
+            "start_ns": (start_ns, None),
+            "end_ns": (end_ns, None),
+            "tolerance_ns": (tolerance_ns, 0),
+            "depth_tolerance_ns": (depth_tolerance_ns, 0),
+            "pose_tolerance_ns": (pose_tolerance_ns, 0),
+            "cache_chunks": (cache_chunks, 0),
+        }
+        for name, (v, low) in ints.items():
+            if v is None and name not in ("stride", "tolerance_ns", "cache_chunks"):
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+                raise TypeError(f"{name} must be an integer, got {v!r}")
+            if low is not None and v < low:
+                raise ValueError(f"{name} must be >= {low}, got {v}")
         if on_damage not in ("raise", "stop"):
             raise ValueError(f"on_damage must be 'raise' or 'stop', got {on_damage!r}")
         self.on_damage = on_damage

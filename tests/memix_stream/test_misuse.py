@@ -168,3 +168,27 @@ def test_convert_intrinsics_must_be_finite_and_positive(tmp_path, k):
 def test_recorder_refuses_a_zero_quaternion(tmp_path):
     with ms.Recorder(tmp_path / "o.mcap") as rec, pytest.raises(ValueError, match="no orientation"):
         rec.add_pose(0, [1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize(
+    "option,error",
+    [
+        ({"tolerance_ns": -1}, (ValueError, "tolerance_ns must be >= 0, got -1")),
+        (
+            {"depth_tolerance_ns": 1.5},
+            (TypeError, "depth_tolerance_ns must be an integer, got 1.5"),
+        ),
+        ({"stride": 1.5}, (TypeError, "stride must be an integer, got 1.5")),
+        ({"max_frames": "2"}, (TypeError, "max_frames must be an integer, got '2'")),
+        ({"start_ns": "x"}, (TypeError, "start_ns must be an integer, got 'x'")),
+        ({"cache_chunks": "2"}, (TypeError, "cache_chunks must be an integer, got '2'")),
+    ],
+)
+def test_stream_options_are_checked_up_front(synth_file, option, error):
+    """These failed deep inside numpy ("repeats may not contain negative values", ufunc loops,
+    slice indices) or were silently accepted."""
+    kind, text = error
+    with pytest.raises(kind, match=text):
+        ms.open(synth_file, **option)
+    with ms.open(synth_file, start_ns=np.int64(0), max_frames=np.int32(2)) as s:
+        assert len(s) == 2
