@@ -279,3 +279,48 @@ def test_undecodable_compressed_images_are_frame_errors(tmp_path, data, error):
     msg = str(ei.value)
     assert str(path) in msg and "frame 0 (t=3 ns)" in msg and "/cam/image/compressed" in msg
     assert error in msg
+
+
+@pytest.mark.parametrize(
+    "encoding,dtype,big,expected",
+    [
+        ("rgb8", "u1", False, lambda a: a),
+        ("bgr8", "u1", False, lambda a: a[..., ::-1]),
+        ("mono8", "u1", False, lambda a: np.repeat(a[..., :1], 3, axis=2)),
+        ("16UC1", "<u2", False, lambda a: a.astype(np.float32) * np.float32(1e-3)),
+        ("16UC1", ">u2", True, lambda a: a.astype(np.float32) * np.float32(1e-3)),
+        ("32FC1", ">f4", True, lambda a: a.astype(np.float32)),
+    ],
+)
+def test_padded_rows_and_byte_order_from_mcap_ros2(tmp_path, encoding, dtype, big, expected):
+    """Rows padded past width x channels (an odd step, so 16/32-bit rows are unaligned), as
+    camera drivers write them; big-endian multi-byte depth."""
+    from mcap_ros2.writer import Writer as Ros2Writer
+
+    rng = np.random.default_rng(4)
+    channels = 3 if encoding in ("rgb8", "bgr8") else 1
+    if dtype == "u1":
+        arr = rng.integers(0, 256, (3, 5, channels), dtype=np.uint8)
+    else:
+        arr = rng.integers(1, 60000, (3, 5)).astype(dtype)
+    row = arr[0].nbytes
+    step = row + 3
+    data = b"".join(arr[r].tobytes() + b"\xee" * 3 for r in range(3))[:-3]  # last row unpadded
+    path = tmp_path / "pad.mcap"
+    with open(path, "wb") as f:
+        w = Ros2Writer(f)
+        schema = w.register_msgdef("sensor_msgs/msg/Image", ros2.SCHEMAS["sensor_msgs/msg/Image"])
+        hdr = {"stamp": {"sec": 0, "nanosec": 9}, "frame_id": "c"}
+        rgb = {"header": hdr, "height": 3, "width": 5, "encoding": "rgb8", "is_bigendian": 0}
+        rgb.update(step=15, data=np.zeros((3, 5, 3), np.uint8).tobytes())
+        msg = {"header": hdr, "height": 3, "width": 5, "encoding": encoding}
+        msg.update(is_bigendian=int(big), step=step, data=data)
+        topic = "/cam/image" if dtype == "u1" else "/cam/depth"
+        if dtype != "u1":
+            w.write_message("/cam/image", schema, rgb, log_time=9, publish_time=9)
+        w.write_message(topic, schema, msg, log_time=9, publish_time=9)
+        w.finish()
+    (fr,) = list(ms.open(path))
+    got = fr.image if dtype == "u1" else fr.depth
+    want = expected(arr) if dtype == "u1" else expected(arr.astype(arr.dtype.newbyteorder("=")))
+    np.testing.assert_array_equal(got, want)
