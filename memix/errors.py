@@ -80,6 +80,16 @@ class PolicyError(MemixError, ValueError):
         super().__init__(message)
 
 
+class InputError(MemixError, ValueError):
+    """A bad input given to a command or an entry point: an option value, a stream, an output
+    folder, a weights file, a resume that does not match. The message names the option, file or
+    frame and what would be valid."""
+
+
+class InputFileNotFoundError(MemixError, FileNotFoundError):
+    """An input file that does not exist (or is a folder where a file is needed)."""
+
+
 def unknown_name_message(kind: str, name: str, valid: list[str], suggestions: list[str]) -> str:
     """The shared wording for an unknown component name."""
     hint = f" Did you mean {suggestions[0]!r}?" if suggestions else ""

@@ -31,6 +31,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from memix.errors import InputError
 from memix.evaluation.procmem import peak_rss_bytes, reset_peak_rss
 
 __all__ = ["add_bench_parser", "bench_main", "measure"]
@@ -89,13 +90,50 @@ def _frames(size: str, stream: str | None, n: int) -> Any:
                 count += 1
                 yield fr.image
             if got == 0:
-                raise ValueError(f"{stream}: no frames")
+                raise InputError(f"--stream {stream}: no frames")
         return
-    w, h = (int(v) for v in size.lower().split("x"))
+    w, h = _size(size)
     rng = np.random.default_rng(0)
     base = rng.integers(0, 256, size=(h, w, 3), dtype=np.uint8)
     for i in range(n):
         yield np.roll(base, i, axis=1)
+
+
+def _size(text: str) -> tuple[int, int]:
+    """``"64x48"`` → (64, 48); :class:`InputError` for anything else."""
+    parts = text.lower().split("x")
+    try:
+        w, h = (int(v) for v in parts)
+    except ValueError:
+        w = h = 0
+    if w < 1 or h < 1:
+        raise InputError(f"--size {text!r}: expected WIDTHxHEIGHT in pixels, e.g. 64x48")
+    return w, h
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    """Refuse bad options before any child process starts (one clear message, no traceback)."""
+    import memix
+    from memix.evaluation.runner import check_stream_file, parse_options
+
+    for flag in ("fps_frames", "repeats", "frames"):
+        if getattr(args, flag) < 1:
+            raise InputError(f"--{flag.replace('_', '-')} must be ≥ 1, got {getattr(args, flag)}")
+    if args.warmup < 0:
+        raise InputError(f"--warmup must be ≥ 0, got {args.warmup}")
+    _size(args.size)
+    if args.stream is not None:
+        check_stream_file(args.stream)
+    parse_options(args.streamer_opt)
+    memix.get_registries().backbones.get(args.backbone)
+    policies = [args.growth_policy]
+    if not args.skip_table:
+        bases = [b for b in args.bases.split(",") if b]
+        if not bases:
+            raise InputError("--bases: give at least one base rule, e.g. cut3r,ttt3r")
+        policies += [p for b in bases for p in (b, f"{b}_memix")]
+    for policy in policies:
+        memix.load_policy(policy)
 
 
 def measure(
@@ -184,6 +222,9 @@ def _child(
     cmd = [sys.executable, "-m", "memix.cli", "bench", "--child", json.dumps(spec)]
     env = dict(os.environ)
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    if proc.returncode == 2 and "memix: error: " in proc.stderr:  # a user error, no traceback
+        text = proc.stderr.rsplit("memix: error: ", 1)[1].strip()
+        raise InputError(f"bench run of {policy!r}: {text}")
     if proc.returncode != 0:
         raise RuntimeError(f"bench child for {policy!r} failed:\n{proc.stderr[-4000:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
@@ -211,6 +252,7 @@ def bench_main(args: argparse.Namespace) -> int:
         res = measure(spec.pop("backbone"), spec.pop("policy"), **spec)
         print(json.dumps(res))
         return 0
+    _check_args(args)
     results: dict[str, Any] = {
         "backbone": args.backbone,
         "config": args.config,

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from memix.errors import InputError
 from memix.evaluation.jobs import EvalSettings, JobStore, Task, safe_name
 
 __all__ = ["add_eval_parser", "eval_main", "run_eval"]
@@ -148,18 +149,26 @@ def run_eval(
     from memix.evaluation.worker import execute
 
     say = log or (lambda msg: print(msg, file=sys.stderr))
-    from memix.evaluation.runner import stream_length
+    from memix.evaluation.runner import (
+        check_out_dir,
+        check_stream_file,
+        check_stride_frames,
+        stream_length,
+    )
 
+    check_stride_frames(stride, None)
+    if workers < 1:
+        raise InputError(f"--workers must be ≥ 1, got {workers}")
     for s in streams:
-        if not Path(s).is_file():
-            raise FileNotFoundError(f"--stream {s}: no such file")
+        check_stream_file(s)
         have = stream_length(s, stride=stride)
         if have < frames[-1]:
-            raise ValueError(
+            raise InputError(
                 f"--stream {s}: {have} frames at stride {stride}, but --frames asks for "
                 f"{frames[-1]}; pass smaller --frames or a longer stream"
             )
     labels = _policy_labels(policies)
+    check_out_dir(out)
     stream_labels = _unique([safe_name(s) for s in streams], "stream")
     score = ScoringSettings(**(scoring or {})).to_dict()
     settings = EvalSettings(

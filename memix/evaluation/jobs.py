@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from memix.errors import InputError
 from memix.evaluation.atomic import write_json
 
 __all__ = ["EvalSettings", "JobStore", "Task", "safe_name"]
@@ -84,9 +85,17 @@ class JobStore:
         self.out.mkdir(parents=True, exist_ok=True)
         path = self.out / "settings.json"
         if path.exists():
-            old = json.loads(path.read_text())
+            try:
+                old = json.loads(path.read_text(encoding="utf-8"))
+                if not isinstance(old, dict):
+                    raise ValueError(f"expected a JSON object, got {type(old).__name__}")
+            except (OSError, ValueError) as exc:
+                raise InputError(
+                    f"{path}: unreadable ({exc}); this output folder cannot be resumed. "
+                    "Use a new --out folder or delete the old one."
+                ) from exc
             if old.get("fingerprint") != self.fingerprint:
-                raise ValueError(
+                raise InputError(
                     f"{path}: this output folder holds results made with other settings "
                     f"({json.dumps(old.get('settings'), sort_keys=True)}); now "
                     f"{json.dumps(self.settings.to_dict(), sort_keys=True)}. "
@@ -105,9 +114,11 @@ class JobStore:
             return None
         try:
             data = json.loads(p.read_text())
-        except (OSError, json.JSONDecodeError):
+        except (OSError, ValueError):
             return None
-        return data if data.get("fingerprint") == self.fingerprint else None
+        return (
+            data if isinstance(data, dict) and data.get("fingerprint") == self.fingerprint else None
+        )
 
     def missing(self, task: Task) -> tuple[int, ...]:
         """The prefixes of ``task`` that have no stored result yet."""
@@ -125,8 +136,13 @@ class JobStore:
         """Every stored job result with this fingerprint, sorted by stream, policy, frames."""
         out = []
         for p in sorted((self.out / "jobs").glob("*/*/n*.json")):
-            data = json.loads(p.read_text())
-            if data.get("fingerprint") == self.fingerprint:
+            try:
+                data = json.loads(p.read_text(encoding="utf-8"))
+            except (OSError, ValueError) as exc:
+                raise InputError(
+                    f"{p}: unreadable job result ({exc}); delete it and rerun to recompute it"
+                ) from exc
+            if isinstance(data, dict) and data.get("fingerprint") == self.fingerprint:
                 out.append(data)
         out.sort(key=lambda r: (r["stream"], r["policy"], int(r["frames"])))
         return out

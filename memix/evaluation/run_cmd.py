@@ -31,7 +31,9 @@ from typing import Any
 
 import numpy as np
 
+from memix.errors import InputError
 from memix.evaluation.atomic import atomic_path, write_json
+from memix.evaluation.runner import check_out_dir, check_stream_file, check_stride_frames
 
 __all__ = ["add_run_parser", "run_main", "run_stream"]
 
@@ -73,6 +75,21 @@ def add_run_parser(subparsers: Any) -> None:
 
 def _fingerprint(settings: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _read_json(path: Path, run: Any) -> dict[str, Any]:
+    """A JSON object written by an earlier run, or :class:`InputError` (the run is closed)."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(data, dict):
+            raise ValueError(f"expected a JSON object, got {type(data).__name__}")
+    except (OSError, ValueError) as exc:
+        run.close()
+        raise InputError(
+            f"{path}: unreadable ({exc}); rerun without --resume (discards the earlier run) "
+            "or use another --out"
+        ) from exc
+    return data
 
 
 def _select_points(
@@ -191,10 +208,11 @@ def run_stream(
 
     out = Path(out)
     work = out / ".work"
-    if not Path(stream).is_file():
-        raise FileNotFoundError(f"--stream {stream}: no such file")
+    check_stream_file(stream)
+    check_out_dir(out)
+    check_stride_frames(stride, frames)
     if snapshot_every < 1:
-        raise ValueError(f"--snapshot-every must be ≥ 1, got {snapshot_every}")
+        raise InputError(f"--snapshot-every must be ≥ 1, got {snapshot_every}")
     run = PolicyRun(
         backbone,
         policy,
@@ -217,31 +235,52 @@ def run_stream(
         "conf_quantile": conf_quantile,
     }
     fp = _fingerprint(settings)
-    total = stream_length(stream, stride=stride, max_frames=frames)
+    try:
+        total = stream_length(stream, stride=stride, max_frames=frames)
+    except BaseException:
+        run.close()
+        raise
     if total == 0:
         run.close()
-        raise ValueError(f"--stream {stream}: no frames (stride {stride}, --frames {frames})")
+        raise InputError(f"--stream {stream}: no frames (stride {stride}, --frames {frames})")
     done_path = out / "run.json"
     if resume and done_path.exists() and not (work / "progress.json").exists():
-        prev = json.loads(done_path.read_text())
+        prev = _read_json(done_path, run)
         if prev.get("fingerprint") == fp:
             run.close()
-            print(f"{out}: run already complete ({prev['frames']} frames)", file=sys.stderr)
+            print(f"{out}: run already complete ({prev.get('frames')} frames)", file=sys.stderr)
             return prev
+        run.close()
+        raise InputError(
+            f"{done_path}: the finished run in {out} used other settings; rerun without "
+            "--resume (replaces its outputs) or use another --out"
+        )
     start = 0
     segments: list[str] = []
     run.reset()
     prog_path = work / "progress.json"
     if resume and prog_path.exists():
-        prog = json.loads(prog_path.read_text())
-        if prog["fingerprint"] != fp:
-            raise ValueError(
+        prog = _read_json(prog_path, run)
+        if prog.get("fingerprint") != fp:
+            run.close()
+            raise InputError(
                 f"{prog_path}: the partial run in {out} used other settings; "
                 "rerun without --resume (discards it) or use another --out"
             )
-        start = int(prog["frames_done"])
-        segments = list(prog["segments"])
-        run.load_snapshot_tensors(load_file(str(work / "snapshot.safetensors")))
+        try:
+            start = int(prog["frames_done"])
+            segments = [str(name) for name in prog["segments"]]
+            missing = [n for n in segments if not (work / n).is_file()]
+            if missing or not 0 < start <= total:
+                raise ValueError(f"segments {missing} missing or frames_done {start} of {total}")
+            snapshot = load_file(str(work / "snapshot.safetensors"))
+            run.load_snapshot_tensors(snapshot)
+        except Exception as exc:
+            run.close()
+            raise InputError(
+                f"{work}: the partial run cannot be resumed ({type(exc).__name__}: {exc}); "
+                "rerun without --resume (discards it) or use another --out"
+            ) from exc
     elif work.exists():
         shutil.rmtree(work)
     work.mkdir(parents=True, exist_ok=True)
@@ -338,6 +377,9 @@ def _assemble(out: Path, work: Path, segments: list[str], max_points: int) -> No
     from memix.evaluation.prediction_mcap import PredictionWriter
     from memix.metrics.trajectory_io import write_tum
 
+    # run.json marks a complete, consistent set of outputs: drop an older one before the first
+    # output is replaced (an interruption below leaves .work, and --resume reassembles)
+    (out / "run.json").unlink(missing_ok=True)
     poses, stamps, all_pts, all_cols = [], [], [], []
     with atomic_path(out / "predictions.mcap") as tmp, PredictionWriter(tmp) as writer:
         for name in sorted(segments):

@@ -12,20 +12,69 @@ gate memory) under ``session.``, so a restored run continues bit-identically.
 
 from __future__ import annotations
 
+import contextlib
+import os
 from collections.abc import Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from memix.errors import InputError, InputFileNotFoundError
+
 __all__ = [
     "FrameData",
     "PolicyRun",
+    "check_out_dir",
+    "check_stream_file",
+    "check_stride_frames",
     "iter_stream",
     "parse_options",
     "policy_label",
     "stream_length",
 ]
+
+
+def check_stream_file(path: str | os.PathLike[str], flag: str = "--stream") -> None:
+    """Raise :class:`InputFileNotFoundError` unless ``path`` is an existing file."""
+    p = Path(path)
+    if p.is_dir():
+        raise InputFileNotFoundError(f"{flag} {path}: is a folder; give a stream .mcap file")
+    if not p.is_file():
+        raise InputFileNotFoundError(f"{flag} {path}: no such file")
+
+
+def check_out_dir(path: str | os.PathLike[str], flag: str = "--out") -> None:
+    """Raise :class:`InputError` unless ``path`` is (or can be created as) a writable folder."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise InputError(f"{flag} {path}: exists and is not a folder; give a folder path")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{flag} {path}: cannot create the output folder: {exc}") from exc
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise InputError(f"{flag} {path}: the output folder is not writable")
+
+
+def check_stride_frames(stride: int, frames: int | None) -> None:
+    """Raise :class:`InputError` for ``--stride`` < 1 or ``--frames`` < 1."""
+    if stride < 1:
+        raise InputError(f"--stride must be ≥ 1 (every k-th frame), got {stride}")
+    if frames is not None and frames < 1:
+        raise InputError(f"--frames must be ≥ 1 (or left out for the whole stream), got {frames}")
+
+
+@contextlib.contextmanager
+def _stream_errors() -> Iterator[None]:
+    """Re-raise memix_stream's errors (they name the file and frame) as :class:`InputError`."""
+    from memix_stream.errors import StreamError
+
+    try:
+        yield
+    except StreamError as exc:
+        raise InputError(str(exc)) from exc
 
 
 @dataclass
@@ -56,11 +105,10 @@ def iter_stream(
 
     ``start`` counts frames after striding (it is the frame index to resume from).
     """
-    if stride < 1:
-        raise ValueError(f"stride must be ≥ 1, got {stride}")
+    check_stride_frames(stride, max_frames)
     import memix_stream
 
-    with memix_stream.open(path, stride=stride, max_frames=max_frames) as stream:
+    with _stream_errors(), memix_stream.open(path, stride=stride, max_frames=max_frames) as stream:
         for frame in stream.iter_frames(start):
             yield FrameData(
                 index=int(frame.index),
@@ -76,9 +124,10 @@ def iter_stream(
 
 def stream_length(path: str, *, stride: int = 1, max_frames: int | None = None) -> int:
     """Number of frames :func:`iter_stream` yields from ``start = 0``."""
+    check_stride_frames(stride, max_frames)
     import memix_stream
 
-    with memix_stream.open(path, stride=stride, max_frames=max_frames) as stream:
+    with _stream_errors(), memix_stream.open(path, stride=stride, max_frames=max_frames) as stream:
         return len(stream)
 
 
@@ -133,7 +182,17 @@ class PolicyRun:
         self.model = self.adapter.build(config, weights, **build_kw)
         self.model.eval()
         self.handle = memix.attach(self.model, self.policy, adapter=self.adapter)
-        self.streamer = self.adapter.streamer(self.model, **(streamer_options or {}))
+        options = dict(streamer_options or {})
+        try:
+            self.streamer = self.adapter.streamer(self.model, **options)
+        except (TypeError, ValueError) as exc:
+            self.handle.detach()
+            if not options or isinstance(exc, InputError):
+                raise
+            given = ", ".join(f"{k}={v!r}" for k, v in options.items())
+            raise InputError(
+                f"--streamer-opt {given}: backbone {backbone!r} refused it: {exc}"
+            ) from exc
 
     @property
     def session(self) -> Any:
@@ -210,6 +269,9 @@ def parse_options(items: list[str] | None, flag: str = "--streamer-opt") -> dict
     for item in items or []:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise ValueError(f"{flag} {item!r}: expected KEY=VALUE, e.g. crop=false")
-        out[key.strip()] = yaml.safe_load(value)
+            raise InputError(f"{flag} {item!r}: expected KEY=VALUE, e.g. crop=false")
+        try:
+            out[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError as exc:
+            raise InputError(f"{flag} {item!r}: the value is not YAML: {exc}") from exc
     return out

@@ -28,7 +28,7 @@ optional ICP.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -54,11 +54,31 @@ class Prediction:
 
 @dataclass
 class GroundTruth:
-    """Per-frame ground truth of one stream (fields None when the stream lacks them)."""
+    """Per-frame ground truth of one stream (fields None when the stream lacks them).
+
+    ``missing`` maps ``"pose"`` / ``"depth"`` / ``"intrinsics"`` to the frames that lack it
+    (NaN-filled in the arrays) when only some frames have it; a prefix containing such a frame
+    is skipped for the metrics that need it, naming the frames.
+    """
 
     poses: np.ndarray | None
     depth: np.ndarray | None
     intrinsics: np.ndarray | None
+    missing: dict[str, tuple[int, ...]] = field(default_factory=dict)
+
+
+def _gaps(gt: GroundTruth, kinds: tuple[str, ...], n: int) -> str | None:
+    """Why the first ``n`` frames cannot be scored for lack of ``kinds``, or None."""
+    reasons = []
+    for kind in kinds:
+        frames = [i for i in gt.missing.get(kind, ()) if i < n]
+        if frames:
+            shown = ", ".join(map(str, frames[:10])) + (", …" if len(frames) > 10 else "")
+            reasons.append(
+                f"no usable ground-truth {kind} for {len(frames)} of the first {n} frames "
+                f"(frame {shown})"
+            )
+    return "; ".join(reasons) or None
 
 
 @dataclass(frozen=True)
@@ -210,7 +230,7 @@ def _crop_gt(gt: GroundTruth, pred_hw: tuple[int, ...], mode: str) -> GroundTrut
         k = gt.intrinsics.copy()
         k[:, 0, 2] -= x0
         k[:, 1, 2] -= y0
-    return GroundTruth(gt.poses, gt.depth[:, y0 : y0 + h, x0 : x0 + w], k)
+    return GroundTruth(gt.poses, gt.depth[:, y0 : y0 + h, x0 : x0 + w], k, gt.missing)
 
 
 def _score_depth(
@@ -257,16 +277,22 @@ def score_prefix(
     if "pose" in tasks:
         if gt.poses is None:
             out["pose"] = {"skipped": "stream has no ground-truth poses"}
+        elif gap := _gaps(gt, ("pose",), n):
+            out["pose"] = {"skipped": gap}
         else:
-            from memix.metrics.alignment import align_trajectory
+            from memix.metrics.alignment import AlignmentError, align_trajectory
 
-            m = evaluate_poses(pred.poses[:n], gt.poses[:n])
-            aligned, _ = align_trajectory(pred.poses[:n], gt.poses[:n])
-            out["pose"] = {
-                **m.to_dict(),
-                "positions_pred": aligned[:, :3, 3].round(6).tolist(),
-                "positions_gt": gt.poses[:n, :3, 3].round(6).tolist(),
-            }
+            try:
+                m = evaluate_poses(pred.poses[:n], gt.poses[:n])
+                aligned, _ = align_trajectory(pred.poses[:n], gt.poses[:n])
+            except AlignmentError as exc:  # e.g. a static or straight-line GT trajectory
+                out["pose"] = {"skipped": f"no Sim(3) alignment on the first {n} frames: {exc}"}
+            else:
+                out["pose"] = {
+                    **m.to_dict(),
+                    "positions_pred": aligned[:, :3, 3].round(6).tolist(),
+                    "positions_gt": gt.poses[:n, :3, 3].round(6).tolist(),
+                }
     if "depth" in tasks:
         modes = [m.strip() for m in settings.depth_align.split(",") if m.strip()]
         keys = ["depth"] + [f"depth@{m}" for m in modes[1:]]
@@ -276,6 +302,9 @@ def score_prefix(
         elif mismatch:
             for key in keys:
                 out[key] = {"skipped": mismatch}
+        elif gap := _gaps(gt, ("depth",), n):
+            for key in keys:
+                out[key] = {"skipped": gap}
         else:
             g = np.nan_to_num(gt.depth[:n].astype(np.float64), nan=0.0)
             p = resize_to(pred.depth[:n], g.shape[1:3]).astype(np.float64)
@@ -286,6 +315,8 @@ def score_prefix(
             out["recon"] = {"skipped": "stream lacks GT depth, poses or intrinsics"}
         elif mismatch:
             out["recon"] = {"skipped": mismatch}
+        elif gap := _gaps(gt, ("depth", "pose", "intrinsics"), n):
+            out["recon"] = {"skipped": gap}
         elif pred.pts_world is None:
             out["recon"] = {"skipped": "backbone gave no world point maps"}
         else:

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from memix.errors import InputError
 from memix.evaluation.jobs import Task
 
 __all__ = ["execute", "run_task"]
@@ -74,12 +75,9 @@ def run_task(task: Task, frames: tuple[int, ...] | None = None) -> list[dict[str
         run.close()
     got = len(poses)
     if got < n_max:
-        raise ValueError(
+        raise InputError(
             f"{task.stream}: {got} frames at stride {s.stride}, but --frames asks for {n_max}"
         )
-
-    def stack(items: list[Any]) -> np.ndarray | None:
-        return None if any(x is None for x in items) else np.stack(items)
 
     prediction = Prediction(
         poses=np.stack(poses),
@@ -88,7 +86,16 @@ def run_task(task: Task, frames: tuple[int, ...] | None = None) -> list[dict[str
         conf=np.stack(conf),
         preprocessing=preprocessing,
     )
-    gt = GroundTruth(poses=stack(gt_pose), depth=stack(gt_depth), intrinsics=stack(gt_k))
+    where = f"{task.stream}" + (f" (frame numbers at stride {s.stride})" if s.stride > 1 else "")
+    gt_poses, miss_pose = stack_ground_truth(gt_pose, "pose", where)
+    gt_depths, miss_depth = stack_ground_truth(gt_depth, "depth", where)
+    gt_ks, miss_k = stack_ground_truth(gt_k, "intrinsics", where)
+    gt = GroundTruth(
+        poses=gt_poses,
+        depth=gt_depths,
+        intrinsics=gt_ks,
+        missing={"pose": miss_pose, "depth": miss_depth, "intrinsics": miss_k},
+    )
     settings = ScoringSettings(**s.scoring)
     results = []
     for n in wanted:
@@ -107,6 +114,56 @@ def run_task(task: Task, frames: tuple[int, ...] | None = None) -> list[dict[str
             }
         )
     return results
+
+
+def stack_ground_truth(
+    items: list[np.ndarray | None], what: str, where: str
+) -> tuple[np.ndarray | None, tuple[int, ...]]:
+    """Stack one kind of per-frame ground truth (``pose`` [4, 4], ``depth`` [H, W],
+    ``intrinsics`` [3, 3]) of a stream.
+
+    Returns ``(stacked, missing)``: None if no frame has it; otherwise every frame stacked, the
+    frames without it (or, for poses, with a non-finite one) filled with NaN and listed in
+    ``missing`` (the scorer skips a prefix that contains one, naming it).
+
+    Raises:
+        InputError: frames disagree on the shape, or a pose is not a rigid camera-to-world
+            matrix (rotation block orthonormal with det +1, last row 0 0 0 1).
+    """
+    have = [i for i, x in enumerate(items) if x is not None]
+    if not have:
+        return None, ()
+    first = have[0]
+    shape = np.shape(items[first])
+    for i in have:
+        if np.shape(items[i]) != shape:
+            raise InputError(
+                f"{where}: frame {i}: ground-truth {what} has shape {np.shape(items[i])}, but "
+                f"frame {first}'s has {shape}; every frame's {what} must have the same shape"
+            )
+    missing = [i for i, x in enumerate(items) if x is None]
+    if what == "pose":
+        for i in have:
+            p = np.asarray(items[i], np.float64)
+            if not np.isfinite(p).all():
+                missing.append(i)  # datasets mark lost tracking with NaN / inf poses
+                continue
+            r = p[:3, :3]
+            rigid = (
+                np.abs(r.T @ r - np.eye(3)).max() < 1e-3
+                and np.linalg.det(r) > 0
+                and np.abs(p[3] - [0.0, 0.0, 0.0, 1.0]).max() < 1e-6
+            )
+            if not rigid:
+                raise InputError(
+                    f"{where}: frame {i}: ground-truth pose is not a rigid camera-to-world "
+                    f"matrix (rotation block must be orthonormal with det +1, last row "
+                    f"0 0 0 1); got {np.array2string(p, precision=4, separator=', ')}"
+                )
+    fill = np.full(shape, np.nan, dtype=np.float32 if what == "depth" else np.float64)
+    bad = set(missing)
+    stacked = np.stack([fill if i in bad else np.asarray(x) for i, x in enumerate(items)])
+    return stacked, tuple(sorted(bad))
 
 
 def _pool_init() -> None:

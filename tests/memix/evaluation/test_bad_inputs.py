@@ -1,0 +1,301 @@
+"""Bad inputs to ``memix run / eval / bench``: one message naming the option, file or frame (exit
+status 2, no traceback), nothing half-written, resumes that refuse what they cannot continue."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from memix.cli import main
+from memix.errors import InputError, MemixError
+from memix.evaluation.eval_cmd import run_eval
+from memix.evaluation.run_cmd import run_stream
+
+
+def _cli(capsys: pytest.CaptureFixture[str], argv: list[str]) -> tuple[int, str]:
+    rc = main(argv)
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return rc, err
+
+
+def _run_argv(stream: Path, out: Path, *extra: str) -> list[str]:
+    return [
+        "run", "--backbone", "toy", "--policy", "cut3r", "--stream", str(stream),
+        "--out", str(out), "--frames", "3", "--threads", "1", "--no-progress", *extra,
+    ]  # fmt: skip
+
+
+def _case(tmp: Path, stream: Path, name: str) -> tuple[list[str], str]:
+    """(argv, expected stderr fragment) for one bad ``memix run`` invocation."""
+    out = tmp / "out"
+    if name == "missing stream":
+        return _run_argv(tmp / "nope.mcap", out), f"--stream {tmp / 'nope.mcap'}: no such file"
+    if name == "stream is a folder":
+        return _run_argv(tmp, out), f"--stream {tmp}: is a folder; give a stream .mcap file"
+    if name == "not mcap":
+        bad = tmp / "bad.mcap"
+        bad.write_text("not mcap")
+        return _run_argv(bad, out), f"{bad}: not an MCAP file"
+    if name == "stride":
+        return _run_argv(stream, out, "--stride", "0"), "--stride must be ≥ 1 (every k-th frame)"
+    if name == "frames":
+        return _run_argv(stream, out, "--frames", "-2"), "--frames must be ≥ 1"
+    if name == "snapshot-every":
+        return _run_argv(stream, out, "--snapshot-every", "0"), "--snapshot-every must be ≥ 1"
+    if name == "option syntax":
+        return _run_argv(stream, out, "--streamer-opt", "crop"), "'crop': expected KEY=VALUE"
+    if name == "option unknown":
+        return (
+            _run_argv(stream, out, "--streamer-opt", "crop=false"),
+            "--streamer-opt crop=False: backbone 'toy' refused it: ",
+        )
+    if name == "out is a file":
+        out.write_text("x")
+        return _run_argv(stream, out), f"--out {out}: exists and is not a folder"
+    if name == "config":
+        return (
+            _run_argv(stream, out, "--config", "toy-huge"),
+            "toy backbone: unknown config 'toy-huge'; valid: ['toy-small', 'toy-tiny']",
+        )
+    if name == "weights":
+        w = tmp / "w.safetensors"
+        return _run_argv(stream, out, "--weights", str(w)), f"--weights {w}: no such file"
+    raise AssertionError(name)
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        "missing stream",
+        "stream is a folder",
+        "not mcap",
+        "stride",
+        "frames",
+        "snapshot-every",
+        "option syntax",
+        "option unknown",
+        "out is a file",
+        "config",
+        "weights",
+    ],
+)
+def test_run_refuses_bad_input_with_one_message(name, streams, tmp_path, capsys) -> None:
+    argv, fragment = _case(tmp_path, streams[0], name)
+    rc, err = _cli(capsys, argv)
+    assert rc == 2
+    assert err.startswith("memix: error: ") and fragment in err, err
+
+
+def _partial(stream: Path, out: Path, **kw) -> dict:
+    return run_stream(
+        backbone="toy",
+        policy=kw.pop("policy", "ttt3r_memix"),
+        stream=str(stream),
+        out=out,
+        frames=8,
+        snapshot_every=3,
+        threads=1,
+        progress=False,
+        points_per_frame=20,
+        **kw,
+    )
+
+
+@pytest.mark.parametrize(
+    ("damage", "fragment"),
+    [
+        ("progress", "progress.json: unreadable (Expecting"),
+        ("snapshot", ".work: the partial run cannot be resumed (SafetensorError"),
+        ("segment", ".work: the partial run cannot be resumed (ValueError: segments"),
+    ],
+)
+def test_resume_refuses_a_damaged_partial_run(damage, fragment, streams, tmp_path) -> None:
+    _partial(streams[0], tmp_path, stop_after=4)
+    work = tmp_path / ".work"
+    if damage == "progress":
+        (work / "progress.json").write_text("{half")
+    elif damage == "snapshot":
+        (work / "snapshot.safetensors").write_bytes(b"\x08" + bytes(20))
+    else:
+        (work / "seg_00000000.npz").unlink()
+    with pytest.raises(InputError, match="rerun without --resume") as exc:
+        _partial(streams[0], tmp_path, resume=True)
+    assert fragment in str(exc.value)
+
+
+def test_resume_refuses_a_finished_run_with_other_settings(streams, tmp_path) -> None:
+    _partial(streams[0], tmp_path)
+    before = (tmp_path / "points.ply").read_bytes()
+    with pytest.raises(InputError, match=r"the finished run in .* used other settings"):
+        _partial(streams[0], tmp_path, policy="cut3r", resume=True)
+    assert (tmp_path / "points.ply").read_bytes() == before
+
+
+def test_interrupt_while_writing_outputs_leaves_no_partial_file(
+    streams, tmp_path, monkeypatch
+) -> None:
+    """Ctrl-C during assembly: no temp file, no run.json claiming the outputs; --resume ends it."""
+    import memix.evaluation.ply as ply
+
+    ref = tmp_path / "ref"
+    _partial(streams[0], ref)
+    out = tmp_path / "out"
+    _partial(streams[0], out, policy="cut3r")  # an older complete run in the same folder
+    real = ply.write_ply
+
+    def interrupted(*args, **kw):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ply, "write_ply", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        _partial(streams[0], out)
+    monkeypatch.setattr(ply, "write_ply", real)
+    assert not (out / "run.json").exists()
+    assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
+    assert (out / ".work" / "progress.json").exists()
+    _partial(streams[0], out, resume=True)
+    for name in ("predictions.mcap", "points.ply", "trajectory.tum"):
+        assert (out / name).read_bytes() == (ref / name).read_bytes(), name
+    assert json.loads((out / "run.json").read_text())["frames"] == 8
+
+
+def _stream_with(path: Path, change) -> Path:
+    """An 8-frame synthetic stream whose frame i is ``change(i, frame)``."""
+    from memix_stream import Recorder
+    from memix_stream.synth import generate
+
+    with Recorder(path) as rec:
+        for i, frame in enumerate(generate(8, width=64, height=48, seed=0)):
+            rec.add(change(i, frame))
+    return path
+
+
+def _eval(stream: Path, out: Path, frames=(4, 8), tasks=("pose", "depth", "recon")) -> dict:
+    run_eval(
+        tasks=tasks,
+        policies=["cut3r"],
+        streams=[str(stream)],
+        frames=frames,
+        out=out,
+        plots=False,
+        log=lambda _msg: None,
+    )
+    return {
+        n: json.loads((out / "jobs" / stream.stem / "cut3r" / f"n{n}.json").read_text())
+        for n in frames
+    }
+
+
+def test_eval_scores_prefixes_before_a_frame_without_ground_truth(tmp_path) -> None:
+    stream = _stream_with(
+        tmp_path / "gap.mcap",
+        lambda i, f: dataclasses.replace(f, pose=None, depth=None) if i == 5 else f,
+    )
+    res = _eval(stream, tmp_path / "out")
+    assert res[4]["metrics"]["pose"]["ate"] >= 0
+    assert res[4]["metrics"]["depth"]["abs_rel"] >= 0
+    assert res[8]["metrics"]["pose"] == {
+        "skipped": "no usable ground-truth pose for 1 of the first 8 frames (frame 5)"
+    }
+    assert res[8]["metrics"]["depth"] == {
+        "skipped": "no usable ground-truth depth for 1 of the first 8 frames (frame 5)"
+    }
+    assert res[8]["metrics"]["recon"]["skipped"].startswith(
+        "no usable ground-truth depth for 1 of the first 8 frames (frame 5); no usable "
+        "ground-truth pose"
+    )
+
+
+def test_eval_refuses_depth_maps_of_different_shapes(tmp_path) -> None:
+    stream = _stream_with(
+        tmp_path / "shape.mcap",
+        lambda i, f: dataclasses.replace(f, depth=f.depth[:20]) if i == 3 else f,
+    )
+    with pytest.raises(InputError) as exc:
+        _eval(stream, tmp_path / "out", tasks=("depth",))
+    assert str(exc.value) == (
+        f"{stream}: frame 3: ground-truth depth has shape (20, 64), but frame 0's has (48, 64); "
+        "every frame's depth must have the same shape"
+    )
+
+
+def test_eval_skips_pose_of_a_static_camera(tmp_path) -> None:
+    first = {}
+
+    def still(i, f):
+        first.setdefault("pose", f.pose)
+        return dataclasses.replace(f, pose=first["pose"])
+
+    res = _eval(_stream_with(tmp_path / "still.mcap", still), tmp_path / "out", tasks=("pose",))
+    assert res[8]["metrics"]["pose"]["skipped"].startswith(
+        "no Sim(3) alignment on the first 8 frames: umeyama: degenerate point sets"
+    )
+
+
+def test_ground_truth_poses_must_be_rigid_and_non_finite_ones_count_as_missing() -> None:
+    from memix.evaluation.worker import stack_ground_truth
+
+    eye = np.eye(4)
+    lost = np.full((4, 4), -np.inf)  # how ScanNet marks a frame without a pose
+    stacked, missing = stack_ground_truth([eye, lost, None, eye], "pose", "s.mcap")
+    assert missing == (1, 2) and np.isnan(stacked[1:3]).all() and np.array_equal(stacked[3], eye)
+    scaled = np.diag([2.0, 2.0, 2.0, 1.0])
+    with pytest.raises(InputError, match=r"^s\.mcap: frame 1: ground-truth pose is not a rigid"):
+        stack_ground_truth([eye, scaled], "pose", "s.mcap")
+    bottom = eye.copy()
+    bottom[3, 0] = 1.0
+    with pytest.raises(InputError, match="last row 0 0 0 1"):
+        stack_ground_truth([bottom], "pose", "s.mcap")
+
+
+def test_eval_refuses_damaged_output_folder(streams, tmp_path, capsys) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "settings.json").write_text("{")
+    argv = ["eval", "pose", "--policy", "cut3r", "--stream", str(streams[0]), "--frames", "4",
+            "--out", str(out), "--no-plots"]  # fmt: skip
+    rc, err = _cli(capsys, argv)
+    assert rc == 2
+    assert f"{out / 'settings.json'}: unreadable (Expecting" in err
+    assert "Use a new --out folder or delete the old one." in err
+
+
+@pytest.mark.parametrize(
+    ("extra", "fragment"),
+    [
+        (["--workers", "0"], "--workers must be ≥ 1, got 0"),
+        (["--stride", "0"], "--stride must be ≥ 1"),
+        (["--frames", "40"], "16 frames at stride 1, but --frames asks for 40"),
+    ],
+)
+def test_eval_refuses_bad_options(extra, fragment, streams, tmp_path, capsys) -> None:
+    argv = ["eval", "pose", "--policy", "cut3r", "--stream", str(streams[0]),
+            "--out", str(tmp_path / "o"), *extra]  # fmt: skip
+    rc, err = _cli(capsys, argv)
+    assert rc == 2 and fragment in err, err
+
+
+@pytest.mark.parametrize(
+    ("extra", "fragment"),
+    [
+        (["--size", "64"], "--size '64': expected WIDTHxHEIGHT in pixels, e.g. 64x48"),
+        (["--bases", "cut4r"], "no policy file or preset named 'cut4r'. Did you mean 'cut3r'?"),
+        (["--fps-frames", "0"], "--fps-frames must be ≥ 1, got 0"),
+        (["--stream", "/nonexistent/s.mcap"], "--stream /nonexistent/s.mcap: no such file"),
+    ],
+)
+def test_bench_refuses_bad_options_before_measuring(extra, fragment, capsys) -> None:
+    rc, err = _cli(capsys, ["bench", "--frames", "100", *extra])
+    assert rc == 2 and fragment in err, err
+
+
+def test_input_errors_are_memix_errors_and_keep_their_builtin_bases() -> None:
+    from memix.errors import InputFileNotFoundError
+
+    assert issubclass(InputError, MemixError) and issubclass(InputError, ValueError)
+    assert issubclass(InputFileNotFoundError, FileNotFoundError)

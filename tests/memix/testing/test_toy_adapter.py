@@ -1,0 +1,50 @@
+"""``ToyAdapter.build``: a weights file is checked against the model before it is used."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from safetensors.torch import save_file
+
+from memix.errors import InputError, InputFileNotFoundError
+from memix.testing.toy import ToyRecurrentModel
+from memix.testing.toy_adapter import ToyAdapter
+
+
+@pytest.fixture()
+def state() -> dict[str, torch.Tensor]:
+    return {
+        k: v.clone().contiguous() for k, v in ToyRecurrentModel("toy-tiny").state_dict().items()
+    }
+
+
+def test_good_weights_load_exactly(state, tmp_path) -> None:
+    path = tmp_path / "w.safetensors"
+    save_file(state, str(path))
+    model = ToyAdapter().build("toy-tiny", str(path))
+    assert all(torch.equal(v, state[k]) for k, v in model.state_dict().items())
+
+
+def test_bad_weights_are_refused_naming_file_and_tensor(state, tmp_path) -> None:
+    first = next(iter(state))
+    path = tmp_path / "w.safetensors"
+    nan = dict(state, **{first: torch.full_like(state[first], float("nan"))})
+    save_file(nan, str(path))
+    with pytest.raises(InputError) as exc:
+        ToyAdapter().build("toy-tiny", str(path))
+    assert str(exc.value) == (
+        f"--weights {path}: does not fit toy config 'toy-tiny': {first}: has NaN or inf values"
+    )
+    wrong = dict(state, **{first: state[first].double()}, extra=torch.zeros(2))
+    del wrong[list(state)[1]]
+    save_file(wrong, str(path))
+    with pytest.raises(InputError) as exc:
+        ToyAdapter().build("toy-tiny", str(path))
+    text = str(exc.value)
+    assert f"missing {list(state)[1]}" in text and "unexpected extra" in text
+    assert f"{first}: file torch.float64 {tuple(state[first].shape)} vs model torch.float32" in text
+    path.write_bytes(b"\x10" + bytes(7) + b"{}")
+    with pytest.raises(InputError, match="not a readable safetensors file"):
+        ToyAdapter().build("toy-tiny", str(path))
+    with pytest.raises(InputFileNotFoundError, match="no such file"):
+        ToyAdapter().build("toy-tiny", str(tmp_path / "absent.safetensors"))
