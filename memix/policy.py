@@ -297,6 +297,13 @@ def _is_file(path: Path) -> bool:
         return False
 
 
+def _is_dir(path: Path) -> bool:
+    try:
+        return path.is_dir()
+    except OSError:
+        return False
+
+
 def _looks_like_yaml(text: str) -> bool:
     stripped = text.strip()
     return "\n" in stripped or stripped.startswith("{") or ": " in stripped or stripped == ""
@@ -332,6 +339,12 @@ def load_policy(
         preset = preset_path(text)
         return parse_policy(
             preset.read_text(encoding="utf-8"), source=str(preset), registries=registries
+        )
+    if "\n" not in text and _is_dir(path):
+        raise PolicyError(
+            f"{path}: is a folder, not a policy file; give a .yaml file or a preset name "
+            f"({', '.join(list_presets())})",
+            source=str(path),
         )
     if _looks_like_yaml(text):
         return parse_policy(text, registries=registries)

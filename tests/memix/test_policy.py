@@ -377,3 +377,17 @@ def test_json_schema_lists_components_and_params(regs):
 def test_public_names():
     assert memix.load_policy is load_policy and memix.UpdatePolicy is UpdatePolicy
     assert memix.PolicyError is PolicyError
+
+
+def test_a_folder_is_not_a_policy_file(tmp_path, monkeypatch, regs):
+    folder = tmp_path / "policies"
+    folder.mkdir()
+    with pytest.raises(PolicyError) as exc:
+        load_policy(str(folder), registries=regs)
+    assert str(exc.value).startswith(
+        f"{folder}: is a folder, not a policy file; give a .yaml file or a preset name (cut3r, "
+    )
+    # a folder that happens to carry a preset's name does not hide the preset
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "ttt3r").mkdir()
+    assert load_policy("ttt3r", registries=regs).gate.name == "ttt3r"
