@@ -19,10 +19,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from memix.errors import MemixError
+
 __all__ = ["AlignmentError", "Sim3", "align_trajectory", "umeyama"]
 
 
-class AlignmentError(ValueError):
+class AlignmentError(MemixError, ValueError):
     """The point sets are degenerate (e.g. all points on a line) or have mismatched shapes."""
 
 
@@ -141,4 +143,19 @@ def _check_poses(poses: np.ndarray, name: str) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         bad = int(np.argwhere(~np.isfinite(arr).all(axis=(1, 2)))[0, 0])
         raise AlignmentError(f"{name}: pose {bad} contains NaN or inf")
+    rot = arr[:, :3, :3]
+    ortho = np.abs(np.swapaxes(rot, 1, 2) @ rot - np.eye(3)).max(axis=(1, 2))
+    bottom = np.abs(arr[:, 3] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=1)
+    bad_rows = np.flatnonzero((ortho > RIGID_TOL) | (np.linalg.det(rot) <= 0) | (bottom > 1e-6))
+    if bad_rows.size:
+        i = int(bad_rows[0])
+        raise AlignmentError(
+            f"{name}: pose {i} is not a rigid camera-to-world matrix (its rotation block must be "
+            f"orthonormal with det +1 within {RIGID_TOL:g}, its last row 0 0 0 1); got "
+            f"{np.array2string(arr[i], precision=4, separator=', ')}"
+        )
     return arr
+
+
+RIGID_TOL = 1e-3
+"""Largest |RᵀR − I| entry accepted for a pose's rotation block (float32 round-off is ~1e-6)."""

@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from memix.errors import InputError
+
 __all__ = ["poses_from_tum_rows", "read_tum", "tum_rows", "write_tum"]
 
 
@@ -73,11 +75,26 @@ def read_tum(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:
                 continue
             parts = s.replace(",", " ").split()
             if len(parts) != 8:
-                raise ValueError(
+                raise InputError(
                     f"{path}:{lineno}: expected 8 values 'timestamp tx ty tz qx qy qz qw', "
                     f"got {len(parts)}"
                 )
-            rows.append([float(v) for v in parts])
+            try:
+                row = [float(v) for v in parts]
+            except ValueError:
+                raise InputError(
+                    f"{path}:{lineno}: expected 8 numbers 'timestamp tx ty tz qx qy qz qw', "
+                    f"got {s!r}"
+                ) from None
+            if not np.isfinite(row).all():
+                raise InputError(f"{path}:{lineno}: non-finite value in {s!r}")
+            norm = float(np.linalg.norm(row[4:8]))
+            if abs(norm - 1.0) > 1e-3:
+                raise InputError(
+                    f"{path}:{lineno}: the quaternion qx qy qz qw has norm {norm:.6g}; a "
+                    "rotation needs a unit quaternion"
+                )
+            rows.append(row)
     if not rows:
-        raise ValueError(f"{path}: no poses")
+        raise InputError(f"{path}: no poses")
     return poses_from_tum_rows(np.array(rows))

@@ -195,3 +195,40 @@ def test_umeyama_property_exact_recovery(rotvec, shift, scale, seed) -> None:
     np.testing.assert_allclose(est.apply(x), truth.apply(x), atol=1e-8 * max(1.0, scale, 100.0))
     assert est.scale == pytest.approx(scale, rel=1e-9)
     assert np.linalg.det(est.rotation) == pytest.approx(1.0)
+
+
+def test_non_rigid_poses_are_refused_naming_the_pose() -> None:
+    rng = np.random.default_rng(7)
+    ref = _random_trajectory(rng, 6)
+    scaled = ref.copy()
+    scaled[2, :3, :3] *= 1.5  # a scale folded into the rotation block
+    with pytest.raises(AlignmentError, match=r"^est_poses: pose 2 is not a rigid camera-to-world"):
+        evaluate_poses(scaled, ref)
+    mirrored = ref.copy()
+    mirrored[3, :3, 0] *= -1.0  # det −1: a reflection, not a rotation
+    with pytest.raises(AlignmentError, match=r"^ref_poses: pose 3 is not a rigid"):
+        ate(ref, mirrored)
+    projective = ref.copy()
+    projective[0, 3, :] = [0.0, 0.0, 0.1, 1.0]
+    with pytest.raises(AlignmentError, match="its last row 0 0 0 1"):
+        rpe(projective, ref)
+    f32 = ref.astype(np.float32).astype(np.float64)  # float32 round-off is accepted
+    assert evaluate_poses(f32, ref).ate == pytest.approx(0.0, abs=1e-5)
+
+
+@pytest.mark.parametrize(
+    ("line", "fragment"),
+    [
+        ("0 1 2 3 0 0 0 x", "bad.txt:2: expected 8 numbers 'timestamp tx ty tz qx qy qz qw', got"),
+        ("0 1 2 nan 0 0 0 1", "bad.txt:2: non-finite value in '0 1 2 nan 0 0 0 1'"),
+        ("0 1 2 3 0 0 0 0", "bad.txt:2: the quaternion qx qy qz qw has norm 0; a rotation needs"),
+    ],
+)
+def test_tum_reader_names_the_bad_line(tmp_path, line, fragment) -> None:
+    from memix.errors import MemixError
+
+    bad = tmp_path / "bad.txt"
+    bad.write_text(f"# timestamp tx ty tz qx qy qz qw\n{line}\n")
+    with pytest.raises(MemixError) as exc:
+        read_tum(bad)
+    assert isinstance(exc.value, ValueError) and fragment in str(exc.value)
