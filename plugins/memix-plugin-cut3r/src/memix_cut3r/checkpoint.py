@@ -18,16 +18,33 @@ from typing import Any
 
 import torch
 
+from .errors import (
+    CheckpointError,
+    existing_file,
+    non_finite_tensors,
+    non_finite_text,
+    not_safetensors,
+)
 from .model.config import NAMED_CONFIGS, Cut3rConfig
+from .safetensors_io import check_state_dict, load_safetensors, mmap_safetensors
+
+__all__ = [
+    "CheckpointError",
+    "check_state_dict",
+    "config_from_file",
+    "convert",
+    "info",
+    "load_safetensors",
+    "mmap_safetensors",
+    "non_finite_tensors",
+    "read_metadata",
+    "read_official",
+]
 
 FORMAT = "memix-cut3r/1"
 META_FORMAT = "format"
 META_CONFIG = "cut3r_config"
 META_CONFIG_NAME = "cut3r_config_name"
-
-
-class CheckpointError(ValueError):
-    """A checkpoint cannot be read, converted or loaded (the message says why)."""
 
 
 # ---------------------------------------------------------------- official .pth
@@ -64,8 +81,7 @@ def read_official(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], Any
     is stripped as the official loader does.
     """
     path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such file")
+    existing_file(path)
     try:
         with torch.serialization.safe_globals(_omegaconf_allowlist()):
             ckpt = torch.load(path, map_location="cpu", weights_only=True)
@@ -79,7 +95,15 @@ def read_official(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], Any
     elif isinstance(ckpt, dict) and all(isinstance(v, torch.Tensor) for v in ckpt.values()):
         sd, args = ckpt, None
     else:
-        raise CheckpointError(f"{path}: expected a dict with 'model' (state dict) and 'args'")
+        found = (
+            f"a dict with keys {sorted(map(str, ckpt))[:10]}"
+            if isinstance(ckpt, dict)
+            else f"a {type(ckpt).__name__}"
+        )
+        raise CheckpointError(
+            f"{path}: expected a dict with 'model' (the state dict) and 'args', or a plain "
+            f"state dict of tensors; found {found}"
+        )
     if sd and all(k.startswith("module.") for k in sd):
         sd = {k[len("module.") :]: v for k, v in sd.items()}
     bad = [k for k, v in sd.items() if not isinstance(v, torch.Tensor)]
@@ -111,11 +135,17 @@ def infer_config(
     sizes; head counts follow the released checkpoints)."""
     s = _args_model_string(args)
     if s is not None:
-        return Cut3rConfig.from_args_string(s)
+        try:
+            return Cut3rConfig.from_args_string(s)
+        except (ValueError, SyntaxError) as e:
+            raise CheckpointError(f"cannot read the configuration in args.model: {e}") from e
     if name is not None:
         from .model.config import get_config
 
-        return get_config(name)
+        try:
+            return get_config(name)
+        except ValueError as e:
+            raise CheckpointError(str(e)) from None
     return _config_from_shapes(sd)
 
 
@@ -143,7 +173,13 @@ def _config_from_shapes(sd: dict[str, torch.Tensor]) -> Cut3rConfig:
         ray_enc_depth=count("enc_blocks_ray_map."),
         rgb_head=any(".rgb_proj." in k or ".dpt_rgb." in k for k in sd),
     )
-    return Cut3rConfig.from_dict(base)
+    try:
+        return Cut3rConfig.from_dict(base)
+    except ValueError as e:
+        raise CheckpointError(
+            f"cannot infer the configuration from the tensor shapes ({e}); pass a named "
+            f"configuration (--config): {', '.join(NAMED_CONFIGS)}"
+        ) from None
 
 
 def config_name_of(cfg: Cut3rConfig) -> str | None:
@@ -170,29 +206,6 @@ def expected_manifest(cfg: Cut3rConfig) -> dict[str, tuple[int, ...]]:
     return {k: tuple(v.shape) for k, v in m.state_dict().items()}
 
 
-def check_state_dict(sd: dict[str, Any], expected: dict[str, tuple[int, ...]], source: str) -> None:
-    """Raise :class:`CheckpointError` listing missing, unexpected and mis-shaped tensors."""
-    missing = [k for k in expected if k not in sd]
-    unexpected = [k for k in sd if k not in expected]
-    shaped = [
-        f"{k}: file {tuple(sd[k].shape)} vs model {expected[k]}"
-        for k in expected
-        if k in sd and tuple(sd[k].shape) != expected[k]
-    ]
-    if missing or unexpected or shaped:
-        lines = [f"{source}: the checkpoint does not match the model"]
-        for title, items in (
-            ("missing", missing),
-            ("unexpected", unexpected),
-            ("mis-shaped", shaped),
-        ):
-            if items:
-                lines.append(f"  {len(items)} {title}: " + "; ".join(items[:20]))
-                if len(items) > 20:
-                    lines.append(f"    ... and {len(items) - 20} more")
-        raise CheckpointError("\n".join(lines))
-
-
 # ---------------------------------------------------------------- conversion
 def convert(
     src: str | os.PathLike, dst: str | os.PathLike, config: str | None = None
@@ -205,6 +218,11 @@ def convert(
     """
     from safetensors.torch import save_file
 
+    dst = Path(dst)
+    if dst.is_dir():
+        raise CheckpointError(f"{dst}: is a folder; give the output .safetensors file name")
+    if not dst.parent.is_dir():
+        raise CheckpointError(f"{dst}: the folder {dst.parent} does not exist")
     sd, args = read_official(src)
     cfg = infer_config(sd, args, config)
     check_state_dict(sd, expected_manifest(cfg), str(src))
@@ -221,10 +239,18 @@ def convert(
         META_CONFIG_NAME: config_name_of(cfg) or "",
         "source": Path(src).name,
     }
-    dst = Path(dst)
-    tmp = dst.with_name(dst.name + ".tmp")
-    save_file(flat, str(tmp), metadata=meta)
-    os.replace(tmp, dst)
+    nonfinite = non_finite_tensors(flat)
+    if nonfinite:
+        raise CheckpointError(f"{src}: {non_finite_text(nonfinite)}")
+    tmp = dst.with_name(f".{dst.name}.tmp")
+    try:
+        save_file(flat, str(tmp), metadata=meta)
+        os.replace(tmp, dst)
+    except BaseException as e:
+        tmp.unlink(missing_ok=True)
+        if isinstance(e, Exception):
+            raise CheckpointError(f"{dst}: cannot write: {e}") from e
+        raise
     return cfg, len(flat)
 
 
@@ -233,13 +259,12 @@ def read_metadata(path: str | os.PathLike) -> dict[str, str]:
     from safetensors import safe_open
 
     path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such file")
+    existing_file(path)
     try:
         with safe_open(str(path), framework="pt") as f:
             return dict(f.metadata() or {})
     except Exception as e:
-        raise CheckpointError(f"{path}: not a readable safetensors file: {e}") from None
+        raise not_safetensors(path, e) from None
 
 
 def config_from_file(path: str | os.PathLike) -> Cut3rConfig | None:
@@ -247,101 +272,22 @@ def config_from_file(path: str | os.PathLike) -> Cut3rConfig | None:
     meta = read_metadata(path)
     if META_CONFIG not in meta:
         return None
-    return Cut3rConfig.from_dict(json.loads(meta[META_CONFIG]))
-
-
-_ST_DTYPES = {
-    "F64": torch.float64,
-    "F32": torch.float32,
-    "F16": torch.float16,
-    "BF16": torch.bfloat16,
-    "I64": torch.int64,
-    "I32": torch.int32,
-    "I16": torch.int16,
-    "I8": torch.int8,
-    "U8": torch.uint8,
-    "BOOL": torch.bool,
-}
-
-
-def mmap_safetensors(path: str | os.PathLike) -> dict[str, torch.Tensor]:
-    """Tensors of a safetensors file backed by a private (copy-on-write) memory map.
-
-    Nothing is read until a tensor's pages are touched, and in-place changes never reach the
-    file. A tensor whose offset is not aligned to its element size is copied instead.
-    """
-    import mmap
-    import struct
-
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such file")
-    with open(path, "rb") as f:
-        try:
-            (n,) = struct.unpack("<Q", f.read(8))
-            header = json.loads(f.read(n))
-        except Exception as e:
-            raise CheckpointError(f"{path}: not a safetensors file ({e})") from None
-        size = os.fstat(f.fileno()).st_size
-        mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_COPY) if size > 8 + n else None
-    out: dict[str, torch.Tensor] = {}
-    base = 8 + n
-    for name, entry in header.items():
-        if name == "__metadata__":
-            continue
-        dtype = _ST_DTYPES.get(entry.get("dtype"))
-        if dtype is None:
-            raise CheckpointError(
-                f"{path}: tensor {name} has unsupported dtype {entry.get('dtype')}"
-            )
-        shape = tuple(int(d) for d in entry["shape"])
-        start, end = (int(x) for x in entry["data_offsets"])
-        count = 1
-        for d in shape:
-            count *= d
-        itemsize = torch.empty((), dtype=dtype).element_size()
-        if end - start != count * itemsize or base + end > size:
-            raise CheckpointError(f"{path}: tensor {name}: data offsets do not match its shape")
-        if count == 0 or mm is None:
-            out[name] = torch.empty(shape, dtype=dtype)
-            continue
-        offset = base + start
-        if offset % itemsize:
-            t = torch.frombuffer(bytearray(mm[offset : base + end]), dtype=dtype)
-        else:
-            t = torch.frombuffer(mm, dtype=dtype, count=count, offset=offset)
-        out[name] = t.view(shape)
-    return out
-
-
-def load_safetensors(
-    model: torch.nn.Module, path: str | os.PathLike, *, assign: bool = False
-) -> None:
-    """Load weights into ``model`` from a memory-mapped safetensors file, strictly.
-
-    ``assign=True`` (for a model built on the meta device) adopts the mapped tensors instead
-    of copying them into existing parameters: float32 weights are then never copied."""
-    import warnings
-
-    path = Path(path)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # frombuffer on a copy-on-write map
-        sd = mmap_safetensors(path)
-    expected = {k: tuple(v.shape) for k, v in model.state_dict().items()}
-    check_state_dict(sd, expected, str(path))
-    # half-precision files are widened to the model's float32 (assign would adopt their dtype)
-    sd = {
-        k: v.float() if v.is_floating_point() and v.dtype != torch.float32 else v
-        for k, v in sd.items()
-    }
-    model.load_state_dict(sd, strict=True, assign=assign)
+    try:
+        data = json.loads(meta[META_CONFIG])
+        if not isinstance(data, dict):
+            raise ValueError(f"expected a JSON object, got {type(data).__name__}")
+        return Cut3rConfig.from_dict(data)
+    except (ValueError, TypeError) as e:
+        raise CheckpointError(
+            f"{path}: the metadata entry {META_CONFIG!r} is not a valid CUT3R configuration "
+            f"({e}); pass config=... (or --config) to use a named configuration"
+        ) from None
 
 
 def info(path: str | os.PathLike) -> dict[str, Any]:
     """Summary of a converted ``.safetensors`` or an official ``.pth`` checkpoint."""
     path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such file")
+    existing_file(path)
     if path.suffix == ".safetensors":
         from safetensors import safe_open
 

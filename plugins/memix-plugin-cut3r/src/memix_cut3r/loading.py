@@ -69,7 +69,10 @@ def build_model(
             )
         cfg = stored.with_options(**options) if options else stored
     else:
-        cfg = get_config(config or DEFAULT_CONFIG, **options)
+        try:
+            cfg = get_config(config or DEFAULT_CONFIG, **options)
+        except ValueError as e:  # an unknown name or option value (the message lists valid ones)
+            raise CheckpointError(str(e)) from None
     if weights is not None:
         with torch.device("meta"):
             model = Cut3rModel(cfg)

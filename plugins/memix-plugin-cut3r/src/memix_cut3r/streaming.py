@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from memix.adapter import FramePrediction
 
+from .checkpoint import CheckpointError
 from .model import Cut3rModel, Cut3rState
 from .model.config import preprocess_size_for
 from .preprocess import preprocess
@@ -164,6 +165,30 @@ class Cut3rStreamer:
                 out[f"policy.{k}"] = v.contiguous()
         return out
 
+    def _check_snapshot_shapes(self, tensors: dict[str, torch.Tensor], batch: int) -> None:
+        """Every recurrent-state tensor must have this model's shape (a snapshot of a model
+        with another pose-memory size would otherwise load and run, silently wrong)."""
+        c = self.model.config
+        mem = tuple(self.model.pose_retriever.mem.shape[1:])
+        want = {
+            "state_feat": (batch, c.state_size, c.dec_embed_dim),
+            "init_state_feat": (batch, c.state_size, c.dec_embed_dim),
+            "state_pos": (batch, c.state_size, 2),
+            "mem": (batch, *mem),
+            "init_mem": (batch, *mem),
+            "use_pose_token": (batch,),
+            "after_reset": (batch,),
+        }
+        bad = [
+            f"model.{f}: snapshot {tuple(tensors[f'model.{f}'].shape)} vs this model {shape}"
+            for f, shape in want.items()
+            if tuple(tensors[f"model.{f}"].shape) != shape
+        ]
+        if bad:
+            raise CheckpointError(
+                "the snapshot was taken with another CUT3R configuration: " + "; ".join(bad)
+            )
+
     def load_state_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
         """Restore :meth:`state_tensors`; the stream then continues bit-identically."""
         if "stream.started" not in tensors:
@@ -181,10 +206,11 @@ class Cut3rStreamer:
                 raise KeyError(f"snapshot lacks model state {missing}")
             s = tensors["model.state_feat"]
             want = (self.model.config.state_size, self.model.config.dec_embed_dim)
-            if tuple(s.shape[1:]) != want:
-                raise ValueError(
+            if s.dim() != 3 or tuple(s.shape[1:]) != want:
+                raise CheckpointError(
                     f"snapshot state is {tuple(s.shape)}, this model's is [B, {want[0]}, {want[1]}]"
                 )
+            self._check_snapshot_shapes(tensors, int(s.shape[0]))
             vals = {f: tensors[f"model.{f}"].to(self.device).clone() for f in _STATE_FIELDS}
             vals["use_pose_token"] = vals["use_pose_token"].bool()
             vals["after_reset"] = vals["after_reset"].bool()
@@ -212,15 +238,26 @@ class Cut3rStreamer:
             if self.handle is None
             else str(getattr(self.handle.policy, "name", "") or ""),
         }
-        tmp = path.with_name(path.name + ".tmp")
-        save_file(self.state_tensors(), str(tmp), metadata=meta)
-        os.replace(tmp, path)
+        tmp = path.with_name(f".{path.name}.tmp")
+        try:
+            save_file(self.state_tensors(), str(tmp), metadata=meta)
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
 
     def load_state(self, path: str | os.PathLike) -> None:
         """Restore a snapshot written by :meth:`save_state`."""
         from safetensors.torch import load_file
 
-        self.load_state_tensors(load_file(str(path)))
+        path = Path(path)
+        if not path.is_file():
+            raise CheckpointError(f"{path}: no such stream snapshot file")
+        try:
+            tensors = load_file(str(path))
+        except Exception as e:
+            raise CheckpointError(f"{path}: not a readable stream snapshot: {e}") from None
+        self.load_state_tensors(tensors)
 
     def close(self) -> None:
         """Detach the policy (if any); the model is left exactly as it was."""

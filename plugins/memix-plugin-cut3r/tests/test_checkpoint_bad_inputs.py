@@ -1,0 +1,171 @@
+"""Bad checkpoint and snapshot files: one :class:`CheckpointError` naming the file and the
+tensor, never a traceback from torch or safetensors, never a silently loaded broken model."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from memix import cli
+from memix.errors import MemixError
+from safetensors.torch import save_file
+
+from memix_cut3r.checkpoint import META_CONFIG, CheckpointError, convert, read_official
+from memix_cut3r.loading import build_model, random_init_
+from memix_cut3r.model import Cut3rConfig, Cut3rModel
+from memix_cut3r.streaming import Cut3rStreamer
+from memix_cut3r.testing import make_frames
+
+CONFIG = "cut3r-tiny-224linear"
+
+
+@pytest.fixture(scope="module")
+def state(tiny_linear) -> dict[str, torch.Tensor]:
+    return {k: v.clone().contiguous() for k, v in tiny_linear.state_dict().items()}
+
+
+def _meta(model) -> dict[str, str]:
+    return {META_CONFIG: json.dumps(model.config.to_dict())}
+
+
+def test_checkpoint_errors_are_memix_errors() -> None:
+    assert issubclass(CheckpointError, MemixError) and issubclass(CheckpointError, ValueError)
+
+
+def test_a_pth_given_as_weights_says_to_convert_it(tmp_path, state) -> None:
+    pth = tmp_path / "model.pth"
+    torch.save({"model": state, "args": None}, pth)
+    for config in (None, CONFIG):
+        with pytest.raises(CheckpointError) as exc:
+            build_model(config, str(pth))
+        assert str(exc.value) == (
+            f"{pth}: is a PyTorch .pth checkpoint, not safetensors; convert it first: "
+            f"memix cut3r convert {pth} OUT.safetensors"
+        )
+
+
+def test_weights_of_an_integer_dtype_are_refused(tmp_path, state, tiny_linear) -> None:
+    path = tmp_path / "int.safetensors"
+    name = "decoder_embed.weight"
+    save_file(dict(state, **{name: state[name].to(torch.int32)}), str(path), _meta(tiny_linear))
+    with pytest.raises(CheckpointError) as exc:
+        build_model(weights=str(path))
+    assert str(exc.value) == (
+        f"{path}: 1 tensor(s) have the wrong kind of dtype (floating-point weights need F16, "
+        f"BF16, F32 or F64): {name}: file torch.int32 vs model torch.float32"
+    )
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_non_finite_weights_are_refused(tmp_path, state, tiny_linear, value) -> None:
+    path = tmp_path / "bad.safetensors"
+    name = "decoder_embed.bias"
+    broken = state[name].clone()
+    broken[3] = value
+    save_file(dict(state, **{name: broken}), str(path), _meta(tiny_linear))
+    with pytest.raises(CheckpointError) as exc:
+        build_model(weights=str(path))
+    assert str(exc.value) == (
+        f"{path}: 1 tensor(s) hold NaN or inf values: {name}; the checkpoint is damaged or "
+        "comes from a diverged training run"
+    )
+
+
+@pytest.mark.parametrize(
+    ("meta", "fragment"),
+    [
+        ("{not json", "Expecting property name"),
+        (json.dumps({"colour": "red"}), "unknown CUT3R config keys ['colour']"),
+        ("[1, 2]", "expected a JSON object, got list"),
+    ],
+)
+def test_a_bad_stored_configuration_is_named(tmp_path, state, meta, fragment) -> None:
+    path = tmp_path / "meta.safetensors"
+    save_file(state, str(path), {META_CONFIG: meta})
+    with pytest.raises(CheckpointError) as exc:
+        build_model(weights=str(path))
+    text = str(exc.value)
+    assert text.startswith(f"{path}: the metadata entry 'cut3r_config' is not a valid CUT3R")
+    assert fragment in text and text.endswith(
+        "pass config=... (or --config) to use a named configuration"
+    )
+    assert isinstance(build_model(CONFIG, str(path)), Cut3rModel)  # an explicit config still works
+
+
+def test_truncated_folder_and_unknown_config(tmp_path, state, tiny_linear) -> None:
+    path = tmp_path / "cut.safetensors"
+    save_file(state, str(path), _meta(tiny_linear))
+    data = path.read_bytes()
+    path.write_bytes(data[:40])
+    with pytest.raises(CheckpointError, match=r"not a readable safetensors file \(header length"):
+        build_model(CONFIG, str(path))
+    with pytest.raises(CheckpointError, match="is a folder; give the checkpoint file"):
+        build_model(CONFIG, str(tmp_path))
+    with pytest.raises(CheckpointError, match="unknown CUT3R configuration 'cut3r-tiny-224'"):
+        build_model("cut3r-tiny-224")
+
+
+def test_cli_run_with_a_bad_checkpoint_is_one_message(tmp_path, state, capsys) -> None:
+    pth = tmp_path / "model.pth"
+    torch.save(state, pth)
+    stream = tmp_path / "s.mcap"
+    stream.write_bytes(b"unused: the weights are refused first")
+    rc = cli.main(
+        ["run", "--backbone", "cut3r", "--weights", str(pth), "--policy", "cut3r",
+         "--stream", str(stream), "--out", str(tmp_path / "out"), "--no-progress"]
+    )  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err
+    assert err.startswith(f"memix: error: {pth}: is a PyTorch .pth checkpoint, not safetensors")
+
+
+def test_convert_refuses_bad_input_and_leaves_no_partial_output(tmp_path, state, capsys) -> None:
+    plain = tmp_path / "plain.pth"
+    torch.save(state, plain)
+    assert cli.main(["cut3r", "convert", str(plain), str(tmp_path / "o.safetensors")]) == 1
+    assert (
+        "memix cut3r convert: cannot infer the configuration from the tensor shapes "
+        "(unsupported CUT3R configuration: state_dec: width 96 / 16 heads"
+    ) in capsys.readouterr().out
+    assert cli.main(["cut3r", "convert", str(plain), str(tmp_path / "o.st"), "--config", "x"]) == 1
+    assert "memix cut3r convert: unknown CUT3R configuration 'x'" in capsys.readouterr().out
+    missing_dir = tmp_path / "no" / "o.safetensors"
+    assert cli.main(["cut3r", "convert", str(plain), str(missing_dir)]) == 1
+    assert (
+        f"{missing_dir}: the folder {missing_dir.parent} does not exist" in capsys.readouterr().out
+    )
+    name = "decoder_embed.weight"
+    nan = dict(state, **{name: torch.full_like(state[name], float("nan"))})
+    torch.save(nan, tmp_path / "nan.pth")
+    out = tmp_path / "nan.safetensors"
+    with pytest.raises(CheckpointError, match=f"1 tensor\\(s\\) hold NaN or inf values: {name}"):
+        convert(tmp_path / "nan.pth", out, config=CONFIG)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["nan.pth", "plain.pth"]
+    torch.save({"state_dict": state}, tmp_path / "wrapped.pth")
+    with pytest.raises(CheckpointError) as exc:
+        read_official(tmp_path / "wrapped.pth")
+    assert str(exc.value).endswith(
+        "expected a dict with 'model' (the state dict) and 'args', or a plain state dict of "
+        "tensors; found a dict with keys ['state_dict']"
+    )
+
+
+def test_snapshot_of_another_pose_memory_size_is_refused(tiny_linear, tmp_path) -> None:
+    cfg = Cut3rConfig.from_dict(dict(tiny_linear.config.to_dict(), local_mem_size=8))
+    other = random_init_(Cut3rModel(cfg), seed=0).eval()
+    with Cut3rStreamer(tiny_linear, policy="ttt3r", size=64) as s:
+        s.step(make_frames(1)[0])
+        s.save_state(tmp_path / "snap.safetensors")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["snap.safetensors"]  # no temp file
+    with Cut3rStreamer(other, policy="ttt3r", size=64) as s2:
+        with pytest.raises(CheckpointError) as exc:
+            s2.load_state(tmp_path / "snap.safetensors")
+        text = str(exc.value)
+        assert text.startswith("the snapshot was taken with another CUT3R configuration: ")
+        assert "model.mem: snapshot (1, 16, 192) vs this model (1, 8, 192)" in text
+        with pytest.raises(CheckpointError, match="no such stream snapshot file"):
+            s2.load_state(tmp_path / "absent.safetensors")
+        (tmp_path / "junk.safetensors").write_bytes(b"junk")
+        with pytest.raises(CheckpointError, match="not a readable stream snapshot"):
+            s2.load_state(tmp_path / "junk.safetensors")
