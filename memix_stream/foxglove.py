@@ -111,8 +111,16 @@ def _float(m: Any, name: str, default: float) -> float:
     return float(v)
 
 
+def _sub(m: Any, name: str) -> Any:
+    """Sub-message ``name``; ``{}`` (all defaults) when absent. A protobuf message that never
+    set it reads as zeros, so an unset rotation would be the invalid quaternion (0, 0, 0, 0)."""
+    if hasattr(m, "HasField") and not m.HasField(name):
+        return {}
+    return _get(m, name) or {}
+
+
 def _transform(t: Any) -> TransformMsg:
-    tr, rot = _get(t, "translation") or {}, _get(t, "rotation") or {}
+    tr, rot = _sub(t, "translation"), _sub(t, "rotation")  # unset rotation = identity
     return TransformMsg(
         _stamp(t),
         _str(t, "parent_frame_id"),

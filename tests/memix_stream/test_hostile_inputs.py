@@ -324,3 +324,27 @@ def test_padded_rows_and_byte_order_from_mcap_ros2(tmp_path, encoding, dtype, bi
     got = fr.image if dtype == "u1" else fr.depth
     want = expected(arr) if dtype == "u1" else expected(arr.astype(arr.dtype.newbyteorder("=")))
     np.testing.assert_array_equal(got, want)
+
+
+def test_protobuf_transform_without_rotation_is_identity(tmp_path):
+    """A FrameTransform that sets only its translation decodes with rotation (0, 0, 0, 0)
+    from protobuf; every frame used to fail with "quaternion ... has no orientation"."""
+    from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+    from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+    from mcap_protobuf.writer import Writer as ProtobufWriter
+
+    path = tmp_path / "fox.mcap"
+    with open(path, "wb") as f:
+        w = ProtobufWriter(f)
+        for i in range(2):
+            im = RawImage(frame_id="cam", width=6, height=4, encoding="rgb8", step=18)
+            im.data = IMG.tobytes()
+            w.write_message("/cam", im, log_time=i, publish_time=i)
+            tf = FrameTransform(parent_frame_id="world", child_frame_id="cam")
+            tf.translation.x = i + 0.5
+            w.write_message("/tf", tf, log_time=i, publish_time=i)
+        w.finish()
+    poses = [fr.pose for fr in ms.open(path)]
+    expected = np.eye(4)
+    expected[0, 3] = 1.5
+    np.testing.assert_array_equal(poses[1], expected)
