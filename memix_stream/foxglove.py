@@ -154,7 +154,11 @@ def convert(kind: str, schema_name: str, m: Any) -> object:
     if kind == COMPRESSED:
         return CompressedMsg(_stamp(m), _str(m, "frame_id"), _str(m, "format"), _bytes(m))
     if kind == CALIBRATION:
-        r, p = _floats(m, "R"), _floats(m, "P")
+        r, p, k = _floats(m, "R"), _floats(m, "P"), _floats(m, "K")
+        if k.size == 0:  # no K: uncalibrated (as an all-zero ROS CameraInfo K)
+            k = np.zeros(9)
+        elif k.size != 9:
+            raise DecodeError(f"field 'K' has {k.size} numbers, expected 9")
         return CalibrationMsg(
             _stamp(m),
             _str(m, "frame_id"),
@@ -162,7 +166,7 @@ def convert(kind: str, schema_name: str, m: Any) -> object:
             _int(m, "width"),
             _str(m, "distortion_model"),
             _floats(m, "D"),
-            _floats(m, "K", 9),
+            k,
             r if r.size == 9 else np.eye(3).ravel(),
             p if p.size == 12 else np.zeros(12),
         )

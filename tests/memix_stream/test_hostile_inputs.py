@@ -348,3 +348,26 @@ def test_protobuf_transform_without_rotation_is_identity(tmp_path):
     expected = np.eye(4)
     expected[0, 3] = 1.5
     np.testing.assert_array_equal(poses[1], expected)
+
+
+def test_json_calibration_without_k_is_uncalibrated(tmp_path):
+    """Every frame used to fail ("expected 9 numbers, got 0"); an empty K now means no
+    intrinsics, as an all-zero K does in a ROS CameraInfo. A K of the wrong length is an error."""
+    path = tmp_path / "cal.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start("", "test")
+        img_cid = w.register_channel(
+            "/cam/image", "json", w.register_schema("foxglove.RawImage", "jsonschema", b"{}")
+        )
+        sid = w.register_schema("foxglove.CameraCalibration", "jsonschema", b"{}")
+        cal_cid = w.register_channel("/cam/calibration", "json", sid)
+        for t, k in ((0, []), (1, [1.0, 2.0])):
+            w.add_message(img_cid, t, json.dumps(_raw_json()).encode(), t)
+            cal = {"frame_id": "c", "width": 6, "height": 4, "K": k}
+            w.add_message(cal_cid, t, json.dumps(cal).encode(), t)
+        w.finish()
+    with ms.open(path) as s:
+        assert s.topics.calibration == "/cam/calibration" and s[0].intrinsics is None
+        with pytest.raises(ms.StreamCorruptError, match="field 'K' has 2 numbers, expected 9"):
+            s[1]
