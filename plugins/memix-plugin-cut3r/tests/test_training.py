@@ -76,6 +76,22 @@ def test_stopped_and_resumed_run_equals_uninterrupted_run(tr, tmp_path: Path) ->
     assert (tmp_path / "full" / "curves.png").is_file()
 
 
+def test_resume_after_a_kill_between_checkpoints_logs_every_step_once(tr, tmp_path: Path) -> None:
+    assert _train(tr, tmp_path / "full", "--steps", "6") == 0
+    cut = tmp_path / "cut"
+    assert _train(tr, cut, "--steps", "6", "--stop-after", "3") == 0
+    # a run killed after its step-3 checkpoint had already logged steps 4 and 6
+    for name in ("log.csv", "val.csv"):
+        rows = _rows(cut / name)
+        with (cut / name).open("a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writerows([{**rows[-1], "step": "4"}, {**rows[-1], "step": "6"}])
+    assert _train(tr, cut, "--steps", "6", "--resume") == 0
+    for name, value in (("log.csv", "loss"), ("val.csv", "abs_rel")):
+        full = [(r["step"], r[value]) for r in _rows(tmp_path / "full" / name)]
+        assert [(r["step"], r[value]) for r in _rows(cut / name)] == full
+
+
 def test_resume_without_checkpoint_is_a_clear_error(tr, tmp_path: Path, capsys) -> None:
     assert _train(tr, tmp_path / "none", "--steps", "2", "--resume") == 2
     assert "no checkpoint" in capsys.readouterr().err

@@ -69,6 +69,25 @@ def append_csv(path: Path, fields: list[str], row: dict) -> None:
         w.writerow(row)
 
 
+def drop_rows_after(path: Path, step: int) -> None:
+    """Atomically drop the rows of the CSV at ``path`` logged after ``step`` (for a resume).
+
+    A run killed between checkpoints has logged steps its checkpoint never reached; the
+    resumed run logs them again, so without this they would appear twice.
+    """
+    if not path.exists():
+        return
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        fields, rows = reader.fieldnames or [], [r for r in reader if int(r["step"]) <= step]
+    tmp = path.with_suffix(".tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        w.writerows(rows)
+    os.replace(tmp, path)
+
+
 def load_init(model: torch.nn.Module, path: Path) -> None:
     """Load model weights only from a ``.safetensors`` weights file or a ``ckpt.pt``."""
     if not path.is_file():
@@ -192,6 +211,8 @@ def main(argv: list[str] | None = None) -> int:
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["opt"])
         start = int(ck["step"])
+        for p in (args.out / "log.csv", args.out / "val.csv"):
+            drop_rows_after(p, start)
         print(f"resumed at step {start}", flush=True)
     else:
         if args.init is not None:
