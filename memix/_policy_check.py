@@ -78,8 +78,15 @@ def _message(err: dict[str, Any], model: type[BaseModel] | None, what: str) -> s
     if kind == "literal_error" and model is not None and len(loc) == 1:
         valid = _literal_values(model, field) or []
         got = err.get("input")
+        if str(got) in valid:  # right text, wrong YAML type: '1' for 1, or 1 for '1'
+            return (
+                f"{_short(got)} ({type(got).__name__}) is not allowed: write {got!s} "
+                f"{'without' if isinstance(got, str) else 'with'} quotes. "
+                f"Valid values: {', '.join(valid)}."
+            )
+        hint = " (YAML reads yes/no/on/off as booleans)" if isinstance(got, bool) else ""
         return (
-            f"{_short(got)} is not allowed.{_did_you_mean(got, valid)} "
+            f"{_short(got)} is not allowed{hint}.{_did_you_mean(got, valid)} "
             f"Valid values: {', '.join(valid)}."
         )
     msg = _strip_prefix(err["msg"])

@@ -123,8 +123,9 @@ class UpdatePolicy(BaseModel):
     """Where the blend happens: ``single`` (commit point) or ``per_layer``."""
     first_frame: Literal["masked", "full"] = "full"
     """``masked``: the mask applies on a stream's first frame too; ``full``: write it fully."""
-    seed: int = Field(default=0, ge=0)
-    """Seed of the generator given to selectors (``random_k``); reseeded on reset."""
+    seed: int = Field(default=0, ge=0, le=2**64 - 1)
+    """Seed of the generator given to selectors (``random_k``); reseeded on reset. 0 ≤ seed <
+    2^64 (what ``torch.Generator.manual_seed`` accepts)."""
 
     # ---- YAML ------------------------------------------------------------------------
 
@@ -410,7 +411,21 @@ def build_components(
                 f"state ({spec}): {exc}",
                 source="<policy>",
             ) from exc
+    _check_anchor(policy, built)
     return Components(**built)
+
+
+def _check_anchor(policy: UpdatePolicy, built: dict[str, Any]) -> None:
+    """A selector ``anchor`` must name one of the partition's patches (else every frame fails)."""
+    anchor = getattr(getattr(built["selector"], "params", None), "anchor", None)
+    patches = getattr(built["partition"], "num_patches", None)
+    if isinstance(anchor, int) and isinstance(patches, int) and anchor >= patches:
+        raise PolicyError(
+            f"<policy>: selector.params.anchor: anchor {anchor} is out of range: partition "
+            f"{policy.partition.name!r} gives {patches} patches on this backbone (valid anchors "
+            f"0..{patches - 1})",
+            source="<policy>",
+        )
 
 
 def policy_json_schema(registries: Registries | None = None) -> dict[str, Any]:

@@ -391,3 +391,37 @@ def test_a_folder_is_not_a_policy_file(tmp_path, monkeypatch, regs):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "ttt3r").mkdir()
     assert load_policy("ttt3r", registries=regs).gate.name == "ttt3r"
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("version: '1'\n", "<string>:1:10: version: '1' (str) is not allowed: write 1 without "
+         "quotes. Valid values: 1."),
+        ("first_frame: yes\n", "<string>:1:14: first_frame: True is not allowed (YAML reads "
+         "yes/no/on/off as booleans). Valid values: masked, full."),
+        ("seed: 18446744073709551616\n", "<string>:1:7: seed: Input should be less than or "
+         "equal to 18446744073709551615 (got 18446744073709551616)"),
+    ],
+)  # fmt: skip
+def test_literal_type_slips_and_seed_range_are_explained(text, message, regs):
+    with pytest.raises(PolicyError) as exc:
+        load_policy(text, registries=regs)
+    assert str(exc.value) == message
+    assert load_policy("seed: 18446744073709551615\n", registries=regs).seed == 2**64 - 1
+
+
+def test_an_anchor_outside_the_partition_fails_when_built(regs):
+    spec = StateSpec(num_tokens=12, dim=4, num_layers=1, grid=(3, 4), num_prefix_keys=1)
+    text = "selector: {name: bottom_k, params: {k: 2, anchor: 3}}\n"
+    ok = load_policy(text, registries=regs)  # 3 is a fine anchor for 12 one-token patches
+    assert build_components(ok, spec, regs).selector.params.anchor == 3
+    few = load_policy(
+        text + "partition: {name: contiguous, params: {num_patches: 3}}\n", registries=regs
+    )
+    with pytest.raises(PolicyError) as exc:
+        build_components(few, spec, regs)
+    assert str(exc.value) == (
+        "<policy>: selector.params.anchor: anchor 3 is out of range: partition 'contiguous' "
+        "gives 3 patches on this backbone (valid anchors 0..2)"
+    )
