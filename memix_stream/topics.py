@@ -83,7 +83,8 @@ def _by_topic(mf: McapFile, topic: str, what: str, kinds: tuple[str, ...]) -> Ch
             if kind not in kinds:
                 raise _missing(
                     mf,
-                    f"topic {topic!r} has schema {schema_name(mf.index, ch)!r}, not a {what} type",
+                    f"topic {topic!r} has schema {schema_name(mf.index, ch)!r}, not "
+                    f"{'an' if what[0] in 'aeiou' else 'a'} {what} type",
                 )
             if not len(mf.index.messages.get(ch.id, ())):
                 raise _missing(mf, f"{what} topic {topic!r} has no messages")

@@ -371,3 +371,33 @@ def test_json_calibration_without_k_is_uncalibrated(tmp_path):
         assert s.topics.calibration == "/cam/calibration" and s[0].intrinsics is None
         with pytest.raises(ms.StreamCorruptError, match="field 'K' has 2 numbers, expected 9"):
             s[1]
+
+
+def test_size_change_mid_stream_and_schemaless_channels(tmp_path):
+    """Already handled (regression coverage): each frame keeps its own size, the replay env
+    (one fixed observation space) refuses the odd frame by name; a schemaless channel
+    (schema id 0) is listed and skipped."""
+    import gymnasium as gym
+
+    big = np.arange(5 * 7 * 3, dtype=np.uint8).reshape(5, 7, 3)
+    path = tmp_path / "sizes.mcap"
+    with open(path, "wb") as f:
+        w, cid = _ros2_writer(f)
+        text = w.register_channel("/log", "text", 0)
+        w.add_message(cid, 1, _cdr_image(1), 1)
+        w.add_message(text, 1, b"hello", 1)
+        msg = ImageMsg(2, "c", 5, 7, "rgb8", False, 21, big.tobytes())
+        w.add_message(cid, 2, ros2.encode_image(msg), 2)
+        w.finish()
+    with ms.open(path) as s:
+        assert [f.image.shape for f in s] == [(4, 6, 3), (5, 7, 3)]
+        assert s[1].image.tobytes() == big.tobytes()
+    with pytest.raises(ms.TopicNotFoundError) as ei:
+        ms.open(path, image_topic="/log")
+    assert "topic '/log' has schema '(no schema)', not an image type" in str(ei.value)
+    assert "/log [(no schema), text] 1 messages" in str(ei.value)
+    env = gym.make("memix/StreamReplay-v0", path=path).unwrapped
+    env.reset()
+    with pytest.raises(ms.StreamError, match="frame 1 is 7x5, the environment's observation space"):
+        env.step(0)
+    env.close()
