@@ -232,6 +232,15 @@ def detect(
                 f"like the image frame {img_frame!r}; pass pose_frame= to pick one"
             )
             del chosen["pose"]
+    for ch in chosen.values():  # e.g. merged recordings: one channel per publisher
+        twins = [c for c in idx.channels.values() if c.topic == ch.topic and count.get(c.id)]
+        if len(twins) > 1:
+            total = sum(count[c.id] for c in twins)
+            notes.append(
+                f"topic {ch.topic!r} is recorded on {len(twins)} channels "
+                f"(ids {sorted(c.id for c in twins)}); only channel {ch.id} is read "
+                f"({count[ch.id]} of {total} messages)"
+            )
     topics = StreamTopics(
         image=img.topic,
         depth=chosen["depth"].topic if "depth" in chosen else None,

@@ -401,3 +401,26 @@ def test_size_change_mid_stream_and_schemaless_channels(tmp_path):
     with pytest.raises(ms.StreamError, match="frame 1 is 7x5, the environment's observation space"):
         env.step(0)
     env.close()
+
+
+def test_a_topic_recorded_on_two_channels_is_noted(tmp_path):
+    """Only one channel of a topic is read; the other channel's messages are no longer
+    dropped without a word."""
+    path = tmp_path / "twins.mcap"
+    with open(path, "wb") as f:
+        w, cid = _ros2_writer(f)
+        sid = w.register_schema(
+            "sensor_msgs/msg/Image", "ros2msg", ros2.SCHEMAS["sensor_msgs/msg/Image"].encode()
+        )
+        twin = w.register_channel("/cam/image", "cdr", sid, {"publisher": "2"})
+        for t in range(3):
+            w.add_message(cid, t, _cdr_image(t), t)
+        w.add_message(twin, 9, _cdr_image(9), 9)
+        w.finish()
+    with ms.open(path) as s:
+        assert s.timestamps.tolist() == [0, 1, 2]
+        (note,) = s.topics.notes
+        assert note == (
+            f"topic '/cam/image' is recorded on 2 channels (ids [{cid}, {twin}]); only channel "
+            f"{cid} is read (3 of 4 messages)"
+        )
