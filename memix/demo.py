@@ -50,5 +50,11 @@ def run_demo(name: str | None, options: DemoOptions) -> int:
         raise MemixError("memix demo: no demo is registered (is memix installed correctly?)")
     chosen = name or names[0]
     run = get_registries().demos.get(chosen)
-    options.out_dir.mkdir(parents=True, exist_ok=True)
+    out = options.out_dir
+    if out.exists() and not out.is_dir():
+        raise MemixError(f"memix demo: --out {out}: exists and is not a folder; give a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise MemixError(f"memix demo: --out {out}: cannot create the folder: {exc}") from exc
     return int(run(options))

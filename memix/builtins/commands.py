@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 from typing import Any
 
 
@@ -169,7 +170,14 @@ def cmd_policy_schema(args: argparse.Namespace) -> int:
 
     text = json.dumps(policy_json_schema(), indent=2) + "\n"
     if args.output:
-        atomic_write_text(args.output, text)
+        from memix.errors import InputError
+
+        if Path(args.output).is_dir():
+            raise InputError(f"--output {args.output}: is a folder; give a file name")
+        try:
+            atomic_write_text(args.output, text)
+        except OSError as exc:
+            raise InputError(f"--output {args.output}: cannot write: {exc}") from exc
     else:
         sys.stdout.write(text)
     return 0
@@ -196,8 +204,6 @@ def cmd_policy_list(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from memix.demo import DemoOptions, demo_names, run_demo
     from memix.registry import get_registries
 

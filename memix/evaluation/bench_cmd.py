@@ -114,7 +114,7 @@ def _size(text: str) -> tuple[int, int]:
 def _check_args(args: argparse.Namespace) -> None:
     """Refuse bad options before any child process starts (one clear message, no traceback)."""
     import memix
-    from memix.evaluation.runner import check_stream_file, parse_options
+    from memix.evaluation.runner import check_out_file, check_stream_file, parse_options
 
     for flag in ("fps_frames", "repeats", "frames"):
         if getattr(args, flag) < 1:
@@ -125,6 +125,8 @@ def _check_args(args: argparse.Namespace) -> None:
     if args.stream is not None:
         check_stream_file(args.stream)
     parse_options(args.streamer_opt)
+    if args.json:
+        check_out_file(args.json, "--json")
     memix.get_registries().backbones.get(args.backbone)
     policies = [args.growth_policy]
     if not args.skip_table:

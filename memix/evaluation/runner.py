@@ -27,6 +27,7 @@ __all__ = [
     "FrameData",
     "PolicyRun",
     "check_out_dir",
+    "check_out_file",
     "check_stream_file",
     "check_stride_frames",
     "iter_stream",
@@ -56,6 +57,15 @@ def check_out_dir(path: str | os.PathLike[str], flag: str = "--out") -> None:
         raise InputError(f"{flag} {path}: cannot create the output folder: {exc}") from exc
     if not os.access(p, os.W_OK | os.X_OK):
         raise InputError(f"{flag} {path}: the output folder is not writable")
+
+
+def check_out_file(path: str | os.PathLike[str], flag: str) -> None:
+    """Raise :class:`InputError` unless ``path`` can be written as a file (checked before a
+    long run, so that its result is not lost at the end)."""
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{flag} {path}: is a folder; give a file name")
+    check_out_dir(p.parent, flag=f"{flag} {path}: its folder")
 
 
 def check_stride_frames(stride: int, frames: int | None) -> None:

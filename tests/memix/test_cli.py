@@ -180,3 +180,21 @@ def test_cli_startup_with_every_installed_plugin_imports_no_torch():
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
     )
     assert proc.stdout.strip() == "False"
+
+
+@pytest.mark.parametrize(
+    ("argv", "fragment"),
+    [
+        (["policy", "schema", "-o", "{dir}"], "--output {dir}: is a folder; give a file name"),
+        (["policy", "schema", "-o", "{file}/s.json"], "--output {file}/s.json: cannot write: "),
+        (["demo", "toy", "--out", "{file}"], "--out {file}: exists and is not a folder"),
+        (["demo", "toy", "--out", "{file}/d"], "--out {file}/d: cannot create the folder: "),
+    ],
+)
+def test_unwritable_output_paths_are_one_message(tmp_path, capsys, argv, fragment):
+    where = {"dir": str(tmp_path), "file": str(tmp_path / "f")}
+    (tmp_path / "f").write_text("a file, not a folder")
+    assert main([a.format(**where) for a in argv]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and fragment.format(**where) in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f"]  # nothing half-written

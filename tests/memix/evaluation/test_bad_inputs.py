@@ -287,6 +287,7 @@ def test_eval_refuses_bad_options(extra, fragment, streams, tmp_path, capsys) ->
         (["--bases", "cut4r"], "no policy file or preset named 'cut4r'. Did you mean 'cut3r'?"),
         (["--fps-frames", "0"], "--fps-frames must be ≥ 1, got 0"),
         (["--stream", "/nonexistent/s.mcap"], "--stream /nonexistent/s.mcap: no such file"),
+        (["--json", "/"], "--json /: is a folder; give a file name"),
     ],
 )
 def test_bench_refuses_bad_options_before_measuring(extra, fragment, capsys) -> None:
