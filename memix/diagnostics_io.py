@@ -168,12 +168,45 @@ def export_diagnostics(
 
 
 def load_diagnostics(path: str | os.PathLike[str]) -> DiagnosticsRecord:
-    """Read a file written by :func:`export_diagnostics` (``.npz`` or ``.json``)."""
+    """Read a file written by :func:`export_diagnostics` (``.npz`` or ``.json``).
+
+    Raises:
+        InputError: the file is missing, damaged, not a memix diagnostics file, or its arrays
+            disagree (write counts not [S], masks / gates not [..., S]).
+    """
+    from memix.errors import InputError
+
     path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such diagnostics file")
+    try:
+        record = _read_diagnostics(path)
+    except InputError:
+        raise
+    except Exception as exc:  # damaged zip / JSON, missing entries, wrong types
+        raise InputError(
+            f"{path}: not a readable memix diagnostics file ({type(exc).__name__}: {exc})"
+        ) from exc
+    s = record.write_counts.shape
+    bad = len(s) != 1 or any(
+        a is not None and (a.ndim < 1 or a.shape[-1:] != s) for a in (record.masks, record.gates)
+    )
+    if bad:
+        shapes = {k: getattr(getattr(record, k), "shape", None) for k in ("masks", "gates")}
+        raise InputError(
+            f"{path}: inconsistent diagnostics: write_counts has shape {s} (want [S]), "
+            f"masks {shapes['masks']}, gates {shapes['gates']} (want [..., S])"
+        )
+    return record
+
+
+def _read_diagnostics(path: Path) -> DiagnosticsRecord:
+    from memix.errors import InputError
+
     if path.suffix.lower() == ".json":
         doc = json.loads(path.read_text(encoding="utf-8"))
-        if doc.get("format") != FORMAT:
-            raise ValueError(f"{path}: not a memix diagnostics file")
+        if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+            raise InputError(f"{path}: not a memix diagnostics file")
         masks, gates = doc.get("masks"), doc.get("gates")
         return DiagnosticsRecord(
             write_counts=np.asarray(doc["write_counts"], dtype=np.int64),
@@ -184,8 +217,8 @@ def load_diagnostics(path: str | os.PathLike[str]) -> DiagnosticsRecord:
         )
     with np.load(path, allow_pickle=False) as data:
         meta = json.loads(str(data["meta"])) if "meta" in data else {}
-        if meta.get("format") != FORMAT:
-            raise ValueError(f"{path}: not a memix diagnostics file")
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+            raise InputError(f"{path}: not a memix diagnostics file")
         return DiagnosticsRecord(
             write_counts=data["write_counts"].astype(np.int64),
             frames=int(data["frames"]),

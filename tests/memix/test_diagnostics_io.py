@@ -90,3 +90,33 @@ def test_plots_are_png(tmp_path):
         plot_frames(_diagnostics(record=False), tmp_path / "none.png")
     with pytest.raises(ValueError, match="at least one run"):
         plot_write_counts({}, tmp_path / "empty.png")
+
+
+def test_damaged_or_inconsistent_files_are_named(tmp_path):
+    from memix.errors import InputError
+
+    good = export_diagnostics(_diagnostics(), tmp_path / "run.npz")
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(good.read_bytes()[:100])
+    with pytest.raises(InputError, match=r"cut\.npz: not a readable memix diagnostics file \("):
+        load_diagnostics(cut)
+    for name, text in [
+        ("syntax.json", "{"),
+        ("list.json", "[1, 2]"),
+        ("nokey.json", '{"format": "memix-diagnostics"}'),
+    ]:
+        (tmp_path / name).write_text(text)
+        with pytest.raises(InputError, match=name.replace(".", r"\.")):
+            load_diagnostics(tmp_path / name)
+    (tmp_path / "shape.json").write_text(
+        '{"format": "memix-diagnostics", "write_counts": [1, 2, 3], "frames": 1, '
+        '"masks": [[[true, false]]]}'
+    )
+    with pytest.raises(InputError) as exc:
+        load_diagnostics(tmp_path / "shape.json")
+    assert str(exc.value) == (
+        f"{tmp_path / 'shape.json'}: inconsistent diagnostics: write_counts has shape (3,) "
+        "(want [S]), masks (1, 1, 2), gates None (want [..., S])"
+    )
+    with pytest.raises(InputError, match="no such diagnostics file"):
+        load_diagnostics(tmp_path / "absent.npz")
