@@ -86,6 +86,8 @@ class Recorder:
         d = os.path.dirname(os.path.abspath(self.path))
         if not os.path.isdir(d):
             raise FileNotFoundError(f"cannot write {self.path}: the directory {d} does not exist")
+        if os.path.isdir(self.path):
+            raise IsADirectoryError(f"cannot write {self.path}: it is a directory")
         fd, self._tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".mcap", dir=d)
         self._f: BinaryIO = os.fdopen(fd, "wb")
         self._w = Writer(self._f, chunk_size=chunk_size, compression=comp[compression])
@@ -288,9 +290,15 @@ class Recorder:
         self._w.add_metadata(
             profile.METADATA_NAME, {str(k): str(v) for k, v in self.metadata.items()}
         )
-        self._w.finish()
-        self._f.close()
-        os.replace(self._tmp, self.path)
+        try:
+            self._w.finish()
+            self._f.close()
+            os.replace(self._tmp, self.path)
+        except BaseException:
+            self._f.close()
+            if os.path.exists(self._tmp):
+                os.unlink(self._tmp)
+            raise
 
     def abort(self) -> None:
         """Discard the partial output (the target path is left untouched)."""

@@ -192,3 +192,20 @@ def test_stream_options_are_checked_up_front(synth_file, option, error):
         ms.open(synth_file, **option)
     with ms.open(synth_file, start_ns=np.int64(0), max_frames=np.int32(2)) as s:
         assert len(s) == 2
+
+
+def test_recorder_onto_a_directory_fails_up_front_and_leaves_nothing(tmp_path, monkeypatch):
+    """Writing onto a directory used to run to the end, fail in the final rename naming the
+    temporary file, and leave that temporary file behind."""
+    (tmp_path / "out").mkdir()
+    with pytest.raises(IsADirectoryError, match=f"cannot write {tmp_path / 'out'}: it is a dir"):
+        synth.write(tmp_path / "out", 1)
+    import os
+
+    def fail(*_):
+        raise PermissionError("rename refused")
+
+    monkeypatch.setattr(os, "replace", fail)  # a failure at the very end: still no leftovers
+    with pytest.raises(PermissionError):
+        synth.write(tmp_path / "s.mcap", 1)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
