@@ -231,8 +231,10 @@ class ToyStreamer:
     def preprocess(self, image: Any) -> tuple[Tensor, np.ndarray]:
         """uint8 [H, W, 3] → ([1, 3, h, w] float32 in [−1, 1], resized uint8 [h, w, 3])."""
         arr = np.asarray(image)
-        if arr.dtype != np.uint8 or arr.ndim != 3 or arr.shape[2] != 3:
-            raise ValueError(f"toy streamer: expected uint8 [H, W, 3], got {arr.dtype} {arr.shape}")
+        if arr.dtype != np.uint8 or arr.ndim != 3 or arr.shape[2] != 3 or arr.size == 0:
+            raise ValueError(
+                f"toy streamer: expected uint8 [H, W, 3] with H, W ≥ 1, got {arr.dtype} {arr.shape}"
+            )
         x = torch.from_numpy(arr.copy()).permute(2, 0, 1)[None].to(torch.float32)
         h, w = self.model.config.img_size
         if tuple(x.shape[-2:]) != (h, w):

@@ -48,3 +48,14 @@ def test_bad_weights_are_refused_naming_file_and_tensor(state, tmp_path) -> None
         ToyAdapter().build("toy-tiny", str(path))
     with pytest.raises(InputFileNotFoundError, match="no such file"):
         ToyAdapter().build("toy-tiny", str(tmp_path / "absent.safetensors"))
+
+
+def test_streamer_refuses_an_empty_image() -> None:
+    import numpy as np
+
+    adapter = ToyAdapter()
+    streamer = adapter.streamer(adapter.build())
+    with pytest.raises(
+        ValueError, match=r"expected uint8 \[H, W, 3\] with H, W ≥ 1, got uint8 \(0, 64, 3\)"
+    ):
+        streamer.step(np.zeros((0, 64, 3), np.uint8))
