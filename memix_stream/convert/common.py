@@ -61,10 +61,24 @@ def read_depth_png(path: Path, scale: float, invalid: int | None = None) -> np.n
 
 
 def image_bytes(path: Path) -> bytes:
-    """The file's bytes (PNG/JPEG are stored unchanged, never re-encoded)."""
+    """The file's bytes (PNG/JPEG are stored unchanged, never re-encoded); ConvertError
+    naming the file if it is missing or not a PNG, JPEG or WebP image."""
+    from memix_stream.imaging import image_format
+
     if not path.is_file():
         raise ConvertError(f"{path}: image file not found")
-    return path.read_bytes()
+    from PIL import Image
+
+    data = path.read_bytes()
+    try:
+        image_format(data)
+        with Image.open(io.BytesIO(data)) as im:  # the header must parse (pixels are not read)
+            im.size  # noqa: B018
+    except ValueError as exc:
+        raise ConvertError(f"{path}: {exc}") from None
+    except Exception as exc:  # PIL raises assorted errors on a damaged header
+        raise ConvertError(f"{path}: not a readable image ({type(exc).__name__})") from None
+    return data
 
 
 def image_size(data: bytes) -> tuple[int, int]:

@@ -133,7 +133,7 @@ RGB_LINES = ["1.0 rgb/0.png", "1.1 rgb/1.png", "1.2 rgb/2.png"]
             -1,
             "rgb.txt: entry at 1000000000 ns (rgb/1.png)",
         ),
-        (RGB_LINES, None, 1, "rgb.txt: entry at 1100000000 ns (rgb/1.png): image bytes start"),
+        (RGB_LINES, None, 1, "rgb/1.png: image bytes start b'not an i'"),
         (RGB_LINES, ["1.0 1 2 3 0 0 0 0"], -1, "groundtruth.txt: entry at 1000000000 ns"),
         (RGB_LINES, ["1.0 1 2 3 0 0 x 1"], -1, "could not convert string to float: 'x'"),
     ],
@@ -209,3 +209,16 @@ def test_recorder_onto_a_directory_fails_up_front_and_leaves_nothing(tmp_path, m
     with pytest.raises(PermissionError):
         synth.write(tmp_path / "s.mcap", 1)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+@pytest.mark.parametrize("dataset", ["7scenes", "images"])
+@pytest.mark.parametrize("content", [b"not an image", b"\x89PNG\r\n\x1a\n" + b"\x00" * 20])
+def test_converters_name_an_unreadable_image_file(tmp_path, dataset, content):
+    """7-Scenes, KITTI and ScanNet reported "image bytes start b'...'" without the file."""
+    src = tmp_path / "seq-01"
+    src.mkdir()
+    name = "frame-000000.color.png" if dataset == "7scenes" else "0.png"
+    (src / name).write_bytes(content)
+    with pytest.raises(ConvertError) as ei:
+        convert(dataset, src, tmp_path / "o.mcap")
+    assert str(src / name) in str(ei.value)
