@@ -47,8 +47,11 @@ def read_depth_png(path: Path, scale: float, invalid: int | None = None) -> np.n
     """
     from PIL import Image
 
-    with Image.open(path) as im:
-        arr = np.asarray(im)
+    try:
+        with Image.open(path) as im:
+            arr = np.asarray(im)
+    except (OSError, ValueError, SyntaxError) as exc:  # missing, truncated, not an image
+        raise ConvertError(f"{path}: cannot read a depth PNG ({exc})") from None
     if arr.dtype == np.uint8 or arr.ndim != 2:
         raise ConvertError(
             f"{path}: depth must be a single-channel 16-bit PNG, got {arr.dtype} {arr.shape}"

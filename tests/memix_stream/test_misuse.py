@@ -222,3 +222,14 @@ def test_converters_name_an_unreadable_image_file(tmp_path, dataset, content):
     with pytest.raises(ConvertError) as ei:
         convert(dataset, src, tmp_path / "o.mcap")
     assert str(src / name) in str(ei.value)
+
+
+def test_a_truncated_depth_png_is_named(tmp_path):
+    """PIL's "image file is truncated" came out without the file name."""
+    from memix_stream.convert.common import read_depth_png
+
+    path = tmp_path / "d.png"
+    Image.fromarray(np.arange(64 * 48, dtype=np.uint16).reshape(48, 64)).save(path)
+    path.write_bytes(path.read_bytes()[:-40])
+    with pytest.raises(ConvertError, match=f"{path}: cannot read a depth PNG"):
+        read_depth_png(path, 1000.0)
