@@ -61,8 +61,11 @@ def _calib(root: Path) -> np.ndarray | None:
         if p.is_file():
             for line in p.read_text().splitlines():
                 if line.startswith("P_rect_02:"):
-                    v = np.array([float(x) for x in line.split(":", 1)[1].split()]).reshape(3, 4)
-                    return v[:, :3].copy()
+                    try:
+                        v = np.array([float(x) for x in line.split(":", 1)[1].split()])
+                        return v.reshape(3, 4)[:, :3].copy()
+                    except ValueError:
+                        raise ConvertError(f"{p}: P_rect_02 is not 12 numbers: {line!r}") from None
     return None
 
 
@@ -93,7 +96,12 @@ def convert(
             lines = [ln for ln in ts_file.read_text().splitlines() if ln.strip()]
             if len(lines) != len(images):
                 raise ConvertError(f"{ts_file}: {len(lines)} timestamps for {len(images)} images")
-            times = [kitti_time_ns(ln) for ln in lines]
+            times = []
+            for i, ln in enumerate(lines):
+                try:
+                    times.append(kitti_time_ns(ln))
+                except ConvertError as exc:
+                    raise ConvertError(f"{ts_file}: line {i + 1}: {exc}") from None
         else:
             times = [i * frame_period_ns(fps) for i in range(len(images))]
         ddir = Path(depth) if depth else root / "proj_depth" / "groundtruth" / "image_02"

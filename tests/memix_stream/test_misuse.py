@@ -233,3 +233,25 @@ def test_a_truncated_depth_png_is_named(tmp_path):
     path.write_bytes(path.read_bytes()[:-40])
     with pytest.raises(ConvertError, match=f"{path}: cannot read a depth PNG"):
         read_depth_png(path, 1000.0)
+
+
+@pytest.mark.parametrize(
+    "timestamps,calib,error",
+    [
+        (["2011-09-26 13:02:25.9", "yesterday"], None, "timestamps.txt: line 2: bad KITTI"),
+        (["2011-09-26 13:02:25.9", "2011-09-26 13:02:26.0"], "P_rect_02: 1 2 3\n", "P_rect_02"),
+    ],
+)
+def test_kitti_text_errors_name_the_file(tmp_path, timestamps, calib, error):
+    """A bad timestamp line gave "bad KITTI timestamp" without the file; a short P_rect_02 a
+    bare numpy reshape error."""
+    drive = tmp_path / "2011_09_26_drive_0002_sync"
+    (drive / "image_02" / "data").mkdir(parents=True)
+    for i in range(2):
+        Image.new("RGB", (4, 3)).save(drive / "image_02" / "data" / f"{i:010d}.png")
+    (drive / "image_02" / "timestamps.txt").write_text("\n".join(timestamps) + "\n")
+    if calib is not None:
+        (drive / "calib_cam_to_cam.txt").write_text(calib)
+    with pytest.raises(ConvertError, match=error) as ei:
+        convert("kitti", drive, tmp_path / "o.mcap")
+    assert str(drive) in str(ei.value)
