@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from memix.errors import InputError
-from memix.evaluation.jobs import EvalSettings, JobStore, Task, safe_name
+from memix.evaluation.jobs import EvalSettings, JobStore, Task, policy_fingerprint, safe_name
 
 __all__ = ["add_eval_parser", "eval_main", "run_eval"]
 
@@ -144,6 +144,7 @@ def run_eval(
     log: Any = None,
 ) -> dict[str, Any]:
     """Python entry point of ``memix eval`` (see module docstring); returns the table."""
+    import memix
     from memix.evaluation.report import write_report
     from memix.evaluation.scoring import ScoringSettings
     from memix.evaluation.worker import execute
@@ -168,6 +169,7 @@ def run_eval(
                 f"{frames[-1]}; pass smaller --frames or a longer stream"
             )
     labels = _policy_labels(policies)
+    policy_fps = [policy_fingerprint(memix.load_policy(p)) for p in policies]
     check_out_dir(out)
     stream_labels = _unique([safe_name(s) for s in streams], "stream")
     score = ScoringSettings(**(scoring or {})).to_dict()
@@ -185,9 +187,10 @@ def run_eval(
             frames=frames,
             settings=settings,
             extra={"device": device, "threads": threads},
+            policy_fingerprint=fp,
         )
         for s, sl in zip(streams, stream_labels)
-        for p, lab in zip(policies, labels)
+        for p, lab, fp in zip(policies, labels, policy_fps)
     ]
     n_run = execute(
         task_list,

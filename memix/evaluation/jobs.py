@@ -22,7 +22,7 @@ from typing import Any
 from memix.errors import InputError
 from memix.evaluation.atomic import write_json
 
-__all__ = ["EvalSettings", "JobStore", "Task", "safe_name"]
+__all__ = ["EvalSettings", "JobStore", "Task", "policy_fingerprint", "safe_name"]
 
 
 def safe_name(text: str) -> str:
@@ -70,6 +70,13 @@ class Task:
     frames: tuple[int, ...]
     settings: EvalSettings
     extra: dict[str, Any] = field(default_factory=dict)
+    policy_fingerprint: str = ""
+    """Hash of the resolved policy: a stored result of an edited policy file is recomputed."""
+
+
+def policy_fingerprint(policy: Any) -> str:
+    """A short hash of a policy's resolved YAML (every parameter spelled out)."""
+    return hashlib.sha256(policy.resolved().to_yaml().encode()).hexdigest()[:16]
 
 
 class JobStore:
@@ -107,8 +114,11 @@ class JobStore:
     def path(self, stream_label: str, policy_label: str, n: int) -> Path:
         return self.out / "jobs" / stream_label / policy_label / f"n{n}.json"
 
-    def load(self, stream_label: str, policy_label: str, n: int) -> dict[str, Any] | None:
-        """The stored result of a job, or None if absent, unreadable or from other settings."""
+    def load(
+        self, stream_label: str, policy_label: str, n: int, policy_fp: str = ""
+    ) -> dict[str, Any] | None:
+        """The stored result of a job, or None if absent, unreadable, from other settings or
+        (``policy_fp`` given) from another version of the policy."""
         p = self.path(stream_label, policy_label, n)
         if not p.exists():
             return None
@@ -116,14 +126,18 @@ class JobStore:
             data = json.loads(p.read_text())
         except (OSError, ValueError):
             return None
-        return (
-            data if isinstance(data, dict) and data.get("fingerprint") == self.fingerprint else None
-        )
+        if not isinstance(data, dict) or data.get("fingerprint") != self.fingerprint:
+            return None
+        if policy_fp and data.get("policy_fingerprint") != policy_fp:
+            return None
+        return data
 
     def missing(self, task: Task) -> tuple[int, ...]:
         """The prefixes of ``task`` that have no stored result yet."""
         return tuple(
-            n for n in task.frames if self.load(task.stream_label, task.policy_label, n) is None
+            n
+            for n in task.frames
+            if self.load(task.stream_label, task.policy_label, n, task.policy_fingerprint) is None
         )
 
     def save(self, result: dict[str, Any]) -> Path:

@@ -300,3 +300,23 @@ def test_input_errors_are_memix_errors_and_keep_their_builtin_bases() -> None:
 
     assert issubclass(InputError, MemixError) and issubclass(InputError, ValueError)
     assert issubclass(InputFileNotFoundError, FileNotFoundError)
+
+
+def test_eval_recomputes_a_policy_whose_file_changed(streams, tmp_path) -> None:
+    """Same label, same settings, edited YAML: its stored results must not be reused."""
+    policy = tmp_path / "mine.yaml"
+    policy.write_text("selector: {name: bottom_k, params: {k: 3}}\n")
+    out = tmp_path / "out"
+    kw = dict(tasks=("pose",), streams=[str(streams[0])], frames=(4,), out=out, plots=False)
+    said: list[str] = []
+    run_eval(policies=[str(policy)], log=said.append, **kw)
+    job = out / "jobs" / "room_a" / "mine" / "n4.json"
+    first = json.loads(job.read_text())
+    run_eval(policies=[str(policy)], log=said.append, **kw)
+    assert said[-2] == "0 task(s) run, 1 already complete"  # unchanged: reused
+    policy.write_text("selector: {name: bottom_k, params: {k: 30}}\n")
+    run_eval(policies=[str(policy)], log=said.append, **kw)
+    second = json.loads(job.read_text())
+    assert said[-2] == "1 task(s) run, 0 already complete"  # edited: recomputed
+    assert second["policy_fingerprint"] != first["policy_fingerprint"]
+    assert second["write_counts"] != first["write_counts"]
