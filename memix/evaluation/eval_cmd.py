@@ -15,7 +15,14 @@ from pathlib import Path
 from typing import Any
 
 from memix.errors import InputError
-from memix.evaluation.jobs import EvalSettings, JobStore, Task, policy_fingerprint, safe_name
+from memix.evaluation.jobs import (
+    EvalSettings,
+    JobStore,
+    Task,
+    policy_fingerprint,
+    safe_name,
+    stream_fingerprint,
+)
 
 __all__ = ["add_eval_parser", "eval_main", "run_eval"]
 
@@ -188,6 +195,7 @@ def run_eval(
             settings=settings,
             extra={"device": device, "threads": threads},
             policy_fingerprint=fp,
+            stream_fingerprint=stream_fingerprint(s),
         )
         for s, sl in zip(streams, stream_labels)
         for p, lab, fp in zip(policies, labels, policy_fps)

@@ -22,7 +22,14 @@ from typing import Any
 from memix.errors import InputError
 from memix.evaluation.atomic import write_json
 
-__all__ = ["EvalSettings", "JobStore", "Task", "policy_fingerprint", "safe_name"]
+__all__ = [
+    "EvalSettings",
+    "JobStore",
+    "Task",
+    "policy_fingerprint",
+    "safe_name",
+    "stream_fingerprint",
+]
 
 
 def safe_name(text: str) -> str:
@@ -72,6 +79,22 @@ class Task:
     extra: dict[str, Any] = field(default_factory=dict)
     policy_fingerprint: str = ""
     """Hash of the resolved policy: a stored result of an edited policy file is recomputed."""
+    stream_fingerprint: str = ""
+    """Hash of the stream file (:func:`stream_fingerprint`): a replaced stream is recomputed."""
+
+
+def stream_fingerprint(path: str | Path, chunk: int = 1 << 16) -> str:
+    """A short hash identifying a stream file's content cheaply: its size, first and last 64 KiB
+    (an MCAP file ends with its summary and CRCs), independent of its path and mtime."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        size = f.seek(0, 2)
+        h.update(str(size).encode())
+        f.seek(0)
+        h.update(f.read(chunk))
+        f.seek(max(0, size - chunk))
+        h.update(f.read(chunk))
+    return h.hexdigest()[:16]
 
 
 def policy_fingerprint(policy: Any) -> str:
@@ -115,10 +138,15 @@ class JobStore:
         return self.out / "jobs" / stream_label / policy_label / f"n{n}.json"
 
     def load(
-        self, stream_label: str, policy_label: str, n: int, policy_fp: str = ""
+        self,
+        stream_label: str,
+        policy_label: str,
+        n: int,
+        policy_fp: str = "",
+        stream_fp: str = "",
     ) -> dict[str, Any] | None:
         """The stored result of a job, or None if absent, unreadable, from other settings or
-        (``policy_fp`` given) from another version of the policy."""
+        (``policy_fp`` / ``stream_fp`` given) from another version of the policy or stream."""
         p = self.path(stream_label, policy_label, n)
         if not p.exists():
             return None
@@ -130,6 +158,8 @@ class JobStore:
             return None
         if policy_fp and data.get("policy_fingerprint") != policy_fp:
             return None
+        if stream_fp and data.get("stream_fingerprint") != stream_fp:
+            return None
         return data
 
     def missing(self, task: Task) -> tuple[int, ...]:
@@ -137,7 +167,14 @@ class JobStore:
         return tuple(
             n
             for n in task.frames
-            if self.load(task.stream_label, task.policy_label, n, task.policy_fingerprint) is None
+            if self.load(
+                task.stream_label,
+                task.policy_label,
+                n,
+                task.policy_fingerprint,
+                task.stream_fingerprint,
+            )
+            is None
         )
 
     def save(self, result: dict[str, Any]) -> Path:

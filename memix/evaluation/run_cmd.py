@@ -33,6 +33,7 @@ import numpy as np
 
 from memix.errors import InputError
 from memix.evaluation.atomic import atomic_path, write_json
+from memix.evaluation.jobs import stream_fingerprint
 from memix.evaluation.runner import check_out_dir, check_stream_file, check_stride_frames
 
 __all__ = ["add_run_parser", "run_main", "run_stream"]
@@ -228,6 +229,7 @@ def run_stream(
         "weights": weights,
         "policy": run.policy.to_yaml(),
         "stream": str(Path(stream).resolve()),
+        "stream_content": stream_fingerprint(stream),
         "frames": frames,
         "stride": stride,
         "streamer_options": dict(streamer_options or {}),

@@ -104,6 +104,7 @@ def run_task(task: Task, frames: tuple[int, ...] | None = None) -> list[dict[str
                 "policy": task.policy_label,
                 "policy_spec": task.policy,
                 "policy_fingerprint": task.policy_fingerprint,
+                "stream_fingerprint": task.stream_fingerprint,
                 "stream": task.stream_label,
                 "stream_path": os.fspath(task.stream),
                 "frames": n,

@@ -320,3 +320,22 @@ def test_eval_recomputes_a_policy_whose_file_changed(streams, tmp_path) -> None:
     assert said[-2] == "1 task(s) run, 0 already complete"  # edited: recomputed
     assert second["policy_fingerprint"] != first["policy_fingerprint"]
     assert second["write_counts"] != first["write_counts"]
+
+
+def test_a_replaced_stream_is_not_resumed_or_reused(streams, tmp_path) -> None:
+    import shutil
+
+    stream = tmp_path / "s.mcap"
+    shutil.copy(streams[0], stream)
+    _partial(stream, tmp_path / "run", stop_after=4)
+    shutil.copy(streams[1], stream)  # same path, other frames
+    with pytest.raises(InputError, match=r"the partial run in .* used other settings"):
+        _partial(stream, tmp_path / "run", resume=True)
+    said: list[str] = []
+    kw = dict(tasks=("pose",), policies=["cut3r"], frames=(4,), out=tmp_path / "ev", plots=False)
+    run_eval(streams=[str(stream)], log=said.append, **kw)
+    shutil.copy(streams[0], stream)
+    run_eval(streams=[str(stream)], log=said.append, **kw)
+    assert said[-2] == "1 task(s) run, 0 already complete"
+    run_eval(streams=[str(stream)], log=said.append, **kw)
+    assert said[-2] == "0 task(s) run, 1 already complete"
