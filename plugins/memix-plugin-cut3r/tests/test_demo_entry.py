@@ -26,3 +26,4 @@ def test_memix_demo_runs_the_four_rules_and_writes_its_files(tmp_path, capsys):
     assert set(result["scores"]) == {"cut3r", "ttt3r", "cut3r_memix", "ttt3r_memix"}
     assert (tmp_path / "table.md").read_text().strip()
     assert list(tmp_path.glob("*.ply")) and list(tmp_path.glob("*.png"))
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp files

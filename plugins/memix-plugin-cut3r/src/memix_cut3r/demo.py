@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from memix.evaluation.atomic import atomic_path, write_text
 
 WEIGHTS_NAME = "cut3r-synth-tiny.safetensors"
 DEFAULT_POLICIES = ("cut3r", "ttt3r", "cut3r_memix", "ttt3r_memix")
@@ -220,9 +221,8 @@ def write_outputs(
     fig.tight_layout()
     for name, f in (("trajectories.png", fig),):
         p = out_dir / name
-        tmp = out_dir / f".{name}.tmp.png"
-        f.savefig(tmp, dpi=100)
-        tmp.replace(p)
+        with atomic_path(p) as tmp:
+            f.savefig(tmp, dpi=100, format="png")
         written.append(p)
     plt.close(fig)
     colors = stream.rgb.reshape(-1, 3)
@@ -284,10 +284,8 @@ def run_demo(
         "baselines": base,
         "files": [str(f) for f in files],
     }
-    (out / "table.md").write_text(table + "\n")
-    tmp = out / ".results.json.tmp"
-    tmp.write_text(json.dumps(result, indent=1))
-    tmp.replace(out / "results.json")
+    write_text(out / "table.md", table + "\n")
+    write_text(out / "results.json", json.dumps(result, indent=1))
     echo(f"wrote {out}/ (results.json, table.md, trajectories.png, recon_*.ply)")
     return result
 
