@@ -82,6 +82,25 @@ class ReconstructionEnv(StreamReplayEnv):
         if action_mode not in MODES:
             raise ValueError(f"action_mode must be one of {MODES}, got {action_mode!r}")
         super().__init__(path, render_mode=render_mode, **stream_options)
+        try:
+            self._build(backbone, policy, config, weights, action_mode, model, build_options)
+        except BaseException:  # a bad backbone, policy or mode leaves no file open and the
+            handle = getattr(self, "handle", None)  # caller's model without our policy
+            if handle is not None:
+                handle.detach()
+            self._stream.close()
+            raise
+
+    def _build(
+        self,
+        backbone: str,
+        policy: Any,
+        config: str | None,
+        weights: str | None,
+        action_mode: str,
+        model: Any,
+        build_options: dict[str, Any] | None,
+    ) -> None:
         import torch
 
         import memix

@@ -63,7 +63,11 @@ class StreamReplayEnv(gym.Env):
                 f"{self._stream.path}: damaged at byte {self._stream.damage.position} "
                 f"({self._stream.damage.reason}); replaying the {len(self._stream)} readable frames"
             )
-        first = self._stream[0]
+        try:
+            first = self._stream[0]
+        except BaseException:
+            self._stream.close()
+            raise
         self.height, self.width = first.image.shape[:2]
         self.observation_space = spaces.Dict(
             {

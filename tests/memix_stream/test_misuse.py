@@ -255,3 +255,28 @@ def test_kitti_text_errors_name_the_file(tmp_path, timestamps, calib, error):
     with pytest.raises(ConvertError, match=error) as ei:
         convert("kitti", drive, tmp_path / "o.mcap")
     assert str(drive) in str(ei.value)
+
+
+def test_failed_reconstruction_env_releases_the_model_and_the_file(synth_file, monkeypatch):
+    """A refused action_mode used to leave the caller's model with the env's policy attached
+    (so it could not be attached again) and the stream file open."""
+    import memix
+    from memix.testing import ToyAdapter
+    from memix_stream.envs import replay
+
+    opened = []
+
+    class Recording(replay.Stream):
+        def __init__(self, *a, **kw):
+            super().__init__(*a, **kw)
+            opened.append(self)
+
+    monkeypatch.setattr(replay, "Stream", Recording)
+    model = ToyAdapter().build("toy-small")
+    with pytest.raises(ValueError, match="action_mode 'k' needs a k-selector policy"):
+        gym.make("memix/Reconstruction-v0", path=synth_file, model=model, policy="cut3r",
+                 action_mode="k")  # fmt: skip
+    assert len(opened) == 1 and opened[0]._mf._f.closed
+    handle = memix.attach(model, "cut3r_memix", adapter=ToyAdapter())
+    assert handle.attached
+    handle.detach()
