@@ -94,7 +94,8 @@ INT64_MAX = 2**63 - 1
 
 
 class _Summary:
-    """What a complete, CRC-valid summary section held, kept for an index built by scanning."""
+    """What a summary section that parsed completely (and passed its CRC, when the writer
+    recorded one) held, kept for an index built by scanning."""
 
     def __init__(self) -> None:
         self.schemas: dict[int, Schema] = {}
