@@ -114,7 +114,12 @@ def _size(text: str) -> tuple[int, int]:
 def _check_args(args: argparse.Namespace) -> None:
     """Refuse bad options before any child process starts (one clear message, no traceback)."""
     import memix
-    from memix.evaluation.runner import check_out_file, check_stream_file, parse_options
+    from memix.evaluation.runner import (
+        check_device,
+        check_out_file,
+        check_stream_file,
+        parse_options,
+    )
 
     for flag in ("fps_frames", "repeats", "frames"):
         if getattr(args, flag) < 1:
@@ -122,6 +127,7 @@ def _check_args(args: argparse.Namespace) -> None:
     if args.warmup < 0:
         raise InputError(f"--warmup must be ≥ 0, got {args.warmup}")
     _size(args.size)
+    check_device(args.device)
     if args.stream is not None:
         check_stream_file(args.stream)
     parse_options(args.streamer_opt)

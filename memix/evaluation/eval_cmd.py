@@ -158,6 +158,7 @@ def run_eval(
 
     say = log or (lambda msg: print(msg, file=sys.stderr))
     from memix.evaluation.runner import (
+        check_device,
         check_out_dir,
         check_stream_file,
         check_stride_frames,
@@ -165,6 +166,7 @@ def run_eval(
     )
 
     check_stride_frames(stride, None)
+    check_device(device)
     if workers < 1:
         raise InputError(f"--workers must be ≥ 1, got {workers}")
     for s in streams:

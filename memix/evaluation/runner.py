@@ -26,6 +26,7 @@ from memix.errors import InputError, InputFileNotFoundError
 __all__ = [
     "FrameData",
     "PolicyRun",
+    "check_device",
     "check_out_dir",
     "check_out_file",
     "check_stream_file",
@@ -74,6 +75,28 @@ def check_stride_frames(stride: int, frames: int | None) -> None:
         raise InputError(f"--stride must be ≥ 1 (every k-th frame), got {stride}")
     if frames is not None and frames < 1:
         raise InputError(f"--frames must be ≥ 1 (or left out for the whole stream), got {frames}")
+
+
+def check_device(device: str, flag: str = "--device") -> None:
+    """Raise :class:`InputError` unless ``device`` names a torch device usable here."""
+    import torch
+
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError, ValueError) as exc:
+        raise InputError(
+            f"{flag} {device!r}: not a torch device; e.g. cpu, cuda, cuda:1, mps ({exc})"
+        ) from exc
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise InputError(f"{flag} {device}: CUDA is not available here; use --device cpu")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise InputError(
+                f"{flag} {device}: only {torch.cuda.device_count()} CUDA device(s) "
+                f"(cuda:0..cuda:{torch.cuda.device_count() - 1})"
+            )
+    elif dev.type == "mps" and not torch.backends.mps.is_available():
+        raise InputError(f"{flag} {device}: MPS is not available here; use --device cpu")
 
 
 @contextlib.contextmanager
@@ -176,9 +199,12 @@ class PolicyRun:
     ) -> None:
         import memix
 
+        check_device(device)
         if threads is not None:
             import torch
 
+            if threads < 1:
+                raise InputError(f"--threads must be ≥ 1, got {threads}")
             torch.set_num_threads(threads)
 
         self.policy_spec = policy

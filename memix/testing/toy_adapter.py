@@ -156,14 +156,18 @@ class ToyAdapter(BackboneAdapter):
         self, config: str | None = None, weights: str | None = None, **options: Any
     ) -> nn.Module:
         """A toy model (``config`` from :data:`~memix.testing.toy.CONFIGS`, default
-        ``toy-tiny``); ``weights`` is a safetensors file of its ``state_dict``."""
+        ``toy-tiny``); ``weights`` is a safetensors file of its ``state_dict``. Options:
+        ``device`` (where to put the model, default CPU)."""
+        unknown = sorted(set(options) - {"device"})
+        if unknown:
+            raise InputError(f"toy backbone: unknown build options {unknown}; valid: ['device']")
         name = config or "toy-tiny"
         if name not in CONFIGS:
             raise InputError(f"toy backbone: unknown config {name!r}; valid: {sorted(CONFIGS)}")
         model = ToyRecurrentModel(name)
         if weights is not None:
             model.load_state_dict(_read_weights(weights, model, name))
-        return model.eval()
+        return model.to(options.get("device", "cpu")).eval()
 
     def streamer(self, model: nn.Module) -> ToyStreamer:
         return ToyStreamer(model)

@@ -62,6 +62,15 @@ def _case(tmp: Path, stream: Path, name: str) -> tuple[list[str], str]:
             _run_argv(stream, out, "--config", "toy-huge"),
             "toy backbone: unknown config 'toy-huge'; valid: ['toy-small', 'toy-tiny']",
         )
+    if name == "device":
+        return (
+            _run_argv(stream, out, "--device", "banana"),
+            "--device 'banana': not a torch device; e.g. cpu, cuda, cuda:1, mps",
+        )
+    if name == "cuda index":  # no CUDA here, or fewer than 100 devices
+        return _run_argv(stream, out, "--device", "cuda:99"), "--device cuda:99: "
+    if name == "threads":  # the last --threads wins
+        return _run_argv(stream, out, "--threads", "0"), "--threads must be ≥ 1, got 0"
     if name == "weights":
         w = tmp / "w.safetensors"
         return _run_argv(stream, out, "--weights", str(w)), f"--weights {w}: no such file"
@@ -81,6 +90,9 @@ def _case(tmp: Path, stream: Path, name: str) -> tuple[list[str], str]:
         "option unknown",
         "out is a file",
         "config",
+        "device",
+        "cuda index",
+        "threads",
         "weights",
     ],
 )
@@ -89,6 +101,8 @@ def test_run_refuses_bad_input_with_one_message(name, streams, tmp_path, capsys)
     rc, err = _cli(capsys, argv)
     assert rc == 2
     assert err.startswith("memix: error: ") and fragment in err, err
+    if name == "cuda index":
+        assert "CUDA is not available here" in err or "CUDA device(s) (cuda:0..cuda:" in err
 
 
 def _partial(stream: Path, out: Path, **kw) -> dict:

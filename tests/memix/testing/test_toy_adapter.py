@@ -59,3 +59,10 @@ def test_streamer_refuses_an_empty_image() -> None:
         ValueError, match=r"expected uint8 \[H, W, 3\] with H, W ≥ 1, got uint8 \(0, 64, 3\)"
     ):
         streamer.step(np.zeros((0, 64, 3), np.uint8))
+
+
+def test_build_honours_device_and_refuses_unknown_options() -> None:
+    model = ToyAdapter().build("toy-tiny", device="meta")  # the device is used, not ignored
+    assert next(model.parameters()).device.type == "meta"
+    with pytest.raises(InputError, match=r"unknown build options \['dtype'\]; valid: \['device'\]"):
+        ToyAdapter().build("toy-tiny", dtype="float16")
