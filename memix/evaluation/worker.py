@@ -237,7 +237,7 @@ def _dispatch_ray(
     try:
         import ray
     except ImportError as exc:
-        raise RuntimeError("--ray needs the 'ray' extra: pip install 'memix[ray]'") from exc
+        raise InputError("--ray needs the 'ray' extra: pip install 'memix[ray]'") from exc
     started = False
     if not ray.is_initialized():
         if address == "local":

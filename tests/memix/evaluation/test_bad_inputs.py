@@ -353,3 +353,13 @@ def test_a_replaced_stream_is_not_resumed_or_reused(streams, tmp_path) -> None:
     assert said[-2] == "1 task(s) run, 0 already complete"
     run_eval(streams=[str(stream)], log=said.append, **kw)
     assert said[-2] == "0 task(s) run, 1 already complete"
+
+
+def test_eval_on_ray_without_ray_installed_is_one_message(streams, tmp_path, capsys, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` now raises ImportError
+    argv = ["eval", "pose", "--policy", "cut3r", "--stream", str(streams[0]), "--frames", "4",
+            "--out", str(tmp_path), "--ray", "local", "--no-plots"]  # fmt: skip
+    rc, err = _cli(capsys, argv)
+    assert rc == 2 and "--ray needs the 'ray' extra: pip install 'memix[ray]'" in err
