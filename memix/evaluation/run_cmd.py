@@ -273,8 +273,10 @@ def run_stream(
             start = int(prog["frames_done"])
             segments = [str(name) for name in prog["segments"]]
             missing = [n for n in segments if not (work / n).is_file()]
-            if missing or not 0 < start <= total:
-                raise ValueError(f"segments {missing} missing or frames_done {start} of {total}")
+            if missing:
+                raise ValueError(f"segment file(s) {', '.join(missing)} missing")
+            if not 0 < start <= total:
+                raise ValueError(f"frames_done {start} is not in 1..{total}")
             snapshot = load_file(str(work / "snapshot.safetensors"))
             run.load_snapshot_tensors(snapshot)
         except Exception as exc:

@@ -125,7 +125,11 @@ def _partial(stream: Path, out: Path, **kw) -> dict:
     [
         ("progress", "progress.json: unreadable (Expecting"),
         ("snapshot", ".work: the partial run cannot be resumed (SafetensorError"),
-        ("segment", ".work: the partial run cannot be resumed (ValueError: segments"),
+        (
+            "segment",
+            ".work: the partial run cannot be resumed (ValueError: segment file(s) "
+            "seg_00000000.npz missing)",
+        ),
     ],
 )
 def test_resume_refuses_a_damaged_partial_run(damage, fragment, streams, tmp_path) -> None:
