@@ -165,6 +165,7 @@ def run_eval(
         stream_length,
     )
 
+    score = ScoringSettings(**(scoring or {})).to_dict()  # option errors first
     check_stride_frames(stride, None)
     check_device(device)
     if workers < 1:
@@ -181,7 +182,6 @@ def run_eval(
     policy_fps = [policy_fingerprint(memix.load_policy(p)) for p in policies]
     check_out_dir(out)
     stream_labels = _unique([safe_name(s) for s in streams], "stream")
-    score = ScoringSettings(**(scoring or {})).to_dict()
     settings = EvalSettings(
         backbone, config, weights, tuple(tasks), stride, score, dict(streamer_options or {})
     )
@@ -251,7 +251,8 @@ def eval_main(args: argparse.Namespace) -> int:
     tasks = TASKS if args.task == "all" else (args.task,)
     scoring = {
         "depth_align": args.depth_align,
-        "max_depth": args.max_depth if args.max_depth and args.max_depth > 0 else None,
+        # ≤ 0 means no cap; NaN is passed on (and refused) rather than read as "no cap"
+        "max_depth": None if args.max_depth <= 0 else args.max_depth,
         "post_clip_max": args.post_clip_max,
         "recon_max_points": args.recon_max_points,
         "icp": args.icp,

@@ -214,6 +214,11 @@ def run_stream(
     check_stride_frames(stride, frames)
     if snapshot_every < 1:
         raise InputError(f"--snapshot-every must be ≥ 1, got {snapshot_every}")
+    for flag, value in (("--points-per-frame", points_per_frame), ("--max-points", max_points)):
+        if value < 0:
+            raise InputError(f"{flag} must be ≥ 0, got {value}")
+    if not 0.0 <= conf_quantile <= 1.0:  # also refuses NaN (it silently dropped every point)
+        raise InputError(f"--conf-quantile must be in [0, 1], got {conf_quantile}")
     run = PolicyRun(
         backbone,
         policy,

@@ -93,6 +93,36 @@ class ScoringSettings:
     icp: str = "none"
     icp_threshold: float = 0.1
 
+    def __post_init__(self) -> None:
+        """Refuse values that would silently give empty or NaN metrics (NaN caps, no points)."""
+        from memix.errors import InputError
+        from memix.metrics.depth import ALIGN_MODES
+
+        def positive(flag: str, value: float | None, allow_none: bool) -> None:
+            if value is None and allow_none:
+                return
+            if value is None or not np.isfinite(value) or value <= 0:
+                raise InputError(f"{flag} must be a finite number > 0, got {value}")
+
+        positive("--max-depth", self.max_depth, allow_none=True)
+        positive("--post-clip-max", self.post_clip_max, allow_none=True)
+        positive("icp_threshold", self.icp_threshold, allow_none=False)
+        if not isinstance(self.recon_max_points, int) or self.recon_max_points < 1:
+            raise InputError(f"--recon-max-points must be ≥ 1, got {self.recon_max_points}")
+        modes = [m.strip() for m in self.depth_align.split(",") if m.strip()]
+        bad = [m for m in modes if m not in ALIGN_MODES]
+        if not modes or bad:
+            raise InputError(
+                f"--depth-align {self.depth_align!r}: valid modes are {', '.join(ALIGN_MODES)} "
+                "(comma-separated)"
+            )
+        for name, value, valid in (
+            ("--gt-crop", self.gt_crop, ("auto", "center", "resize", "none")),
+            ("--icp", self.icp, ("none", "numpy", "open3d")),
+        ):
+            if value not in valid:
+                raise InputError(f"{name} {value!r}: valid values are {', '.join(valid)}")
+
     def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
 

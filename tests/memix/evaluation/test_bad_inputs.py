@@ -71,6 +71,10 @@ def _case(tmp: Path, stream: Path, name: str) -> tuple[list[str], str]:
         return _run_argv(stream, out, "--device", "cuda:99"), "--device cuda:99: "
     if name == "threads":  # the last --threads wins
         return _run_argv(stream, out, "--threads", "0"), "--threads must be ≥ 1, got 0"
+    if name == "points":
+        return _run_argv(stream, out, "--points-per-frame", "-5"), "--points-per-frame must be ≥ 0"
+    if name == "quantile":  # NaN compared false everywhere: every point was dropped
+        return _run_argv(stream, out, "--conf-quantile", "nan"), "--conf-quantile must be in [0, 1]"
     if name == "weights":
         w = tmp / "w.safetensors"
         return _run_argv(stream, out, "--weights", str(w)), f"--weights {w}: no such file"
@@ -93,6 +97,8 @@ def _case(tmp: Path, stream: Path, name: str) -> tuple[list[str], str]:
         "device",
         "cuda index",
         "threads",
+        "points",
+        "quantile",
         "weights",
     ],
 )
@@ -289,10 +295,13 @@ def test_eval_refuses_damaged_output_folder(streams, tmp_path, capsys) -> None:
         (["--workers", "0"], "--workers must be ≥ 1, got 0"),
         (["--stride", "0"], "--stride must be ≥ 1"),
         (["--frames", "40"], "16 frames at stride 1, but --frames asks for 40"),
+        (["--max-depth", "nan"], "--max-depth must be a finite number > 0, got nan"),
+        (["--post-clip-max", "-1"], "--post-clip-max must be a finite number > 0, got -1.0"),
+        (["--recon-max-points", "0"], "--recon-max-points must be ≥ 1, got 0"),
     ],
 )
 def test_eval_refuses_bad_options(extra, fragment, streams, tmp_path, capsys) -> None:
-    argv = ["eval", "pose", "--policy", "cut3r", "--stream", str(streams[0]),
+    argv = ["eval", "pose", "--policy", "cut3r", "--stream", str(streams[0]), "--frames", "4",
             "--out", str(tmp_path / "o"), *extra]  # fmt: skip
     rc, err = _cli(capsys, argv)
     assert rc == 2 and fragment in err, err
