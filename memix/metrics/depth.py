@@ -185,11 +185,15 @@ def evaluate_depth(
         post_clip_max: clip the aligned prediction to at most this (Sintel: 70).
     """
     pred_a, gt_a = _check_pair(pred, gt)
-    mask = _valid_mask(gt_a, max_depth) & np.isfinite(pred_a)
+    valid_gt = _valid_mask(gt_a, max_depth)
+    mask = valid_gt & np.isfinite(pred_a)
     if not mask.any():
-        raise ValueError(
-            "evaluate_depth: no valid ground-truth pixels (gt > 0 and below max_depth)"
+        why = (
+            "no valid ground-truth pixels (gt > 0 and below max_depth)"
+            if not valid_gt.any()
+            else f"the prediction is NaN or inf at all {int(valid_gt.sum())} valid GT pixels"
         )
+        raise ValueError(f"evaluate_depth: {why}")
     p, g = pred_a[mask], gt_a[mask]
     s, t = _fit(p, g, mode)
     aligned = s * p + t

@@ -120,3 +120,12 @@ def test_aggregate_weights_by_valid_pixels() -> None:
     assert agg.abs_rel == pytest.approx(0.25)
     assert agg.delta_1 == pytest.approx(0.75)
     assert agg.valid_pixels == 4
+
+
+def test_an_all_non_finite_prediction_is_named_as_such() -> None:
+    gt = np.ones((2, 3, 3))
+    with pytest.raises(ValueError) as exc:
+        evaluate_depth(np.full((2, 3, 3), np.nan), gt)
+    assert str(exc.value) == (
+        "evaluate_depth: the prediction is NaN or inf at all 18 valid GT pixels"
+    )
