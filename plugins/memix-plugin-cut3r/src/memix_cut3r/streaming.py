@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Iterable, Iterator
+from numbers import Integral
 from pathlib import Path
 from typing import Any, Literal
 
@@ -70,11 +71,21 @@ class Cut3rStreamer:
     ) -> None:
         if world_points not in ("cross", "pose"):
             raise ValueError(f"world_points must be 'cross' or 'pose', got {world_points!r}")
+        for name, flag in (("crop", crop), ("record", record)):
+            if not isinstance(flag, bool):
+                raise ValueError(f"{name} must be true or false, got {flag!r}")
+        if size is not None and (
+            isinstance(size, bool) or not isinstance(size, Integral) or size < 16
+        ):
+            raise ValueError(f"size must be an integer ≥ 16 (224 or 512 rule), got {size!r}")
         self.model = model
         self.size = int(size) if size is not None else preprocess_size_for(model.config)
         self.crop = crop
         self.world_points = world_points
-        self.device = torch.device(device) if device is not None else model.pose_token.device
+        try:
+            self.device = torch.device(device) if device is not None else model.pose_token.device
+        except (RuntimeError, TypeError) as e:
+            raise ValueError(f"device {device!r} is not a torch device ({e})") from None
         self.handle = None
         if policy is not None:
             import memix
