@@ -169,3 +169,27 @@ def test_snapshot_of_another_pose_memory_size_is_refused(tiny_linear, tmp_path) 
         (tmp_path / "junk.safetensors").write_bytes(b"junk")
         with pytest.raises(CheckpointError, match="not a readable stream snapshot"):
             s2.load_state(tmp_path / "junk.safetensors")
+
+
+@pytest.mark.parametrize(
+    ("option", "message"),
+    [
+        ({"size": 7}, "size must be an integer ≥ 16 (224 or 512 rule), got 7"),
+        ({"crop": "maybe"}, "crop must be true or false, got 'maybe'"),
+        ({"record": 1}, "record must be true or false, got 1"),
+        ({"device": "banana"}, "device 'banana' is not a torch device ("),
+    ],
+)
+def test_streamer_options_are_checked_when_built(tiny_linear, tmp_path, capsys, option, message):
+    with pytest.raises(ValueError) as exc:
+        Cut3rStreamer(tiny_linear, **option)
+    assert str(exc.value).startswith(message)
+    ((key, value),) = option.items()
+    stream = tmp_path / "s.mcap"
+    stream.write_bytes(b"unused: the option is refused first")
+    rc = cli.main(
+        ["run", "--backbone", "cut3r", "--config", CONFIG, "--policy", "cut3r", "--stream",
+         str(stream), "--out", str(tmp_path / "o"), "--streamer-opt", f"{key}={value}"]
+    )  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err and message in err
