@@ -290,9 +290,24 @@ class ToyStreamer:
             out.update({f"policy.{k}": v for k, v in session.state_tensors().items()})
         return {k: v.detach().cpu().contiguous() for k, v in out.items()}
 
+    def _check_snapshot(self, tensors: dict[str, Tensor]) -> None:
+        """Every recurrent-state tensor must be there with this model's shape."""
+        ref = self.model.init_stream(1)
+        needed = ("mem", "init_state_feat", "init_mem", "frame")
+        problems = [f"missing {k}" for k in needed if k not in tensors]
+        for k in ("state_feat", "mem", "init_state_feat", "init_mem"):
+            want = tuple(getattr(ref, k).shape)
+            if k in tensors and tuple(tensors[k].shape) != want:
+                problems.append(f"{k}: snapshot {tuple(tensors[k].shape)} vs this model {want}")
+        if problems:
+            raise InputError(
+                "toy streamer: the snapshot does not fit this model (" + "; ".join(problems) + ")"
+            )
+
     def load_state_tensors(self, tensors: dict[str, Tensor]) -> None:
         device = next(self.model.parameters()).device
         if "state_feat" in tensors:
+            self._check_snapshot(tensors)
             self.stream = ToyStreamState(
                 state_feat=tensors["state_feat"].to(device).clone(),
                 mem=tensors["mem"].to(device).clone(),

@@ -66,3 +66,20 @@ def test_build_honours_device_and_refuses_unknown_options() -> None:
     assert next(model.parameters()).device.type == "meta"
     with pytest.raises(InputError, match=r"unknown build options \['dtype'\]; valid: \['device'\]"):
         ToyAdapter().build("toy-tiny", dtype="float16")
+
+
+def test_snapshot_of_another_toy_size_is_refused() -> None:
+    import numpy as np
+
+    adapter = ToyAdapter()
+    small = adapter.streamer(adapter.build("toy-small"))
+    small.step(np.zeros((16, 16, 3), np.uint8))
+    snap = small.state_tensors()
+    tiny = adapter.streamer(adapter.build("toy-tiny"))
+    with pytest.raises(InputError) as exc:
+        tiny.load_state_tensors(snap)
+    text = str(exc.value)
+    assert text.startswith("toy streamer: the snapshot does not fit this model (state_feat: ")
+    del snap["mem"]
+    with pytest.raises(InputError, match=r"\(missing mem; "):
+        tiny.load_state_tensors(snap)
