@@ -29,11 +29,18 @@ def _version() -> str:
         return "0"
 
 
+RIGID_TOL = 1e-3
+"""Largest |RᵀR − I| entry accepted in a [4, 4] pose's rotation block (datasets write ~1e-6)."""
+
+
 def pose_to_tq(pose: Any) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
     """Translation and quaternion (x, y, z, w) of a camera-to-world pose.
 
-    ``pose`` is a [4, 4] matrix (rotation projected to the nearest rotation) or a 7-vector
-    ``[tx, ty, tz, qx, qy, qz, qw]`` (TUM order), which is stored exactly as given.
+    ``pose`` is a [4, 4] rigid matrix (its rotation block orthonormal with det +1 within
+    :data:`RIGID_TOL`, then projected to the nearest rotation; last row 0 0 0 1) or a
+    7-vector ``[tx, ty, tz, qx, qy, qz, qw]`` (TUM order), which is stored exactly as given.
+    A scaled, sheared or mirrored matrix is refused: projecting it would silently store
+    another pose.
     """
     p = np.asarray(pose, dtype=np.float64)
     if not np.isfinite(p).all():
@@ -44,7 +51,15 @@ def pose_to_tq(pose: Any) -> tuple[tuple[float, float, float], tuple[float, floa
         return (p[0], p[1], p[2]), (p[3], p[4], p[5], p[6])
     if p.shape != (4, 4):
         raise ValueError(f"pose must be [4, 4] camera-to-world or a 7-vector, got shape {p.shape}")
-    q = matrix_to_quat(p[:3, :3])
+    rot = p[:3, :3]
+    ortho = float(np.abs(rot.T @ rot - np.eye(3)).max())
+    if ortho > RIGID_TOL or np.linalg.det(rot) <= 0 or np.abs(p[3] - [0, 0, 0, 1]).max() > 1e-6:
+        raise ValueError(
+            "pose is not a rigid camera-to-world matrix (rotation block orthonormal with "
+            f"det +1 within {RIGID_TOL:g}, last row 0 0 0 1); got "
+            f"{np.array2string(p, precision=4, separator=', ')}"
+        )
+    q = matrix_to_quat(rot)
     return (p[0, 3], p[1, 3], p[2, 3]), (q[0], q[1], q[2], q[3])
 
 

@@ -109,7 +109,10 @@ def convert(
             if depth is not None:
                 rec.add_depth(t, read_depth_png(depth, 1000.0))
             if pose is not None and np.isfinite(pose).all():
-                rec.add_pose(t, pose)
+                try:
+                    rec.add_pose(t, pose)
+                except ValueError as exc:
+                    raise ConvertError(f"{root}: pose of {color.name} (frame {i}): {exc}") from None
             elif pose is not None:
                 skipped += 1
         rec.metadata["poses_skipped_non_finite"] = str(skipped)

@@ -80,7 +80,10 @@ def convert(
             if pose_path.is_file():
                 pose = read_matrix(pose_path)
                 if np.isfinite(pose).all():
-                    rec.add_pose(t, pose)
+                    try:
+                        rec.add_pose(t, pose)
+                    except ValueError as exc:
+                        raise ConvertError(f"{pose_path}: {exc}") from None
                 else:
                     skipped += 1
         rec.metadata["poses_skipped_non_finite"] = str(skipped)

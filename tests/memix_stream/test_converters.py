@@ -136,6 +136,26 @@ def test_7scenes_projected_and_raw_depth(tmp_path):
     )
 
 
+def test_7scenes_and_scannet_refuse_a_scaled_pose_naming_it(tmp_path):
+    seq = tmp_path / "chess" / "seq-01"
+    seq.mkdir(parents=True)
+    scene = tmp_path / "scene0000_00"
+    for d in ("color", "pose"):
+        (scene / d).mkdir(parents=True)
+    for i in range(2):
+        _rgb(seq / f"frame-{i:06d}.color.png")
+        _rgb(scene / "color" / f"{i}.jpg", fmt="JPEG")
+        p = np.eye(4) * (2.0 if i == 1 else 1.0)
+        p[3, 3] = 1.0
+        np.savetxt(seq / f"frame-{i:06d}.pose.txt", p)
+        np.savetxt(scene / "pose" / f"{i}.txt", p)
+    with pytest.raises(ConvertError, match=r"frame-000001\.pose\.txt: pose is not a rigid"):
+        convert("7scenes", seq, tmp_path / "a.mcap")
+    with pytest.raises(ConvertError, match=r"pose of 1\.jpg \(frame 1\): pose is not a rigid"):
+        convert("scannet", scene, tmp_path / "b.mcap")
+    assert not (tmp_path / "a.mcap").exists() and not (tmp_path / "b.mcap").exists()
+
+
 def test_kitti_raw_and_gathered(tmp_path):
     drive = tmp_path / "2011_09_26" / "2011_09_26_drive_0002_sync"
     (drive / "image_02" / "data").mkdir(parents=True)

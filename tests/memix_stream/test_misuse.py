@@ -170,6 +170,35 @@ def test_recorder_refuses_a_zero_quaternion(tmp_path):
         rec.add_pose(0, [1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.0])
 
 
+def _edited_identity(rows: slice | int, cols: slice | int, value: float) -> np.ndarray:
+    pose = np.eye(4)
+    pose[rows, cols] = value
+    return pose
+
+
+@pytest.mark.parametrize(
+    "pose",
+    [
+        np.diag([2.0, 2.0, 2.0, 1.0]),  # scaled
+        np.diag([-1.0, 1.0, 1.0, 1.0]),  # mirrored (det -1)
+        _edited_identity(0, 1, 0.3),  # sheared
+        _edited_identity(3, 0, 1.0),  # not a homogeneous last row
+    ],
+    ids=["scaled", "mirrored", "sheared", "last-row"],
+)
+def test_recorder_refuses_a_non_rigid_pose_matrix(tmp_path, pose):
+    with ms.Recorder(tmp_path / "o.mcap") as rec, pytest.raises(ValueError, match="not a rigid"):
+        rec.add_pose(0, pose)
+
+
+def test_recorder_stores_a_rigid_pose_with_round_off(tmp_path):
+    c, s = np.cos(0.3), np.sin(0.3)
+    pose = np.array([[c, -s, 0, 1], [s, c, 0, 2], [0, 0, 1, 3], [0, 0, 0, 1]])
+    with ms.Recorder(tmp_path / "o.mcap") as rec:
+        rec.add_frame(0, np.zeros((2, 2, 3), np.uint8), pose=pose + 1e-7 * np.eye(4))
+    np.testing.assert_allclose(ms.open(tmp_path / "o.mcap")[0].pose, pose, atol=1e-6)
+
+
 @pytest.mark.parametrize(
     "option,error",
     [
