@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from memix.filemode import match_umask
+
 FORMAT = "memix-diagnostics"
 FORMAT_VERSION = 1
 
@@ -39,6 +41,7 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
+        match_umask(tmp)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -29,6 +29,13 @@ def _version() -> str:
         return "0"
 
 
+def _match_umask(path: str) -> None:
+    """Give ``path`` (a ``mkstemp`` file, mode 0600) the mode ``open()`` would: 0666 & ~umask."""
+    mask = os.umask(0o022)  # the umask can only be read by setting it
+    os.umask(mask)
+    os.chmod(path, 0o666 & ~mask)
+
+
 RIGID_TOL = 1e-3
 """Largest |RᵀR − I| entry accepted in a [4, 4] pose's rotation block (datasets write ~1e-6)."""
 
@@ -308,6 +315,7 @@ class Recorder:
         try:
             self._w.finish()
             self._f.close()
+            _match_umask(self._tmp)
             os.replace(self._tmp, self.path)
         except BaseException:
             self._f.close()

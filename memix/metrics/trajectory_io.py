@@ -15,6 +15,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from memix.errors import InputError
+from memix.filemode import match_umask
 
 __all__ = ["poses_from_tum_rows", "read_tum", "tum_rows", "write_tum"]
 
@@ -59,6 +60,7 @@ def write_tum(
             f.write("# timestamp tx ty tz qx qy qz qw\n")
             for row in rows:
                 f.write(" ".join(repr(float(v)) for v in row) + "\n")
+        match_umask(tmp)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -4,6 +4,8 @@ silent rounding or a file that cannot be read back."""
 from __future__ import annotations
 
 import argparse
+import os
+import stat
 
 import gymnasium as gym
 import numpy as np
@@ -309,3 +311,14 @@ def test_failed_reconstruction_env_releases_the_model_and_the_file(synth_file, m
     handle = memix.attach(model, "cut3r_memix", adapter=ToyAdapter())
     assert handle.attached
     handle.detach()
+
+
+def test_recorded_file_follows_the_umask(tmp_path):
+    old = os.umask(0o027)
+    try:
+        with ms.Recorder(tmp_path / "o.mcap") as rec:
+            rec.add_frame(0, np.zeros((2, 2, 3), np.uint8))
+        assert stat.S_IMODE(os.stat(tmp_path / "o.mcap").st_mode) == 0o640
+        assert os.umask(0o027) == 0o027
+    finally:
+        os.umask(old)
