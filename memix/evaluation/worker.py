@@ -129,8 +129,8 @@ def stack_ground_truth(
     ``missing`` (the scorer skips a prefix that contains one, naming it).
 
     Raises:
-        InputError: frames disagree on the shape, or a pose is not a rigid camera-to-world
-            matrix (rotation block orthonormal with det +1, last row 0 0 0 1).
+        InputError: frames disagree on the shape, or a finite pose is not a rigid
+            camera-to-world matrix (:func:`memix.metrics.alignment.non_rigid_poses`).
     """
     have = [i for i, x in enumerate(items) if x is not None]
     if not have:
@@ -145,23 +145,18 @@ def stack_ground_truth(
             )
     missing = [i for i, x in enumerate(items) if x is None]
     if what == "pose":
-        for i in have:
+        from memix.metrics.alignment import RIGID_RULE, non_rigid_poses
+
+        finite = [i for i in have if np.isfinite(np.asarray(items[i], np.float64)).all()]
+        missing += sorted(set(have) - set(finite))  # datasets mark lost tracking with NaN / inf
+        off = non_rigid_poses(np.stack([items[i] for i in finite])) if finite else ()
+        if len(off):
+            i = finite[int(off[0])]
             p = np.asarray(items[i], np.float64)
-            if not np.isfinite(p).all():
-                missing.append(i)  # datasets mark lost tracking with NaN / inf poses
-                continue
-            r = p[:3, :3]
-            rigid = (
-                np.abs(r.T @ r - np.eye(3)).max() < 1e-3
-                and np.linalg.det(r) > 0
-                and np.abs(p[3] - [0.0, 0.0, 0.0, 1.0]).max() < 1e-6
+            raise InputError(
+                f"{where}: frame {i}: ground-truth pose is not a rigid camera-to-world matrix "
+                f"({RIGID_RULE}); got {np.array2string(p, precision=4, separator=', ')}"
             )
-            if not rigid:
-                raise InputError(
-                    f"{where}: frame {i}: ground-truth pose is not a rigid camera-to-world "
-                    f"matrix (rotation block must be orthonormal with det +1, last row "
-                    f"0 0 0 1); got {np.array2string(p, precision=4, separator=', ')}"
-                )
     fill = np.full(shape, np.nan, dtype=np.float32 if what == "depth" else np.float64)
     bad = set(missing)
     stacked = np.stack([fill if i in bad else np.asarray(x) for i, x in enumerate(items)])

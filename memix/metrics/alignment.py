@@ -21,7 +21,14 @@ import numpy as np
 
 from memix.errors import MemixError
 
-__all__ = ["AlignmentError", "Sim3", "align_trajectory", "umeyama"]
+__all__ = [
+    "RIGID_TOL",
+    "AlignmentError",
+    "Sim3",
+    "align_trajectory",
+    "non_rigid_poses",
+    "umeyama",
+]
 
 
 class AlignmentError(MemixError, ValueError):
@@ -143,15 +150,11 @@ def _check_poses(poses: np.ndarray, name: str) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         bad = int(np.argwhere(~np.isfinite(arr).all(axis=(1, 2)))[0, 0])
         raise AlignmentError(f"{name}: pose {bad} contains NaN or inf")
-    rot = arr[:, :3, :3]
-    ortho = np.abs(np.swapaxes(rot, 1, 2) @ rot - np.eye(3)).max(axis=(1, 2))
-    bottom = np.abs(arr[:, 3] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=1)
-    bad_rows = np.flatnonzero((ortho > RIGID_TOL) | (np.linalg.det(rot) <= 0) | (bottom > 1e-6))
+    bad_rows = non_rigid_poses(arr)
     if bad_rows.size:
         i = int(bad_rows[0])
         raise AlignmentError(
-            f"{name}: pose {i} is not a rigid camera-to-world matrix (its rotation block must be "
-            f"orthonormal with det +1 within {RIGID_TOL:g}, its last row 0 0 0 1); got "
+            f"{name}: pose {i} is not a rigid camera-to-world matrix ({RIGID_RULE}); got "
             f"{np.array2string(arr[i], precision=4, separator=', ')}"
         )
     return arr
@@ -159,3 +162,19 @@ def _check_poses(poses: np.ndarray, name: str) -> np.ndarray:
 
 RIGID_TOL = 1e-3
 """Largest |RᵀR − I| entry accepted for a pose's rotation block (float32 round-off is ~1e-6)."""
+
+RIGID_RULE = (
+    f"its rotation block must be orthonormal with det +1 within {RIGID_TOL:g}, its last row 0 0 0 1"
+)
+"""What :func:`non_rigid_poses` checks, worded for error messages."""
+
+
+def non_rigid_poses(poses: np.ndarray) -> np.ndarray:
+    """Indices (ascending, int64) of the poses in finite ``[N, 4, 4]`` ``poses`` that are not
+    rigid camera-to-world matrices: rotation block not orthonormal within :data:`RIGID_TOL`
+    (scaled or sheared), det ≤ 0 (mirrored), or last row not ``0 0 0 1`` within 1e-6."""
+    arr = np.asarray(poses, dtype=np.float64)
+    rot = arr[:, :3, :3]
+    ortho = np.abs(np.swapaxes(rot, 1, 2) @ rot - np.eye(3)).max(axis=(1, 2), initial=0.0)
+    bottom = np.abs(arr[:, 3] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=1, initial=0.0)
+    return np.flatnonzero((ortho > RIGID_TOL) | (np.linalg.det(rot) <= 0) | (bottom > 1e-6))
