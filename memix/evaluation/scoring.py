@@ -94,21 +94,32 @@ class ScoringSettings:
     icp_threshold: float = 0.1
 
     def __post_init__(self) -> None:
-        """Refuse values that would silently give empty or NaN metrics (NaN caps, no points)."""
+        """Refuse values that would silently give empty or NaN metrics (NaN caps, no points).
+
+        Numbers may be Python or numpy scalars (``np.int64(5000)``, ``np.float32(70)``); they
+        are stored as ``int`` / ``float`` so that :meth:`to_dict` stays JSON-serialisable.
+        Booleans are refused where a number is expected."""
         from memix.errors import InputError
         from memix.metrics.depth import ALIGN_MODES
 
-        def positive(flag: str, value: float | None, allow_none: bool) -> None:
+        def positive(flag: str, name: str, allow_none: bool) -> None:
+            value = getattr(self, name)
             if value is None and allow_none:
                 return
-            if value is None or not np.isfinite(value) or value <= 0:
-                raise InputError(f"{flag} must be a finite number > 0, got {value}")
+            number = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
+                value, (bool, np.bool_)
+            )
+            if not number or not np.isfinite(value) or value <= 0:
+                raise InputError(f"{flag} must be a finite number > 0, got {value!r}")
+            object.__setattr__(self, name, float(value))
 
-        positive("--max-depth", self.max_depth, allow_none=True)
-        positive("--post-clip-max", self.post_clip_max, allow_none=True)
-        positive("icp_threshold", self.icp_threshold, allow_none=False)
-        if not isinstance(self.recon_max_points, int) or self.recon_max_points < 1:
-            raise InputError(f"--recon-max-points must be ≥ 1, got {self.recon_max_points}")
+        positive("--max-depth", "max_depth", allow_none=True)
+        positive("--post-clip-max", "post_clip_max", allow_none=True)
+        positive("icp_threshold", "icp_threshold", allow_none=False)
+        n = self.recon_max_points
+        if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise InputError(f"--recon-max-points must be an integer ≥ 1, got {n!r}")
+        object.__setattr__(self, "recon_max_points", int(n))
         modes = [m.strip() for m in self.depth_align.split(",") if m.strip()]
         bad = [m for m in modes if m not in ALIGN_MODES]
         if not modes or bad:

@@ -297,7 +297,7 @@ def test_eval_refuses_damaged_output_folder(streams, tmp_path, capsys) -> None:
         (["--frames", "40"], "16 frames at stride 1, but --frames asks for 40"),
         (["--max-depth", "nan"], "--max-depth must be a finite number > 0, got nan"),
         (["--post-clip-max", "-1"], "--post-clip-max must be a finite number > 0, got -1.0"),
-        (["--recon-max-points", "0"], "--recon-max-points must be ≥ 1, got 0"),
+        (["--recon-max-points", "0"], "--recon-max-points must be an integer ≥ 1, got 0"),
     ],
 )
 def test_eval_refuses_bad_options(extra, fragment, streams, tmp_path, capsys) -> None:

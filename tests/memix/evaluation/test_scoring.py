@@ -127,3 +127,24 @@ def test_several_depth_alignments(box_stream) -> None:
     assert set(out) == {"depth", "depth@scale&shift"}
     assert out["depth"]["alignment"] == "metric" and out["depth"]["scale"] == 1.0
     assert out["depth@scale&shift"]["abs_rel"] < out["depth"]["abs_rel"]
+
+
+def test_scoring_settings_take_numpy_numbers_and_store_builtins() -> None:
+    """np.int64 / np.float32 (e.g. from a sweep grid) are valid and the settings stay
+    JSON-serialisable (they are hashed into the eval fingerprint); booleans are not numbers."""
+    import json
+
+    from memix.errors import InputError
+
+    s = ScoringSettings(
+        recon_max_points=np.int64(5000), max_depth=np.float32(10.0), icp_threshold=np.float64(0.2)
+    )
+    assert s.recon_max_points == 5000 and type(s.recon_max_points) is int
+    assert s.max_depth == 10.0 and type(s.max_depth) is float
+    assert json.loads(json.dumps(s.to_dict()))["recon_max_points"] == 5000
+    with pytest.raises(InputError, match=r"--recon-max-points must be an integer ≥ 1, got True"):
+        ScoringSettings(recon_max_points=True)
+    with pytest.raises(InputError, match=r"--recon-max-points must be an integer ≥ 1, got 2\.5"):
+        ScoringSettings(recon_max_points=2.5)
+    with pytest.raises(InputError, match=r"--max-depth must be a finite number > 0, got '70'"):
+        ScoringSettings(max_depth="70")
