@@ -174,14 +174,18 @@ def load_diagnostics(path: str | os.PathLike[str]) -> DiagnosticsRecord:
     """Read a file written by :func:`export_diagnostics` (``.npz`` or ``.json``).
 
     Raises:
-        InputError: the file is missing, damaged, not a memix diagnostics file, or its arrays
+        InputFileNotFoundError: the file is missing or is a folder (a ``FileNotFoundError``,
+            as before these checks).
+        InputError: the file is damaged, not a memix diagnostics file, or its arrays
             disagree (write counts not [S], masks / gates not [..., S]).
     """
-    from memix.errors import InputError
+    from memix.errors import InputError, InputFileNotFoundError
 
     path = Path(path)
+    if path.is_dir():
+        raise InputFileNotFoundError(f"{path}: is a folder; give a diagnostics .npz or .json file")
     if not path.is_file():
-        raise InputError(f"{path}: no such diagnostics file")
+        raise InputFileNotFoundError(f"{path}: no such diagnostics file")
     try:
         record = _read_diagnostics(path)
     except InputError:

@@ -118,5 +118,9 @@ def test_damaged_or_inconsistent_files_are_named(tmp_path):
         f"{tmp_path / 'shape.json'}: inconsistent diagnostics: write_counts has shape (3,) "
         "(want [S]), masks (1, 1, 2), gates None (want [..., S])"
     )
-    with pytest.raises(InputError, match="no such diagnostics file"):
+    from memix.errors import InputFileNotFoundError
+
+    with pytest.raises(InputFileNotFoundError, match=r"absent\.npz: no such diagnostics file"):
         load_diagnostics(tmp_path / "absent.npz")
+    with pytest.raises(FileNotFoundError, match="is a folder; give a diagnostics"):
+        load_diagnostics(tmp_path)  # callers catching FileNotFoundError keep working
