@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import base64
 import json
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -49,7 +50,12 @@ def _int(m: Any, name: str, default: int = 0) -> int:
     v = _get(m, name)
     if v is None:
         return default
-    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer)) or v != int(v):
+    if (
+        isinstance(v, bool)
+        or not isinstance(v, (int, float, np.integer))
+        or not math.isfinite(v)  # JSON Infinity / NaN: int() would raise OverflowError
+        or v != int(v)
+    ):
         raise DecodeError(f"field {name!r} is {v!r}, expected an integer")
     return int(v)
 

@@ -54,6 +54,8 @@ def _raw_json(**fields) -> dict:
     [
         ({"height": "x"}, "field 'height' is 'x', expected an integer"),
         ({"width": 6.5}, "field 'width' is 6.5, expected an integer"),
+        ({"width": float("inf")}, "field 'width' is inf, expected an integer"),
+        ({"step": float("nan")}, "field 'step' is nan, expected an integer"),
         ({"data": [300] * 72}, "field 'data' is not bytes"),
         ({"data": {"a": 1}}, "field 'data' is not bytes"),
         ({"encoding": 3}, "field 'encoding' is 3, expected a string"),
