@@ -193,3 +193,12 @@ def test_streamer_options_are_checked_when_built(tiny_linear, tmp_path, capsys, 
     )  # fmt: skip
     err = capsys.readouterr().err
     assert rc == 2 and "Traceback" not in err and message in err
+
+
+def test_streamer_takes_numpy_booleans_and_integers(tiny_linear) -> None:
+    """Values from numpy (a sweep grid, an array of flags) are valid options."""
+    import numpy as np
+
+    s = Cut3rStreamer(tiny_linear, crop=np.bool_(False), record=np.bool_(False), size=np.int64(224))
+    assert s.crop is False and s.size == 224 and type(s.size) is int
+    s.close()

@@ -72,8 +72,9 @@ class Cut3rStreamer:
         if world_points not in ("cross", "pose"):
             raise ValueError(f"world_points must be 'cross' or 'pose', got {world_points!r}")
         for name, flag in (("crop", crop), ("record", record)):
-            if not isinstance(flag, bool):
+            if not isinstance(flag, (bool, np.bool_)):  # 1 / "yes" are refused, not read as true
                 raise ValueError(f"{name} must be true or false, got {flag!r}")
+        crop, record = bool(crop), bool(record)
         if size is not None and (
             isinstance(size, bool) or not isinstance(size, Integral) or size < 16
         ):
