@@ -67,8 +67,20 @@ def write_tum(
         raise
 
 
+QUAT_NORM_TOL = 1e-2
+"""Largest |‖q‖ − 1| :func:`read_tum` accepts: a quaternion rounded to d decimals is off by up
+to 10^-d in norm (TUM's own files use 4; tools writing 2 or 3 exist), and evo reads such files
+too. The quaternion is normalised when converted to a rotation."""
+
+
 def read_tum(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:
-    """Read a TUM trajectory: ``(timestamps [N], camera-to-world poses [N, 4, 4])``."""
+    """Read a TUM trajectory: ``(timestamps [N], camera-to-world poses [N, 4, 4])``.
+
+    Lines are ``timestamp tx ty tz qx qy qz qw`` (spaces or commas; ``#`` comments and blank
+    lines skipped). Raises :class:`~memix.errors.InputError` (a ``ValueError``) naming the file
+    and line for a wrong field count, a non-number, a non-finite value or a quaternion whose
+    norm is not 1 within :data:`QUAT_NORM_TOL`, and for a file without poses.
+    """
     rows = []
     with open(path) as f:
         for lineno, line in enumerate(f, 1):
@@ -91,10 +103,10 @@ def read_tum(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:
             if not np.isfinite(row).all():
                 raise InputError(f"{path}:{lineno}: non-finite value in {s!r}")
             norm = float(np.linalg.norm(row[4:8]))
-            if abs(norm - 1.0) > 1e-3:
+            if abs(norm - 1.0) > QUAT_NORM_TOL:
                 raise InputError(
                     f"{path}:{lineno}: the quaternion qx qy qz qw has norm {norm:.6g}; a "
-                    "rotation needs a unit quaternion"
+                    f"rotation needs a unit quaternion (within {QUAT_NORM_TOL:g})"
                 )
             rows.append(row)
     if not rows:

@@ -222,6 +222,7 @@ def test_non_rigid_poses_are_refused_naming_the_pose() -> None:
         ("0 1 2 3 0 0 0 x", "bad.txt:2: expected 8 numbers 'timestamp tx ty tz qx qy qz qw', got"),
         ("0 1 2 nan 0 0 0 1", "bad.txt:2: non-finite value in '0 1 2 nan 0 0 0 1'"),
         ("0 1 2 3 0 0 0 0", "bad.txt:2: the quaternion qx qy qz qw has norm 0; a rotation needs"),
+        ("0 1 2 3 0 0 0 1.05", "bad.txt:2: the quaternion qx qy qz qw has norm 1.05; a rotation"),
     ],
 )
 def test_tum_reader_names_the_bad_line(tmp_path, line, fragment) -> None:
@@ -232,3 +233,17 @@ def test_tum_reader_names_the_bad_line(tmp_path, line, fragment) -> None:
     with pytest.raises(MemixError) as exc:
         read_tum(bad)
     assert isinstance(exc.value, ValueError) and fragment in str(exc.value)
+
+
+def test_tum_reader_takes_rounded_quaternions_as_evo_does(tmp_path) -> None:
+    """A trajectory written with 3 decimals has quaternion norms off by up to 1e-3 (this one
+    1.0015): it is read, normalised, to the same poses evo reads."""
+    path = tmp_path / "rounded.txt"
+    path.write_text("0 1 2 3 0.5 0.5 0.5 0.503\n1 1 2 3 0.0 0.0 0.0 0.999\n")
+    _, poses = read_tum(path)
+    q = np.array([0.5, 0.5, 0.5, 0.503])
+    np.testing.assert_allclose(poses[0, :3, :3], Rotation.from_quat(q).as_matrix(), atol=1e-15)
+    np.testing.assert_allclose(poses[1, :3, :3], np.eye(3), atol=1e-15)
+    file_interface = pytest.importorskip("evo.tools.file_interface")
+    evo_traj = file_interface.read_tum_trajectory_file(str(path))
+    np.testing.assert_allclose(np.array(evo_traj.poses_se3), poses, atol=1e-12)
