@@ -48,7 +48,7 @@ def test_replay_after_close_says_closed(synth_file):
     env = gym.make("memix/StreamReplay-v0", path=synth_file).unwrapped
     env.reset()
     env.close()
-    with pytest.raises(Exception, match="the stream is closed") as ei:
+    with pytest.raises(ms.StreamError, match="the stream is closed") as ei:
         env.reset()
     assert "cannot decode" not in str(ei.value)
 
@@ -72,7 +72,8 @@ def test_reconstruction_rejects_malformed_actions(synth_file):
         with pytest.raises(ValueError, match=error):
             env.step(action)
     _, _, _, _, info = env.step({"mode": 2, "mask": 0, "k": np.int64(p)})  # still usable
-    assert info["tokens_written"] is not None
+    assert info["frame_index"] == 1  # frame 0 ran now: the refused actions ran no frame
+    assert info["tokens_written"] == env.num_tokens  # k = P patches: every token written
     env.close()
 
 
