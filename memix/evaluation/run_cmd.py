@@ -34,6 +34,7 @@ import numpy as np
 from memix.errors import InputError
 from memix.evaluation.atomic import atomic_path, write_json
 from memix.evaluation.jobs import stream_fingerprint
+from memix.evaluation.run_outputs import Segment, assemble, k_at_prediction, select_points
 from memix.evaluation.runner import check_out_dir, check_stream_file, check_stride_frames
 
 __all__ = ["add_run_parser", "run_main", "run_stream"]
@@ -93,89 +94,6 @@ def _read_json(path: Path, run: Any) -> dict[str, Any]:
     return data
 
 
-def _select_points(
-    pts: np.ndarray, conf: np.ndarray, rgb: np.ndarray, quantile: float, limit: int, seed: int
-) -> tuple[np.ndarray, np.ndarray]:
-    p = pts.reshape(-1, 3)
-    c = conf.reshape(-1)
-    if rgb.shape[:2] != conf.shape:
-        from memix.evaluation.scoring import resize_to
-
-        rgb = resize_to(rgb[None].astype(np.float32), conf.shape, mode="nearest")[0]
-    col = np.asarray(rgb).reshape(-1, 3).astype(np.uint8)
-    keep = np.isfinite(p).all(axis=1) & np.isfinite(c)
-    if quantile > 0 and keep.any():
-        keep &= c >= np.quantile(c[keep], quantile)
-    idx = np.flatnonzero(keep)
-    if idx.size > limit:
-        idx = np.sort(np.random.default_rng(seed).choice(idx, size=limit, replace=False))
-    return p[idx].astype(np.float32), col[idx]
-
-
-class _Segment:
-    """Per-frame outputs since the last snapshot (kept in memory, saved as one npz)."""
-
-    def __init__(self, first: int) -> None:
-        self.first = first
-        self.items: dict[str, list[np.ndarray]] = {
-            k: []
-            for k in (
-                "t",
-                "rgb",
-                "depth",
-                "conf",
-                "pose",
-                "gt_pose",
-                "intrinsics",
-                "counts",
-                "mask",
-                "points",
-                "colors",
-                "npoints",
-            )
-        }
-
-    def add(self, **kw: np.ndarray) -> None:
-        for k, v in kw.items():
-            self.items[k].append(v)
-
-    def __len__(self) -> int:
-        return len(self.items["t"])
-
-    def save(self, path: Path) -> None:
-        arrays = {}
-        for k, v in self.items.items():
-            if k in ("points", "colors"):
-                arrays[k] = np.concatenate(v) if v else np.zeros((0, 3))
-            else:
-                arrays[k] = np.stack(v)
-        with atomic_path(path) as tmp, open(tmp, "wb") as f:
-            np.savez(f, **arrays)
-
-
-def _k_at(
-    intr: np.ndarray | None, src: tuple[int, ...], dst: tuple[int, ...], mode: str
-) -> np.ndarray:
-    """K of the prediction grid ``dst`` (H, W) from the input K at ``src``; NaN if absent.
-
-    ``mode`` is the backbone's detected preprocessing
-    (:func:`memix.evaluation.scoring.detect_preprocessing`): ``"center"`` = centre-crop to the
-    prediction's aspect ratio, then resize; ``"resize"`` = stretch the whole frame.
-    """
-    from memix.evaluation.scoring import center_crop_box
-
-    if intr is None:
-        return np.full((3, 3), np.nan)
-    y0, x0, h, w = center_crop_box(src, dst) if mode == "center" else (0, 0, *src[:2])
-    k = np.asarray(intr, np.float64).copy()
-    sy, sx = dst[0] / h, dst[1] / w
-    k[0, 0] *= sx
-    k[1, 1] *= sy
-    k[0, 2] = (k[0, 2] - x0 + 0.5) * sx - 0.5
-    k[1, 2] = (k[1, 2] - y0 + 0.5) * sy - 0.5
-    return k
-
-
 def run_stream(
     *,
     backbone: str,
@@ -210,7 +128,6 @@ def run_stream(
     out = Path(out)
     work = out / ".work"
     check_stream_file(stream)
-    check_out_dir(out)
     check_stride_frames(stride, frames)
     if snapshot_every < 1:
         raise InputError(f"--snapshot-every must be ≥ 1, got {snapshot_every}")
@@ -219,6 +136,7 @@ def run_stream(
             raise InputError(f"{flag} must be ≥ 0, got {value}")
     if not 0.0 <= conf_quantile <= 1.0:  # also refuses NaN (it silently dropped every point)
         raise InputError(f"--conf-quantile must be in [0, 1], got {conf_quantile}")
+    check_out_dir(out)  # creates the folder: after the checks that need no side effect
     run = PolicyRun(
         backbone,
         policy,
@@ -301,7 +219,7 @@ def run_stream(
         from tqdm import tqdm
 
         bar = tqdm(total=total, initial=start, unit="frame", desc=run.label, dynamic_ncols=True)
-    seg = _Segment(start)
+    seg = Segment(start)
     preprocessing: str | None = None
     t0 = time.perf_counter()
     done_here = 0
@@ -312,7 +230,7 @@ def run_stream(
             pred = run.step(fr.image)
             if preprocessing is None:
                 preprocessing = detect_preprocessing(fr.image, np.asarray(pred.rgb))
-            pts, cols = _select_points(
+            pts, cols = select_points(
                 np.asarray(pred.pts3d_world),
                 np.asarray(pred.conf),
                 np.asarray(pred.rgb),
@@ -328,7 +246,7 @@ def run_stream(
                 conf=np.asarray(pred.conf, np.float32),
                 pose=np.asarray(pred.camera_pose, np.float64),
                 gt_pose=np.full((4, 4), np.nan) if fr.pose is None else fr.pose,
-                intrinsics=_k_at(
+                intrinsics=k_at_prediction(
                     fr.intrinsics, fr.image.shape[:2], np.asarray(pred.depth).shape, preprocessing
                 ),
                 counts=run.write_counts(),
@@ -352,7 +270,7 @@ def run_stream(
                 write_json(
                     prog_path, {"fingerprint": fp, "frames_done": last, "segments": segments}
                 )
-                seg = _Segment(last)
+                seg = Segment(last)
             if stop_after is not None and done_here >= stop_after:
                 stopped = True
                 break
@@ -374,54 +292,10 @@ def run_stream(
     if stopped and last < total:
         summary["interrupted"] = True
         return summary
-    _assemble(out, work, segments, max_points)
+    assemble(out, work, segments, max_points)
     write_json(out / "run.json", summary)
     shutil.rmtree(work)
     return summary
-
-
-def _assemble(out: Path, work: Path, segments: list[str], max_points: int) -> None:
-    """Build predictions.mcap, points.ply and trajectory.tum from the stored segments."""
-    from memix.evaluation.ply import subsample_points, write_ply
-    from memix.evaluation.prediction_mcap import PredictionWriter
-    from memix.metrics.trajectory_io import write_tum
-
-    # run.json marks a complete, consistent set of outputs: drop an older one before the first
-    # output is replaced (an interruption below leaves .work, and --resume reassembles)
-    (out / "run.json").unlink(missing_ok=True)
-    poses, stamps, all_pts, all_cols = [], [], [], []
-    with atomic_path(out / "predictions.mcap") as tmp, PredictionWriter(tmp) as writer:
-        for name in sorted(segments):
-            with np.load(work / name) as z:
-                seg = {k: z[k] for k in z.files}
-            offs = np.concatenate([[0], np.cumsum(seg["npoints"])])
-            for i in range(seg["t"].shape[0]):
-                sl = slice(int(offs[i]), int(offs[i + 1]))
-                gt = seg["gt_pose"][i]
-                k = seg["intrinsics"][i]
-                writer.add(
-                    int(seg["t"][i]),
-                    rgb=seg["rgb"][i],
-                    depth=seg["depth"][i],
-                    conf=seg["conf"][i],
-                    pose=seg["pose"][i],
-                    points=seg["points"][sl],
-                    colors=seg["colors"][sl],
-                    write_counts=seg["counts"][i],
-                    write_mask=seg["mask"][i] if seg["mask"].shape[-1] else None,
-                    intrinsics=None if np.isnan(k).any() else k,
-                    gt_pose=None if np.isnan(gt).any() else gt,
-                )
-            poses.append(seg["pose"])
-            stamps.append(seg["t"])
-            all_pts.append(seg["points"])
-            all_cols.append(seg["colors"])
-    pts = np.concatenate(all_pts)
-    cols = np.concatenate(all_cols).astype(np.uint8)
-    idx = subsample_points(pts.shape[0], max_points, seed=0)
-    write_ply(out / "points.ply", pts[idx], cols[idx])
-    ts = np.concatenate(stamps).astype(np.float64) / 1e9
-    write_tum(out / "trajectory.tum", np.concatenate(poses), ts)
 
 
 def run_main(args: argparse.Namespace) -> int:

@@ -109,6 +109,8 @@ def test_run_refuses_bad_input_with_one_message(name, streams, tmp_path, capsys)
     assert err.startswith("memix: error: ") and fragment in err, err
     if name == "cuda index":
         assert "CUDA is not available here" in err or "CUDA device(s) (cuda:0..cuda:" in err
+    if name in ("missing stream", "stride", "frames", "snapshot-every", "points", "quantile"):
+        assert not (tmp_path / "out").exists()  # refused before the output folder is made
 
 
 def _partial(stream: Path, out: Path, **kw) -> dict:
