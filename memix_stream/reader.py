@@ -53,6 +53,11 @@ class Frame:
     pose: np.ndarray | None = None
 
 
+def _whole_float(v: object) -> bool:
+    """A finite float with an integer value (``20e6``), not a bool."""
+    return isinstance(v, (float, np.floating)) and bool(np.isfinite(v)) and float(v).is_integer()
+
+
 class Stream:
     """A frame view of one MCAP file. Use :func:`open`; iterate, index or slice by frame.
 
@@ -61,7 +66,8 @@ class Stream:
         image_topic, depth_topic, calibration_topic, pose_topic: override auto-detection;
             ``""`` disables that stream.
         pose_frame: child frame id of the camera transform (default: the image's frame id).
-        start_ns, end_ns: keep RGB frames with ``start_ns <= t < end_ns`` (log time, ns).
+        start_ns, end_ns: keep RGB frames with ``start_ns <= t < end_ns`` (log time, ns). The
+            ``*_ns`` options are integers, or floats with an integer value (``20e6``).
         stride: keep every ``stride``-th frame after the time window.
         max_frames: keep at most this many frames.
         tolerance_ns: default association tolerance (20 ms); ``depth_tolerance_ns`` and
@@ -111,10 +117,17 @@ class Stream:
         for name, (v, low) in ints.items():
             if v is None and name not in ("stride", "tolerance_ns", "cache_chunks"):
                 continue
+            if name.endswith("_ns") and _whole_float(v):
+                v = int(v)  # 20e6 ns, 1.5e9 ns: written as floats, exact as integers
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
                 raise TypeError(f"{name} must be an integer, got {v!r}")
             if low is not None and v < low:
                 raise ValueError(f"{name} must be >= {low}, got {v}")
+            ints[name] = (v, low)
+        start_ns, end_ns = ints["start_ns"][0], ints["end_ns"][0]
+        tolerance_ns = ints["tolerance_ns"][0]
+        depth_tolerance_ns = ints["depth_tolerance_ns"][0]
+        pose_tolerance_ns = ints["pose_tolerance_ns"][0]
         if on_damage not in ("raise", "stop"):
             raise ValueError(f"on_damage must be 'raise' or 'stop', got {on_damage!r}")
         self.on_damage = on_damage

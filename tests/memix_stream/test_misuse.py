@@ -226,6 +226,20 @@ def test_stream_options_are_checked_up_front(synth_file, option, error):
         assert len(s) == 2
 
 
+def test_nanosecond_options_take_floats_with_an_integer_value(synth_file):
+    """``tolerance_ns=20e6`` / ``start_ns=1.5e9`` are common spellings (and were read before
+    the checks); they give exactly what the integers give. ``1.5`` ns is still refused."""
+    with ms.open(synth_file) as s:
+        t = s.timestamps
+    floats = dict(start_ns=float(t[1]), end_ns=float(t[4]), tolerance_ns=20e6)
+    ints = dict(start_ns=int(t[1]), end_ns=int(t[4]), tolerance_ns=20_000_000)
+    with ms.open(synth_file, **floats) as a, ms.open(synth_file, **ints) as b:
+        assert a.timestamps.tolist() == b.timestamps.tolist() == t[1:4].tolist()
+        assert np.array_equal(a[0].depth, b[0].depth) and np.array_equal(a[0].pose, b[0].pose)
+    with pytest.raises(TypeError, match="pose_tolerance_ns must be an integer, got inf"):
+        ms.open(synth_file, pose_tolerance_ns=float("inf"))
+
+
 def test_recorder_onto_a_directory_fails_up_front_and_leaves_nothing(tmp_path, monkeypatch):
     """Writing onto a directory used to run to the end, fail in the final rename naming the
     temporary file, and leave that temporary file behind."""
