@@ -96,8 +96,9 @@ class ScoringSettings:
     def __post_init__(self) -> None:
         """Refuse values that would silently give empty or NaN metrics (NaN caps, no points).
 
-        Numbers may be Python or numpy scalars (``np.int64(5000)``, ``np.float32(70)``); they
-        are stored as ``int`` / ``float`` so that :meth:`to_dict` stays JSON-serialisable.
+        Numbers may be Python or numpy scalars (``np.int64(5000)``, ``np.float32(70)``); numpy
+        ones are stored as the equal Python number so that :meth:`to_dict` stays
+        JSON-serialisable.
         Booleans are refused where a number is expected."""
         from memix.errors import InputError
         from memix.metrics.depth import ALIGN_MODES
@@ -111,7 +112,8 @@ class ScoringSettings:
             )
             if not number or not np.isfinite(value) or value <= 0:
                 raise InputError(f"{flag} must be a finite number > 0, got {value!r}")
-            object.__setattr__(self, name, float(value))
+            if isinstance(value, (np.integer, np.floating)):  # Python numbers kept as given
+                object.__setattr__(self, name, value.item())  # (they are in the fingerprint)
 
         positive("--max-depth", "max_depth", allow_none=True)
         positive("--post-clip-max", "post_clip_max", allow_none=True)

@@ -141,6 +141,7 @@ def test_scoring_settings_take_numpy_numbers_and_store_builtins() -> None:
     )
     assert s.recon_max_points == 5000 and type(s.recon_max_points) is int
     assert s.max_depth == 10.0 and type(s.max_depth) is float
+    assert type(ScoringSettings(max_depth=70).max_depth) is int  # as given: same fingerprint
     assert json.loads(json.dumps(s.to_dict()))["recon_max_points"] == 5000
     with pytest.raises(InputError, match=r"--recon-max-points must be an integer ≥ 1, got True"):
         ScoringSettings(recon_max_points=True)
