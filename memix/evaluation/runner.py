@@ -137,6 +137,11 @@ def iter_stream(
     """Frames ``start, start + 1, …`` of ``memix_stream.open(path, stride=…, max_frames=…)``.
 
     ``start`` counts frames after striding (it is the frame index to resume from).
+
+    Raises:
+        InputError: ``stride`` or ``max_frames`` < 1, or the stream cannot be read: a
+            ``memix_stream.StreamError`` (not MCAP, no image topic, damage at a byte) becomes
+            an InputError with the same message, the original kept as ``__cause__``.
     """
     check_stride_frames(stride, max_frames)
     import memix_stream
@@ -156,7 +161,7 @@ def iter_stream(
 
 
 def stream_length(path: str, *, stride: int = 1, max_frames: int | None = None) -> int:
-    """Number of frames :func:`iter_stream` yields from ``start = 0``."""
+    """Number of frames :func:`iter_stream` yields from ``start = 0`` (same errors)."""
     check_stride_frames(stride, max_frames)
     import memix_stream
 
