@@ -164,8 +164,9 @@ def test_snapshot_of_another_pose_memory_size_is_refused(tiny_linear, tmp_path) 
         text = str(exc.value)
         assert text.startswith("the snapshot was taken with another CUT3R configuration: ")
         assert "model.mem: snapshot (1, 16, 192) vs this model (1, 8, 192)" in text
-        with pytest.raises(CheckpointError, match="no such stream snapshot file"):
+        with pytest.raises(CheckpointError, match="no such stream snapshot file") as missing:
             s2.load_state(tmp_path / "absent.safetensors")
+        assert isinstance(missing.value, FileNotFoundError)  # as safetensors raised before
         (tmp_path / "junk.safetensors").write_bytes(b"junk")
         with pytest.raises(CheckpointError, match="not a readable stream snapshot"):
             s2.load_state(tmp_path / "junk.safetensors")
@@ -202,3 +203,14 @@ def test_streamer_takes_numpy_booleans_and_integers(tiny_linear) -> None:
     s = Cut3rStreamer(tiny_linear, crop=np.bool_(False), record=np.bool_(False), size=np.int64(224))
     assert s.crop is False and s.size == 224 and type(s.size) is int
     s.close()
+
+
+def test_a_missing_checkpoint_is_also_a_file_not_found_error(tmp_path) -> None:
+    from memix_cut3r.checkpoint import info, mmap_safetensors, read_metadata
+
+    for read in (read_official, read_metadata, info, mmap_safetensors):
+        with pytest.raises(FileNotFoundError, match=r"absent\.pth: no such file") as exc:
+            read(tmp_path / "absent.pth")
+        assert isinstance(exc.value, CheckpointError)
+        with pytest.raises(FileNotFoundError, match="is a folder; give the checkpoint file"):
+            read(tmp_path)

@@ -10,6 +10,7 @@ from memix.errors import MemixError
 
 __all__ = [
     "CheckpointError",
+    "CheckpointNotFoundError",
     "existing_file",
     "non_finite_tensors",
     "non_finite_text",
@@ -22,15 +23,21 @@ class CheckpointError(MemixError, ValueError):
     CLI prints it without a traceback)."""
 
 
+class CheckpointNotFoundError(CheckpointError, FileNotFoundError):
+    """A checkpoint or snapshot path that does not exist or is a folder (also a
+    ``FileNotFoundError``, as torch / safetensors raised before these checks)."""
+
+
 _PICKLE_MAGIC = (b"PK\x03\x04", b"\x80")  # torch.save zip archive, legacy pickle protocol
 
 
 def existing_file(path: Path, what: str = "file") -> None:
-    """Raise :class:`CheckpointError` unless ``path`` is an existing file (a folder is named)."""
+    """Raise :class:`CheckpointNotFoundError` unless ``path`` is an existing file (a folder is
+    named)."""
     if path.is_dir():
-        raise CheckpointError(f"{path}: is a folder; give the checkpoint {what}")
+        raise CheckpointNotFoundError(f"{path}: is a folder; give the checkpoint {what}")
     if not path.is_file():
-        raise CheckpointError(f"{path}: no such file")
+        raise CheckpointNotFoundError(f"{path}: no such file")
 
 
 def not_safetensors(path: Path, why: object) -> CheckpointError:

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from memix.adapter import FramePrediction
 
-from .checkpoint import CheckpointError
+from .errors import CheckpointError, CheckpointNotFoundError
 from .model import Cut3rModel, Cut3rState
 from .model.config import preprocess_size_for
 from .preprocess import preprocess
@@ -259,12 +259,15 @@ class Cut3rStreamer:
             raise
 
     def load_state(self, path: str | os.PathLike) -> None:
-        """Restore a snapshot written by :meth:`save_state`."""
+        """Restore a snapshot written by :meth:`save_state`.
+
+        Raises :class:`~memix_cut3r.errors.CheckpointNotFoundError` (a ``FileNotFoundError``)
+        for a missing file, :class:`CheckpointError` for one that does not fit this model."""
         from safetensors.torch import load_file
 
         path = Path(path)
         if not path.is_file():
-            raise CheckpointError(f"{path}: no such stream snapshot file")
+            raise CheckpointNotFoundError(f"{path}: no such stream snapshot file")
         try:
             tensors = load_file(str(path))
         except Exception as e:
