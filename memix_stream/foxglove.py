@@ -45,6 +45,17 @@ def _get(m: Any, name: str, default: Any = None) -> Any:
     return getattr(m, name, default)
 
 
+def _obj(v: Any, name: str) -> Any:
+    """``v`` as the value of a sub-message field ``name``: ``{}`` when absent; a JSON value
+    that is not an object (``[0, 0, 0, 1]`` for a rotation) is a :class:`DecodeError`, never
+    read as all defaults (an identity rotation, a zero timestamp)."""
+    if v is None:
+        return {}
+    if not isinstance(v, dict) and not hasattr(v, "DESCRIPTOR"):  # neither JSON nor protobuf
+        raise DecodeError(f"field {name!r} is {v!r}, expected an object")
+    return v
+
+
 def _int(m: Any, name: str, default: int = 0) -> int:
     """Integer field ``name`` (a JSON number may be written as 4.0, never 4.5 or "4")."""
     v = _get(m, name)
@@ -74,6 +85,7 @@ def _stamp(m: Any, field: str = "timestamp") -> int:
     ts = _get(m, field)
     if ts is None:
         return 0
+    ts = _obj(ts, field)
     if isinstance(ts, dict):  # JSON encoding
         sec = _int(ts, "sec", _int(ts, "seconds"))
         return sec * 1_000_000_000 + _int(ts, "nsec", _int(ts, "nanos"))
@@ -122,7 +134,7 @@ def _sub(m: Any, name: str) -> Any:
     set it reads as zeros, so an unset rotation would be the invalid quaternion (0, 0, 0, 0)."""
     if hasattr(m, "HasField") and not m.HasField(name):
         return {}
-    return _get(m, name) or {}
+    return _obj(_get(m, name), name)
 
 
 def _transform(t: Any) -> TransformMsg:
@@ -181,7 +193,7 @@ def convert(kind: str, schema_name: str, m: Any) -> object:
             ts = _get(m, "transforms") or ()
             if isinstance(ts, (str, dict)):
                 raise DecodeError(f"field 'transforms' is {ts!r}, expected a list")
-            return [_transform(t) for t in ts]
+            return [_transform(_obj(t, "transforms[]")) for t in ts]
         return [_transform(m)]
     raise DecodeError(f"no Foxglove decoder for message kind {kind!r}")
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import json
+import re
 import struct
 
 import numpy as np
@@ -59,6 +60,7 @@ def _raw_json(**fields) -> dict:
         ({"data": [300] * 72}, "field 'data' is not bytes"),
         ({"data": {"a": 1}}, "field 'data' is not bytes"),
         ({"encoding": 3}, "field 'encoding' is 3, expected a string"),
+        ({"timestamp": 5}, "field 'timestamp' is 5, expected an object"),
     ],
 )
 def test_json_fields_of_the_wrong_type_are_clear_errors(tmp_path, fields, error):
@@ -426,3 +428,24 @@ def test_a_topic_recorded_on_two_channels_is_noted(tmp_path):
             f"topic '/cam/image' is recorded on 2 channels (ids [{cid}, {twin}]); only channel "
             f"{cid} is read (3 of 4 messages)"
         )
+
+
+@pytest.mark.parametrize(
+    ("schema", "fields", "error"),
+    [
+        ("foxglove.FrameTransform", {"rotation": [0, 0, 0, 1]}, "field 'rotation' is [0, 0, 0, 1]"),
+        ("foxglove.FrameTransform", {"translation": "1 2 3"}, "field 'translation' is '1 2 3'"),
+        ("foxglove.FrameTransforms", {"transforms": [[1, 2]]}, "field 'transforms[]' is [1, 2]"),
+    ],
+)
+def test_json_transform_fields_that_are_not_objects_are_refused(schema, fields, error):
+    """They were read as all defaults: an identity rotation or zero translation, silently."""
+    from memix_stream.errors import DecodeError
+    from memix_stream.messages import TRANSFORM
+
+    dec = foxglove.make_decoder(TRANSFORM, 1, schema, "jsonschema", b"", "json")
+    ok = {"parent_frame_id": "world", "child_frame_id": "cam", "rotation": {"w": 1.0}}
+    body = {"transforms": [ok]} if schema.endswith("s") else ok
+    assert dec(json.dumps(body).encode())[0].child == "cam"
+    with pytest.raises(DecodeError, match=re.escape(error) + ", expected an object"):
+        dec(json.dumps(dict(ok, **fields) if "transforms" not in fields else fields).encode())
