@@ -39,17 +39,9 @@ import numpy as np
 from gymnasium import spaces
 
 from memix_stream.envs.metrics import abs_rel_median, pose_errors
-from memix_stream.envs.replay import StreamReplayEnv
+from memix_stream.envs.replay import StreamReplayEnv, integer_value
 
 MODES = ("dict", "mask", "k", "policy")
-
-
-def _integer(v: Any, what: str) -> int:
-    """``v`` as an int (Python or numpy integer, or a 0-d integer array); no silent rounding."""
-    a = np.asarray(v)
-    if a.shape != () or not np.issubdtype(a.dtype, np.integer):
-        raise ValueError(f"{what} must be an integer, got {v!r}")
-    return int(a)
 
 
 class ReconstructionEnv(StreamReplayEnv):
@@ -161,7 +153,7 @@ class ReconstructionEnv(StreamReplayEnv):
                     "action must be None or a dict with 'mode' (0 policy, 1 mask, 2 k) and the "
                     f"'mask' / 'k' it uses, got {action!r}"
                 )
-            mode = _integer(action["mode"], "action mode")
+            mode = integer_value(action["mode"], "action mode")
             if mode == 1:
                 if "mask" not in action:
                     raise ValueError("action mode 1 (mask) needs a 'mask' entry")
@@ -178,7 +170,7 @@ class ReconstructionEnv(StreamReplayEnv):
             self._k(action)
 
     def _k(self, k: Any) -> None:
-        n = _integer(k, "action k")
+        n = integer_value(k, "action k")
         if not 0 <= n <= self.num_patches:
             raise ValueError(f"action k must be in 0..{self.num_patches} (patches), got {n}")
         self.session.override_next_frame(k=n)

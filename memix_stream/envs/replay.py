@@ -33,14 +33,20 @@ from memix_stream.reader import Frame, Stream
 INT64_MAX = np.iinfo(np.int64).max
 
 
-def _int_option(opts: Mapping[str, Any], name: str, default: int | None) -> Any:
-    """Integer reset option ``name`` (``default`` when absent or None); no silent rounding."""
+def integer_value(v: Any, what: str) -> int:
+    """``v`` as an int: a Python or numpy integer, or a 0-d integer array (what gymnasium's
+    ``Discrete.sample()`` gives). Booleans, floats (even 2.0) and strings are a ValueError
+    naming ``what``: no silent rounding."""
+    a = np.asarray(v)
+    if a.shape != () or not np.issubdtype(a.dtype, np.integer):
+        raise ValueError(f"{what} must be an integer, got {v!r}")
+    return int(a)
+
+
+def _int_option(opts: Mapping[str, Any], name: str, default: int | None) -> int | None:
+    """Integer reset option ``name`` (``default`` when absent or None)."""
     v = opts.get(name)
-    if v is None:
-        return default
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
-        raise ValueError(f"reset option {name} must be an integer, got {v!r}")
-    return int(v)
+    return default if v is None else integer_value(v, f"reset option {name}")
 
 
 class StreamReplayEnv(gym.Env):

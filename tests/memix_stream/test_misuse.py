@@ -41,6 +41,8 @@ def test_replay_reset_options_are_integers(synth_file, options, error):
     _, info = env.reset(options={"start": np.int64(2), "stride": 3, "max_frames": None})
     assert info["frame_index"] == 2
     assert env.step(0)[4]["frame_index"] == 5
+    _, info = env.reset(options={"start": np.array(3)})  # a 0-d array, as a space samples
+    assert info["frame_index"] == 3
     env.close()
 
 
