@@ -93,6 +93,13 @@ def _by_topic(mf: McapFile, topic: str, what: str, kinds: tuple[str, ...]) -> Ch
     raise _missing(mf, f"{what} topic {topic!r} not found")
 
 
+def _same_frame(frame: str, children: list[str]) -> str | None:
+    """The entry of ``children`` naming ``frame``, ignoring a leading ``/`` (ROS 1 frame ids
+    have one, tf2's do not); None if none does or ``frame`` is empty."""
+    want = frame.lstrip("/")
+    return next((c for c in children if want and c.lstrip("/") == want), None)
+
+
 def detect(
     mf: McapFile,
     *,
@@ -220,10 +227,10 @@ def detect(
             except (DecodeError, StreamCorruptError):
                 continue  # damage is reported when (if) the frame that needs it is read
             children += [t.child for t in tfs if isinstance(t, TransformMsg)]
-            if img_frame and img_frame in children:
+            if _same_frame(img_frame, children):
                 break  # found the camera's transform: no need to read further chunks
-        if img_frame and img_frame in children:
-            frame = img_frame
+        if match := _same_frame(img_frame, children):
+            frame = match  # spelled as the transforms spell it ('/camera' for 'camera')
         elif len(set(children)) == 1 and not img_frame:  # the image names no frame
             frame = children[0]
         else:

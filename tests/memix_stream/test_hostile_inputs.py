@@ -229,6 +229,10 @@ def test_a_transform_of_another_frame_is_not_taken_as_the_camera_pose(tmp_path):
     _tf_file(path, "")  # images that name no frame: the only transform is used
     with ms.open(path) as s:
         assert s.topics.pose_frame == "base_link" and s[1].pose[0, 3] == 1.0
+    _tf_file(path, "/base_link")  # a ROS 1 style leading slash names the same frame
+    with ms.open(path) as s:
+        assert s.topics.pose_frame == "base_link" and s[1].pose[0, 3] == 1.0
+        assert not s.topics.notes
 
 
 def test_stream_slices_as_its_docstring_says(tmp_path):
