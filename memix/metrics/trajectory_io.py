@@ -8,14 +8,12 @@ with ``#`` and blank lines are ignored. Poses in memory are ``[N, 4, 4]`` float6
 from __future__ import annotations
 
 import os
-import tempfile
-from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from memix.atomic import atomic_write
 from memix.errors import InputError
-from memix.filemode import match_umask
 
 __all__ = ["poses_from_tum_rows", "read_tum", "tum_rows", "write_tum"]
 
@@ -52,19 +50,10 @@ def write_tum(
 ) -> None:
     """Write a TUM trajectory atomically (temp file in the same folder + ``os.replace``)."""
     rows = tum_rows(poses, timestamps)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write("# timestamp tx ty tz qx qy qz qw\n")
-            for row in rows:
-                f.write(" ".join(repr(float(v)) for v in row) + "\n")
-        match_umask(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path) as f:
+        f.write("# timestamp tx ty tz qx qy qz qw\n")
+        for row in rows:
+            f.write(" ".join(repr(float(v)) for v in row) + "\n")
 
 
 QUAT_NORM_TOL = 1e-2
