@@ -86,6 +86,7 @@ def test_resume_after_a_kill_between_checkpoints_logs_every_step_once(tr, tmp_pa
         with (cut / name).open("a", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(rows[0]))
             w.writerows([{**rows[-1], "step": "4"}, {**rows[-1], "step": "6"}])
+            f.write("2")  # the kill tore the last row (a prefix of a later row, "2x,...")
     assert _train(tr, cut, "--steps", "6", "--resume") == 0
     for name, value in (("log.csv", "loss"), ("val.csv", "abs_rel")):
         full = [(r["step"], r[value]) for r in _rows(tmp_path / "full" / name)]

@@ -69,17 +69,29 @@ def append_csv(path: Path, fields: list[str], row: dict) -> None:
         w.writerow(row)
 
 
+def _logged_step(row: dict[str, str | None]) -> int | None:
+    """The row's step, or None for a torn row (a missing field or a non-integer step)."""
+    if None in row.values() or None in row:
+        return None
+    try:
+        return int(row["step"] or "")
+    except ValueError:
+        return None
+
+
 def drop_rows_after(path: Path, step: int) -> None:
     """Atomically drop the rows of the CSV at ``path`` logged after ``step`` (for a resume).
 
     A run killed between checkpoints has logged steps its checkpoint never reached; the
-    resumed run logs them again, so without this they would appear twice.
+    resumed run logs them again, so without this they would appear twice. A row torn by
+    the kill (no integer step, or missing fields) is dropped too.
     """
     if not path.exists():
         return
     with path.open(newline="") as f:
         reader = csv.DictReader(f)
-        fields, rows = reader.fieldnames or [], [r for r in reader if int(r["step"]) <= step]
+        fields = reader.fieldnames or []
+        rows = [r for r in reader if (n := _logged_step(r)) is not None and n <= step]
     tmp = path.with_suffix(".tmp")
     with tmp.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=fields)
