@@ -11,7 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from memix.errors import MemixError
+from memix.errors import InputError, MemixError
+from memix.output_paths import check_out_dir
 
 
 @dataclass(frozen=True)
@@ -50,11 +51,8 @@ def run_demo(name: str | None, options: DemoOptions) -> int:
         raise MemixError("memix demo: no demo is registered (is memix installed correctly?)")
     chosen = name or names[0]
     run = get_registries().demos.get(chosen)
-    out = options.out_dir
-    if out.exists() and not out.is_dir():
-        raise MemixError(f"memix demo: --out {out}: exists and is not a folder; give a folder")
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise MemixError(f"memix demo: --out {out}: cannot create the folder: {exc}") from exc
+        check_out_dir(options.out_dir)
+    except InputError as exc:
+        raise MemixError(f"memix demo: {exc}") from None
     return int(run(options))

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from memix.errors import InputError, InputFileNotFoundError
+from memix.output_paths import check_out_dir, check_out_file
 
 __all__ = [
     "FrameData",
@@ -45,28 +46,6 @@ def check_stream_file(path: str | os.PathLike[str], flag: str = "--stream") -> N
         raise InputFileNotFoundError(f"{flag} {path}: is a folder; give a stream .mcap file")
     if not p.is_file():
         raise InputFileNotFoundError(f"{flag} {path}: no such file")
-
-
-def check_out_dir(path: str | os.PathLike[str], flag: str = "--out") -> None:
-    """Raise :class:`InputError` unless ``path`` is (or can be created as) a writable folder."""
-    p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise InputError(f"{flag} {path}: exists and is not a folder; give a folder path")
-    try:
-        p.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"{flag} {path}: cannot create the output folder: {exc}") from exc
-    if not os.access(p, os.W_OK | os.X_OK):
-        raise InputError(f"{flag} {path}: the output folder is not writable")
-
-
-def check_out_file(path: str | os.PathLike[str], flag: str) -> None:
-    """Raise :class:`InputError` unless ``path`` can be written as a file (checked before a
-    long run, so that its result is not lost at the end)."""
-    p = Path(path)
-    if p.is_dir():
-        raise InputError(f"{flag} {path}: is a folder; give a file name")
-    check_out_dir(p.parent, flag=f"{flag} {path}: its folder")
 
 
 def check_stride_frames(stride: int, frames: int | None) -> None:

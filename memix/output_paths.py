@@ -1,0 +1,35 @@
+"""Checks that an output folder or file can be written, made before any long work starts.
+
+Light (no torch, no numpy), so every command, ``memix demo`` included, can call them first.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from memix.errors import InputError
+
+__all__ = ["check_out_dir", "check_out_file"]
+
+
+def check_out_dir(path: str | os.PathLike[str], flag: str = "--out") -> None:
+    """Raise :class:`InputError` unless ``path`` is (or can be created as) a writable folder."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise InputError(f"{flag} {path}: exists and is not a folder; give a folder path")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{flag} {path}: cannot create the folder: {exc}") from exc
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise InputError(f"{flag} {path}: the output folder is not writable")
+
+
+def check_out_file(path: str | os.PathLike[str], flag: str) -> None:
+    """Raise :class:`InputError` unless ``path`` can be written as a file (checked before a
+    long run, so that its result is not lost at the end)."""
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{flag} {path}: is a folder; give a file name")
+    check_out_dir(p.parent, flag=f"{flag} {path}: its folder")
