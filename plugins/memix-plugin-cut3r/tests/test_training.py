@@ -354,6 +354,33 @@ def test_select_weights_takes_the_smallest_ratio_sum(tr, tmp_path: Path, capsys)
         tr["select_weights"].main([str(tmp_path), "--val-csv", "val16.csv"])
 
 
+def test_select_weights_worse_rule_takes_the_smallest_larger_ratio(
+    tr, tmp_path: Path, capsys
+) -> None:
+    rows = [
+        "step,abs_rel,ate,abs_rel_const,ate_identity",
+        "200,0.36,0.04,0.60,0.40",  # 0.60 and 0.10: sum 0.70 (the sum rule's choice), worse 0.60
+        "400,0.33,0.20,0.60,0.40",  # 0.55 and 0.50: sum 1.05, worse 0.55
+        "600,0.33,0.12,0.60,0.40",  # 0.55 and 0.30: sum 0.85, worse 0.55 (tie: smaller sum wins)
+    ]
+    (tmp_path / "val.csv").write_text("\n".join(rows) + "\n")
+    for step in (200, 400, 600):
+        (tmp_path / f"weights_step{step}.safetensors").write_bytes(str(step).encode())
+    main = tr["select_weights"].main
+    assert main([str(tmp_path)]) == 0
+    assert capsys.readouterr().out.strip().splitlines()[-1].endswith("step 200")
+    out = tmp_path / "chosen.safetensors"
+    assert main([str(tmp_path), "--rule", "worse", "--copy", str(out)]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[-1] == f"chosen: {tmp_path.name} step 600"
+    assert out.read_bytes() == b"600"
+    assert f"| {tmp_path.name} | 600 | 0.550 | 0.300 | 0.850 | **0.550** |" in lines
+    with pytest.raises(SystemExit):
+        main([str(tmp_path), "--rule", "max"])
+    with pytest.raises(ValueError, match="rule must be"):
+        tr["select_weights"].rank_key("max")
+
+
 def test_validation_seeds_are_held_out(tr) -> None:
     v = tr["validation"]
     assert v.val_seeds(4) == (9000, 9001, 9002, 9003)

@@ -3,16 +3,21 @@
 Usage::
 
     python plugins/memix-plugin-cut3r/training/select_weights.py RUN_DIR [RUN_DIR ...] \
-        [--val-csv val.csv] [--copy OUT.safetensors]
+        [--val-csv val.csv] [--rule sum|worse] [--copy OUT.safetensors]
 
 Reads each ``RUN_DIR/val.csv`` (written by ``train.py``; run it with ``--val-frames 32
 --keep-val-weights`` so every validated step also has ``weights_stepN.safetensors``), or
 the file named by ``--val-csv`` in the same format (``revalidate.py`` writes one on a wider
-validation set). Scores each validated step by the sum of two ratios on the validation
-streams (seeds 9000, 9001, …, never the test seeds): Abs Rel / constant-depth Abs Rel plus
-ATE / identity-pose ATE. Lower is better; both trivial baselines score 1 each. Prints the
-table (Markdown), then the chosen run and step as its last line, and with ``--copy``
-copies that step's weights. Ties go to the run listed first, then to the earlier step.
+validation set). Scores each validated step by two ratios on the validation streams
+(seeds 9000, 9001, …, never the test seeds): Abs Rel / constant-depth Abs Rel and
+ATE / identity-pose ATE; both trivial baselines score 1 on each. Lower is better.
+
+``--rule sum`` (the default, and the rule of every choice up to docs/experiments.md §2.9)
+ranks by the sum of the two ratios. ``--rule worse`` ranks by the larger of the two,
+which matches issue #6's bars (each ratio at most 0.5 on its own): it keeps the step
+furthest inside both; a tie goes to the smaller sum. Prints the table (Markdown), then
+the chosen run and step as its last line, and with ``--copy`` copies that step's
+weights. Remaining ties go to the run listed first, then to the earlier step.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import argparse
 import csv
 import shutil
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,6 +41,19 @@ class Scored:
     @property
     def total(self) -> float:
         return self.depth_ratio + self.ate_ratio
+
+    @property
+    def worse(self) -> float:
+        return max(self.depth_ratio, self.ate_ratio)
+
+
+def rank_key(rule: str) -> Callable[[Scored], tuple[float, ...]]:
+    """Sort key of a rule: lower is better; ``rule`` is ``"sum"`` or ``"worse"``."""
+    if rule == "sum":
+        return lambda s: (s.total,)
+    if rule == "worse":
+        return lambda s: (s.worse, s.total)
+    raise ValueError(f"rule must be 'sum' or 'worse', got {rule!r}")
 
 
 def read_scores(run: Path, val_csv: str = "val.csv") -> list[Scored]:
@@ -71,16 +90,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("runs", type=Path, nargs="+")
     ap.add_argument("--copy", type=Path, default=None, help="copy the chosen weights here")
     ap.add_argument("--val-csv", default="val.csv", help="validation file in each run")
+    ap.add_argument(
+        "--rule",
+        choices=("sum", "worse"),
+        default="sum",
+        help="rank by the sum of the two ratios (default) or by the larger of them",
+    )
     a = ap.parse_args(argv)
     scores = [s for run in a.runs for s in read_scores(run, a.val_csv)]
-    best = min(scores, key=lambda s: (s.total, a.runs.index(s.run), s.step))
-    print("| run | step | Abs Rel / constant | ATE / identity | sum |")
-    print("|---|---|---|---|---|")
+    key = rank_key(a.rule)
+    best = min(scores, key=lambda s: (*key(s), a.runs.index(s.run), s.step))
+    print("| run | step | Abs Rel / constant | ATE / identity | sum | worse |")
+    print("|---|---|---|---|---|---|")
     for s in scores:
-        mark = "**" if s is best else ""
+        ms, mw = ("**", "") if a.rule == "sum" else ("", "**")
+        ms, mw = (ms, mw) if s is best else ("", "")
         print(
             f"| {s.run.name} | {s.step} | {s.depth_ratio:.3f} | {s.ate_ratio:.3f} | "
-            f"{mark}{s.total:.3f}{mark} |"
+            f"{ms}{s.total:.3f}{ms} | {mw}{s.worse:.3f}{mw} |"
         )
     if a.copy is not None:
         tmp = a.copy.with_name(a.copy.name + ".tmp")
