@@ -156,6 +156,7 @@ def plot(data: dict, out_dir: Path) -> None:
             ax.plot(lengths, ys, "o-" if "memix" in p else "s--", label=p)
         ax.set(xlabel="stream length (frames)", title=f"{title}, mean over scenes", xscale="log")
         ax.set_xticks(lengths, [str(n) for n in lengths])
+        ax.set_xticks([], minor=True)  # a log axis would also label 60, 300, 400
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
         fig.tight_layout()
