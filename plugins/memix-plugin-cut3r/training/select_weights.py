@@ -103,8 +103,8 @@ def main(argv: list[str] | None = None) -> int:
     print("| run | step | Abs Rel / constant | ATE / identity | sum | worse |")
     print("|---|---|---|---|---|---|")
     for s in scores:
-        ms, mw = ("**", "") if a.rule == "sum" else ("", "**")
-        ms, mw = (ms, mw) if s is best else ("", "")
+        mark = "**" if s is best else ""  # bold the chosen row's ranking column
+        ms, mw = (mark, "") if a.rule == "sum" else ("", mark)
         print(
             f"| {s.run.name} | {s.step} | {s.depth_ratio:.3f} | {s.ate_ratio:.3f} | "
             f"{ms}{s.total:.3f}{ms} | {mw}{s.worse:.3f}{mw} |"
