@@ -307,7 +307,7 @@ def bench_main(args: argparse.Namespace) -> int:
     results["memory_growth"] = ratio
     print(f"fps ({args.growth_policy}, {args.frames} frames): {g['fps']:.1f}")
     if args.json:
-        from memix.evaluation.atomic import write_json
+        from memix.atomic import write_json
 
         write_json(Path(args.json), results)
     print(f"memory_growth: {ratio:.4f}")

@@ -19,13 +19,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from memix.atomic import write_json
 from memix.errors import InputError
-from memix.evaluation.atomic import write_json
 
 __all__ = [
     "EvalSettings",
     "JobStore",
     "Task",
+    "json_fingerprint",
     "policy_fingerprint",
     "safe_name",
     "stream_fingerprint",
@@ -62,8 +63,7 @@ class EvalSettings:
         }
 
     def fingerprint(self) -> str:
-        blob = json.dumps(self.to_dict(), sort_keys=True).encode()
-        return hashlib.sha256(blob).hexdigest()[:16]
+        return json_fingerprint(self.to_dict())
 
 
 @dataclass(frozen=True)
@@ -81,6 +81,11 @@ class Task:
     """Hash of the resolved policy: a stored result of an edited policy file is recomputed."""
     stream_fingerprint: str = ""
     """Hash of the stream file (:func:`stream_fingerprint`): a replaced stream is recomputed."""
+
+
+def json_fingerprint(obj: Any) -> str:
+    """A short hash of a JSON-serialisable object, independent of its keys' order."""
+    return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def stream_fingerprint(path: str | Path, chunk: int = 1 << 16) -> str:

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from memix.evaluation.atomic import atomic_path
+from memix.atomic import atomic_path
 from memix.evaluation.report import base_policy
 
 __all__ = ["write_plots"]

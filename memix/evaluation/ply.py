@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from memix.evaluation.atomic import atomic_write
+from memix.atomic import atomic_write
 
 __all__ = ["read_ply", "subsample_points", "write_ply"]
 

@@ -87,7 +87,7 @@ def _transform(t: int, child: str, pose: np.ndarray) -> dict[str, Any]:
 
 class PredictionWriter:
     """Append predicted frames to an MCAP at ``path`` (opened on a path you own; see
-    :func:`memix.evaluation.atomic.atomic_path` for atomic placement). Use as a context manager.
+    :func:`memix.atomic.atomic_path` for atomic placement). Use as a context manager.
     """
 
     def __init__(self, path: str | os.PathLike[str], metadata: dict[str, str] | None = None):

@@ -21,7 +21,7 @@ import os
 from collections.abc import Sequence
 from typing import Any
 
-from memix.evaluation.atomic import write_json, write_text
+from memix.atomic import write_json, write_text
 
 __all__ = ["METRICS", "base_policy", "build_table", "render_markdown", "write_report"]
 

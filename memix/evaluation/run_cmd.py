@@ -21,7 +21,6 @@ run; the final files are assembled from the segments once the stream is done.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import shutil
 import sys
@@ -31,9 +30,9 @@ from typing import Any
 
 import numpy as np
 
+from memix.atomic import atomic_path, write_json
 from memix.errors import InputError
-from memix.evaluation.atomic import atomic_path, write_json
-from memix.evaluation.jobs import stream_fingerprint
+from memix.evaluation.jobs import json_fingerprint, stream_fingerprint
 from memix.evaluation.run_outputs import Segment, assemble, k_at_prediction, select_points
 from memix.evaluation.runner import check_out_dir, check_stream_file, check_stride_frames
 
@@ -73,10 +72,6 @@ def add_run_parser(subparsers: Any) -> None:
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run_main)
-
-
-def _fingerprint(settings: dict[str, Any]) -> str:
-    return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def _read_json(path: Path, run: Any) -> dict[str, Any]:
@@ -159,7 +154,7 @@ def run_stream(
         "points_per_frame": points_per_frame,
         "conf_quantile": conf_quantile,
     }
-    fp = _fingerprint(settings)
+    fp = json_fingerprint(settings)
     try:
         total = stream_length(stream, stride=stride, max_frames=frames)
     except BaseException:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from memix.evaluation.atomic import atomic_path
+from memix.atomic import atomic_path
 
 __all__ = ["Segment", "assemble", "k_at_prediction", "select_points"]
 

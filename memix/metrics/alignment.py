@@ -22,6 +22,7 @@ import numpy as np
 from memix.errors import MemixError
 
 __all__ = [
+    "RIGID_RULE",
     "RIGID_TOL",
     "AlignmentError",
     "Sim3",

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from memix.evaluation.atomic import atomic_path, write_text
+from memix.atomic import atomic_path, write_text
 
 WEIGHTS_NAME = "cut3r-synth-tiny.safetensors"
 DEFAULT_POLICIES = ("cut3r", "ttt3r", "cut3r_memix", "ttt3r_memix")
