@@ -170,6 +170,39 @@ def test_objective_variants_vanish_at_the_solution_and_weight_near_points(tr) ->
     assert float(extra.total - plain.total) == pytest.approx(2 * np.log(1.1), rel=1e-4)
 
 
+def test_cut3r_norm_modes_weight_by_log_confidence_and_metric_keeps_scale(tr) -> None:
+    obj = tr["objective"]
+    gt = _targets(tr)
+    one = torch.ones(gt.pts_self.shape[:-1])
+    e = float(np.e)  # confidence e: log-confidence weight 1 everywhere
+    d_self, d_world = gt.pts_self.norm(dim=-1), gt.pts_world.norm(dim=-1)
+    z_uniform = float((d_self.sum() + d_world.sum()) / (2 * d_self.numel()))
+    z_gt, z_pr = obj.norm_factors(gt.pts_self, e * one, gt.pts_world, e * one, gt, "cut3r")
+    assert float(z_gt) == pytest.approx(z_uniform, rel=1e-6)
+    assert float(z_pr) == pytest.approx(z_uniform, rel=1e-6)
+    # world confidence at its floor (log 1 = 0) is clipped to weight 1e-3
+    z_gt, _ = obj.norm_factors(gt.pts_self, e * one, gt.pts_world, one, gt, "cut3r")
+    want = float((d_self.sum() + 1e-3 * d_world.sum()) / (d_self.numel() * (1 + 1e-3)))
+    assert float(z_gt) == pytest.approx(want, rel=1e-5)
+    # "cut3r" is scale invariant: 2x the GT leaves only the confidence terms, −α·log e each
+    pred = (2 * gt.pts_self, e * one, 2 * gt.pts_world, e * one, gt.rel_pose.clone(), gt)
+    pred[4][..., :3] *= 2
+    assert float(obj.cut3r_loss(*pred, norm="cut3r").total) == pytest.approx(-0.4, abs=1e-5)
+    # "cut3r-metric" divides the prediction by the GT factor: 2x the GT is 1x too far
+    metric = obj.cut3r_loss(*pred, norm="cut3r-metric")
+    assert float(metric.self_pts) == pytest.approx(
+        float(d_self.mean()) / z_uniform * e - 0.2, rel=1e-5
+    )
+    t_err = float(gt.rel_pose[..., :3].norm(dim=-1).mean()) / z_uniform
+    assert float(metric.pose_t) == pytest.approx(t_err, rel=1e-5)
+    exact = obj.cut3r_loss(
+        gt.pts_self, e * one, gt.pts_world, e * one, gt.rel_pose, gt, norm="cut3r-metric"
+    )
+    assert float(exact.total) == pytest.approx(-0.4, abs=1e-5)
+    with pytest.raises(ValueError, match="world-mean, cut3r, cut3r-metric"):
+        obj.cut3r_loss(gt.pts_self, one, gt.pts_world, one, gt.rel_pose, gt, norm="avg_dis")
+
+
 def test_depth_error_bins_split_abs_rel_by_nearness(tr) -> None:
     gt = np.array([[[1.0, 1.0, 1.0, 0.25]]])  # median 1: three pixels at q = 1, one at 0.25
     pred = np.array([[[1.0, 1.0, 1.0, 1.0]]])  # scale 1; the near pixel is 4x too deep

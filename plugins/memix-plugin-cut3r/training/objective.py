@@ -5,11 +5,20 @@ Per sequence of T frames (B sequences in a batch):
 * ground truth: ``X_self[t]`` = back-projected depth in camera t (OpenCV axes),
   ``X_world[t]`` = the same points in camera 0's frame (``inv(c2w_0) · c2w_t``), and the
   relative poses ``P_t = inv(c2w_0) · c2w_t`` as (t, q) with q = (w, x, y, z), w ≥ 0;
-* scale normalisation (``avg_dis``): the GT is divided by z_gt = the mean distance to the
-  origin of all GT world points of the sequence; the prediction by z_pr, the same mean over
-  the predicted world (cross-view) points. The same factor divides that side's self-view
-  points and pose translations. (CUT3R's code averages over self-view and world points
-  together, weighted by the detached log-confidence; see docs/experiments.md §2.2);
+* scale normalisation (``avg_dis``), chosen by ``norm`` (:data:`NORM_MODES`). The same
+  factor divides that side's self-view points, world points and pose translations.
+
+  - ``"world-mean"`` (the default; every shipped run): the GT is divided by z_gt = the mean
+    distance to the origin of all GT world points of the sequence, the prediction by z_pr,
+    the same mean over its predicted world (cross-view) points.
+  - ``"cut3r"``: CUT3R's ``Regr3DPose`` with ``norm_mode='avg_dis'`` on a non-metric
+    dataset. Each factor is a weighted mean distance over the self-view *and* world points
+    together, the weights being the head's detached log-confidence clipped at 1e-3 (self
+    confidence for self points, cross confidence for world points, on both sides); both
+    factors are clipped at 1e-3.
+  - ``"cut3r-metric"``: CUT3R's ``'?avg_dis'`` on a metric dataset (as its configs train
+    every metric set, synthetic renders included): z_gt as for ``"cut3r"``, and the
+    prediction divided by the same z_gt, so it is supervised in metres;
 * confidence-weighted regression (``ConfLoss(L21)``) for both point maps:
   ``mean(‖x̂ − x‖ · c − α · log c)`` with c ≥ 1 the head's confidence, α = 0.2;
 * pose loss: ``mean_t ‖t̂_t − t_t‖ + ‖q̂_t − q_t‖`` after the same normalisation.
@@ -185,6 +194,47 @@ def log_norm(x: torch.Tensor) -> torch.Tensor:
     return x / r.clamp_min(1e-8) * torch.log1p(r)
 
 
+NORM_MODES = ("world-mean", "cut3r", "cut3r-metric")
+"""Scale normalisations of :func:`cut3r_loss` (the module docstring defines them)."""
+
+_CUT3R_EPS = 1e-3  # CUT3R's clip for the log-confidence weights and the norm factors
+
+
+def _weighted_mean_distance(
+    pts_self: torch.Tensor, w_self: torch.Tensor, pts_world: torch.Tensor, w_world: torch.Tensor
+) -> torch.Tensor:
+    """Per-sequence Σ w·‖x‖ / Σ w over self and world points: ``[B, T, H, W, 3]`` → ``[B]``."""
+    dims = (1, 2, 3)
+    num = (w_self * pts_self.norm(dim=-1)).sum(dims) + (w_world * pts_world.norm(dim=-1)).sum(dims)
+    den = w_self.sum(dims) + w_world.sum(dims)
+    return num / (den + 1e-8)
+
+
+def norm_factors(
+    pred_self: torch.Tensor,
+    conf_self: torch.Tensor,
+    pred_world: torch.Tensor,
+    conf_world: torch.Tensor,
+    gt: Targets,
+    norm: str = "world-mean",
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(z_gt, z_pr), each ``[B]``: the divisors of the GT and of the prediction (``norm``)."""
+    if norm == "world-mean":
+        z_gt = gt.pts_world.norm(dim=-1).mean((1, 2, 3)).clamp_min(1e-8)
+        z_pr = pred_world.norm(dim=-1).mean((1, 2, 3)).clamp_min(1e-8)
+        return z_gt, z_pr
+    if norm not in NORM_MODES:
+        raise ValueError(f"norm must be one of {', '.join(NORM_MODES)}; got {norm!r}")
+    w_self = conf_self.detach().log().clamp_min(_CUT3R_EPS)
+    w_world = conf_world.detach().log().clamp_min(_CUT3R_EPS)
+    z_gt = _weighted_mean_distance(gt.pts_self, w_self, gt.pts_world, w_world)
+    if norm == "cut3r-metric":
+        z_pr = z_gt
+    else:
+        z_pr = _weighted_mean_distance(pred_self, w_self, pred_world, w_world)
+    return z_gt.clamp_min(_CUT3R_EPS), z_pr.clamp_min(_CUT3R_EPS)
+
+
 def cut3r_loss(
     pred_self: torch.Tensor,
     conf_self: torch.Tensor,
@@ -196,6 +246,7 @@ def cut3r_loss(
     pose_weight: float = 1.0,
     loss_in_log: bool = False,
     log_depth_weight: float = 0.0,
+    norm: str = "world-mean",
 ) -> LossTerms:
     """The objective of the module docstring. Returns the total and its terms (scalars).
 
@@ -203,10 +254,9 @@ def cut3r_loss(
     point maps after mapping each point x to x / ‖x‖ · log(1 + ‖x‖), which weights near
     points more than far ones. ``log_depth_weight`` (not in CUT3R) adds that weight times
     mean |log ẑ − log z| of the normalised self-view depths, a relative-error term.
+    ``norm`` picks the scale normalisation (:data:`NORM_MODES`).
     """
-    dims = (1, 2, 3)
-    z_gt = gt.pts_world.norm(dim=-1).mean(dims).clamp_min(1e-8)  # [B]
-    z_pr = pred_world.norm(dim=-1).mean(dims).clamp_min(1e-8)
+    z_gt, z_pr = norm_factors(pred_self, conf_self, pred_world, conf_world, gt, norm)
     sg = z_gt[:, None, None, None, None]
     sp = z_pr[:, None, None, None, None]
     warp = log_norm if loss_in_log else (lambda x: x)

@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import torch
 from data import build_cache, mask_patches, sample_batch
 from model_io import build_model, save_weights
-from objective import cut3r_loss, make_targets
+from objective import NORM_MODES, cut3r_loss, make_targets
 from rollout import rollout
 from validation import MAX_VAL_STREAMS, VAL_FIELDS, val_streams, validate
 
@@ -167,6 +167,13 @@ def main(argv: list[str] | None = None) -> int:
         help="weight of an extra mean |log ẑ − log z| self-view depth term (not in CUT3R)",
     )
     ap.add_argument(
+        "--norm",
+        choices=NORM_MODES,
+        default="world-mean",
+        help="scale normalisation of the objective (objective.py): world-mean (every "
+        "shipped run), cut3r (CUT3R's avg_dis) or cut3r-metric (its '?avg_dis' on metric data)",
+    )
+    ap.add_argument(
         "--mask-patches",
         type=float,
         default=0.0,
@@ -268,6 +275,7 @@ def main(argv: list[str] | None = None) -> int:
             pose_weight=args.pose_weight,
             loss_in_log=args.loss_in_log,
             log_depth_weight=args.log_depth_weight,
+            norm=args.norm,
         )
         if not torch.isfinite(terms.total):
             print(f"non-finite loss at step {step}; skipping batch", flush=True)
