@@ -5,7 +5,8 @@ Run (from anywhere)::
     python plugins/memix-plugin-cut3r/training/train.py --out runs/tiny --steps 4000
     python plugins/memix-plugin-cut3r/training/train.py --out runs/tiny --steps 4000 --resume
 
-Writes into ``--out``: ``train_cache.npz`` (rendered training sequences), ``log.csv``
+Writes into ``--out``: ``train_cache.npz`` (rendered training sequences, unless
+``--fresh-scenes`` renders a new scene per window instead: fresh.py), ``log.csv``
 (one row per logged step), ``val.csv`` (held-out metrics), ``curves.png``,
 ``ckpt.pt`` (latest checkpoint: model, optimiser, step), and at the end
 ``weights.safetensors`` (model weights, float32, with the architecture config as JSON in
@@ -31,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import torch
 from data import build_cache, mask_patches, sample_batch
+from fresh import FreshBatches
 from model_io import build_model, save_weights
 from objective import NORM_MODES, cut3r_loss, make_targets
 from rollout import rollout
@@ -152,6 +154,12 @@ def main(argv: list[str] | None = None) -> int:
         help="training-sequence cache (default OUT/train_cache.npz)",
     )
     ap.add_argument("--num-seqs", type=int, default=360)
+    ap.add_argument(
+        "--fresh-scenes",
+        action="store_true",
+        help="render a new scene for every window (fresh.py, on a second process) instead "
+        "of sampling the cache; --cache and --num-seqs are then unused",
+    )
     ap.add_argument("--seq-len", type=int, default=48)
     ap.add_argument("--pose-weight", type=float, default=1.0)
     ap.add_argument("--alpha", type=float, default=0.2)
@@ -240,8 +248,35 @@ def main(argv: list[str] | None = None) -> int:
         for p in (args.out / "log.csv", args.out / "val.csv"):
             p.unlink(missing_ok=True)
 
-    cache_path = args.cache or args.out / "train_cache.npz"
-    cache = build_cache(cache_path, args.num_seqs, args.seq_len, args.data)
+    window_args = dict(
+        min_frames=args.min_frames,
+        max_frames=args.max_frames,
+        frames_per_batch=args.frames_per_batch,
+        max_stride=args.max_stride,
+    )
+    if args.fresh_scenes:
+        fresh = FreshBatches(
+            args.seed, start, args.steps, seq_len=args.seq_len, source=args.data, **window_args
+        )
+        next_batch = fresh.get
+    else:
+        fresh = None
+        cache_path = args.cache or args.out / "train_cache.npz"
+        cache = build_cache(cache_path, args.num_seqs, args.seq_len, args.data)
+
+        def next_batch(step: int):
+            return sample_batch(cache, args.seed, step, **window_args)
+
+    try:
+        return _train(args, model, cfg, opt, start, next_batch)
+    finally:
+        if fresh is not None:
+            fresh.close()
+
+
+def _train(args, model, cfg, opt, start: int, next_batch) -> int:
+    """The training loop from step ``start``; ``next_batch(step)`` gives batch ``step``."""
+    ckpt_path = args.out / "ckpt.pt"
     val_seqs = val_streams(args.data, args.val_streams, args.val_frames)
     n_params = sum(p.numel() for p in model.parameters())
     print(f"config {args.config}: {n_params / 1e6:.2f} M params; {json.dumps(cfg)}", flush=True)
@@ -252,15 +287,7 @@ def main(argv: list[str] | None = None) -> int:
         lr = lr_at(step, args.lr, args.steps, args.warmup)
         for g in opt.param_groups:
             g["lr"] = lr
-        b = sample_batch(
-            cache,
-            args.seed,
-            step,
-            args.min_frames,
-            args.max_frames,
-            args.frames_per_batch,
-            args.max_stride,
-        )
+        b = next_batch(step)
         gt = make_targets(b.depth, b.c2w, b.K)
         imgs = mask_patches(b.imgs, args.mask_patches, cfg["patch_size"], args.seed, step)
         r = rollout(model, imgs)
