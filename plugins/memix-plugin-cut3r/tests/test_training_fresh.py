@@ -125,3 +125,12 @@ def test_a_fresh_scene_run_resumes_bit_identically_and_writes_no_cache(tr, tmp_p
         assert torch.equal(v, b["model"][k]), k
     assert not (tmp_path / "full" / "train_cache.npz").exists()
     assert (tmp_path / "full" / "weights.safetensors").is_file()
+
+
+def test_train_refuses_windows_longer_than_the_sequences(tr, tmp_path: Path, capsys) -> None:
+    with pytest.raises(SystemExit):
+        _train(tr, tmp_path / "bad", "--steps", "2", "--max-frames", "9")
+    assert "need 1 <= --min-frames <= --max-frames <= --seq-len, got 2, 9, 8" in (
+        capsys.readouterr().err
+    )
+    assert not (tmp_path / "bad" / "log.csv").exists()

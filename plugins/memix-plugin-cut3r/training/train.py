@@ -220,6 +220,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if not 0.0 <= args.mask_patches < 1.0:
         ap.error(f"--mask-patches must be in [0, 1), got {args.mask_patches}")
+    if not 1 <= args.min_frames <= args.max_frames <= args.seq_len:
+        ap.error(
+            "need 1 <= --min-frames <= --max-frames <= --seq-len, got "
+            f"{args.min_frames}, {args.max_frames}, {args.seq_len}"
+        )
     if not 1 <= args.val_streams <= MAX_VAL_STREAMS:
         ap.error(f"--val-streams must be in 1..{MAX_VAL_STREAMS}, got {args.val_streams}")
 
