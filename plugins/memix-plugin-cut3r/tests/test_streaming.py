@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gc
+import warnings
 
 import numpy as np
 import pytest
@@ -127,7 +128,11 @@ def test_memory_is_flat_over_500_frames(tiny_linear):
 
     def live_tensors() -> int:
         gc.collect()
-        return sum(1 for o in gc.get_objects() if isinstance(o, torch.Tensor))
+        # isinstance on torch's deprecated module aliases (torch.distributed.reduce_op)
+        # warns; only the count matters here
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)
+            return sum(1 for o in gc.get_objects() if isinstance(o, torch.Tensor))
 
     with Cut3rStreamer(tiny_linear, policy="ttt3r_memix", size=64) as s:
         for _ in range(100):
