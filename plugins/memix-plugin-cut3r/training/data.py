@@ -33,6 +33,7 @@ import torch
 from synthrooms import SynthSequence, render
 
 TRAIN_SEED_BASE = 10_000
+DATA_SOURCES = ("synth", "rooms")
 
 
 @dataclass
@@ -47,8 +48,8 @@ def render_sequence(source: str, seed: int, num_frames: int) -> SynthSequence:
     """One sequence from ``source`` ('synth' or 'rooms'), K in the +0.5 pixel-centre convention."""
     if source == "rooms":
         return render(seed, num_frames)
-    if source != "synth":
-        raise ValueError(f"unknown data source {source!r}; valid: 'synth', 'rooms'")
+    if source not in DATA_SOURCES:
+        raise ValueError(f"unknown data source {source!r}; valid: {', '.join(DATA_SOURCES)}")
     from memix_stream import synth
 
     frames = list(synth.generate(num_frames, seed=seed))
@@ -131,6 +132,31 @@ def to_batch(rgb: np.ndarray, depth: np.ndarray, c2w: np.ndarray, K: np.ndarray)
     )
 
 
+def draw_window_shape(
+    rng: np.random.Generator, min_frames: int, max_frames: int, frames_per_batch: int
+) -> tuple[int, int]:
+    """(T, B) of a batch: T ~ U[min_frames, max_frames], B = max(1, frames_per_batch // T)."""
+    t = int(rng.integers(min_frames, max_frames + 1))
+    return t, max(1, frames_per_batch // t)
+
+
+def draw_window_frames(
+    rng: np.random.Generator, t: int, seq_len: int, max_stride: int
+) -> np.ndarray:
+    """Frame indices of one T-frame window of a ``seq_len``-frame sequence.
+
+    Stride ~ U[1, max_stride] (made smaller until the window fits), start uniform over the
+    positions where it fits, and reversed with probability 1/2. Needs ``t <= seq_len``.
+    """
+    stride = int(rng.integers(1, max_stride + 1))
+    while (t - 1) * stride + 1 > seq_len:
+        stride -= 1
+    span = (t - 1) * stride + 1
+    start = int(rng.integers(0, seq_len - span + 1))
+    frames = np.arange(start, start + span, stride)
+    return frames[::-1] if rng.random() < 0.5 else frames
+
+
 def sample_batch(
     cache: Cache,
     seed: int,
@@ -143,20 +169,11 @@ def sample_batch(
     """Batch ``step`` of the run: T ~ U[min,max], B = max(1, frames_per_batch // T)."""
     rng = np.random.default_rng((seed, step))
     n_seq, seq_len = cache.rgb.shape[:2]
-    t = int(rng.integers(min_frames, max_frames + 1))
-    b = max(1, frames_per_batch // t)
+    t, b = draw_window_shape(rng, min_frames, max_frames, frames_per_batch)
     idx = []
     for _ in range(b):
         s = int(rng.integers(0, n_seq))
-        stride = int(rng.integers(1, max_stride + 1))
-        while (t - 1) * stride + 1 > seq_len:
-            stride -= 1
-        span = (t - 1) * stride + 1
-        start = int(rng.integers(0, seq_len - span + 1))
-        frames = np.arange(start, start + span, stride)
-        if rng.random() < 0.5:
-            frames = frames[::-1]
-        idx.append((s, frames))
+        idx.append((s, draw_window_frames(rng, t, seq_len, max_stride)))
     rgb = np.stack([cache.rgb[s, f] for s, f in idx])
     depth = np.stack([cache.depth[s, f] for s, f in idx])
     c2w = np.stack([cache.c2w[s, f] for s, f in idx])

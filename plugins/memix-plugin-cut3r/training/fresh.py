@@ -9,7 +9,8 @@ unique within a run, differ between run seeds, and never meet the cache's seeds 
 10_000) or the held-out streams' (below 10_000). A seed whose scene the generator cannot
 build is replaced by the same seed plus ``RETRY_OFFSET`` (then twice that, …).
 
-Window length T, stride and direction follow :func:`data.sample_batch`'s rules, drawn from
+Window length T, stride and direction are drawn as in :func:`data.sample_batch`
+(:func:`data.draw_window_shape`, :func:`data.draw_window_frames`), from
 ``numpy.random.default_rng((seed, step))``, so batch ``step`` is the same whether or not the
 run was resumed, and with or without the prefetching worker.
 
@@ -27,7 +28,15 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-from data import Batch, render_sequence, to_batch
+from data import (
+    DATA_SOURCES,
+    Batch,
+    draw_window_frames,
+    draw_window_shape,
+    render_sequence,
+    to_batch,
+)
+from synthrooms import SynthSequence
 
 FRESH_SEED_BASE = 1_000_000_000
 SEEDS_PER_RUN = 1_000_000_000
@@ -64,22 +73,14 @@ def fresh_arrays(
             f"need 1 <= min_frames <= max_frames <= seq_len, got {min_frames}, {max_frames}, "
             f"{seq_len}"
         )
-    if source not in ("synth", "rooms"):
-        raise ValueError(f"unknown data source {source!r}; valid: 'synth', 'rooms'")
+    if source not in DATA_SOURCES:  # checked here: the retries below catch ValueError
+        raise ValueError(f"unknown data source {source!r}; valid: {', '.join(DATA_SOURCES)}")
     rng = np.random.default_rng((seed, step))
     max_windows = max(1, frames_per_batch // min_frames)
-    t = int(rng.integers(min_frames, max_frames + 1))
-    b = max(1, frames_per_batch // t)
+    t, b = draw_window_shape(rng, min_frames, max_frames, frames_per_batch)
     rgb, depth, c2w, K = [], [], [], None
     for i in range(b):
-        stride = int(rng.integers(1, max_stride + 1))
-        while (t - 1) * stride + 1 > seq_len:
-            stride -= 1
-        span = (t - 1) * stride + 1
-        start = int(rng.integers(0, seq_len - span + 1))
-        frames = np.arange(start, start + span, stride)
-        if rng.random() < 0.5:
-            frames = frames[::-1]
+        frames = draw_window_frames(rng, t, seq_len, max_stride)
         seq = _render_with_retries(source, scene_seed(seed, step, i, max_windows), seq_len)
         rgb.append(seq.rgb[frames])
         depth.append(seq.depth[frames])
@@ -88,7 +89,7 @@ def fresh_arrays(
     return np.stack(rgb), np.stack(depth), np.stack(c2w), K
 
 
-def _render_with_retries(source: str, seed: int, seq_len: int):
+def _render_with_retries(source: str, seed: int, seq_len: int) -> SynthSequence:
     for k in range(MAX_RETRIES):
         try:
             return render_sequence(source, seed + k * RETRY_OFFSET, seq_len)
