@@ -1,19 +1,23 @@
 """Parity with the official CUT3R / TTT3R / TTSA3R / MeMix code on every oracle fixture.
 
 Fixtures are discovered under ``$MEMIX_ORACLE_DIR`` (default ``../shared/oracle`` beside
-the repository). Models are shared between fixtures with the same architecture and
-weights (the numerics options are switched per fixture).
+the repository) and in ``data/oracle_extra`` here: three more, made the same way from the
+upstream code, for what the shared six leave out (TTSA3R, portrait frames, ``reset`` and
+``update=False`` frames; see that folder's README). Models are shared between fixtures
+with the same architecture and weights (the numerics options are switched per fixture).
 """
 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
 from memix_cut3r import oracle
 
-FIXTURES = oracle.discover_fixtures()
+EXTRA_DIR = Path(__file__).resolve().parent / "data" / "oracle_extra"
+FIXTURES = oracle.discover_fixtures() + oracle.discover_fixtures(EXTRA_DIR)
 _MODELS: dict[str, object] = {}
 
 
@@ -33,9 +37,17 @@ def _model_for(fx: oracle.Fixture):
 
 
 def test_fixtures_are_discovered():
+    extra = {p.name for p in oracle.discover_fixtures(EXTRA_DIR)}
+    assert extra == {
+        "cut3r_tiny224linear_portrait_reset",
+        "ttsa3r_tiny224linear_flags_stress",
+        "ttt3r_memix_tiny224linear_portrait_reset",
+    }
     if not oracle.default_oracle_dir().is_dir():
         pytest.skip("no oracle directory")
-    assert FIXTURES, f"no fixture under {oracle.default_oracle_dir()}"
+    shared = oracle.discover_fixtures()
+    assert shared, f"no fixture under {oracle.default_oracle_dir()}"
+    assert not extra & {p.name for p in shared}, "fixture names must be unique"
 
 
 @pytest.mark.parametrize(
@@ -63,3 +75,21 @@ def test_parity_cli(capsys):
     out = capsys.readouterr().out
     assert "PASS  cut3r_tiny224linear" in out and "1/1 fixtures pass" in out
     assert cli.main(["cut3r", "parity", "--only", "no-such-fixture"]) == 1
+
+
+def test_frame_statistic_values_and_zero_reference_frames():
+    import warnings
+
+    import numpy as np
+
+    x = np.array([1.0, 3.0])  # mean |x| = 2
+    assert oracle.frame_statistic(np.array([2.0, 3.0]), x, "max") == pytest.approx(1 / 3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # an all-zero reference frame must not warn
+        zeros = np.zeros(4)
+        assert oracle.frame_statistic(zeros, zeros, "max") == 0.0
+        assert oracle.frame_statistic(zeros, zeros, "p999") == 0.0
+        assert oracle.frame_statistic(np.array([0, 0, 1e-9, 0]), zeros, "max") == float("inf")
+    assert oracle.frame_statistic(np.array([np.nan, 0.0]), x, "max") == float("inf")
+    with pytest.raises(ValueError, match="unknown statistic"):
+        oracle.frame_statistic(x, x, "mean")

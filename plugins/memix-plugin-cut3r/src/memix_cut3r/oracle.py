@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from . import oracle_weights
 from .model import Cut3rConfig, Cut3rModel
 
 OUTPUT_KEYS = (
@@ -114,10 +115,10 @@ def load_fixture(path: Path) -> Fixture:
 
 
 def _make_weights_module(root: Path):
-    """Import the fixture root's make_weights.py (not copied)."""
+    """Import the fixture root's make_weights.py (not copied); None if there is none."""
     p = Path(root) / "make_weights.py"
     if not p.is_file():
-        raise FileNotFoundError(f"{p}: the fixtures' weight generator is missing")
+        return None
     name = "_memix_oracle_make_weights"
     if name in sys.modules and getattr(sys.modules[name], "__file__", None) == str(p):
         return sys.modules[name]
@@ -140,10 +141,37 @@ def fixture_model_config(fx: Fixture) -> Cut3rConfig:
     return Cut3rConfig.from_dict(mc)
 
 
-def build_fixture_model(fx: Fixture) -> Cut3rModel:
-    """The fixture's model with its weights rebuilt by make_weights.py (strict load)."""
+def fixture_state_dict(fx: Fixture) -> dict[str, torch.Tensor]:
+    """The fixture's weights, checked against ``config.json → weights.sha256`` when given.
+
+    Rebuilt by the fixture root's own ``make_weights.py`` when there is one (it defines the
+    recipe), else by :mod:`memix_cut3r.oracle_weights` for recipe ``oracle-init-v2``.
+    """
+    w = fx.config.get("weights", {})
+    keys = fx.path / "keys.json"
     mw = _make_weights_module(fx.path.parent)
-    sd = mw.build_state_dict(str(fx.path / "keys.json"), seed=fx.config["weights"]["seed"])
+    if mw is not None:
+        sd = mw.build_state_dict(str(keys), seed=w["seed"])
+    elif w.get("recipe") == oracle_weights.RECIPE:
+        sd = oracle_weights.build_state_dict(keys, seed=int(w["seed"]))
+    else:
+        raise oracle_weights.FixtureWeightsError(
+            f"{fx.path}: weights recipe {w.get('recipe')!r} and no make_weights.py beside the "
+            f"fixture; without one only {oracle_weights.RECIPE!r} can be rebuilt"
+        )
+    want = w.get("sha256")
+    if want and (got := oracle_weights.state_dict_sha256(sd)) != want:
+        raise oracle_weights.FixtureWeightsError(
+            f"{fx.path}: rebuilt weights have sha256 {got[:16]}…, config.json says "
+            f"{want[:16]}…; the generator or this torch's CPU randn differs from the one "
+            "that made the fixture"
+        )
+    return sd
+
+
+def build_fixture_model(fx: Fixture) -> Cut3rModel:
+    """The fixture's model with its weights rebuilt (:func:`fixture_state_dict`, strict)."""
+    sd = fixture_state_dict(fx)
     with torch.device("meta"):
         model = Cut3rModel(fixture_model_config(fx))
     model.load_state_dict(sd, strict=True, assign=True)
@@ -202,13 +230,18 @@ class Comparison:
 
 
 def frame_statistic(a: np.ndarray, x: np.ndarray, statistic: str) -> float:
-    """The README's per-frame statistic of e = |a − x| / (|x| + mean |x|)."""
+    """The README's per-frame statistic of e = |a − x| / (|x| + mean |x|).
+
+    Where the reference frame is exactly zero (e.g. a write gate on a frame with
+    ``update=False``) the denominator is 0: equal zeros count as 0, anything else as inf.
+    """
     a = np.asarray(a, dtype=np.float64)
     x = np.asarray(x, dtype=np.float64)
     if not np.all(np.isfinite(a)):
         return math.inf
-    e = np.abs(a - x) / (np.abs(x) + np.mean(np.abs(x)))
-    e = np.nan_to_num(e, nan=0.0)  # 0/0 where both are exactly 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        e = np.abs(a - x) / (np.abs(x) + np.mean(np.abs(x)))
+    e = np.nan_to_num(e, nan=0.0, posinf=math.inf)  # 0/0 where both are exactly 0
     if statistic == "max":
         return float(e.max(initial=0.0))
     if statistic == "p999":
