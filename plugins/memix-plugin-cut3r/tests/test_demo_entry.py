@@ -27,3 +27,25 @@ def test_memix_demo_runs_the_four_rules_and_writes_its_files(tmp_path, capsys):
     assert (tmp_path / "table.md").read_text().strip()
     assert list(tmp_path.glob("*.ply")) and list(tmp_path.glob("*.png"))
     assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp files
+    assert "vs trivial predictors: Abs Rel " in printed
+    assert "poses drift" not in printed  # 8 frames: inside the training windows
+
+
+def test_demo_summary_ratios_and_long_stream_note():
+    from memix_cut3r.demo import summary_lines
+
+    base = {"abs_rel_constant_depth": 0.2, "ate_identity_poses": 1.0}
+    rows = {
+        "cut3r": {"abs_rel": 0.07, "ate": 0.97},
+        "cut3r_memix": {"abs_rel": 0.08, "ate": 0.971},
+    }
+    lines = summary_lines(rows, base, frames=96, shipped=True)
+    assert lines[0] == (
+        "vs trivial predictors: Abs Rel 0.35–0.40× constant depth, ATE 0.97× identity poses"
+    )
+    assert "at most 16 frames; on this 96-frame stream its poses drift" in lines[1]
+    assert len(summary_lines(rows, base, frames=32, shipped=True)) == 1
+    assert len(summary_lines(rows, base, frames=96, shipped=False)) == 1  # user weights
+    zero = {"abs_rel_constant_depth": 0.0, "ate_identity_poses": 1.0}
+    assert "Abs Rel – constant depth" in summary_lines(rows, zero, 8, True)[0]
+    assert summary_lines({}, base, 8, True) == []

@@ -175,6 +175,42 @@ def format_table(rows: dict[str, dict[str, float]], base: dict[str, float] | Non
     return "\n".join(lines)
 
 
+TRAINED_WINDOW = 16
+"""Longest training window of the shipped weights, in frames (docs/experiments.md §2)."""
+
+
+def summary_lines(
+    rows: dict[str, dict[str, float]], base: dict[str, float], frames: int, shipped: bool
+) -> list[str]:
+    """How to read the table: each rule against the trivial predictors, in words.
+
+    One line with the range over rules of Abs Rel / constant-depth Abs Rel and ATE /
+    identity-pose ATE (lower is better, 1 = no better than the trivial predictor). For the
+    shipped weights on a stream longer than their training windows, a second line says
+    that their poses drift there.
+    """
+    if not rows:
+        return []
+
+    def span(key: str, ref: float) -> str:
+        r = [v[key] / ref for v in rows.values()] if ref > 0 else []
+        if not r:
+            return "–"
+        lo, hi = min(r), max(r)
+        return f"{lo:.2f}×" if f"{lo:.2f}" == f"{hi:.2f}" else f"{lo:.2f}–{hi:.2f}×"
+
+    depth = span("abs_rel", base["abs_rel_constant_depth"])
+    pose = span("ate", base["ate_identity_poses"])
+    out = [f"vs trivial predictors: Abs Rel {depth} constant depth, ATE {pose} identity poses"]
+    if shipped and frames > 2 * TRAINED_WINDOW:
+        out.append(
+            f"note: the shipped tiny model was trained on windows of at most {TRAINED_WINDOW} "
+            f"frames; on this {frames}-frame stream its poses drift (docs/experiments.md §4). "
+            "--frames 32 is the length its test uses."
+        )
+    return out
+
+
 def _gt_world_points(stream: Stream) -> np.ndarray:
     """GT points of every frame in the first camera's frame, [T, H, W, 3]."""
     h, w = stream.depth.shape[1:]
@@ -276,6 +312,8 @@ def run_demo(
     base = baselines(stream)
     table = format_table(rows, base)
     echo(table)
+    for line in summary_lines(rows, base, frames, shipped=weights is None):
+        echo(line)
     files = write_outputs(out, stream, outs)
     result = {
         "frames": frames,
