@@ -317,7 +317,7 @@ def run_main(args: argparse.Namespace) -> int:
     )
     c = np.asarray(summary["write_counts"])
     print(
-        f"{summary['policy']}: {summary['frames']} frames, "
+        f"{summary['policy']}: {summary['frames']} frame{'' if summary['frames'] == 1 else 's'}, "
         f"write counts min/mean/max {c.min()}/{c.mean():.1f}/{c.max()} → {args.out}"
     )
     return 0
