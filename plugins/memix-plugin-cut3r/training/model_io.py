@@ -58,6 +58,16 @@ CONFIGS["tiny-fine"] = {
     **CONFIGS["tiny-encoder"],
     "patch_size": 4,
 }
+CONFIGS["tiny-wide"] = {
+    # ~9.8 M parameters (19.6 MB stored as float16): tiny-encoder with the decoder, the pose
+    # retriever and the heads twice as wide (D = 128, head width still 16), so it can start
+    # from a tiny-encoder checkpoint widened without changing its function (widen.py;
+    # docs/experiments.md §2.15).
+    **CONFIGS["tiny-encoder"],
+    "dec_embed_dim": 128,
+    "dec_num_heads": 8,
+    "state_dec_num_heads": 8,
+}
 CONFIGS["micro"] = {
     # ~0.6 M parameters: the same structure at toy widths, for the trainer's own tests.
     **CONFIGS["tiny"],
