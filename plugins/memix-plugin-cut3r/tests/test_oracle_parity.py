@@ -90,6 +90,12 @@ def test_frame_statistic_values_and_zero_reference_frames():
         assert oracle.frame_statistic(zeros, zeros, "max") == 0.0
         assert oracle.frame_statistic(zeros, zeros, "p999") == 0.0
         assert oracle.frame_statistic(np.array([0, 0, 1e-9, 0]), zeros, "max") == float("inf")
+        many = np.zeros(2000)
+        nonzero = many.copy()
+        nonzero[:10] = 1e-9  # 0.5 % of the frame: beyond what p99.9 may ignore
+        assert oracle.frame_statistic(nonzero, many, "p999") == float("inf")
+        nonzero[1:10] = 0.0  # one value in 2000: inside the 0.1 % that p99.9 ignores
+        assert oracle.frame_statistic(nonzero, many, "p999") < 1e-12
     assert oracle.frame_statistic(np.array([np.nan, 0.0]), x, "max") == float("inf")
     with pytest.raises(ValueError, match="unknown statistic"):
         oracle.frame_statistic(x, x, "mean")

@@ -245,7 +245,13 @@ def frame_statistic(a: np.ndarray, x: np.ndarray, statistic: str) -> float:
     if statistic == "max":
         return float(e.max(initial=0.0))
     if statistic == "p999":
-        return float(np.quantile(e, 0.999)) if e.size else 0.0
+        if not e.size:
+            return 0.0
+        # inf (a non-zero value where the reference is all zero) would make the quantile's
+        # interpolation inf − inf; a huge finite stand-in keeps it ordered, then maps back
+        huge = np.finfo(np.float64).max / 4
+        q = float(np.quantile(np.minimum(e, huge), 0.999))
+        return math.inf if q >= huge / 2 else q
     raise ValueError(f"unknown statistic {statistic!r}")
 
 
