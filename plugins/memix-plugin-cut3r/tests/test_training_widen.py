@@ -38,7 +38,7 @@ def test_copies_duplicates_each_block_in_place(tr) -> None:
     assert m.tolist() == [[0, 3], [1, 4], [2, 5], [6, 9], [7, 10], [8, 11]]
 
 
-@pytest.mark.parametrize(("noise", "tol"), [(0.0, 1e-10), (1e-2, 1e-5)])
+@pytest.mark.parametrize(("noise", "tol"), [(0.0, 1e-10), (0.5, 1e-5)])
 def test_widened_network_computes_the_same_outputs(tr, micro, noise, tol) -> None:
     """Exact in float64 without ε; with ε only the float32 rounding of w/2 ± ε remains."""
     model, cfg = micro

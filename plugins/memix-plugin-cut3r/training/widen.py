@@ -3,7 +3,7 @@
 Usage::
 
     python plugins/memix-plugin-cut3r/training/widen.py IN.safetensors OUT.safetensors \
-        [--noise 1e-3] [--seed 0]
+        [--noise 0.5] [--seed 0]
 
 Every feature of width D on the decoder side (the two decoder streams, the pose retriever
 of width 2D, the heads) is duplicated, so a token x becomes [x, x] and a retriever token
@@ -12,9 +12,12 @@ count doubled, the head width stays the same, and every new attention head is a 
 old one, so attention maps, LayerNorm statistics (the mean and variance of [x, x] are those
 of x) and RoPE are unchanged. A linear layer reading a duplicated input gets each old weight
 split between the two copies as w/2 + ε and w/2 − ε: the sum is w, so the output is exactly
-the old one, while ε (Gaussian, std ``--noise`` × the layer's weight std) lets the copies
-drift apart in training (with ε = 0 they would stay identical forever). The encoder side
-(width E) is unchanged.
+the old one whatever ε is (up to float32 rounding), while ε (Gaussian, std ``--noise`` × the
+layer's weight std) lets the copies drift apart in training; with ε = 0 they would stay
+identical forever. ε must be large: at ``--noise 1e-3`` the copies were still 0.28 % apart
+after 600 steps and the run tracked the narrow network's validation to within 0.01
+(docs/experiments.md §2.15), so the default is 0.5. The encoder side (width E) is
+unchanged.
 
 The output has configuration ``tiny-wide`` when the input is ``tiny-encoder``: the same
 config with ``dec_embed_dim``, ``dec_num_heads`` and ``state_dec_num_heads`` doubled.
@@ -112,7 +115,7 @@ def wide_config(cfg: dict) -> dict:
     return out
 
 
-def widen(model: TinyCUT3R, cfg: dict, noise: float = 1e-3, seed: int = 0):
+def widen(model: TinyCUT3R, cfg: dict, noise: float = 0.5, seed: int = 0):
     """(wide model, wide config) computing what ``model`` computes (up to float rounding)."""
     wcfg = wide_config(cfg)
     wide = TinyCUT3R(tiny_config_from(wcfg))
@@ -125,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("src", type=Path)
     ap.add_argument("dst", type=Path)
-    ap.add_argument("--noise", type=float, default=1e-3)
+    ap.add_argument("--noise", type=float, default=0.5)
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
     if not a.src.is_file():
