@@ -14,9 +14,10 @@ of x) and RoPE are unchanged. A linear layer reading a duplicated input gets eac
 split between the two copies as w/2 + ε and w/2 − ε: the sum is w, so the output is exactly
 the old one whatever ε is (up to float32 rounding), while ε (Gaussian, std ``--noise`` × the
 layer's weight std) lets the copies drift apart in training; with ε = 0 they would stay
-identical forever. ε must be large: at ``--noise 1e-3`` the copies were still 0.28 % apart
-after 600 steps and the run tracked the narrow network's validation to within 0.01
-(docs/experiments.md §2.15), so the default is 0.5. The encoder side (width E) is
+identical forever. ε must be large: after 600 steps at ``--noise 1e-3`` the two copies of a
+unit still computed functions 0.02–0.06 % apart (their weights on the old inputs) and the
+run tracked the narrow network's validation to within 0.01; at 0.5 they were 8–17 % apart
+(docs/experiments.md §2.15). So the default is 0.5. The encoder side (width E) is
 unchanged.
 
 The output has configuration ``tiny-wide`` when the input is ``tiny-encoder``: the same
