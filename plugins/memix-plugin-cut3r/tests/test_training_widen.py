@@ -93,3 +93,24 @@ def test_cli_writes_loadable_weights_and_refuses_a_missing_file(
     assert build_model(None, dst) is not None
     with pytest.raises(SystemExit, match="no such weights file"):
         tr["widen"].main([str(tmp_path / "missing.safetensors"), str(dst)])
+
+
+def test_copy_divergence_is_zero_after_widening_and_sees_drift(tr, micro, tmp_path, capsys) -> None:
+    model, cfg = micro
+    widen = tr["widen"]
+    d = cfg["dec_embed_dim"]
+    wide, wcfg = widen.widen(model, cfg, noise=0.5, seed=2)
+    sd = {k: v.clone() for k, v in wide.state_dict().items()}
+    div = widen.copy_divergence(sd, d)
+    assert div and max(div.values()) < 1e-6  # large ε, yet the copies compute the same
+    assert "dec_blocks.0.mlp.fc2.weight" in div and "enc_blocks.0.mlp.fc2.weight" not in div
+    sd["dec_blocks.0.mlp.fc2.weight"][0] += 1.0  # one copy of one output unit moves
+    moved = widen.copy_divergence(sd, d)
+    assert moved["dec_blocks.0.mlp.fc2.weight"] > 0.01
+    assert moved["dec_blocks.0.mlp.fc1.weight"] == div["dec_blocks.0.mlp.fc1.weight"]
+    path = tmp_path / "wide.safetensors"
+    tr["model_io"].save_weights(wide, wcfg, path, {})
+    assert widen.main([str(path), "--report"]) == 0
+    assert "copy divergence median 0.0000" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="2"):
+        widen.main([str(path)])  # neither DST nor --report

@@ -4,6 +4,7 @@ Usage::
 
     python plugins/memix-plugin-cut3r/training/widen.py IN.safetensors OUT.safetensors \
         [--noise 0.5] [--seed 0]
+    python plugins/memix-plugin-cut3r/training/widen.py --report WIDE.safetensors
 
 Every feature of width D on the decoder side (the two decoder streams, the pose retriever
 of width 2D, the heads) is duplicated, so a token x becomes [x, x] and a retriever token
@@ -125,15 +126,65 @@ def widen(model: TinyCUT3R, cfg: dict, noise: float = 0.5, seed: int = 0):
     return wide.eval(), wcfg
 
 
+def copy_divergence(sd: dict[str, torch.Tensor], d: int) -> dict[str, float]:
+    """How far the two copies of each unit have drifted apart, per widened linear layer.
+
+    ``sd`` is a widened state dict and ``d`` the *old* width. For a layer whose input and
+    output were both duplicated, each copy's weights on the old inputs (the sum over an
+    input's two copies) are compared: ‖w₁ − w₂‖ / ‖w₁‖ over all units. 0 right after
+    :func:`widen`, whatever ε; it grows only as training makes the copies compute different
+    things.
+    """
+    out = {}
+    for name, w in sd.items():
+        if w.dim() != 2:
+            continue
+        old_shape = (w.shape[0] // 2, w.shape[1] // 2)
+        maps = axis_map(name, old_shape, d)
+        if maps[0] is None or maps[1] is None or w.shape[0] % 2 or w.shape[1] % 2:
+            continue
+        m_out, m_in = maps
+        on_old_inputs = w[:, m_in[:, 0]] + w[:, m_in[:, 1]]
+        a, b = on_old_inputs[m_out[:, 0]], on_old_inputs[m_out[:, 1]]
+        out[name] = float((a - b).norm() / a.norm().clamp_min(1e-12))
+    return out
+
+
+def report(path: Path) -> int:
+    """Print the median and largest :func:`copy_divergence` of a widened weights file."""
+    from safetensors import safe_open
+
+    _, cfg = load_weights(path)
+    with safe_open(str(path), "pt") as f:
+        sd = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open has no iterator)
+    div = copy_divergence(sd, cfg["dec_embed_dim"] // 2)
+    if not div:
+        raise SystemExit(f"{path}: no widened layer (is it a widen.py output?)")
+    vals = sorted(div.values())
+    worst = max(div, key=div.get)
+    print(
+        f"{path}: {len(vals)} widened layers, copy divergence median {vals[len(vals) // 2]:.4f}, "
+        f"max {vals[-1]:.4f} ({worst})"
+    )
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("src", type=Path)
-    ap.add_argument("dst", type=Path)
+    ap.add_argument("dst", type=Path, nargs="?", default=None)
     ap.add_argument("--noise", type=float, default=0.5)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--report", action="store_true", help="print how far SRC's copies have drifted apart"
+    )
     a = ap.parse_args(argv)
     if not a.src.is_file():
         raise SystemExit(f"{a.src}: no such weights file")
+    if a.report:
+        return report(a.src)
+    if a.dst is None:
+        ap.error("DST is needed unless --report is given")
     model, cfg = load_weights(a.src)
     wide, wcfg = widen(model, cfg, a.noise, a.seed)
     save_weights(wide, wcfg, a.dst, {"widened_from": str(a.src), "widen_noise": str(a.noise)})
