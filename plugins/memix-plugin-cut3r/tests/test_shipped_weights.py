@@ -97,7 +97,7 @@ def test_ate_at_most_half_of_identity_poses(measured) -> None:
     strict=True,
     reason="issue #6 bar not reached: the shipped weights give mean Abs Rel "
     "0.373 vs 0.687 for constant depth (ratio 0.54 > 0.5); see "
-    "docs/experiments.md §3, and §2.4-2.14 for what was tried. "
+    "docs/experiments.md §3, and §2.4-2.15 for what was tried. "
     "Remove this marker once better weights pass.",
 )
 def test_abs_rel_at_most_half_of_constant_depth(measured) -> None:
