@@ -114,3 +114,13 @@ def test_copy_divergence_is_zero_after_widening_and_sees_drift(tr, micro, tmp_pa
     assert "copy divergence median 0.0000" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="2"):
         widen.main([str(path)])  # neither DST nor --report
+
+
+def test_rgb_head_keeps_its_output_and_other_heads_are_refused(tr) -> None:
+    mio = tr["model_io"]
+    cfg = {**mio.CONFIGS["micro"], "rgb_head": True}
+    model = tr["widen"].TinyCUT3R(mio.tiny_config_from(cfg)).eval()
+    wide, _ = tr["widen"].widen(model, cfg, noise=0.5)  # strict load: shapes must fit
+    assert wide.state_dict()["downstream_head.rgb_proj.fc2.weight"].shape[0] == 3 * 8 * 8
+    with pytest.raises(ValueError, match="only the linear head"):
+        tr["widen"].widen(model, {**cfg, "head_type": "dpt"})

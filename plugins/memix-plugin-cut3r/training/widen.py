@@ -72,7 +72,9 @@ def axis_map(name: str, shape: tuple[int, ...], d: int) -> list[torch.Tensor | N
     if name.startswith("downstream_head.") and name.endswith(("fc2.weight", "fc2.bias")):
         out_dim = shape[0]
         keep_out = (
-            out_dim % d != 0 or "pose_head" in name or name.split(".")[1] in ("proj", "cross_proj")
+            out_dim % d != 0
+            or "pose_head" in name
+            or name.split(".")[1] in ("proj", "cross_proj", "rgb_proj")
         )
         if keep_out:  # points (4·p²) or the 7-vector pose: the output is not widened
             return [None] + ([widened(shape[1])] if len(shape) == 2 else [])
@@ -118,7 +120,12 @@ def wide_config(cfg: dict) -> dict:
 
 
 def widen(model: TinyCUT3R, cfg: dict, noise: float = 0.5, seed: int = 0):
-    """(wide model, wide config) computing what ``model`` computes (up to float rounding)."""
+    """(wide model, wide config) computing what ``model`` computes (up to float rounding).
+
+    Only the linear head is handled (the trainer builds no other); anything else is refused.
+    """
+    if cfg.get("head_type", "linear") != "linear":
+        raise ValueError(f"widen: only the linear head is supported, got {cfg['head_type']!r}")
     wcfg = wide_config(cfg)
     wide = TinyCUT3R(tiny_config_from(wcfg))
     sd = widen_state_dict(model.state_dict(), cfg["dec_embed_dim"], noise, seed)
