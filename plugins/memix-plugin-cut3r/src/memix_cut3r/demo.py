@@ -186,8 +186,8 @@ def summary_lines(
 
     One line with the range over rules of Abs Rel / constant-depth Abs Rel and ATE /
     identity-pose ATE (lower is better, 1 = no better than the trivial predictor). For the
-    shipped weights on a stream longer than their training windows, a second line says
-    that their poses drift there.
+    shipped weights on a stream more than twice as long as their longest training window,
+    a second line says that their poses drift there.
     """
     if not rows:
         return []
