@@ -500,20 +500,22 @@ def test_revalidate_scores_kept_checkpoints_like_training_and_resumes(
         reval([str(run), "--streams", "0"])
 
 
-PRESETS = ("tiny", "tiny-encoder", "tiny-fine", "micro")
+PRESETS = ("tiny", "tiny-encoder", "tiny-fine", "tiny-wide", "micro")
+STORED_BYTES = {"tiny-wide": 2}  # fits the 25 MB only as float16 (docs/experiments.md §2.15)
 
 
 @pytest.mark.parametrize("name", PRESETS)
 def test_every_preset_fits_the_budget_and_runs_the_same_in_the_plugin(
     tr, name: str, tmp_path: Path
 ) -> None:
-    """Each preset is ≤ 25 MB float32, and the plugin's model computes what the trainer does."""
+    """Each preset fits 25 MB (float32, or float16 where marked), and the plugin's model
+    computes what the trainer does."""
     from memix_cut3r.demo import held_out_stream, load_model, run_policy
 
     assert set(PRESETS) == set(tr["model_io"].CONFIGS), "PRESETS must list every preset"
     torch.manual_seed(0)
     net, cfg = tr["model_io"].build_model(name)
-    assert sum(p.numel() for p in net.parameters()) * 4 <= 25e6
+    assert sum(p.numel() for p in net.parameters()) * STORED_BYTES.get(name, 4) <= 25e6
     path = tmp_path / "w.safetensors"
     tr["model_io"].save_weights(net, cfg, path, {"steps": "0", "seed": "0"})
     stream = held_out_stream(3, 0)
