@@ -59,7 +59,7 @@ CONFIGS["tiny-fine"] = {
     "patch_size": 4,
 }
 CONFIGS["tiny-wide"] = {
-    # ~9.8 M parameters (19.6 MB stored as float16): tiny-encoder with the decoder, the pose
+    # ~10.6 M parameters (21.3 MB stored as float16): tiny-encoder with the decoder, the pose
     # retriever and the heads twice as wide (D = 128, head width still 16), so it can start
     # from a tiny-encoder checkpoint widened without changing its function (widen.py;
     # docs/experiments.md §2.15).
