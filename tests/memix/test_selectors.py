@@ -111,8 +111,11 @@ def test_random_k_same_seed_same_masks_other_seed_differs(b, p, seed) -> None:
     a = [sel(zeros, g1) for _ in range(4)]
     c = [sel(zeros, g2) for _ in range(4)]
     assert all(torch.equal(x, y) for x, y in zip(a, c))
-    g3 = _gen(seed + 1)
-    d = [sel(zeros, g3) for _ in range(4)]
+    # another seed: with p = 3, k = 1 there are only 3 masks, so 4 draws of two seeds agree
+    # with probability 3^-4; over 64 draws that is 3^-64
+    g1, g3 = _gen(seed), _gen(seed + 1)
+    a = [sel(zeros, g1) for _ in range(64)]
+    d = [sel(zeros, g3) for _ in range(64)]
     assert not all(torch.equal(x, y) for x, y in zip(a, d))
 
 
