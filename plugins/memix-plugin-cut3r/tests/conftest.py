@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import importlib
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from types import ModuleType
+
 import pytest
 import torch
 
@@ -23,3 +29,23 @@ def tiny_linear() -> Cut3rModel:
 def tiny_dpt() -> Cut3rModel:
     """cut3r-tiny-512dpt (62M parameters: build it once)."""
     return build_model("cut3r-tiny-512dpt", seed=1)
+
+
+TRAINING_DIR = Path(__file__).resolve().parents[1] / "training"
+
+
+def _import_training_modules(*names: str) -> dict[str, ModuleType]:
+    sys.path.insert(0, str(TRAINING_DIR))
+    try:
+        return {n: importlib.import_module(n) for n in names}
+    finally:
+        sys.path.remove(str(TRAINING_DIR))
+
+
+@pytest.fixture(scope="session")
+def training_modules() -> Callable[..., dict[str, ModuleType]]:
+    """``training_modules("train", "data")``: those ``training/`` scripts as modules, by name.
+
+    ``training/`` is on ``sys.path`` only while they are imported.
+    """
+    return _import_training_modules

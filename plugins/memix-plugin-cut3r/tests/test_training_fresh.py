@@ -2,27 +2,19 @@
 
 from __future__ import annotations
 
-import importlib
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-TRAINING_DIR = Path(__file__).resolve().parents[1] / "training"
 WINDOWS = dict(min_frames=2, max_frames=4, frames_per_batch=8, max_stride=3, seq_len=8)
 
 
 @pytest.fixture(scope="module")
-def tr():
-    """The training modules, imported from training/ (then removed from sys.path)."""
-    sys.path.insert(0, str(TRAINING_DIR))
-    try:
-        mods = {n: importlib.import_module(n) for n in ("train", "fresh", "data")}
-    finally:
-        sys.path.remove(str(TRAINING_DIR))
-    return mods
+def tr(training_modules):
+    """The training modules, imported from training/."""
+    return training_modules("train", "fresh", "data")
 
 
 def test_a_fresh_batch_is_a_function_of_seed_and_step(tr) -> None:

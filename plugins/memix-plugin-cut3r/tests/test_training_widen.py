@@ -2,25 +2,14 @@
 
 from __future__ import annotations
 
-import importlib
-import sys
-from pathlib import Path
-
 import pytest
 import torch
 
-TRAINING_DIR = Path(__file__).resolve().parents[1] / "training"
-
 
 @pytest.fixture(scope="module")
-def tr():
-    """The training modules, imported from training/ (then removed from sys.path)."""
-    sys.path.insert(0, str(TRAINING_DIR))
-    try:
-        mods = {n: importlib.import_module(n) for n in ("widen", "model_io", "rollout")}
-    finally:
-        sys.path.remove(str(TRAINING_DIR))
-    return mods
+def tr(training_modules):
+    """The training modules, imported from training/."""
+    return training_modules("widen", "model_io", "rollout")
 
 
 @pytest.fixture(scope="module")

@@ -25,7 +25,7 @@ import itertools
 from pathlib import Path
 
 import numpy as np
-from valmetrics import rel_errors
+from valmetrics import median_scale, rel_errors
 
 BINS = (0.0, 0.5, 0.8, 1.25, 2.0, np.inf)
 
@@ -61,11 +61,13 @@ def plot_errors(
     import matplotlib.pyplot as plt
     from memix.atomic import atomic_path
 
-    panels = [(seed, rgb, gt, pred, f) for seed, rgb, gt, pred in rows for f in frames]
+    panels = []
+    for seed, rgb, gt, pred in rows:  # errors and scaling once per sequence, not per panel
+        errs = rel_errors(pred, gt)
+        scaled_seq = pred * median_scale(pred, gt)
+        panels += [(seed, rgb, gt, scaled_seq[f], errs[f], f) for f in frames]
     fig, axes = plt.subplots(len(panels), 4, figsize=(10, 2.1 * len(panels)), squeeze=False)
-    for ax_row, (seed, rgb, gt, pred, f) in zip(axes, panels, strict=True):
-        err = rel_errors(pred, gt)[f]
-        scaled = pred[f] * (np.median(gt) / max(np.median(pred), 1e-12))
+    for ax_row, (seed, rgb, gt, scaled, err, f) in zip(axes, panels, strict=True):
         vmax = float(gt[f].max())
         ax_row[0].imshow(rgb[f])
         ax_row[0].set_title(f"seed {seed}, frame {f}", fontsize=8)
