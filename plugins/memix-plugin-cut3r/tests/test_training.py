@@ -317,18 +317,28 @@ def test_isolated_depth_runs_each_frame_from_the_initial_state(tr, tmp_path: Pat
 
 def test_throughput_times_every_case_and_ends_on_the_ratio(tr, capsys) -> None:
     main = tr["throughput"].main
-    args = ["--config", "micro", "--threads", "1", "--shapes", "1x2", "2x2", "--steps", "1"]
-    assert main(args) == 0
+    args = ["--config", "micro", "--procs", "1", "2", "--threads", "1", "--shapes", "1x2", "2x2"]
+    assert main([*args, "--steps", "1"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    rows = [line for line in lines if line.startswith("| 1 |")]
-    assert [r.split("|")[2].strip() for r in rows] == ["1 × 2", "2 × 2"]
-    rates = [float(r.split("|")[4]) for r in rows]
+    rows = [[c.strip() for c in line.split("|")[1:-1]] for line in lines if line[:4] == "| 1 "]
+    rows += [[c.strip() for c in line.split("|")[1:-1]] for line in lines if line[:4] == "| 2 "]
+    assert [(r[0], r[1], r[2]) for r in rows] == [
+        ("1", "1", "1 × 2"),
+        ("1", "1", "2 × 2"),
+        ("2", "1", "1 × 2"),
+        ("2", "1", "2 × 2"),
+    ]
+    rates = [float(r[4]) for r in rows]
     name, value = lines[-1].split(": ")
     assert name == "frames_per_s_ratio"
-    assert float(value) == pytest.approx(rates[1] / rates[0], abs=0.01 + 0.01 * rates[1] / rates[0])
+    ratio = rates[-1] / rates[0]
+    assert float(value) == pytest.approx(ratio, abs=0.01 + 0.01 * ratio)
     with pytest.raises(SystemExit):
         main(["--shapes", "8by16"])
     assert "shape must be BxT with B, T >= 1 (e.g. 8x16), got '8by16'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--procs", "0"])
+    assert "--steps, --procs and --threads must be >= 1" in capsys.readouterr().err
 
 
 def test_select_weights_takes_the_smallest_ratio_sum(tr, tmp_path: Path, capsys) -> None:

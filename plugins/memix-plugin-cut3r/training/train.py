@@ -35,6 +35,7 @@ from data import build_cache, mask_patches, sample_batch
 from fresh import FreshBatches
 from model_io import build_model, save_weights
 from objective import NORM_MODES, cut3r_loss, make_targets
+from parallel import Replicas, cpu_count, launch, shard
 from rollout import rollout
 from validation import MAX_VAL_STREAMS, VAL_FIELDS, val_streams, validate
 
@@ -141,7 +142,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--warmup", type=int, default=200)
     ap.add_argument("--weight-decay", type=float, default=0.05)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=2, help="CPU threads per process")
+    ap.add_argument(
+        "--procs",
+        type=int,
+        default=1,
+        help="data-parallel worker processes, each taking a share of every batch's windows "
+        "(parallel.py); the same run as one process up to float rounding. On a 2-core CPU, "
+        "--procs 2 --threads 1 trains the most frames per second",
+    )
     ap.add_argument("--min-frames", type=int, default=4)
     ap.add_argument("--max-frames", type=int, default=16)
     ap.add_argument("--frames-per-batch", type=int, default=32)
@@ -228,30 +237,54 @@ def main(argv: list[str] | None = None) -> int:
     if not 1 <= args.val_streams <= MAX_VAL_STREAMS:
         ap.error(f"--val-streams must be in 1..{MAX_VAL_STREAMS}, got {args.val_streams}")
 
-    torch.set_num_threads(args.threads)
+    if args.procs < 1 or args.threads < 1:
+        ap.error(f"--procs and --threads must be >= 1, got {args.procs} and {args.threads}")
+    if args.procs > 1 and args.fresh_scenes:
+        ap.error("--fresh-scenes renders on a second process of its own; use it with --procs 1")
+    if args.procs * args.threads > cpu_count():
+        print(
+            f"note: --procs {args.procs} x --threads {args.threads} is more than the "
+            f"{cpu_count()} CPUs available; the workers will compete for them",
+            file=sys.stderr,
+        )
+    ckpt_path = args.out / "ckpt.pt"
+    if args.resume and not ckpt_path.exists():
+        print(f"--resume: no checkpoint at {ckpt_path}", file=sys.stderr)
+        return 2
     args.out.mkdir(parents=True, exist_ok=True)
+    cache = None
+    if not args.fresh_scenes:  # loaded once, before the workers fork, so they share it
+        cache_path = args.cache or args.out / "train_cache.npz"
+        cache = build_cache(cache_path, args.num_seqs, args.seq_len, args.data)
+    return launch(args.procs, _run, args, cache)
+
+
+def _run(rep: Replicas, args, cache) -> int:
+    """One worker: build (or restore) the model and optimiser, then train."""
+    torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     model, cfg = build_model(args.config)
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
     start = 0
     ckpt_path = args.out / "ckpt.pt"
     if args.resume:
-        if not ckpt_path.exists():
-            print(f"--resume: no checkpoint at {ckpt_path}", file=sys.stderr)
-            return 2
         ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["opt"])
         start = int(ck["step"])
-        for p in (args.out / "log.csv", args.out / "val.csv"):
-            drop_rows_after(p, start)
-        print(f"resumed at step {start}", flush=True)
+        if rep.is_main:
+            for p in (args.out / "log.csv", args.out / "val.csv"):
+                drop_rows_after(p, start)
+            print(f"resumed at step {start}", flush=True)
     else:
         if args.init is not None:
             load_init(model, args.init)
-            print(f"initialised from {args.init}", flush=True)
-        for p in (args.out / "log.csv", args.out / "val.csv"):
-            p.unlink(missing_ok=True)
+            if rep.is_main:
+                print(f"initialised from {args.init}", flush=True)
+        if rep.is_main:
+            for p in (args.out / "log.csv", args.out / "val.csv"):
+                p.unlink(missing_ok=True)
+    rep.barrier()  # no worker starts before rank 0 has reset the logs
 
     window_args = dict(
         min_frames=args.min_frames,
@@ -266,25 +299,35 @@ def main(argv: list[str] | None = None) -> int:
         next_batch = fresh.get
     else:
         fresh = None
-        cache_path = args.cache or args.out / "train_cache.npz"
-        cache = build_cache(cache_path, args.num_seqs, args.seq_len, args.data)
 
         def next_batch(step: int):
             return sample_batch(cache, args.seed, step, **window_args)
 
     try:
-        return _train(args, model, cfg, opt, start, next_batch)
+        return _train(args, model, cfg, opt, start, next_batch, rep)
     finally:
         if fresh is not None:
             fresh.close()
 
 
-def _train(args, model, cfg, opt, start: int, next_batch) -> int:
-    """The training loop from step ``start``; ``next_batch(step)`` gives batch ``step``."""
+def _train(args, model, cfg, opt, start: int, next_batch, rep: Replicas | None = None) -> int:
+    """The training loop from step ``start``; ``next_batch(step)`` gives batch ``step``.
+
+    With ``rep`` a worker of an N-process run (parallel.py), this worker trains on its
+    share of each batch's windows; rank 0 alone logs, validates and checkpoints.
+    """
+    rep = rep or Replicas()
     ckpt_path = args.out / "ckpt.pt"
-    val_seqs = val_streams(args.data, args.val_streams, args.val_frames)
+    val_seqs = val_streams(args.data, args.val_streams, args.val_frames) if rep.is_main else []
     n_params = sum(p.numel() for p in model.parameters())
-    print(f"config {args.config}: {n_params / 1e6:.2f} M params; {json.dumps(cfg)}", flush=True)
+    params = list(model.parameters())
+
+    def say(msg: str) -> None:
+        if rep.is_main:
+            print(msg, flush=True)
+
+    procs = f" on {rep.world} processes" if rep.world > 1 else ""
+    say(f"config {args.config}: {n_params / 1e6:.2f} M params{procs}; {json.dumps(cfg)}")
 
     model.train()
     t_last, n_last, t0 = time.time(), 0, time.time()
@@ -293,32 +336,42 @@ def _train(args, model, cfg, opt, start: int, next_batch) -> int:
         for g in opt.param_groups:
             g["lr"] = lr
         b = next_batch(step)
-        gt = make_targets(b.depth, b.c2w, b.K)
         imgs = mask_patches(b.imgs, args.mask_patches, cfg["patch_size"], args.seed, step)
-        r = rollout(model, imgs)
-        terms = cut3r_loss(
-            r.pts_self,
-            r.conf_self,
-            r.pts_world,
-            r.conf_world,
-            r.pose,
-            gt,
-            alpha=args.alpha,
-            pose_weight=args.pose_weight,
-            loss_in_log=args.loss_in_log,
-            log_depth_weight=args.log_depth_weight,
-            norm=args.norm,
-        )
-        if not torch.isfinite(terms.total):
-            print(f"non-finite loss at step {step}; skipping batch", flush=True)
-            opt.zero_grad(set_to_none=True)
-            continue
+        own = shard(imgs.shape[0], rep.rank, rep.world)
+        share = (own.stop - own.start) / imgs.shape[0]
+        terms = None
+        if share > 0:
+            gt = make_targets(b.depth[own], b.c2w[own], b.K)
+            r = rollout(model, imgs[own])
+            terms = cut3r_loss(
+                r.pts_self,
+                r.conf_self,
+                r.pts_world,
+                r.conf_world,
+                r.pose,
+                gt,
+                alpha=args.alpha,
+                pose_weight=args.pose_weight,
+                loss_in_log=args.loss_in_log,
+                log_depth_weight=args.log_depth_weight,
+                norm=args.norm,
+            )
+        stats = _batch_stats(terms, share, rep)
         opt.zero_grad(set_to_none=True)
-        terms.total.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        if not math.isfinite(stats["loss"]):
+            say(f"non-finite loss at step {step}; skipping batch")
+            continue
+        if terms is not None:
+            (terms.total * share if rep.world > 1 else terms.total).backward()
+        rep.sum_grads_(params)
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
         n_last += 1
         done = step + 1
+        if not rep.is_main:  # rank 0 alone logs, validates and checkpoints
+            if args.stop_after is not None and done >= args.stop_after:
+                return 0
+            continue
         if done % args.log_every == 0 or done == args.steps:
             now = time.time()
             ips = n_last / max(now - t_last, 1e-9)
@@ -330,8 +383,7 @@ def _train(args, model, cfg, opt, start: int, next_batch) -> int:
                 "frames": int(b.imgs.shape[0] * b.imgs.shape[1]),
                 "it_per_s": round(ips, 3),
             }
-            for k in LOG_FIELDS[4:-1]:
-                row[k] = round(float(getattr(terms, "total" if k == "loss" else k).detach()), 5)
+            row.update({k: round(v, 5) for k, v in stats.items()})
             append_csv(args.out / "log.csv", LOG_FIELDS, row)
             print(
                 f"step {done}/{args.steps} loss {row['loss']:.4f} self {row['self_err']:.4f} "
@@ -358,6 +410,8 @@ def _train(args, model, cfg, opt, start: int, next_batch) -> int:
         if stop:
             print(f"stopped after step {done} (--stop-after); continue with --resume", flush=True)
             return 0
+    if not rep.is_main:
+        return 0
     save_weights(
         model,
         cfg,
@@ -366,6 +420,25 @@ def _train(args, model, cfg, opt, start: int, next_batch) -> int:
     )
     print(f"wrote {args.out / 'weights.safetensors'}", flush=True)
     return 0
+
+
+_STAT_TERMS = ("total", "self_pts", "world_pts", "pose_t", "pose_q", "self_err", "world_err")
+
+
+def _batch_stats(terms, share: float, rep: Replicas) -> dict[str, float]:
+    """The batch's loss terms for the log (LOG_FIELDS names), as floats.
+
+    Each worker's terms are means over its windows; weighted by its share of the batch
+    and summed over workers they are the means over the whole batch.
+    """
+    if rep.world == 1:
+        vals = [float(getattr(terms, k).detach()) for k in _STAT_TERMS]
+    else:
+        t = torch.zeros(len(_STAT_TERMS), dtype=torch.float64)
+        if terms is not None:
+            t += torch.tensor([float(getattr(terms, k).detach()) for k in _STAT_TERMS]) * share
+        vals = rep.sum_(t).tolist()
+    return dict(zip(("loss", *_STAT_TERMS[1:]), vals, strict=True))
 
 
 if __name__ == "__main__":
