@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:
-    from torch import Tensor
+import numpy as np
+import torch
+from torch import Tensor
 
 __all__ = ["Diagnostics", "StepRecord"]
 
@@ -59,3 +59,32 @@ class Diagnostics:
     frames: int = 0
     masks: list[Tensor] = field(default_factory=list)
     gates: list[Tensor] = field(default_factory=list)
+
+    def add_frame(self, rec: StepRecord, written: Tensor, keep: bool = False) -> None:
+        """Count one committed frame. ``written`` is a bool mask [B, S] or a gate [B, S]
+        (a token counts as written where it is ≠ 0); ``keep`` also stores the frame's mask
+        and gate (``rec``) on the CPU."""
+        if (
+            written.device.type == "cpu"
+            and self.write_counts.device.type == "cpu"
+            and type(written) is torch.Tensor
+            and written.dtype in (torch.bool, torch.float32, torch.float64)
+            and not written.requires_grad
+        ):
+            # NumPy on [B, S]-sized arrays: microseconds, where torch's ne/sum/add kernels
+            # cost tens of microseconds each when cold after the decoder
+            w = written.numpy()
+            hit = w if w.dtype == np.bool_ else w != 0
+            per_token = hit[0] if hit.shape[0] == 1 else np.count_nonzero(hit, axis=0)
+            self.write_counts = torch.from_numpy(self.write_counts.numpy() + per_token)
+        else:
+            if written.dtype != torch.bool:
+                written = written != 0
+            counts = written.sum(dim=0).to(torch.long)
+            if self.write_counts.device != counts.device:
+                self.write_counts = self.write_counts.to(counts.device)
+            self.write_counts = self.write_counts + counts
+        self.frames += 1
+        if keep:
+            self.masks.append(rec.mask.detach().cpu().clone())
+            self.gates.append(rec.gate.detach().to(torch.float32).cpu().clone())

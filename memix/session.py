@@ -23,7 +23,6 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any, Literal
 
-import numpy as np
 import torch
 from torch import Tensor
 
@@ -409,44 +408,11 @@ class UpdateSession:
         rec.layer_calls = len(fr.layer_records)
         rec.attention_calls = fr.attention_calls
         rec.attention_shapes = fr.attention_shapes
-        self._account(rec, written)
+        self._diagnostics.add_frame(rec, written, keep=self.record)
         self.last_step = rec
         self._frame = None
         self._frame_index += 1
         return out
-
-    def _account(self, rec: StepRecord, written: Tensor) -> None:
-        """Add one frame to the diagnostics; ``written`` is a bool mask [B, S] or a gate
-        [B, S] (written where ≠ 0)."""
-        d = self._diagnostics
-        if (
-            written.device.type == "cpu"
-            and d.write_counts.device.type == "cpu"
-            and type(written) is torch.Tensor
-            and written.dtype in (torch.bool, torch.float32, torch.float64)
-            and not written.requires_grad
-        ):
-            # NumPy on [B, S]-sized arrays: microseconds, where torch's ne/sum/add kernels
-            # cost tens of microseconds each when cold after the decoder
-            w = written.numpy()
-            hit = w if w.dtype == np.bool_ else w != 0
-            per_token = hit[0] if hit.shape[0] == 1 else np.count_nonzero(hit, axis=0)
-            d.write_counts = torch.from_numpy(d.write_counts.numpy() + per_token)
-        else:
-            if written.dtype != torch.bool:
-                written = written != 0
-            self._add_counts(written)
-        d.frames += 1
-        if self.record:
-            d.masks.append(rec.mask.detach().cpu().clone())
-            d.gates.append(rec.gate.detach().to(torch.float32).cpu().clone())
-
-    def _add_counts(self, written_mask: Tensor) -> None:
-        d = self._diagnostics
-        written = written_mask.sum(dim=0).to(torch.long)
-        if d.write_counts.device != written.device:
-            d.write_counts = d.write_counts.to(written.device)
-        d.write_counts = d.write_counts + written
 
     # ------------------------------------------------------------------ snapshots
     def state_tensors(self) -> dict[str, Tensor]:

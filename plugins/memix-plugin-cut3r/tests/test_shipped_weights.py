@@ -17,8 +17,6 @@ weights, so what was trained is what ships.
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -36,7 +34,6 @@ from memix_cut3r.demo import (
 TEST_SEEDS = (0, 1, 2, 3)
 GUARD_RATIO = 0.8
 """Regression guard for depth (below the issue's 0.5 bar, which these weights miss)."""
-TRAINING_DIR = Path(__file__).resolve().parents[1] / "training"
 
 
 @pytest.fixture(scope="module")
@@ -109,16 +106,12 @@ def test_depth_better_than_constant_depth(measured) -> None:
     assert measured["abs_rel"] <= GUARD_RATIO * measured["abs_rel_constant_depth"], measured
 
 
-def test_training_network_matches_plugin_model(streams, loaded) -> None:
+def test_training_network_matches_plugin_model(streams, loaded, training_modules) -> None:
     """The trainer's rollout and the plugin's streamer agree on the shipped weights."""
     stream = streams[0]
-    sys.path.insert(0, str(TRAINING_DIR))
-    try:
-        from data import to_batch
-        from model_io import load_weights
-        from rollout import rollout
-    finally:
-        sys.path.remove(str(TRAINING_DIR))
+    mods = training_modules("data", "model_io", "rollout")
+    to_batch, load_weights = mods["data"].to_batch, mods["model_io"].load_weights
+    rollout = mods["rollout"].rollout
     net, _ = load_weights(shipped_weights())
     n = 4
     b = to_batch(stream.rgb[None, :n], stream.depth[None, :n], stream.poses[None, :n], stream.K)
