@@ -119,3 +119,13 @@ def test_bad_process_arguments_are_refused_clearly(tr, tmp_path: Path, capsys) -
     with pytest.raises(SystemExit):
         _train(tr, tmp_path / "x", "--steps", "2", "--procs", "2", "--fresh-scenes")
     assert "use it with --procs 1" in capsys.readouterr().err
+
+
+def test_init_that_does_not_fit_is_refused_before_the_workers_fork(tr, tmp_path: Path) -> None:
+    assert _train(tr, tmp_path / "a", "--steps", "3", "--keep-val-weights") == 0
+    weights = tmp_path / "a" / "weights_step3.safetensors"
+    with pytest.raises(SystemExit, match="do not fit --config"):
+        _train(tr, tmp_path / "b", "--steps", "2", "--procs", "2", "--config", "tiny",
+               "--init", str(weights))  # fmt: skip
+    assert not (tmp_path / "b").exists()  # refused before anything was written
+    assert _train(tr, tmp_path / "c", "--steps", "3", "--procs", "2", "--init", str(weights)) == 0

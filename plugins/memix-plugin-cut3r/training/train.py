@@ -103,17 +103,17 @@ def drop_rows_after(path: Path, step: int) -> None:
     os.replace(tmp, path)
 
 
-def load_init(model: torch.nn.Module, path: Path) -> None:
-    """Load model weights only from a ``.safetensors`` weights file or a ``ckpt.pt``."""
+def _read_init(path: Path) -> dict[str, torch.Tensor]:
     if not path.is_file():
         raise SystemExit(f"--init: no file at {path}")
     if path.suffix == ".safetensors":
         from safetensors.torch import load_file
 
-        state = load_file(str(path))
-    else:
-        state = torch.load(path, map_location="cpu", weights_only=False)["model"]
-    own = model.state_dict()
+        return load_file(str(path))
+    return torch.load(path, map_location="cpu", weights_only=False)["model"]
+
+
+def _check_init_fits(own: dict[str, torch.Tensor], state: dict[str, torch.Tensor], path) -> None:
     missing = sorted(set(own) - set(state))
     unexpected = sorted(set(state) - set(own))
     resized = sorted(k for k in set(own) & set(state) if own[k].shape != state[k].shape)
@@ -122,6 +122,20 @@ def load_init(model: torch.nn.Module, path: Path) -> None:
             f"--init {path}: weights do not fit --config (missing {missing[:3]}, "
             f"unexpected {unexpected[:3]}, other shapes {resized[:3]})"
         )
+
+
+def check_init(path: Path, config: str) -> None:
+    """Refuse (SystemExit naming the file) weights that do not fit ``config``, without
+    computing anything (the network is built on the meta device): run before workers fork."""
+    with torch.device("meta"):
+        model, _ = build_model(config)
+    _check_init_fits(model.state_dict(), _read_init(path), path)
+
+
+def load_init(model: torch.nn.Module, path: Path) -> None:
+    """Load model weights only from a ``.safetensors`` weights file or a ``ckpt.pt``."""
+    state = _read_init(path)
+    _check_init_fits(model.state_dict(), state, path)
     model.load_state_dict(state)
 
 
@@ -251,6 +265,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.resume and not ckpt_path.exists():
         print(f"--resume: no checkpoint at {ckpt_path}", file=sys.stderr)
         return 2
+    if args.init is not None and not args.resume:
+        check_init(args.init, args.config)  # a clear error here, not in a forked worker
     args.out.mkdir(parents=True, exist_ok=True)
     cache = None
     if not args.fresh_scenes:  # loaded once, before the workers fork, so they share it
