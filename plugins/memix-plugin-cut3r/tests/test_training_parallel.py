@@ -95,6 +95,9 @@ def test_two_processes_train_the_same_run_as_one(tr, tmp_path: Path) -> None:
     # AdamW normalises each gradient entry, so rounding can move a weight by up to ~lr
     # (5e-4) per step where its gradient is near zero; a wrong gradient moves far more
     assert max(float((a[k] - b[k]).abs().max()) for k in a) < 2e-3
+    # parameters off the loss's path get no gradient, hence no weight decay, in either run
+    unused = [k for k in a if "ray_map" in k or k == "masked_img_token"]
+    assert unused and all(torch.equal(a[k], b[k]) for k in unused)
     with (tmp_path / "two" / "val.csv").open() as f:
         assert [r["step"] for r in csv.DictReader(f)] == ["3", "6"]  # rank 0 alone writes
     assert (tmp_path / "two" / "weights.safetensors").is_file()

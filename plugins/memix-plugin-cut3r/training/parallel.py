@@ -60,17 +60,30 @@ class Replicas:
         return t
 
     def sum_grads_(self, params: list[torch.nn.Parameter]) -> None:
-        """Replace every parameter's gradient by its sum over workers (a missing gradient
-        counts as zero, so a worker without windows in this batch still takes part)."""
+        """Replace every parameter's gradient by its sum over workers.
+
+        A worker without a gradient for a parameter (no windows in this batch) counts as
+        zero. A parameter that no worker has a gradient for (one off the loss's path, such
+        as CUT3R's unused ray encoder) keeps ``grad = None``, so the optimiser skips it
+        (no weight decay) exactly as in a one-process run.
+        """
         if self.world == 1:
             return
-        for p in params:
-            if p.grad is None:
+        has = torch.tensor([p.grad is not None for p in params], dtype=torch.float32)
+        dist.all_reduce(has, op=dist.ReduceOp.SUM)
+        flags = [h > 0 for h in has.tolist()]
+        for p, used in zip(params, flags, strict=True):
+            if not used:
+                p.grad = None
+            elif p.grad is None:
                 p.grad = torch.zeros_like(p)
-        flat = torch.cat([p.grad.reshape(-1) for p in params])
+        live = [p for p, used in zip(params, flags, strict=True) if used]
+        if not live:
+            return
+        flat = torch.cat([p.grad.reshape(-1) for p in live])
         dist.all_reduce(flat, op=dist.ReduceOp.SUM)
         i = 0
-        for p in params:
+        for p in live:
             n = p.numel()
             p.grad.copy_(flat[i : i + n].view_as(p))
             i += n
