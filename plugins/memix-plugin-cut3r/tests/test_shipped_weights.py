@@ -5,8 +5,8 @@ fixed a priori; training used seeds ≥ 10 000), depth Abs Rel with one median s
 sequence is at most half that of a constant-depth predictor, and ATE (Sim(3)) at most
 half that of an identity-pose predictor. Both baselines are computed here on the same
 streams; the comparison is on the mean over the four streams, so no single easy or
-degenerate stream decides it. The shipped weights meet the ATE bar (0.29×) but not the
-depth bar (their Abs Rel is 0.54× the constant-depth predictor's): that test is a strict
+degenerate stream decides it. The shipped weights meet the ATE bar (0.19×) but not the
+depth bar (their Abs Rel is 0.53× the constant-depth predictor's): that test is a strict
 ``xfail`` stating the numbers, and a weaker depth regression guard runs instead.
 
 Also: the file's size limit and metadata, and that the training network
@@ -93,8 +93,8 @@ def test_ate_at_most_half_of_identity_poses(measured) -> None:
 @pytest.mark.xfail(
     strict=True,
     reason="issue #6 bar not reached: the shipped weights give mean Abs Rel "
-    "0.373 vs 0.687 for constant depth (ratio 0.54 > 0.5); see "
-    "docs/experiments.md §3, and §2.4-2.15 for what was tried. "
+    "0.367 vs 0.687 for constant depth (ratio 0.53 > 0.5); see "
+    "docs/experiments.md §3, and §2.4-2.16 for what was tried. "
     "Remove this marker once better weights pass.",
 )
 def test_abs_rel_at_most_half_of_constant_depth(measured) -> None:
