@@ -53,6 +53,11 @@ class Replicas:
     def is_main(self) -> bool:
         return self.rank == 0
 
+    def share(self, n: int) -> tuple[slice, float]:
+        """This worker's :func:`shard` of ``n`` windows and its fraction of them."""
+        own = shard(n, self.rank, self.world)
+        return own, (own.stop - own.start) / n
+
     def sum_(self, t: torch.Tensor) -> torch.Tensor:
         """Sum ``t`` over workers, in place; returns ``t``."""
         if self.world > 1:

@@ -30,7 +30,7 @@ import torch
 from data import build_cache, sample_batch
 from model_io import CONFIGS, build_model
 from objective import cut3r_loss, make_targets
-from parallel import Replicas, launch, shard
+from parallel import Replicas, launch
 from rollout import rollout
 
 
@@ -53,8 +53,7 @@ def seconds_per_step(
     times = []
     for step in range(steps + 1):
         b = sample_batch(cache, 0, step, frames, frames, windows * frames, 3)
-        own = shard(windows, rep.rank, rep.world)
-        share = (own.stop - own.start) / windows
+        own, share = rep.share(windows)
         t0 = time.perf_counter()
         opt.zero_grad(set_to_none=True)
         if share > 0:

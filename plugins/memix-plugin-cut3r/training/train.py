@@ -35,7 +35,7 @@ from data import build_cache, mask_patches, sample_batch
 from fresh import FreshBatches
 from model_io import build_model, save_weights
 from objective import NORM_MODES, cut3r_loss, make_targets
-from parallel import Replicas, cpu_count, launch, shard
+from parallel import Replicas, cpu_count, launch
 from rollout import rollout
 from validation import MAX_VAL_STREAMS, VAL_FIELDS, val_streams, validate
 
@@ -353,8 +353,7 @@ def _train(args, model, cfg, opt, start: int, next_batch, rep: Replicas | None =
             g["lr"] = lr
         b = next_batch(step)
         imgs = mask_patches(b.imgs, args.mask_patches, cfg["patch_size"], args.seed, step)
-        own = shard(imgs.shape[0], rep.rank, rep.world)
-        share = (own.stop - own.start) / imgs.shape[0]
+        own, share = rep.share(imgs.shape[0])
         terms = None
         if share > 0:
             gt = make_targets(b.depth[own], b.c2w[own], b.K)

@@ -159,12 +159,8 @@ def copy_divergence(sd: dict[str, torch.Tensor], d: int) -> dict[str, float]:
 
 def report(path: Path) -> int:
     """Print the median and largest :func:`copy_divergence` of a widened weights file."""
-    from safetensors import safe_open
-
-    _, cfg = load_weights(path)
-    with safe_open(str(path), "pt") as f:
-        sd = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open has no iterator)
-    div = copy_divergence(sd, cfg["dec_embed_dim"] // 2)
+    model, cfg = load_weights(path)
+    div = copy_divergence(model.state_dict(), cfg["dec_embed_dim"] // 2)
     if not div:
         raise SystemExit(f"{path}: no widened layer (is it a widen.py output?)")
     vals = sorted(div.values())
