@@ -159,6 +159,22 @@ def test_half_precision_file_loads_as_float32(tmp_path, tiny_linear):
     assert torch.equal(w, tiny_linear.decoder_embed.weight.half().float())
 
 
+def test_loaded_tensors_are_aligned_as_torch_allocates(official_ckpt, tmp_path):
+    """Adopted or copied, every loaded tensor starts on a 64-byte boundary: MKL's small-GEMM
+    kernels on some CPUs give alignment-dependent last bits, which would make a loaded model
+    compute other bits than the same weights in memory."""
+    from memix_cut3r.checkpoint import mmap_safetensors
+    from memix_cut3r.safetensors_io import TENSOR_ALIGNMENT
+
+    out = tmp_path / "aligned.safetensors"
+    convert(official_ckpt, out)
+    mapped = mmap_safetensors(out)
+    offsets = {k: v.data_ptr() % TENSOR_ALIGNMENT for k, v in mapped.items() if v.numel()}
+    assert offsets and not any(offsets.values()), {k: o for k, o in offsets.items() if o}
+    m = build_model(weights=str(out))
+    assert all(p.data_ptr() % TENSOR_ALIGNMENT == 0 for p in m.state_dict().values())
+
+
 def test_weights_are_memory_mapped_copy_on_write(official_ckpt, tmp_path, tiny_linear):
     from safetensors.torch import load_file
 

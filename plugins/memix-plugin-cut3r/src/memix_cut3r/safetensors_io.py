@@ -48,6 +48,12 @@ def check_state_dict(sd: dict[str, Any], expected: dict[str, tuple[int, ...]], s
         raise CheckpointError("\n".join(lines))
 
 
+TENSOR_ALIGNMENT = 64
+"""Bytes; the alignment of torch's CPU allocator. Tensors are adopted from the map only
+at this alignment, because some BLAS kernels give alignment-dependent last bits (MKL's
+small-matrix GEMM on AMD EPYC, seen): a model loaded from a file then computes exactly
+what the same weights compute in memory."""
+
 _ST_DTYPES = {
     "F64": torch.float64,
     "F32": torch.float32,
@@ -66,7 +72,8 @@ def mmap_safetensors(path: str | os.PathLike) -> dict[str, torch.Tensor]:
     """Tensors of a safetensors file backed by a private (copy-on-write) memory map.
 
     Nothing is read until a tensor's pages are touched, and in-place changes never reach the
-    file. A tensor whose offset is not aligned to its element size is copied instead.
+    file. A tensor whose data does not start on a :data:`TENSOR_ALIGNMENT` boundary is
+    copied into memory of torch's own (aligned) allocation instead.
     """
     import mmap
     import struct
@@ -111,8 +118,10 @@ def mmap_safetensors(path: str | os.PathLike) -> dict[str, torch.Tensor]:
             out[name] = torch.empty(shape, dtype=dtype)
             continue
         offset = base + start
-        if offset % itemsize:
-            t = torch.frombuffer(bytearray(mm[offset : base + end]), dtype=dtype)
+        if offset % TENSOR_ALIGNMENT:
+            t = torch.empty(count, dtype=dtype)
+            raw = torch.frombuffer(mm, dtype=torch.uint8, count=end - start, offset=offset)
+            t.view(torch.uint8).copy_(raw)
         else:
             t = torch.frombuffer(mm, dtype=dtype, count=count, offset=offset)
         out[name] = t.view(shape)
@@ -125,7 +134,8 @@ def load_safetensors(
     """Load weights into ``model`` from a memory-mapped safetensors file, strictly.
 
     ``assign=True`` (for a model built on the meta device) adopts the mapped tensors instead
-    of copying them into existing parameters: float32 weights are then never copied."""
+    of copying them into existing parameters: float32 weights that lie on a
+    :data:`TENSOR_ALIGNMENT` boundary in the file are then never copied."""
     import warnings
 
     path = Path(path)
