@@ -220,6 +220,34 @@ def test_batches_are_a_function_of_seed_and_step(tr) -> None:
     assert c.imgs.shape != d.imgs.shape or not torch.equal(c.imgs, d.imgs)
 
 
+def test_cache_rendered_on_two_processes_equals_one_process(tr, tmp_path, monkeypatch) -> None:
+    """Same sequences in the same order, a skipped seed replaced by the next one, and no
+    seed rendered that one process would not render."""
+    data = tr["data"]
+    real, rendered = data.render_sequence, tmp_path / "rendered"
+    rendered.mkdir()
+
+    def render_logging(source: str, seed: int, num_frames: int):
+        (rendered / str(seed)).touch()  # visible from forked workers too
+        if seed == 10_001:
+            raise ValueError("no scene for this seed")
+        return real(source, seed, num_frames)
+
+    monkeypatch.setattr(data, "render_sequence", render_logging)
+    one = data.build_cache(tmp_path / "one.npz", 3, 4, procs=1)
+    seen_by_one = sorted(p.name for p in rendered.iterdir())
+    for p in rendered.iterdir():
+        p.unlink()
+    two = data.build_cache(tmp_path / "two.npz", 3, 4, procs=2)
+    assert sorted(p.name for p in rendered.iterdir()) == seen_by_one == [
+        "10000", "10001", "10002", "10003"
+    ]  # fmt: skip
+    for field in ("rgb", "depth", "c2w", "K"):
+        assert np.array_equal(getattr(one, field), getattr(two, field)), field
+    assert one.rgb.shape[:2] == (3, 4)
+    assert np.array_equal(one.rgb[1], real("synth", 10_002, 4).rgb)  # 10 001 was skipped
+
+
 def test_mask_patches_blanks_whole_patches_after_the_first_frame(tr) -> None:
     data = tr["data"]
     imgs = torch.rand(3, 4, 3, 48, 64) * 2 - 1 + 1e-3  # no exact zeros before masking

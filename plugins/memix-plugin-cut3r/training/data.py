@@ -64,14 +64,64 @@ def render_sequence(source: str, seed: int, num_frames: int) -> SynthSequence:
     )
 
 
+def _render_or_skip(job: tuple[str, int, int]) -> tuple[int, SynthSequence | str]:
+    """(seed, sequence), or (seed, reason) for a seed whose scene cannot be built."""
+    source, seed, num_frames = job
+    try:
+        return seed, render_sequence(source, seed, num_frames)
+    except ValueError as exc:
+        return seed, str(exc)
+
+
+def render_sequences(
+    num_seqs: int, seq_len: int, source: str, seed_base: int, procs: int = 1
+) -> list[SynthSequence]:
+    """The first ``num_seqs`` seeds from ``seed_base`` on whose scenes render, in seed order.
+
+    ``procs`` > 1 renders on that many forked processes; the result is the same sequences
+    (rendering is a function of the seed), and no seed is rendered that a one-process
+    render would not. Prints progress every 50 sequences."""
+    import multiprocessing as mp
+
+    t0 = time.time()
+    seqs: list[SynthSequence] = []
+    seed = seed_base
+    pool = mp.get_context("fork").Pool(procs) if procs > 1 else None
+    try:
+        while len(seqs) < num_seqs:  # each round renders the seeds still needed, in order
+            jobs = [(source, s, seq_len) for s in range(seed, seed + num_seqs - len(seqs))]
+            seed += len(jobs)
+            results = (
+                pool.imap(_render_or_skip, jobs, chunksize=4)
+                if pool
+                else map(_render_or_skip, jobs)
+            )
+            for job_seed, got in results:
+                if isinstance(got, str):  # a generator that cannot build this seed's scene
+                    print(f"seed {job_seed}: skipped ({got})", flush=True)
+                    continue
+                seqs.append(got)
+                if len(seqs) % 50 == 0:
+                    print(
+                        f"rendered {len(seqs)}/{num_seqs} sequences ({time.time() - t0:.0f}s)",
+                        flush=True,
+                    )
+    finally:
+        if pool is not None:
+            pool.terminate()
+    return seqs
+
+
 def build_cache(
     path: Path,
     num_seqs: int,
     seq_len: int,
     source: str = "synth",
     seed_base: int = TRAIN_SEED_BASE,
+    procs: int = 1,
 ) -> Cache:
-    """Load the cache at ``path`` or render it (atomically written .npz)."""
+    """Load the cache at ``path`` or render it (on ``procs`` processes; atomically written
+    .npz). The content does not depend on ``procs``."""
     if path.exists():
         z = np.load(path)
         if (
@@ -81,18 +131,7 @@ def build_cache(
         ):
             return Cache(z["rgb"], z["depth"], z["c2w"], z["K"])
         print(f"cache {path} has other sizes/seeds/source, re-rendering", flush=True)
-    t0 = time.time()
-    seqs = []
-    seed = seed_base
-    while len(seqs) < num_seqs:
-        try:
-            seqs.append(render_sequence(source, seed, seq_len))
-        except ValueError as exc:  # a generator that cannot build this seed's scene: skip it
-            print(f"seed {seed}: skipped ({exc})", flush=True)
-        seed += 1
-        i = len(seqs) - 1
-        if (i + 1) % 50 == 0:
-            print(f"rendered {i + 1}/{num_seqs} sequences ({time.time() - t0:.0f}s)", flush=True)
+    seqs = render_sequences(num_seqs, seq_len, source, seed_base, procs)
     cache = Cache(
         np.stack([s.rgb for s in seqs]),
         np.stack([s.depth for s in seqs]),

@@ -271,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
     cache = None
     if not args.fresh_scenes:  # loaded once, before the workers fork, so they share it
         cache_path = args.cache or args.out / "train_cache.npz"
-        cache = build_cache(cache_path, args.num_seqs, args.seq_len, args.data)
+        cache = build_cache(cache_path, args.num_seqs, args.seq_len, args.data, procs=args.procs)
     return launch(args.procs, _run, args, cache)
 
 
