@@ -94,7 +94,7 @@ def test_ate_at_most_half_of_identity_poses(measured) -> None:
     strict=True,
     reason="issue #6 bar not reached: the shipped weights give mean Abs Rel "
     "0.367 vs 0.687 for constant depth (ratio 0.53 > 0.5); see "
-    "docs/experiments.md §3, and §2.4-2.16 for what was tried. "
+    "docs/experiments.md §3, and §2.4-2.17 for what was tried. "
     "Remove this marker once better weights pass.",
 )
 def test_abs_rel_at_most_half_of_constant_depth(measured) -> None:
