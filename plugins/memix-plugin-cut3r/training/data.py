@@ -23,6 +23,7 @@ c2w ``[B, T, 4, 4]`` float64; K ``[3, 3]`` float64.
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
 import time
 from dataclasses import dataclass
@@ -81,8 +82,6 @@ def render_sequences(
     ``procs`` > 1 renders on that many forked processes; the result is the same sequences
     (rendering is a function of the seed), and no seed is rendered that a one-process
     render would not. Prints progress every 50 sequences."""
-    import multiprocessing as mp
-
     t0 = time.time()
     seqs: list[SynthSequence] = []
     seed = seed_base
