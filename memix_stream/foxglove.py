@@ -239,7 +239,8 @@ def make_decoder(
         def dec_json(data: bytes | memoryview) -> object:
             try:
                 obj = json.loads(bytes(data))
-            except (ValueError, UnicodeDecodeError) as exc:
+            except (ValueError, UnicodeDecodeError, RecursionError) as exc:
+                # RecursionError: nesting deeper than the interpreter's stack (hostile input)
                 raise DecodeError(f"malformed JSON {schema_name} message ({exc})") from None
             if not isinstance(obj, dict):
                 raise DecodeError(f"JSON {schema_name} message is not an object")

@@ -45,6 +45,12 @@ def _plane(m: ImageMsg, channels: int, dtype: str) -> np.ndarray:
             f"{m.encoding} {m.width}x{m.height} image needs {step * m.height} bytes, "
             f"has {len(m.data)}"
         )
+    if len(m.data) > step * m.height:
+        raise DecodeError(
+            f"{m.encoding} {m.width}x{m.height} image with row step {step} has {len(m.data)} "
+            f"bytes, more than step·height = {step * m.height}: its encoding, size or step "
+            "does not describe its data"
+        )
     buf = np.frombuffer(m.data, dtype=np.uint8, count=min(len(m.data), step * m.height))
     if len(buf) < step * m.height:  # last row without padding
         buf = np.concatenate([buf, np.zeros(step * m.height - len(buf), np.uint8)])
@@ -90,12 +96,15 @@ def depth_array(m: ImageMsg) -> np.ndarray:
     return (px.astype(np.float32) * np.float32(scale)).astype(np.float32)
 
 
+_COMPRESSED_FORMATS = ("PNG", "JPEG", "WEBP")
+
+
 def decode_compressed(data: bytes | memoryview, fmt: str = "") -> np.ndarray:
     """Decode PNG/JPEG/WebP bytes to [H, W, 3] uint8 RGB."""
     from PIL import Image, UnidentifiedImageError
 
     try:
-        with Image.open(io.BytesIO(bytes(data))) as im:
+        with Image.open(io.BytesIO(bytes(data)), formats=_COMPRESSED_FORMATS) as im:
             im.load()
             if im.mode in ("I;16", "I;16B", "I"):
                 arr = np.asarray(im, dtype=np.uint32) >> 8
@@ -108,7 +117,7 @@ def decode_compressed(data: bytes | memoryview, fmt: str = "") -> np.ndarray:
             f"cannot decode {fmt or 'compressed'} image bytes: not a PNG, JPEG or WebP image "
             f"({len(data)} bytes starting {bytes(data[:8])!r})"
         ) from None
-    except (OSError, ValueError, SyntaxError, Image.DecompressionBombError) as exc:
+    except Exception as exc:  # Pillow's plugins raise assorted types on corrupt input
         raise DecodeError(f"cannot decode {fmt or 'compressed'} image bytes ({exc})") from None
 
 

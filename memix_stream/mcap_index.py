@@ -13,7 +13,7 @@ from typing import BinaryIO
 
 import numpy as np
 
-from memix_stream.errors import StreamCorruptError, StreamFormatError
+from memix_stream.errors import StreamCorruptError, StreamFormatError, UnsupportedEncodingError
 from memix_stream.mcap_records import (
     FOOTER_LEN,
     MAGIC,
@@ -64,6 +64,11 @@ def build_index(f: BinaryIO, path: str) -> McapIndex:
     if len(hdr) < 9 or hdr[0] != OP_HEADER:
         raise StreamFormatError(f"{path}: the MCAP header record at byte 8 is missing or damaged")
     n = struct.unpack_from("<Q", hdr, 1)[0]
+    if 8 + 9 + n > size:
+        raise StreamFormatError(
+            f"{path}: the MCAP header record at byte 8 claims {n} bytes, more than the "
+            f"{size}-byte file holds (damaged or truncated header)"
+        )
     body = f.read(min(n, 1 << 20))
     try:
         b = Buf(body)
@@ -86,6 +91,8 @@ def build_index(f: BinaryIO, path: str) -> McapIndex:
             idx.schemas.setdefault(sid, schema)
         for cid, channel in summary.channels.items():
             idx.channels.setdefault(cid, channel)
+    if idx.chunks:
+        _check_compression(idx, len(idx.chunks) - 1)
     return idx
 
 
@@ -113,13 +120,26 @@ def _add_definition(idx: McapIndex, op: int, b: Buf) -> bool:
     """Register a Schema or Channel record's body into ``idx``; False (ignored) for other ops."""
     if op == OP_SCHEMA:
         schema = parse_schema(b)
+        _check_same(idx.schemas.get(schema.id), schema, "schema", schema.name)
         idx.schemas[schema.id] = schema
     elif op == OP_CHANNEL:
         channel = parse_channel(b)
+        _check_same(idx.channels.get(channel.id), channel, "channel", channel.topic)
         idx.channels[channel.id] = channel
     else:
         return False
     return True
+
+
+def _check_same(old: Schema | Channel | None, new: Schema | Channel, what: str, name: str) -> None:
+    """Repeating a definition is allowed (writers repeat them per chunk); changing one is not:
+    the messages of that id could no longer be told apart (the MCAP spec forbids it)."""
+    if old is not None and old != new:
+        was = old.name if isinstance(old, Schema) else old.topic
+        raise Malformed(
+            f"{what} id {new.id} is redefined with different content ({was!r}, then {name!r}); "
+            f"the messages of {what} {new.id} cannot be attributed"
+        )
 
 
 def _from_summary(f: BinaryIO, idx: McapIndex, summary: _Summary) -> bool:
@@ -395,9 +415,25 @@ def _salvage(f: BinaryIO, idx: McapIndex, pos: int, size: int, per_channel: dict
         del idx.chunks[-1]
 
 
+def _check_compression(idx: McapIndex, ci: int) -> None:
+    """Refuse a file written with a compressor this reader lacks: chunks 0..ci all use the
+    same unsupported one. A single odd chunk among readable ones is damage instead (a flipped
+    byte in its header), reported when it is read, so that the frames before it stay readable."""
+    c = idx.chunks[ci]
+    known = ("", "zstd", "lz4")
+    if c.compression not in known and all(
+        d.compression == c.compression for d in idx.chunks[: ci + 1]
+    ):
+        raise UnsupportedEncodingError(
+            f"{idx.path}: {'chunk 0 uses' if ci == 0 else f'chunks 0..{ci} use'} compression "
+            f"{c.compression!r} (supported: none, zstd, lz4)"
+        )
+
+
 def _list_chunk(f: BinaryIO, idx: McapIndex, ci: int, per_channel: dict) -> None:
     """Decompress chunk ``ci`` to learn its schemas, channels and message positions."""
     c = idx.chunks[ci]
+    _check_compression(idx, ci)
     f.seek(c.data_offset)
     comp = f.read(c.compressed_size)
     if c.partial:

@@ -76,7 +76,7 @@ def quat_to_matrix(q: np.ndarray | tuple[float, ...]) -> np.ndarray:
     x, y, z, w = (float(v) for v in q)
     n = x * x + y * y + z * z + w * w
     if not np.isfinite(n) or n < 1e-12:
-        raise ValueError(f"quaternion {tuple(q)} has no orientation (norm² {n})")
+        raise ValueError(f"quaternion {(x, y, z, w)} has no orientation (norm² {n})")
     s = 2.0 / n
     return np.array(
         [
@@ -135,6 +135,9 @@ def matrix_to_quat(r: np.ndarray) -> np.ndarray:
 
 def pose_matrix(translation: tuple[float, ...], rotation: tuple[float, ...]) -> np.ndarray:
     """4×4 float64 rigid transform from translation (x, y, z) and quaternion (x, y, z, w)."""
+    if len(translation) != 3 or not all(np.isfinite(float(v)) for v in translation):
+        shown = tuple(float(v) for v in translation)
+        raise ValueError(f"translation {shown} is not three finite numbers")
     t = np.eye(4, dtype=np.float64)
     t[:3, :3] = quat_to_matrix(rotation)
     t[:3, 3] = translation

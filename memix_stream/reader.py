@@ -27,8 +27,12 @@ from memix_stream.errors import (
 )
 from memix_stream.imaging import color_array, depth_array
 from memix_stream.mcap_io import Channel, McapFile
-from memix_stream.messages import CalibrationMsg, TransformMsg, pose_matrix
+from memix_stream.messages import CalibrationMsg, TransformMsg
 from memix_stream.topics import StreamTopics, detect
+from memix_stream.transform_tree import chain_pose, links_of, static_links
+
+_TREE_PROBE_MESSAGES = 50
+"""At most this many pose messages are read at open to learn which frames have parents."""
 
 
 @dataclass
@@ -40,7 +44,9 @@ class Frame:
         timestamp_ns: log time of the RGB message, integer nanoseconds.
         image: [H, W, 3] uint8 RGB.
         intrinsics: [3, 3] float64 pinhole K (pixels) of the colour camera, or None.
-        depth: [H, W] float32 metres registered to the image, 0 or NaN = invalid; or None.
+        depth: [H', W'] float32 metres registered to the image (same view; usually H', W' =
+            H, W, but a file may store depth at another resolution), 0 or NaN = invalid; or
+            None.
         pose: [4, 4] float64 camera-to-world (OpenCV camera axes: x right, y down, z forward),
             or None.
     """
@@ -65,7 +71,8 @@ class Stream:
         path: the ``.mcap`` file.
         image_topic, depth_topic, calibration_topic, pose_topic: override auto-detection;
             ``""`` disables that stream.
-        pose_frame: child frame id of the camera transform (default: the image's frame id).
+        pose_frame: frame id of the camera in the transform tree (default: the image's frame
+            id); the pose chains its transform up to the tree's root.
         start_ns, end_ns: keep RGB frames with ``start_ns <= t < end_ns`` (log time, ns). The
             ``*_ns`` options are integers, or floats with an integer value (``20e6``).
         stride: keep every ``stride``-th frame after the time window.
@@ -209,12 +216,35 @@ class Stream:
                 self._t, idx.messages[ch["calibration"].id].log_time
             )
         self._small: OrderedDict[tuple[str, int], object] = OrderedDict()
+        self._static_links: dict[str, TransformMsg] = {}
+        self._tree_children: frozenset[str] = frozenset()
+        if "pose" in ch:
+            self._static_links = static_links(self._mf)
+            self._tree_children = frozenset(self._static_links) | self._first_children()
         self._last_calib: tuple[int, bytes | None, np.ndarray | None] | None = None
         self._calib_is_cdr = "calibration" in ch and ch["calibration"].message_encoding == "cdr"
         self.metadata: dict[str, str] = {}
         for name, data in idx.metadata:
             if name == profile.METADATA_NAME:
                 self.metadata.update(data)
+
+    def _first_children(self) -> frozenset[str]:
+        """Child frames of the pose topic's first messages: those in the chunk of its first
+        message (topic detection has just read it, so this costs no chunk read), at most
+        ``_TREE_PROBE_MESSAGES``. A chain that stops at one of these frames is broken (the
+        frame has a parent), not complete."""
+        refs = self._mf.index.messages[self._ch["pose"].id]
+        first = int(refs.chunk[0])
+        n = min(len(refs), _TREE_PROBE_MESSAGES)
+        msgs = []
+        for i in range(n):
+            if first >= 0 and int(refs.chunk[i]) != first:
+                break
+            try:
+                msgs.append(self._small_msg("pose", i))
+            except (DecodeError, StreamCorruptError):
+                continue  # reported when a frame needs it
+        return frozenset(links_of(msgs))
 
     def __repr__(self) -> str:
         gt = [n for n, ok in (("depth", self.has_depth), ("pose", self.has_pose),
@@ -328,12 +358,15 @@ class Stream:
         return k
 
     def _pose(self, t: int) -> np.ndarray | None:
+        """Camera-to-world at ``t`` (transform_tree.chain_pose): each link is the nearest
+        transform of its child within the pose tolerance, else a static one."""
         lt = self._mf.index.messages[self._ch["pose"].id].log_time
-        for j in nearest_candidates(t, lt, self._pose_tol).tolist():
-            for tf in self._small_msg("pose", j):  # type: ignore[union-attr]
-                if isinstance(tf, TransformMsg) and tf.child == self.topics.pose_frame:
-                    return pose_matrix(tf.translation, tf.rotation)
-        return None
+        near = nearest_candidates(t, lt, self._pose_tol).tolist()
+        links = links_of(self._small_msg("pose", j) for j in near)
+        known = self._tree_children
+        return chain_pose(
+            self.topics.pose_frame or "", links, self._static_links, known.__contains__
+        )
 
     def _frame(self, k: int) -> Frame:
         if self._mf.closed:
@@ -388,8 +421,9 @@ class Stream:
             i = int(self._depth_match[k])
         elif role == "calibration" and self._calib_match is not None:
             i = int(self._calib_match[k])
-        else:
-            i = 0
+        else:  # pose: the transform message nearest the frame (the first one read)
+            near = nearest_candidates(int(self._t[k]), refs.log_time, self._pose_tol)
+            i = int(near[0]) if len(near) else 0
         c = int(refs.chunk[i]) if i < len(refs) else -1
         return self._mf.index.chunks[c].offset if c >= 0 else int(refs.offset[i])
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from memix_stream import profile
@@ -21,7 +22,8 @@ from memix_stream.messages import CALIBRATION, COMPRESSED, IMAGE, TRANSFORM, Tra
 class StreamTopics:
     """The topics a stream reads. ``None`` = not present (or disabled with ``""``).
 
-    ``pose_frame`` is the child frame id whose ``world ← camera`` transform is the pose.
+    ``pose_frame`` is the camera's frame id: the pose is its transform composed with its
+    parents' up to the root of the transform tree (``world ← … ← camera``).
     """
 
     image: str
@@ -77,20 +79,48 @@ def _common_prefix(a: str, b: str) -> int:
 
 
 def _by_topic(mf: McapFile, topic: str, what: str, kinds: tuple[str, ...]) -> Channel:
-    for ch in mf.index.channels.values():
-        if ch.topic == topic:
-            kind = channel_kind(mf.index, ch)
-            if kind not in kinds:
-                raise _missing(
-                    mf,
-                    f"topic {topic!r} has schema {schema_name(mf.index, ch)!r}, not "
-                    f"{'an' if what[0] in 'aeiou' else 'a'} {what} type",
-                )
-            if not len(mf.index.messages.get(ch.id, ())):
-                raise _missing(mf, f"{what} topic {topic!r} has no messages")
-            make_decoder(mf.index, ch)  # raises UnsupportedEncodingError early
-            return ch
-    raise _missing(mf, f"{what} topic {topic!r} not found")
+    """The channel of ``topic``; of several (one per publisher), the one with most messages."""
+    count = {cid: len(refs) for cid, refs in mf.index.messages.items()}
+    same = [ch for ch in mf.index.channels.values() if ch.topic == topic]
+    if not same:
+        raise _missing(mf, f"{what} topic {topic!r} not found")
+    ch = max(same, key=lambda c: count.get(c.id, 0))  # first of equals: the lowest id
+    if channel_kind(mf.index, ch) not in kinds:
+        raise _missing(
+            mf,
+            f"topic {topic!r} has schema {schema_name(mf.index, ch)!r}, not "
+            f"{'an' if what[0] in 'aeiou' else 'a'} {what} type",
+        )
+    if not count.get(ch.id, 0):
+        raise _missing(mf, f"{what} topic {topic!r} has no messages")
+    make_decoder(mf.index, ch)  # raises UnsupportedEncodingError early
+    return ch
+
+
+LATENCY_SKEW_NS = 2_000_000
+"""Colour and depth whose log-time-minus-stamp latencies differ by more than this get a note."""
+
+
+def _latency_skew(
+    mf: McapFile, img: Channel, img_first: object, dep: Channel, first: Callable
+) -> str | None:
+    """A note when colour and depth were logged with different delays after capture.
+
+    Frames are paired by log time. A recorder that logs on receipt (rosbag2) adds each
+    topic's transport delay; if those delays differ, log-time pairing can match a colour
+    frame with the depth of a neighbouring capture. Judged on the first message of each."""
+    dep_first = first(dep)
+    stamps = [getattr(m, "stamp_ns", 0) for m in (img_first, dep_first)]
+    if not all(stamps):
+        return None  # a writer that leaves header stamps empty: nothing to compare
+    lags = [int(mf.index.messages[ch.id].log_time[0]) - st for ch, st in zip((img, dep), stamps)]
+    if abs(lags[0] - lags[1]) <= LATENCY_SKEW_NS:
+        return None
+    return (
+        f"{img.topic!r} is logged {lags[0] / 1e6:.1f} ms after its header stamp and "
+        f"{dep.topic!r} {lags[1] / 1e6:.1f} ms after its own (first messages): frames are "
+        "paired by log time, so colour and depth may come from different captures"
+    )
 
 
 def _same_frame(frame: str, children: list[str]) -> str | None:
@@ -130,6 +160,20 @@ def detect(
     count = {cid: len(r) for cid, r in idx.messages.items()}
     notes: list[str] = []
     chosen: dict[str, Channel] = {}
+    broken: list[StreamCorruptError] = []
+    first_cache: dict[int, object] = {}
+
+    def first(ch: Channel) -> object:
+        """A candidate's first message; None (and a note) if it cannot be decoded, so that one
+        damaged side channel does not make the whole file unreadable."""
+        if ch.id not in first_cache:
+            try:
+                first_cache[ch.id] = _first(mf, ch)
+            except StreamCorruptError as exc:
+                broken.append(exc)
+                notes.append(f"skipped topic {ch.topic!r}: {str(exc).split(': ', 1)[-1]}")
+                first_cache[ch.id] = None
+        return first_cache[ch.id]
 
     # colour images
     if image_topic:
@@ -138,16 +182,18 @@ def detect(
         cands = []
         odd: list[str] = []  # raw image topics whose encoding is neither colour nor depth
         for ch in usable[IMAGE]:
-            enc = getattr(_first(mf, ch), "encoding", "")
+            enc = getattr(first(ch), "encoding", "")
             if enc in COLOR_ENCODINGS and "depth" not in ch.topic.lower():
                 cands.append((ch, 1))
             elif enc not in COLOR_ENCODINGS and enc not in DEPTH_ENCODINGS:
                 odd.append(f"{ch.topic!r} has encoding {enc!r}")
         for ch in usable[COMPRESSED]:
-            fmt = str(getattr(_first(mf, ch), "format", ""))
+            fmt = str(getattr(first(ch), "format", ""))
             if "depth" not in ch.topic.lower() and "compresseddepth" not in fmt.lower():
                 cands.append((ch, 0))
         if not cands:
+            if broken:
+                raise broken[0]
             if bad:
                 raise UnsupportedEncodingError(
                     f"{mf.path}: no readable image topic; unsupported message encoding: "
@@ -179,7 +225,8 @@ def detect(
             ),
         )[0]
     img = chosen["image"]
-    img_frame = str(getattr(_first(mf, img), "frame_id", "") or "")
+    img_first = first_cache[img.id] if img.id in first_cache else _first(mf, img)
+    img_frame = str(getattr(img_first, "frame_id", "") or "")
 
     # depth
     if depth_topic:
@@ -188,7 +235,7 @@ def detect(
         cands = [
             ch
             for ch in usable[IMAGE]
-            if ch.id != img.id and getattr(_first(mf, ch), "encoding", "") in DEPTH_ENCODINGS
+            if ch.id != img.id and getattr(first(ch), "encoding", "") in DEPTH_ENCODINGS
         ]
         if cands:
             chosen["depth"] = max(
@@ -199,6 +246,11 @@ def detect(
                     count[c.id],
                 ),
             )
+
+    if "depth" in chosen:
+        skew = _latency_skew(mf, img, img_first, chosen["depth"], first)
+        if skew is not None:
+            notes.append(skew)
 
     # calibration
     if calibration_topic:
