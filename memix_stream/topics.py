@@ -15,7 +15,15 @@ from memix_stream.errors import (
 )
 from memix_stream.imaging import COLOR_ENCODINGS, DEPTH_ENCODINGS
 from memix_stream.mcap_io import Channel, McapFile
-from memix_stream.messages import CALIBRATION, COMPRESSED, IMAGE, TRANSFORM, TransformMsg
+from memix_stream.messages import (
+    CALIBRATION,
+    COMPRESSED,
+    IMAGE,
+    TRANSFORM,
+    CalibrationMsg,
+    ImageMsg,
+    TransformMsg,
+)
 
 
 @dataclass(frozen=True)
@@ -120,6 +128,29 @@ def _latency_skew(
         f"{img.topic!r} is logged {lags[0] / 1e6:.1f} ms after its header stamp and "
         f"{dep.topic!r} {lags[1] / 1e6:.1f} ms after its own (first messages): frames are "
         "paired by log time, so colour and depth may come from different captures"
+    )
+
+
+def _size_mismatch(img: Channel, image: object, cal: Channel, calib: object) -> str | None:
+    """A note when the first calibration was made for another image size than the first
+    image has (its K would then be in the wrong pixels). Compressed images and calibrations
+    that leave their size 0 are not judged."""
+    if not isinstance(image, ImageMsg) or not isinstance(calib, CalibrationMsg):
+        return None
+    if (
+        not calib.width
+        or not calib.height
+        or (calib.width, calib.height)
+        == (
+            image.width,
+            image.height,
+        )
+    ):
+        return None
+    return (
+        f"{cal.topic!r} calibrates {calib.width}x{calib.height} images, but {img.topic!r} "
+        f"has {image.width}x{image.height} (first messages): its intrinsics are in the "
+        "calibration's pixels, not the image's"
     )
 
 
@@ -259,6 +290,10 @@ def detect(
         chosen["calibration"] = max(
             usable[CALIBRATION], key=lambda c: (_common_prefix(c.topic, img.topic), count[c.id])
         )
+    if "calibration" in chosen:
+        size = _size_mismatch(img, img_first, chosen["calibration"], first(chosen["calibration"]))
+        if size is not None:
+            notes.append(size)
 
     # poses
     frame = pose_frame

@@ -367,3 +367,28 @@ def test_one_chunk_with_an_odd_compression_among_good_ones_is_damage(tmp_path):
         np.testing.assert_array_equal(s[0].image, IMG)
         with pytest.raises(ms.StreamCorruptError):
             list(s)
+
+
+@pytest.mark.parametrize("size,noted", [((640, 480), True), ((6, 4), False), ((0, 0), False)])
+def test_a_calibration_for_another_image_size_is_noted(tmp_path, size, noted):
+    """A 640×480 CameraInfo beside 6×4 images: its K is in other pixels than the frames'."""
+    from memix_stream.messages import CalibrationMsg
+
+    path = tmp_path / "cal.mcap"
+    k = np.array([525.0, 0, 319.5, 0, 525.0, 239.5, 0, 0, 1])
+    cal = CalibrationMsg(0, "cam", size[1], size[0], "plumb_bob", np.zeros(5), k, np.eye(3).ravel(),
+                         np.zeros(12))  # fmt: skip
+    with open(path, "wb") as f:
+        bag = _Bag(f)
+        img = bag.channel("/cam/image", "sensor_msgs/msg/Image")
+        info = bag.channel("/cam/camera_info", "sensor_msgs/msg/CameraInfo")
+        bag.add(img, 0, _image(0))
+        bag.add(info, 0, ros2.encode_calibration(cal))
+        bag.finish()
+    with ms.open(path) as s:
+        np.testing.assert_array_equal(s[0].intrinsics, k.reshape(3, 3))  # still returned
+        notes = [n for n in s.topics.notes if "calibrates" in n]
+        assert bool(notes) == noted
+        if noted:
+            assert "'/cam/camera_info' calibrates 640x480 images" in notes[0]
+            assert "'/cam/image' has 6x4" in notes[0]
