@@ -73,6 +73,8 @@ def _message(err: dict[str, Any], model: type[BaseModel] | None, what: str) -> s
             f"unknown {what} {field!r}.{_did_you_mean(field, valid)}"
             f"{_valid_list(what + 's', valid)}"
         )
+    if kind == "missing" and loc and isinstance(loc[-1], int):  # a short list for a tuple
+        return f"item [{field}] is missing (got {_short(err.get('input'))})"
     if kind == "missing":
         return f"required {what} {field!r} is missing"
     if kind == "literal_error" and model is not None and len(loc) == 1:
@@ -132,6 +134,14 @@ def validate_params(params_model: type[BaseModel], params: dict[str, Any]) -> Ba
     return params_model.model_validate_json(json.dumps(params))
 
 
+def _is_union(errs: list[dict[str, Any]]) -> bool:
+    """Errors of one union's members: same location plus one member tag each (``k.int``)."""
+    if len(errs) < 2 or len(errs[0]["loc"]) < 2:
+        return False
+    prefixes = {tuple(e["loc"][:-1]) for e in errs}
+    return len(prefixes) == 1 and all(isinstance(e["loc"][-1], str) for e in errs)
+
+
 def _params_issues(
     exc: ValidationError, field: str, label: str, model: type[BaseModel], root: yaml.Node | None
 ) -> list[PolicyIssue]:
@@ -140,14 +150,18 @@ def _params_issues(
         head = err["loc"][0] if err["loc"] else None
         by_field.setdefault(head, []).append(err)
     issues = []
+    base: tuple[str | int, ...] = (field, "params")
     for head, errs in by_field.items():
-        base: tuple[str | int, ...] = (field, "params")
         if head is None:
             issues += [issue_at(root, base, f"{label}: {_strip_prefix(e['msg'])}") for e in errs]
             continue
-        path: tuple[str | int, ...] = (*base, head)
-        if len(errs) == 1:
-            err = errs[0]
+        if _is_union(errs):  # one line listing what each member said
+            path: tuple[str | int, ...] = (*base, *errs[0]["loc"][:-1])
+            got = _short(errs[0].get("input"))
+            why = "; ".join(dict.fromkeys(_strip_prefix(e["msg"]) for e in errs))
+            issues.append(issue_at(root, path, f"invalid value {got} for {label}: {why}"))
+            continue
+        for err in errs:  # e.g. each bad item of a tuple at its own index
             path = (*base, *err["loc"])
             key = err["type"] == "extra_forbidden"
             if key:
@@ -161,10 +175,6 @@ def _params_issues(
                     err, model if len(err["loc"]) == 1 else None, "parameter"
                 )
             issues.append(issue_at(root, path, text, key=key))
-        else:  # a union: one line listing what each member said
-            got = _short(errs[0].get("input"))
-            why = "; ".join(dict.fromkeys(_strip_prefix(e["msg"]) for e in errs))
-            issues.append(issue_at(root, path, f"invalid value {got} for {label}: {why}"))
     return issues
 
 

@@ -3,6 +3,12 @@
 PyYAML's ``safe_load`` loses positions, so the text is also *composed* into a node tree whose
 marks give the line and column of every key and value. A field path from a validation error
 (``("selector", "params", "k")``) is looked up in that tree to point the user at a line.
+
+Reading is bounded (:class:`_BoundedLoader`): a recursive alias, nesting deeper than
+:data:`MAX_DEPTH` levels and a document whose aliases expand to more than
+:data:`MAX_NODES` nodes ("billion laughs") are refused with the position where the limit was
+crossed, before anything downstream (or PyYAML's own recursive composer) could hang or
+overflow the stack.
 """
 
 from __future__ import annotations
@@ -14,6 +20,11 @@ from typing import Any
 import yaml
 
 Path_ = tuple[str | int, ...]
+
+MAX_DEPTH = 32
+"""Deepest nesting of mappings and sequences accepted (aliases expanded); policies need ~5."""
+MAX_NODES = 100_000
+"""Most nodes (keys, values, items) a document may expand to through aliases."""
 
 
 @dataclass(frozen=True)
@@ -52,18 +63,111 @@ class PolicyIssue:
 
 
 class YamlSyntaxError(Exception):
-    """The text is not valid YAML; carries a :class:`PolicyIssue` with the parser's position."""
+    """The text is not valid YAML, or exceeds a reading limit (:data:`MAX_DEPTH`,
+    :data:`MAX_NODES`, a recursive alias); carries a :class:`PolicyIssue` with the position."""
 
     def __init__(self, issue: PolicyIssue) -> None:
         self.issue = issue
         super().__init__(issue.message)
 
 
+class YamlLimitError(yaml.MarkedYAMLError):
+    """Valid YAML that memix refuses to read: a recursive alias, too deep, or too large."""
+
+
+class _BoundedLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses recursive aliases, deep nesting and alias bombs.
+
+    The composer is recursive (one Python frame chain per nesting level), so the depth is
+    checked *before* descending; the expanded size and depth of every composed node are
+    computed once (aliases reuse the anchored node's numbers), so checking costs O(text).
+    """
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._depth = 0
+        self._open: set[str] = set()
+        self._extent: dict[int, tuple[int, int]] = {}  # id(node) -> (expanded nodes, depth)
+
+    def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node:
+        event = self.peek_event()
+        if isinstance(event, yaml.AliasEvent):
+            if event.anchor in self._open:
+                raise YamlLimitError(
+                    problem=f"alias *{event.anchor} refers to a node that contains it (a "
+                    "recursive alias); a policy cannot hold recursive data",
+                    problem_mark=event.start_mark,
+                )
+            return super().compose_node(parent, index)
+        if isinstance(event, yaml.CollectionStartEvent) and self._depth >= MAX_DEPTH:
+            raise YamlLimitError(
+                problem=f"nested more than {MAX_DEPTH} levels deep; a policy needs only a few",
+                problem_mark=event.start_mark,
+            )
+        anchor = event.anchor if isinstance(event, yaml.CollectionStartEvent) else None
+        self._depth += 1
+        if anchor is not None:
+            self._open.add(anchor)
+        try:
+            node = super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+            if anchor is not None:
+                self._open.discard(anchor)
+        self._measure(node)
+        return node
+
+    def _measure(self, node: yaml.Node) -> None:
+        if isinstance(node, yaml.MappingNode):
+            children = [n for pair in node.value for n in pair]
+        elif isinstance(node, yaml.SequenceNode):
+            children = list(node.value)
+        else:
+            children = []
+        sizes = [self._extent.get(id(c), (1, 1)) for c in children]
+        size = 1 + sum(n for n, _ in sizes)
+        depth = 1 + max((d for _, d in sizes), default=0)
+        if size > MAX_NODES:
+            raise YamlLimitError(
+                problem=f"this value expands to more than {MAX_NODES:,} nodes through aliases "
+                "(*name references to &name anchors); refused (a policy needs a few dozen)",
+                problem_mark=node.start_mark,
+            )
+        if depth > MAX_DEPTH:
+            raise YamlLimitError(
+                problem=f"this value nests more than {MAX_DEPTH} levels deep through aliases "
+                "(*name references to &name anchors); a policy needs only a few",
+                problem_mark=node.start_mark,
+            )
+        self._extent[id(node)] = (size, depth)
+
+
+def _compose(text: str) -> yaml.Node | None:
+    loader = _BoundedLoader(text)
+    try:
+        return loader.get_single_node()
+    finally:
+        loader.dispose()
+
+
+def load_value(text: str) -> Any:
+    """``yaml.safe_load(text)`` within the reading limits (for CLI ``KEY=VALUE`` values).
+
+    Raises:
+        yaml.YAMLError: not YAML, or :class:`YamlLimitError`.
+    """
+    loader = _BoundedLoader(text)
+    try:
+        return loader.get_single_data()
+    finally:
+        loader.dispose()
+
+
 def _mark_issue(exc: yaml.YAMLError) -> PolicyIssue:
     mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
     problem = getattr(exc, "problem", None) or str(exc)
     context = getattr(exc, "context", None)
-    text = f"YAML syntax error: {problem}"
+    text = problem if isinstance(exc, YamlLimitError) else f"YAML syntax error: {problem}"
     if context:
         text += f" ({context})"
     if mark is None:
@@ -80,11 +184,12 @@ def parse(text: str) -> tuple[Any, yaml.Node | None, list[PolicyIssue]]:
         ignores (duplicate keys).
 
     Raises:
-        YamlSyntaxError: the text is not YAML, or holds more than one document.
+        YamlSyntaxError: the text is not YAML, holds more than one document, or exceeds a
+            reading limit (recursive alias, :data:`MAX_DEPTH`, :data:`MAX_NODES`).
     """
     try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
-        data = yaml.safe_load(text)
+        root = _compose(text)
+        data = load_value(text)  # composed again: construction rewrites merge keys in place
     except yaml.YAMLError as exc:
         raise YamlSyntaxError(_mark_issue(exc)) from exc
     return data, root, _duplicate_keys(root, ())

@@ -15,6 +15,7 @@ Both phases report :class:`memix.errors.PolicyError` whose text gives the source
 from __future__ import annotations
 
 import os
+import stat
 from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
@@ -126,6 +127,19 @@ class UpdatePolicy(BaseModel):
     seed: int = Field(default=0, ge=0, le=2**64 - 1)
     """Seed of the generator given to selectors (``random_k``); reseeded on reset. 0 ≤ seed <
     2^64 (what ``torch.Generator.manual_seed`` accepts)."""
+
+    @field_validator("version", mode="before")
+    @classmethod
+    def _exact_version(cls, value: Any) -> Any:
+        """Refuse ``yes``/``true`` and ``1.0`` (pydantic's ``Literal[1]`` takes them as 1)."""
+        if isinstance(value, bool):
+            raise ValueError(
+                f"{value} (bool) is not allowed (YAML reads yes/no/on/off/true/false as "
+                "booleans): write 1. Valid values: 1."
+            )
+        if isinstance(value, float):
+            raise ValueError(f"{value} (float) is not allowed: write 1. Valid values: 1.")
+        return value
 
     # ---- YAML ------------------------------------------------------------------------
 
@@ -291,23 +305,49 @@ def preset_path(name: str) -> Path:
     return Path(str(path))
 
 
-def _is_file(path: Path) -> bool:
-    try:
-        return path.is_file()
-    except OSError:  # e.g. a name too long to be a path
-        return False
+_SPECIAL_KINDS = {
+    stat.S_IFCHR: "a character device",
+    stat.S_IFBLK: "a block device",
+    stat.S_IFIFO: "a named pipe",
+    stat.S_IFSOCK: "a socket",
+}
 
 
-def _is_dir(path: Path) -> bool:
+def _path_kind(path: Path) -> str | None:
+    """``"file"``, ``"folder"``, a description of another kind of file, or None (no such path
+    or not a usable name, e.g. too long)."""
     try:
-        return path.is_dir()
-    except OSError:
-        return False
+        mode = path.stat().st_mode
+    except (OSError, ValueError):
+        return None
+    if stat.S_ISREG(mode):
+        return "file"
+    if stat.S_ISDIR(mode):
+        return "folder"
+    return _SPECIAL_KINDS.get(stat.S_IFMT(mode), "not a regular file")
 
 
 def _looks_like_yaml(text: str) -> bool:
     stripped = text.strip()
-    return "\n" in stripped or stripped.startswith("{") or ": " in stripped or stripped == ""
+    return "\n" in stripped or stripped.startswith("{") or ": " in stripped
+
+
+def _refuse_path(path: Path, kind: str | None) -> None:
+    """Raise the :class:`PolicyError` for a path that is not a readable policy file."""
+    presets = ", ".join(list_presets())
+    if kind == "folder":
+        raise PolicyError(
+            f"{path}: is a folder, not a policy file; give a .yaml file or a preset name "
+            f"({presets})",
+            source=str(path),
+        )
+    if kind is not None:
+        raise PolicyError(
+            f"{path}: is not a regular file (it is {kind}); give a policy .yaml file or a "
+            f"preset name ({presets})",
+            source=str(path),
+        )
+    raise PolicyError(f"{path}: no such policy file", source=str(path))
 
 
 def load_policy(
@@ -317,40 +357,44 @@ def load_policy(
 ) -> UpdatePolicy:
     """Load a policy from a YAML file, a preset name, YAML text, a mapping, or a policy.
 
-    A string is tried in this order: an existing file; a preset name (``"ttt3r_memix"``);
-    YAML text (it contains a newline, ``": "`` or starts with ``{``). Both validation phases
-    run.
+    A string is tried in this order: an existing regular file; a preset name
+    (``"ttt3r_memix"``); YAML text (it contains a newline, ``": "`` or starts with ``{``).
+    A path-like is always a file. Both validation phases run.
 
     Raises:
-        PolicyError: unreadable, not YAML, or invalid (file, line, field path, valid names).
+        PolicyError: an empty string; a folder, device or other non-regular file; a missing
+            file; unreadable, not YAML, or invalid (file, line, field path, valid names).
     """
     if isinstance(source, UpdatePolicy):
         return source.validate_components(registries)
     if isinstance(source, Mapping):
         return _validate(dict(source), "<dict>", None, registries)
-    path = Path(source)
     text = str(source)
-    if isinstance(source, os.PathLike) or ("\n" not in text and _is_file(path)):
+    if not isinstance(source, os.PathLike) and not text.strip():
+        raise PolicyError(
+            f"empty policy path {text!r}: give a policy .yaml file, a preset name "
+            f"({', '.join(list_presets())}) or YAML text ('{{}}' is the default policy)",
+            source="<empty>",
+        )
+    path = Path(source)
+    kind = _path_kind(path) if isinstance(source, os.PathLike) or "\n" not in text else None
+    if kind == "file":
         try:
             content = path.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as exc:
             raise PolicyError(f"{path}: cannot read policy file: {exc}", source=str(path)) from exc
         return parse_policy(content, source=str(path), registries=registries)
-    if text in list_presets():
-        preset = preset_path(text)
+    if not isinstance(source, os.PathLike) and text in list_presets():
+        preset = preset_path(text)  # a preset name wins over a folder of that name
         return parse_policy(
             preset.read_text(encoding="utf-8"), source=str(preset), registries=registries
         )
-    if "\n" not in text and _is_dir(path):
-        raise PolicyError(
-            f"{path}: is a folder, not a policy file; give a .yaml file or a preset name "
-            f"({', '.join(list_presets())})",
-            source=str(path),
-        )
+    if kind is not None or isinstance(source, os.PathLike):
+        _refuse_path(path, kind)
     if _looks_like_yaml(text):
         return parse_policy(text, registries=registries)
     if text.endswith((".yaml", ".yml")) or os.sep in text:
-        raise PolicyError(f"{text}: no such policy file", source=text)
+        _refuse_path(path, None)
     preset_path(text)  # raises the did-you-mean error
     raise AssertionError("unreachable")
 
@@ -366,10 +410,11 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
                 source="<override>",
             )
         try:
-            out[key.strip()] = yaml.safe_load(value)
+            out[key.strip()] = pyaml.load_value(value)
         except yaml.YAMLError as exc:
+            why = "is refused" if isinstance(exc, pyaml.YamlLimitError) else "is not YAML"
             raise PolicyError(
-                f"override {item!r}: value is not YAML: {exc}", source="<override>"
+                f"override {item!r}: value {why}: {exc}", source="<override>"
             ) from exc
     return out
 

@@ -28,8 +28,10 @@ from torch import Tensor
 
 from memix import rule
 from memix.context import AttentionStats, FrameState, LazyTensor, UpdateContext
+from memix.errors import InputError
 from memix.records import Diagnostics, StepRecord
 from memix.reductions import AttentionAccumulator, statistics_needed
+from memix.snapshots import count_problem, non_finite_keys
 
 if TYPE_CHECKING:
     from memix.adapter import FrameTokens, StateSpec
@@ -433,7 +435,13 @@ class UpdateSession:
         return out
 
     def load_state_tensors(self, tensors: dict[str, Tensor], device: Any = None) -> None:
-        """Restore :meth:`state_tensors`. Gate memory is moved to ``device`` if given."""
+        """Restore :meth:`state_tensors`. Gate memory is moved to ``device`` if given.
+
+        Everything is checked before anything changes: a missing or unknown entry is a
+        ``KeyError``; a ``write_counts`` of another length, a count or frame index that is
+        not an integer ≥ 0, a generator state that is not a valid one, or gate memory
+        holding NaN / inf is an :class:`~memix.errors.InputError` (a ``ValueError``) naming
+        the entry and what is valid."""
         required = {"frame_index", "generator", "write_counts", "diagnostic_frames"}
         missing = required - set(tensors)
         if missing:
@@ -444,24 +452,50 @@ class UpdateSession:
         extra = {k for k in tensors if k not in required and not k.startswith("gate.")}
         if extra:
             raise KeyError(f"session snapshot has unknown entries {sorted(extra)}")
-        counts = tensors["write_counts"]
-        if counts.shape != (self.spec.num_tokens,):
-            raise ValueError(
-                f"session snapshot write_counts has shape {tuple(counts.shape)}, expected "
-                f"({self.spec.num_tokens},): the snapshot is from another backbone size"
-            )
-        self._frame = None
-        self._override_mask = None
-        self._override_k = None
-        self._frame_index = int(tensors["frame_index"].item())
-        self._generator.set_state(tensors["generator"].to(torch.uint8).cpu().clone())
-        self._diagnostics = Diagnostics(
-            write_counts=counts.to(torch.long).clone(),
-            frames=int(tensors["diagnostic_frames"].item()),
-        )
+        self._check_snapshot(tensors)
         gate_state = {
             k[len("gate.") :]: (v.clone() if device is None else v.to(device).clone())
             for k, v in tensors.items()
             if k.startswith("gate.")
         }
-        self.gate.load_state_tensors(gate_state)
+        self.gate.load_state_tensors(gate_state)  # the gate checks its entries first, too
+        counts = tensors["write_counts"]
+        self._frame = None
+        self._override_mask = None
+        self._override_k = None
+        self._frame_index = int(tensors["frame_index"].item())
+        self._generator.set_state(tensors["generator"].cpu().clone())  # checked: cannot fail
+        self._diagnostics = Diagnostics(
+            write_counts=counts.to(torch.long).clone(),
+            frames=int(tensors["diagnostic_frames"].item()),
+        )
+
+    def _check_snapshot(self, tensors: dict[str, Tensor]) -> None:
+        """Raise :class:`InputError` listing every entry of a session snapshot that is unfit."""
+        problems = [
+            count_problem(k, tensors[k], scalar=True) for k in ("frame_index", "diagnostic_frames")
+        ]
+        counts = tensors["write_counts"]
+        if counts.shape != (self.spec.num_tokens,):
+            problems.append(
+                f"write_counts has shape {tuple(counts.shape)}, expected "
+                f"({self.spec.num_tokens},): the snapshot is from another backbone size"
+            )
+        else:
+            problems.append(count_problem("write_counts", counts, scalar=False))
+        gen, want = tensors["generator"], self._generator.get_state()
+        if gen.dtype != torch.uint8 or gen.shape != want.shape:
+            problems.append(
+                f"generator is {str(gen.dtype).removeprefix('torch.')} {tuple(gen.shape)}; "
+                f"expected the CPU generator state, uint8 {tuple(want.shape)}"
+            )
+        else:
+            try:
+                torch.Generator(device="cpu").set_state(gen.cpu())
+            except RuntimeError as e:
+                problems.append(f"generator is not a valid CPU generator state ({e})")
+        gate = {k: v for k, v in tensors.items() if k.startswith("gate.")}
+        problems += [f"{k} holds NaN or inf values" for k in non_finite_keys(gate)]
+        found = [p for p in problems if p]
+        if found:
+            raise InputError("session snapshot: " + "; ".join(found))

@@ -200,10 +200,30 @@ class Ttsa3rGate:
         return out
 
     def load_state_tensors(self, tensors: dict[str, Tensor]) -> None:
-        """Restore :meth:`state_tensors` (missing entries mean "no memory")."""
+        """Restore :meth:`state_tensors` (missing entries mean "no memory"). An unknown entry is
+        a ``KeyError``; a ``cand.`` key that is no layer index, a ``cur_frame`` that is no
+        integer ≥ 0 or non-floating features an :class:`~memix.errors.InputError`."""
+        from memix.errors import InputError
+        from memix.snapshots import count_problem
+
         allowed = {"prev_feat", "cur_feat", "cur_frame"}
         bad = {k for k in tensors if k not in allowed and not k.startswith("cand.")}
         _expect_keys("ttsa3r", {k: tensors[k] for k in bad}, set())
+        problems = [
+            f"{k} is not cand.<layer> (an integer layer index, or -1 for the frame)"
+            for k in tensors
+            if k.startswith("cand.") and not k[5:].removeprefix("-").isdecimal()
+        ]
+        if "cur_frame" in tensors:
+            problems.append(count_problem("cur_frame", tensors["cur_frame"], scalar=True))
+        problems += [
+            f"{k} is {str(v.dtype).removeprefix('torch.')}; expected floating-point features"
+            for k, v in tensors.items()
+            if k != "cur_frame" and not v.is_floating_point()
+        ]
+        found = [p for p in problems if p]
+        if found:
+            raise InputError("ttsa3r gate: unfit snapshot entries: " + "; ".join(found))
         self.reset()
         self._prev_feat = tensors.get("prev_feat")
         self._cur_feat = tensors.get("cur_feat")

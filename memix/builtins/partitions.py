@@ -7,7 +7,7 @@ every patch owning at least one token.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -48,9 +48,10 @@ class ContiguousPartition:
 class GridParams(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
-    block: tuple[int, int]
-    """Patch size (rows, cols) in state-grid cells. Edge patches are smaller when the grid is
-    not divisible by the block."""
+    block: tuple[Annotated[int, Field(ge=1)], Annotated[int, Field(ge=1)]]
+    """Patch size (rows, cols) in state-grid cells, each ≥ 1 (checked when the policy is
+    validated, before any backbone). Edge patches are smaller when the grid is not divisible by
+    the block."""
 
 
 class GridPartition:
@@ -81,9 +82,7 @@ class GridPartition:
                 f"{spec.num_tokens} state tokens row-major (expected rows = "
                 f"ceil({spec.num_tokens} / {cols}) = {-(-spec.num_tokens // max(cols, 1))})"
             )
-        br, bc = params.block
-        if br < 1 or bc < 1:
-            raise ValueError(f"grid partition: block must be positive, got {params.block}")
+        br, bc = params.block  # each ≥ 1 (GridParams)
         j = torch.arange(spec.num_tokens, dtype=torch.long)
         per_row = -(-cols // bc)
         block_of_token = (j // cols // br) * per_row + (j % cols) // bc

@@ -4,7 +4,7 @@ A selector maps patch scores [B, P] to a write mask BoolTensor [B, P] (True = wr
 batch item independently, with tensor ops only (no Python loop over patches).
 
 ``k`` (k-selectors) is one of
-  * an int: a count (≤ 0 → nothing written, ≥ eligible patches → all eligible written);
+  * an int ≥ 0: a count (0 → nothing written, ≥ eligible patches → all eligible written);
   * a float in (0, 1]: a fraction of P, count = round(k·P);
   * a string ``"a/b"``: a ratio, count = round(a·P/b) (``"708/768"`` → 708 at P = 768,
     52 at P = 56).
@@ -48,16 +48,29 @@ def resolve_k(k: int | float | str, num_patches: int) -> int:
     if isinstance(k, float):
         return round(Fraction(k) * num_patches)
     m = _RATIO.match(k)
+    if m is None and _is_number(k):
+        raise ValueError(
+            f"k {k!r} is a string: YAML reads a number in exponent form without a '.' (1e-3) "
+            f"as text; write it as a decimal ({float(k)!r}) or as 1.0e-3"
+        )
     if m is None or int(m.group(2)) == 0:
         raise ValueError(f"k {k!r}: a string k must be a ratio 'a/b' with b > 0, e.g. '708/768'")
     return round(Fraction(int(m.group(1)), int(m.group(2))) * num_patches)
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 class KParams(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
     k: int | float | str
-    """Patches written per frame: int count, float fraction in (0, 1], or ratio "a/b"."""
+    """Patches written per frame: int count ≥ 0, float fraction in (0, 1], or ratio "a/b"."""
 
     anchor: int | None = None
     """Patch index never written (None: no anchor). Must be in 0..P−1."""
@@ -65,6 +78,8 @@ class KParams(BaseModel):
     @field_validator("k")
     @classmethod
     def _check_k(cls, v: int | float | str) -> int | float | str:
+        if isinstance(v, int) and not isinstance(v, bool) and v < 0:
+            raise ValueError(f"an int k is a patch count and must be >= 0, got {v}")
         if isinstance(v, float) and not (0.0 < v <= 1.0):
             raise ValueError(
                 f"a float k is a fraction of the patches and must be in (0, 1], got {v}"

@@ -21,7 +21,9 @@ run; the final files are assembled from the segments once the stream is done.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import shutil
 import sys
 import time
@@ -119,6 +121,7 @@ def run_stream(
 
     from memix.evaluation.runner import PolicyRun, iter_stream, stream_length
     from memix.evaluation.scoring import detect_preprocessing
+    from memix.snapshots import restore_snapshot
 
     out = Path(out)
     work = out / ".work"
@@ -131,7 +134,9 @@ def run_stream(
             raise InputError(f"{flag} must be ≥ 0, got {value}")
     if not 0.0 <= conf_quantile <= 1.0:  # also refuses NaN (it silently dropped every point)
         raise InputError(f"--conf-quantile must be in [0, 1], got {conf_quantile}")
-    check_out_dir(out)  # creates the folder: after the checks that need no side effect
+    _precheck_out(out)
+    # Everything that can refuse the arguments (device, threads, policy, backbone, config,
+    # weights, streamer options, the stream's content) runs before the folder is created.
     run = PolicyRun(
         backbone,
         policy,
@@ -141,156 +146,190 @@ def run_stream(
         threads=threads,
         streamer_options=streamer_options,
     )
-    settings = {
-        "backbone": backbone,
-        "config": config,
-        "weights": weights,
-        "policy": run.policy.to_yaml(),
-        "stream": str(Path(stream).resolve()),
-        "stream_content": stream_fingerprint(stream),
-        "frames": frames,
-        "stride": stride,
-        "streamer_options": dict(streamer_options or {}),
-        "points_per_frame": points_per_frame,
-        "conf_quantile": conf_quantile,
-    }
-    fp = json_fingerprint(settings)
     try:
         total = stream_length(stream, stride=stride, max_frames=frames)
+        if total == 0:
+            raise InputError(f"--stream {stream}: no frames (stride {stride}, --frames {frames})")
+        created = not out.exists()
+        check_out_dir(out)
     except BaseException:
         run.close()
         raise
-    if total == 0:
-        run.close()
-        raise InputError(f"--stream {stream}: no frames (stride {stride}, --frames {frames})")
-    done_path = out / "run.json"
-    if resume and done_path.exists() and not (work / "progress.json").exists():
-        prev = _read_json(done_path, run)
-        if prev.get("fingerprint") == fp:
-            run.close()
-            print(f"{out}: run already complete ({prev.get('frames')} frames)", file=sys.stderr)
-            return prev
-        run.close()
-        raise InputError(
-            f"{done_path}: the finished run in {out} used other settings; rerun without "
-            "--resume (replaces its outputs) or use another --out"
-        )
-    start = 0
-    segments: list[str] = []
-    run.reset()
-    prog_path = work / "progress.json"
-    if resume and prog_path.exists():
-        prog = _read_json(prog_path, run)
-        if prog.get("fingerprint") != fp:
-            run.close()
-            raise InputError(
-                f"{prog_path}: the partial run in {out} used other settings; "
-                "rerun without --resume (discards it) or use another --out"
-            )
-        try:
-            start = int(prog["frames_done"])
-            segments = [str(name) for name in prog["segments"]]
-            missing = [n for n in segments if not (work / n).is_file()]
-            if missing:
-                raise ValueError(f"segment file(s) {', '.join(missing)} missing")
-            if not 0 < start <= total:
-                raise ValueError(f"frames_done {start} is not in 1..{total}")
-            snapshot = load_file(str(work / "snapshot.safetensors"))
-            run.load_snapshot_tensors(snapshot)
-        except Exception as exc:
-            run.close()
-            raise InputError(
-                f"{work}: the partial run cannot be resumed ({type(exc).__name__}: {exc}); "
-                "rerun without --resume (discards it) or use another --out"
-            ) from exc
-    elif work.exists():
-        shutil.rmtree(work)
-    work.mkdir(parents=True, exist_ok=True)
-    if start:
-        print(f"resuming {out} at frame {start}/{total}", file=sys.stderr)
-
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=total, initial=start, unit="frame", desc=run.label, dynamic_ncols=True)
-    seg = Segment(start)
-    preprocessing: str | None = None
-    t0 = time.perf_counter()
-    done_here = 0
-    stopped = False
-    last = start
     try:
-        for fr in iter_stream(stream, stride=stride, max_frames=frames, start=start):
-            pred = run.step(fr.image)
-            if preprocessing is None:
-                preprocessing = detect_preprocessing(fr.image, np.asarray(pred.rgb))
-            pts, cols = select_points(
-                np.asarray(pred.pts3d_world),
-                np.asarray(pred.conf),
-                np.asarray(pred.rgb),
-                conf_quantile,
-                points_per_frame,
-                seed=fr.index,
+        settings = {
+            "backbone": backbone,
+            "config": config,
+            "weights": weights,
+            "policy": run.policy.to_yaml(),
+            "stream": str(Path(stream).resolve()),
+            "stream_content": stream_fingerprint(stream),
+            "frames": frames,
+            "stride": stride,
+            "streamer_options": dict(streamer_options or {}),
+            "points_per_frame": points_per_frame,
+            "conf_quantile": conf_quantile,
+        }
+        fp = json_fingerprint(settings)
+        done_path = out / "run.json"
+        if resume and done_path.exists() and not (work / "progress.json").exists():
+            prev = _read_json(done_path, run)
+            if prev.get("fingerprint") == fp:
+                run.close()
+                print(f"{out}: run already complete ({prev.get('frames')} frames)", file=sys.stderr)
+                return prev
+            run.close()
+            raise InputError(
+                f"{done_path}: the finished run in {out} used other settings; rerun without "
+                "--resume (replaces its outputs) or use another --out"
             )
-            mask = run.last_mask()
-            seg.add(
-                t=np.int64(fr.timestamp_ns if fr.timestamp_ns is not None else fr.index),
-                rgb=np.asarray(pred.rgb, np.uint8),
-                depth=np.asarray(pred.depth, np.float32),
-                conf=np.asarray(pred.conf, np.float32),
-                pose=np.asarray(pred.camera_pose, np.float64),
-                gt_pose=np.full((4, 4), np.nan) if fr.pose is None else fr.pose,
-                intrinsics=k_at_prediction(
-                    fr.intrinsics, fr.image.shape[:2], np.asarray(pred.depth).shape, preprocessing
-                ),
-                counts=run.write_counts(),
-                mask=np.zeros(0, bool) if mask is None else mask,
-                points=pts,
-                colors=cols,
-                npoints=np.int64(pts.shape[0]),
-            )
-            last = fr.index + 1
-            done_here += 1
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(fps=f"{done_here / max(time.perf_counter() - t0, 1e-9):.1f}")
-            if len(seg) >= snapshot_every or last == total:
-                name = f"seg_{seg.first:08d}.npz"
-                seg.save(work / name)
-                if name not in segments:
-                    segments.append(name)
-                with atomic_path(work / "snapshot.safetensors") as tmp:
-                    save_file(run.snapshot_tensors(), str(tmp))
-                write_json(
-                    prog_path, {"fingerprint": fp, "frames_done": last, "segments": segments}
+        start = 0
+        segments: list[str] = []
+        run.reset()
+        prog_path = work / "progress.json"
+        if resume and prog_path.exists():
+            prog = _read_json(prog_path, run)
+            if prog.get("fingerprint") != fp:
+                run.close()
+                raise InputError(
+                    f"{prog_path}: the partial run in {out} used other settings; "
+                    "rerun without --resume (discards it) or use another --out"
                 )
-                seg = Segment(last)
-            if stop_after is not None and done_here >= stop_after:
-                stopped = True
-                break
-    finally:
-        if bar is not None:
-            bar.close()
-        counts = run.write_counts()
-        run.close()
-    elapsed = time.perf_counter() - t0
-    summary: dict[str, Any] = {
-        "fingerprint": fp,
-        "settings": settings,
-        "policy": run.label,
-        "frames": last,
-        "total_frames": total,
-        "fps_this_session": done_here / max(elapsed, 1e-9),
-        "write_counts": counts.tolist(),
-    }
-    if stopped and last < total:
-        summary["interrupted"] = True
+            try:
+                start = int(prog["frames_done"])
+                segments = [str(name) for name in prog["segments"]]
+                missing = [n for n in segments if not (work / n).is_file()]
+                if missing:
+                    raise ValueError(f"segment file(s) {', '.join(missing)} missing")
+                if not 0 < start <= total:
+                    raise ValueError(f"frames_done {start} is not in 1..{total}")
+                snapshot = load_file(str(work / "snapshot.safetensors"))
+                restore_snapshot(run, snapshot, work / "snapshot.safetensors")  # checks first
+            except Exception as exc:
+                run.close()
+                raise InputError(
+                    f"{work}: the partial run cannot be resumed ({type(exc).__name__}: {exc}); "
+                    "rerun without --resume (discards it) or use another --out"
+                ) from exc
+        elif work.exists():
+            shutil.rmtree(work)
+        work.mkdir(parents=True, exist_ok=True)
+        if start:
+            print(f"resuming {out} at frame {start}/{total}", file=sys.stderr)
+
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=total, initial=start, unit="frame", desc=run.label, dynamic_ncols=True)
+        seg = Segment(start)
+        preprocessing: str | None = None
+        t0 = time.perf_counter()
+        done_here = 0
+        stopped = False
+        last = start
+        try:
+            for fr in iter_stream(stream, stride=stride, max_frames=frames, start=start):
+                pred = run.step(fr.image)
+                if preprocessing is None:
+                    preprocessing = detect_preprocessing(fr.image, np.asarray(pred.rgb))
+                pts, cols = select_points(
+                    np.asarray(pred.pts3d_world),
+                    np.asarray(pred.conf),
+                    np.asarray(pred.rgb),
+                    conf_quantile,
+                    points_per_frame,
+                    seed=fr.index,
+                )
+                mask = run.last_mask()
+                seg.add(
+                    t=np.int64(fr.timestamp_ns if fr.timestamp_ns is not None else fr.index),
+                    rgb=np.asarray(pred.rgb, np.uint8),
+                    depth=np.asarray(pred.depth, np.float32),
+                    conf=np.asarray(pred.conf, np.float32),
+                    pose=np.asarray(pred.camera_pose, np.float64),
+                    gt_pose=np.full((4, 4), np.nan) if fr.pose is None else fr.pose,
+                    intrinsics=k_at_prediction(
+                        fr.intrinsics,
+                        fr.image.shape[:2],
+                        np.asarray(pred.depth).shape,
+                        preprocessing,
+                    ),
+                    counts=run.write_counts(),
+                    mask=np.zeros(0, bool) if mask is None else mask,
+                    points=pts,
+                    colors=cols,
+                    npoints=np.int64(pts.shape[0]),
+                )
+                last = fr.index + 1
+                done_here += 1
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(fps=f"{done_here / max(time.perf_counter() - t0, 1e-9):.1f}")
+                if len(seg) >= snapshot_every or last == total:
+                    name = f"seg_{seg.first:08d}.npz"
+                    seg.save(work / name)
+                    if name not in segments:
+                        segments.append(name)
+                    with atomic_path(work / "snapshot.safetensors") as tmp:
+                        save_file(run.snapshot_tensors(), str(tmp))
+                    write_json(
+                        prog_path, {"fingerprint": fp, "frames_done": last, "segments": segments}
+                    )
+                    seg = Segment(last)
+                if stop_after is not None and done_here >= stop_after:
+                    stopped = True
+                    break
+        finally:
+            if bar is not None:
+                bar.close()
+            counts = run.write_counts()
+            run.close()
+        elapsed = time.perf_counter() - t0
+        summary: dict[str, Any] = {
+            "fingerprint": fp,
+            "settings": settings,
+            "policy": run.label,
+            "frames": last,
+            "total_frames": total,
+            "fps_this_session": done_here / max(elapsed, 1e-9),
+            "write_counts": counts.tolist(),
+        }
+        if stopped and last < total:
+            summary["interrupted"] = True
+            return summary
+        assemble(out, work, segments, max_points)
+        write_json(out / "run.json", summary)
+        shutil.rmtree(work)
         return summary
-    assemble(out, work, segments, max_points)
-    write_json(out / "run.json", summary)
-    shutil.rmtree(work)
-    return summary
+    except BaseException:
+        _remove_debris(out, created)
+        raise
+
+
+def _precheck_out(out: Path) -> None:
+    """The side-effect-free part of ``check_out_dir``: refuse a non-folder ``--out``, or one
+    whose nearest existing ancestor cannot be written, before any model is built."""
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder; give a folder path")
+    probe = out
+    while not probe.exists() and probe.parent != probe:
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise InputError(f"--out {out}: cannot create the folder: {probe} is not a folder")
+    if probe.exists() and not os.access(probe, os.W_OK | os.X_OK):
+        what = "the output folder" if probe == out else f"its parent {probe}"
+        raise InputError(f"--out {out}: {what} is not writable")
+
+
+def _remove_debris(out: Path, created: bool) -> None:
+    """After a failed run: drop a ``.work`` that cannot be resumed (no ``progress.json``), and
+    ``out`` itself if this run created it and it is left empty. A resumable snapshot stays."""
+    work = out / ".work"
+    if work.is_dir() and not (work / "progress.json").exists():
+        shutil.rmtree(work, ignore_errors=True)
+    if created:
+        with contextlib.suppress(OSError):
+            out.rmdir()  # only succeeds when empty
 
 
 def run_main(args: argparse.Namespace) -> int:

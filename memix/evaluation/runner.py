@@ -282,8 +282,15 @@ class PolicyRun:
 
 
 def parse_options(items: list[str] | None, flag: str = "--streamer-opt") -> dict[str, Any]:
-    """``["crop=false", "size=512"]`` → ``{"crop": False, "size": 512}`` (values parsed as YAML)."""
+    """``["crop=false", "size=512"]`` → ``{"crop": False, "size": 512}`` (values parsed as YAML,
+    within the policy reader's limits on depth and alias expansion).
+
+    Raises:
+        InputError: not ``KEY=VALUE``, or the value is not (bounded) YAML.
+    """
     import yaml
+
+    from memix._policy_yaml import YamlLimitError, load_value
 
     out: dict[str, Any] = {}
     for item in items or []:
@@ -291,7 +298,8 @@ def parse_options(items: list[str] | None, flag: str = "--streamer-opt") -> dict
         if not sep or not key.strip():
             raise InputError(f"{flag} {item!r}: expected KEY=VALUE, e.g. crop=false")
         try:
-            out[key.strip()] = yaml.safe_load(value)
+            out[key.strip()] = load_value(value)
         except yaml.YAMLError as exc:
-            raise InputError(f"{flag} {item!r}: the value is not YAML: {exc}") from exc
+            why = "is refused" if isinstance(exc, YamlLimitError) else "is not YAML"
+            raise InputError(f"{flag} {item!r}: the value {why}: {exc}") from exc
     return out

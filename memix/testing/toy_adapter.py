@@ -33,6 +33,7 @@ from memix.adapter import (
 )
 from memix.errors import InputError, InputFileNotFoundError
 from memix.patching import add_forward_hook, add_forward_pre_hook, capture_sdpa, patch_method
+from memix.snapshots import count_problem, float_problem
 from memix.testing.toy import CONFIGS, ToyRecurrentModel, ToyStreamState
 
 __all__ = ["ToyAdapter", "ToyStreamer"]
@@ -291,20 +292,32 @@ class ToyStreamer:
         return {k: v.detach().cpu().contiguous() for k, v in out.items()}
 
     def _check_snapshot(self, tensors: dict[str, Tensor]) -> None:
-        """Every recurrent-state tensor must be there with this model's shape."""
+        """Every recurrent-state tensor must be there with this model's shape and dtype and
+        finite values; ``frame`` must be an integer ≥ 0 (checked before anything changes)."""
         ref = self.model.init_stream(1)
         needed = ("mem", "init_state_feat", "init_mem", "frame")
         problems = [f"missing {k}" for k in needed if k not in tensors]
         for k in ("state_feat", "mem", "init_state_feat", "init_mem"):
-            want = tuple(getattr(ref, k).shape)
-            if k in tensors and tuple(tensors[k].shape) != want:
-                problems.append(f"{k}: snapshot {tuple(tensors[k].shape)} vs this model {want}")
-        if problems:
+            want = getattr(ref, k)
+            if k not in tensors:
+                continue
+            if tuple(tensors[k].shape) != tuple(want.shape):
+                problems.append(
+                    f"{k}: snapshot {tuple(tensors[k].shape)} vs this model {tuple(want.shape)}"
+                )
+            else:
+                problems.append(float_problem(k, tensors[k], want.dtype))
+        if "frame" in tensors:
+            problems.append(count_problem("frame", tensors["frame"], scalar=True))
+        found = [p for p in problems if p]
+        if found:
             raise InputError(
-                "toy streamer: the snapshot does not fit this model (" + "; ".join(problems) + ")"
+                "toy streamer: the snapshot does not fit this model (" + "; ".join(found) + ")"
             )
 
     def load_state_tensors(self, tensors: dict[str, Tensor]) -> None:
+        """Restore :meth:`state_tensors`; an unfit snapshot is an :class:`InputError` listing
+        every problem (shape, dtype, NaN / inf, a bad frame counter)."""
         device = next(self.model.parameters()).device
         if "state_feat" in tensors:
             self._check_snapshot(tensors)

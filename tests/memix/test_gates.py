@@ -175,3 +175,24 @@ def test_missing_attention_is_a_clear_error() -> None:
     session.begin_frame(FrameTokens(False, x, lambda: z, lambda: z, lambda: z))
     with pytest.raises(RuntimeError, match=r"ttt3r gate: no state→image cross-attention.*frame 0"):
         session.commit(x, x)
+
+
+def test_gate_snapshot_entries_are_checked_before_they_are_used() -> None:
+    from memix.errors import InputError
+
+    spec = StateSpec(num_tokens=4, dim=6, num_layers=1, num_prefix_keys=1)
+    gate = Ttsa3rGate(Ttsa3rGate.Params(), spec)
+    for bad, message in [
+        ({"cand.x": torch.ones(1, 4, 6)}, "cand.x is not cand.<layer> (an integer layer index"),
+        ({"cur_frame": torch.tensor(-2)}, "cur_frame is -2; expected an integer scalar ≥ 0"),
+        ({"cur_frame": torch.tensor(1.5)}, "cur_frame is float32; expected an integer scalar"),
+        (
+            {"prev_feat": torch.ones(1, 3, 5, dtype=torch.long)},
+            "prev_feat is int64; expected floating-point",
+        ),
+    ]:
+        with pytest.raises(InputError, match=r"^ttsa3r gate: unfit snapshot entries: ") as exc:
+            gate.load_state_tensors(bad)
+        assert message in str(exc.value)
+    gate.load_state_tensors({"cand.-1": torch.ones(1, 4, 6), "cand.0": torch.ones(1, 4, 6)})
+    assert sorted(gate._prev_cand) == [-1, 0]

@@ -402,6 +402,12 @@ def test_a_folder_is_not_a_policy_file(tmp_path, monkeypatch, regs):
          "yes/no/on/off as booleans). Valid values: masked, full."),
         ("seed: 18446744073709551616\n", "<string>:1:7: seed: Input should be less than or "
          "equal to 18446744073709551615 (got 18446744073709551616)"),
+        ("version: yes\n", "<string>:1:10: version: True (bool) is not allowed (YAML reads "
+         "yes/no/on/off/true/false as booleans): write 1. Valid values: 1."),
+        ("version: false\n", "<string>:1:10: version: False (bool) is not allowed (YAML reads "
+         "yes/no/on/off/true/false as booleans): write 1. Valid values: 1."),
+        ("version: 1.0\n", "<string>:1:10: version: 1.0 (float) is not allowed: write 1. "
+         "Valid values: 1."),
     ],
 )  # fmt: skip
 def test_literal_type_slips_and_seed_range_are_explained(text, message, regs):
@@ -409,6 +415,45 @@ def test_literal_type_slips_and_seed_range_are_explained(text, message, regs):
         load_policy(text, registries=regs)
     assert str(exc.value) == message
     assert load_policy("seed: 18446744073709551615\n", registries=regs).seed == 2**64 - 1
+
+
+@pytest.mark.parametrize(
+    ("source", "message"),
+    [
+        ("", "empty policy path '': give a policy .yaml file, a preset name (cut3r, "),
+        ("  ", "empty policy path '  ': give a policy .yaml file, a preset name (cut3r, "),
+        ("/dev/null", "/dev/null: is not a regular file (it is a character device); give a "
+         "policy .yaml file or a preset name (cut3r, "),
+        (Path("/dev/null"), "/dev/null: is not a regular file (it is a character device)"),
+        (Path("nope.yaml"), "nope.yaml: no such policy file"),
+    ],
+)  # fmt: skip
+def test_empty_and_special_paths_are_named(source, message, regs):
+    with pytest.raises(PolicyError) as exc:
+        load_policy(source, registries=regs)
+    assert str(exc.value).startswith(message), str(exc.value)
+
+
+def test_a_path_like_folder_is_not_a_policy_file(tmp_path, regs):
+    with pytest.raises(PolicyError, match=r": is a folder, not a policy file; give a \.yaml"):
+        load_policy(tmp_path, registries=regs)
+
+
+def test_grid_block_is_checked_without_a_backbone(tmp_path, regs):
+    src, err = _error(tmp_path, "partition: {name: grid, params: {block: [0, 2]}}\n", regs)
+    assert str(err) == (
+        f"{src}:1:42: partition.params.block[0]: partition 'grid': Input should be greater "
+        "than or equal to 1 (got 0)"
+    )
+    _, err = _error(tmp_path, "partition: {name: grid, params: {block: [-1, 0]}}\n", regs)
+    assert [i.dotted for i in err.issues] == [
+        "partition.params.block[0]",
+        "partition.params.block[1]",
+    ]
+    _, err = _error(tmp_path, "partition: {name: grid, params: {block: [2]}}\n", regs)
+    assert str(err).endswith(
+        "partition.params.block[1]: partition 'grid': item [1] is missing (got [2])"
+    )
 
 
 def test_an_anchor_outside_the_partition_fails_when_built(regs):

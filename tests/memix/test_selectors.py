@@ -159,6 +159,7 @@ def test_resolve_k(k, p, count) -> None:
     [
         {"k": 1.5},
         {"k": 0.0},
+        {"k": -3},  # a typo for 3: it used to write nothing, silently
         {"k": "a/b"},
         {"k": "3/0"},
         {"k": True},
@@ -175,3 +176,9 @@ def test_all_and_none() -> None:
     scores = torch.randn(3, 5)
     assert AllSelector(AllSelector.Params(), SPEC)(scores, _gen()).all()
     assert not NoneSelector(NoneSelector.Params(), SPEC)(scores, _gen()).any()
+
+
+def test_a_number_yaml_read_as_text_is_explained() -> None:
+    """PyYAML (YAML 1.1) reads ``k: 1e-3`` as the string '1e-3'."""
+    with pytest.raises(ValidationError, match=r"write it as a decimal \(0\.001\) or as 1\.0e-3"):
+        KParams(k="1e-3")

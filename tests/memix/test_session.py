@@ -295,3 +295,43 @@ def test_random_k_session_reset_reseeds_and_seed_changes_masks() -> None:
     other = masks(UpdateSession(policy.override({"seed": 1}), SPEC))
     assert not all(torch.equal(m, n) for m, n in zip(first[1:], other[1:]))
     assert all(int(m.sum()) == 11 for m in first[1:])
+
+
+@pytest.mark.parametrize(
+    ("key", "make", "message"),
+    [
+        ("write_counts", lambda t: t.float() + 0.5, "write_counts is float32; expected an integer"),
+        (
+            "write_counts",
+            lambda t: t.index_fill(0, torch.tensor([2]), -1),
+            "write_counts holds -1; expected an integer tensor of counts ≥ 0",
+        ),
+        ("frame_index", lambda t: t - 9, "frame_index is -6; expected an integer scalar ≥ 0"),
+        ("frame_index", lambda t: t.double(), "frame_index is float64; expected an integer"),
+        ("diagnostic_frames", lambda t: t[None], "diagnostic_frames has shape (1,); expected"),
+        ("generator", lambda t: t[:10], "generator is uint8 (10,); expected the CPU generator"),
+        ("generator", torch.zeros_like, "generator is not a valid CPU generator state"),
+        ("gate.prev_feat", lambda t: t * float("nan"), "gate.prev_feat holds NaN or inf values"),
+    ],
+)
+def test_an_unfit_session_snapshot_is_refused_before_anything_changes(key, make, message) -> None:
+    from memix.errors import InputError
+
+    gen = torch.Generator().manual_seed(3)
+    x = torch.randn(1, 12, 4, generator=gen)
+    a = UpdateSession(load_policy("ttsa3r_memix"), SPEC)
+    for first in (True, False, False):
+        a.begin_frame(_tokens(x, torch.randn(1, 6, 4, generator=gen), first))
+        for layer in range(2):  # q [B, H, S, d], k [B, H, 1 + N, d] (N = 3 image tokens)
+            a.attention(layer, torch.randn(1, 2, 12, 3), torch.randn(1, 2, 4, 3), 0.5)
+        a.commit(x, x + 1)
+    snap = a.state_tensors()
+    snap[key] = make(snap[key])
+    b = UpdateSession(load_policy("ttsa3r_memix"), SPEC)
+    before = b.state_tensors()
+    with pytest.raises(InputError) as exc:
+        b.load_state_tensors(snap)
+    assert str(exc.value).startswith("session snapshot: ") and message in str(exc.value)
+    after = b.state_tensors()
+    assert after.keys() == before.keys()
+    assert all(torch.equal(after[k], before[k]) for k in before)

@@ -145,7 +145,12 @@ def test_cli_convert_and_info(official_ckpt, tmp_path, capsys):
     assert cli.main(["cut3r", "info", str(out)]) == 0
     text = capsys.readouterr().out
     assert "cut3r-tiny-224linear" in text and "state_size: 56" in text
-    assert cli.main(["cut3r", "info", str(tmp_path / "missing.safetensors")]) == 1
+    missing = tmp_path / "missing.safetensors"
+    for extra in ([], ["--json"]):  # the error goes to stderr: stdout stays parseable JSON
+        assert cli.main(["cut3r", "info", str(missing), *extra]) == 2
+        captured = capsys.readouterr()
+        assert captured.out == "" and "Traceback" not in captured.err
+        assert captured.err.startswith(f"memix: error: {missing}") and captured.err.count("\n") == 1
 
 
 def test_half_precision_file_loads_as_float32(tmp_path, tiny_linear):

@@ -123,18 +123,23 @@ def test_cli_run_with_a_bad_checkpoint_is_one_message(tmp_path, state, capsys) -
 def test_convert_refuses_bad_input_and_leaves_no_partial_output(tmp_path, state, capsys) -> None:
     plain = tmp_path / "plain.pth"
     torch.save(state, plain)
-    assert cli.main(["cut3r", "convert", str(plain), str(tmp_path / "o.safetensors")]) == 1
+
+    def refused(argv: list[str]) -> str:  # memix: error: … on stderr, exit 2, stdout empty
+        assert cli.main(["cut3r", "convert", *argv]) == 2
+        captured = capsys.readouterr()
+        assert captured.out == "" and captured.err.startswith("memix: error: ")
+        assert "Traceback" not in captured.err
+        return captured.err
+
     assert (
-        "memix cut3r convert: cannot infer the configuration from the tensor shapes "
+        "cannot infer the configuration from the tensor shapes "
         "(unsupported CUT3R configuration: state_dec: width 96 / 16 heads"
-    ) in capsys.readouterr().out
-    assert cli.main(["cut3r", "convert", str(plain), str(tmp_path / "o.st"), "--config", "x"]) == 1
-    assert "memix cut3r convert: unknown CUT3R configuration 'x'" in capsys.readouterr().out
+    ) in refused([str(plain), str(tmp_path / "o.safetensors")])
+    err = refused([str(plain), str(tmp_path / "o.st"), "--config", "x"])
+    assert "unknown CUT3R configuration 'x'" in err
     missing_dir = tmp_path / "no" / "o.safetensors"
-    assert cli.main(["cut3r", "convert", str(plain), str(missing_dir)]) == 1
-    assert (
-        f"{missing_dir}: the folder {missing_dir.parent} does not exist" in capsys.readouterr().out
-    )
+    err = refused([str(plain), str(missing_dir)])
+    assert f"{missing_dir}: the folder {missing_dir.parent} does not exist" in err
     name = "decoder_embed.weight"
     nan = dict(state, **{name: torch.full_like(state[name], float("nan"))})
     torch.save(nan, tmp_path / "nan.pth")
@@ -162,7 +167,8 @@ def test_snapshot_of_another_pose_memory_size_is_refused(tiny_linear, tmp_path) 
         with pytest.raises(CheckpointError) as exc:
             s2.load_state(tmp_path / "snap.safetensors")
         text = str(exc.value)
-        assert text.startswith("the snapshot was taken with another CUT3R configuration: ")
+        snap = tmp_path / "snap.safetensors"
+        assert text.startswith(f"{snap}: the snapshot was taken with another CUT3R configuration: ")
         assert "model.mem: snapshot (1, 16, 192) vs this model (1, 8, 192)" in text
         with pytest.raises(CheckpointError, match="no such stream snapshot file") as missing:
             s2.load_state(tmp_path / "absent.safetensors")

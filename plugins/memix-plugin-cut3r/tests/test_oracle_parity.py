@@ -74,7 +74,12 @@ def test_parity_cli(capsys):
     assert cli.main(["cut3r", "parity", "--only", "cut3r_tiny224linear"]) == 0
     out = capsys.readouterr().out
     assert "PASS  cut3r_tiny224linear" in out and "1/1 fixtures pass" in out
-    assert cli.main(["cut3r", "parity", "--only", "no-such-fixture"]) == 1
+    assert cli.main(["cut3r", "parity", "--only", "no-such-fixture"]) == 2  # a user error
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err.startswith(
+        "memix: error: cut3r parity: no fixture whose name contains 'no-such-fixture' under "
+    )
 
 
 def test_frame_statistic_values_and_zero_reference_frames():

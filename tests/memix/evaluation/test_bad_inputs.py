@@ -57,6 +57,10 @@ def _case(tmp: Path, stream: Path, name: str) -> tuple[list[str], str]:
     if name == "out is a file":
         out.write_text("x")
         return _run_argv(stream, out), f"--out {out}: exists and is not a folder"
+    if name == "out under a file":
+        (tmp / "f").write_text("x")
+        bad = tmp / "f" / "out"
+        return _run_argv(stream, bad), f"--out {bad}: cannot create the folder: {tmp / 'f'} is not"
     if name == "config":
         return (
             _run_argv(stream, out, "--config", "toy-huge"),
@@ -93,6 +97,7 @@ def _case(tmp: Path, stream: Path, name: str) -> tuple[list[str], str]:
         "option syntax",
         "option unknown",
         "out is a file",
+        "out under a file",
         "config",
         "device",
         "cuda index",
@@ -109,8 +114,8 @@ def test_run_refuses_bad_input_with_one_message(name, streams, tmp_path, capsys)
     assert err.startswith("memix: error: ") and fragment in err, err
     if name == "cuda index":
         assert "CUDA is not available here" in err or "CUDA device(s) (cuda:0..cuda:" in err
-    if name in ("missing stream", "stride", "frames", "snapshot-every", "points", "quantile"):
-        assert not (tmp_path / "out").exists()  # refused before the output folder is made
+    if name != "out is a file":  # every argument is checked before the output folder is made
+        assert not (tmp_path / "out").exists()
 
 
 def _partial(stream: Path, out: Path, **kw) -> dict:
@@ -188,6 +193,32 @@ def test_interrupt_while_writing_outputs_leaves_no_partial_file(
     for name in ("predictions.mcap", "points.ply", "trajectory.tum"):
         assert (out / name).read_bytes() == (ref / name).read_bytes(), name
     assert json.loads((out / "run.json").read_text())["frames"] == 8
+
+
+@pytest.mark.parametrize("fail_at", [1, 5])
+def test_a_run_failing_mid_stream_leaves_no_empty_folder(
+    fail_at, streams, tmp_path, monkeypatch
+) -> None:
+    """Before the first snapshot a failed run leaves nothing; after it, the resumable .work."""
+    from memix.evaluation.runner import PolicyRun
+
+    real, calls = PolicyRun.step, []
+
+    def failing(self, image):
+        calls.append(1)
+        if len(calls) == fail_at:
+            raise KeyboardInterrupt
+        return real(self, image)
+
+    monkeypatch.setattr(PolicyRun, "step", failing)
+    out = tmp_path / "new" / "out"
+    with pytest.raises(KeyboardInterrupt):
+        _partial(streams[0], out)
+    if fail_at == 1:
+        assert not out.exists()
+    else:  # frames 0..2 were snapshotted: --resume can continue
+        assert sorted(p.name for p in out.iterdir()) == [".work"]
+        assert (out / ".work" / "progress.json").exists()
 
 
 def _stream_with(path: Path, change) -> Path:

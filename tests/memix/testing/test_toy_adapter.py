@@ -83,3 +83,30 @@ def test_snapshot_of_another_toy_size_is_refused() -> None:
     del snap["mem"]
     with pytest.raises(InputError, match=r"\(missing mem; "):
         tiny.load_state_tensors(snap)
+
+
+@pytest.mark.parametrize(
+    ("key", "make", "message"),
+    [
+        ("state_feat", torch.Tensor.half, "state_feat is float16; this model's state is float32"),
+        ("mem", torch.Tensor.double, "mem is float64; this model's state is float32"),
+        ("init_state_feat", torch.Tensor.long, "init_state_feat is int64; this model's state"),
+        ("state_feat", lambda t: t * float("nan"), "state_feat holds NaN or inf values"),
+        ("frame", lambda t: t - 5, "frame is -4; expected an integer scalar ≥ 0"),
+        ("frame", torch.Tensor.float, "frame is float32; expected an integer scalar ≥ 0"),
+    ],
+)
+def test_a_snapshot_of_another_dtype_or_with_nan_is_refused(key, make, message) -> None:
+    import numpy as np
+
+    adapter = ToyAdapter()
+    streamer = adapter.streamer(adapter.build("toy-tiny"))
+    streamer.step(np.zeros((16, 16, 3), np.uint8))
+    snap = streamer.state_tensors()
+    snap[key] = make(snap[key])
+    fresh = adapter.streamer(adapter.build("toy-tiny"))
+    with pytest.raises(InputError) as exc:
+        fresh.load_state_tensors(snap)
+    assert str(exc.value).startswith("toy streamer: the snapshot does not fit this model (")
+    assert message in str(exc.value)
+    assert fresh.stream is None  # nothing was restored

@@ -18,15 +18,9 @@ from typing import Any
 
 import torch
 
-from .errors import (
-    CheckpointError,
-    existing_file,
-    non_finite_tensors,
-    non_finite_text,
-    not_safetensors,
-)
+from .errors import CheckpointError, existing_file, non_finite_tensors, not_safetensors
 from .model.config import NAMED_CONFIGS, Cut3rConfig
-from .safetensors_io import check_state_dict, load_safetensors, mmap_safetensors
+from .safetensors_io import check_state_dict, float32_state, load_safetensors, mmap_safetensors
 
 __all__ = [
     "CheckpointError",
@@ -239,9 +233,9 @@ def convert(
         META_CONFIG_NAME: config_name_of(cfg) or "",
         "source": Path(src).name,
     }
-    nonfinite = non_finite_tensors(flat)
-    if nonfinite:
-        raise CheckpointError(f"{src}: {non_finite_text(nonfinite)}")
+    _, problems = float32_state(flat)  # what loading would refuse: NaN / inf, float32 overflow
+    if problems:
+        raise CheckpointError(f"{src}: " + "; ".join(problems))
     tmp = dst.with_name(f".{dst.name}.tmp")
     try:
         save_file(flat, str(tmp), metadata=meta)
@@ -285,26 +279,27 @@ def config_from_file(path: str | os.PathLike) -> Cut3rConfig | None:
 
 
 def info(path: str | os.PathLike) -> dict[str, Any]:
-    """Summary of a converted ``.safetensors`` or an official ``.pth`` checkpoint."""
+    """Summary of a converted ``.safetensors`` or an official ``.pth`` checkpoint.
+
+    ``problems`` lists what loading would refuse: tensors missing, unexpected or mis-shaped
+    for the configuration, NaN / inf values, float64 values beyond float32's range."""
     path = Path(path)
     existing_file(path)
     if path.suffix == ".safetensors":
-        from safetensors import safe_open
-
         meta = read_metadata(path)
-        with safe_open(str(path), framework="pt") as f:
-            shapes = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}  # noqa: SIM118
-            dtypes = sorted({str(f.get_slice(k).get_dtype()) for k in f.keys()})  # noqa: SIM118
+        sd = mmap_safetensors(path)  # validates the header as loading does
         cfg = config_from_file(path)
         fmt = meta.get(META_FORMAT, "safetensors (no memix metadata)")
         if cfg is None:
-            cfg = _config_from_shapes({k: torch.empty(s, device="meta") for k, s in shapes.items()})
+            cfg = _config_from_shapes(
+                {k: torch.empty(v.shape, device="meta") for k, v in sd.items()}
+            )
     else:
         sd, args = read_official(path)
-        shapes = {k: tuple(v.shape) for k, v in sd.items()}
-        dtypes = sorted({str(v.dtype) for v in sd.values()})
         cfg = infer_config(sd, args)
         fmt = "official CUT3R checkpoint (pickle, read with weights_only=True)"
+    shapes = {k: tuple(v.shape) for k, v in sd.items()}
+    dtypes = sorted({str(v.dtype) for v in sd.values()})
     problems: list[str] = []
     try:
         check_state_dict(
@@ -314,6 +309,7 @@ def info(path: str | os.PathLike) -> dict[str, Any]:
         )
     except CheckpointError as e:
         problems = str(e).splitlines()[1:]
+    problems += float32_state(sd)[1]  # values loading would refuse (reads every tensor once)
     n_el = 0
     for s in shapes.values():
         k = 1

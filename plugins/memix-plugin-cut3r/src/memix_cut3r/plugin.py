@@ -7,6 +7,10 @@ held-out synthetic stream) and the CLI commands::
     memix cut3r convert IN.pth OUT.safetensors   # official checkpoint → safetensors
     memix cut3r info FILE                         # configuration and tensor summary
     memix cut3r parity [DIR]                      # replay the oracle parity fixtures
+
+A bad file or argument raises a :class:`memix.errors.MemixError` (``CheckpointError`` is one),
+which ``memix.cli.main`` prints as ``memix: error: …`` on stderr with exit status 2, so stdout
+(``info --json``) only ever holds results. ``parity`` exits 1 when a fixture fails.
 """
 
 from __future__ import annotations
@@ -55,27 +59,21 @@ def register_commands(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _cmd_convert(args: argparse.Namespace) -> int:
-    from .checkpoint import CheckpointError, convert
+    """Convert; a ``CheckpointError`` propagates to the CLI (stderr, exit 2)."""
+    from .checkpoint import convert
 
-    try:
-        cfg, n = convert(args.input, args.output, config=args.config)
-    except CheckpointError as e:
-        print(f"memix cut3r convert: {e}")
-        return 1
+    cfg, n = convert(args.input, args.output, config=args.config)
     print(f"wrote {args.output}: {n} tensors, head {cfg.head_type}, state {cfg.state_size}")
     return 0
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
+    """Print the summary; a ``CheckpointError`` propagates to the CLI (stderr, exit 2)."""
     import json
 
-    from .checkpoint import CheckpointError, info
+    from .checkpoint import info
 
-    try:
-        d = info(args.file)
-    except CheckpointError as e:
-        print(f"memix cut3r info: {e}")
-        return 1
+    d = info(args.file)
     if args.json:
         print(json.dumps(d, indent=1))
         return 0
@@ -93,15 +91,18 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_parity(args: argparse.Namespace) -> int:
+    """Replay fixtures; exit 1 if any fails. No fixture found is an :class:`InputError`."""
     from pathlib import Path
+
+    from memix.errors import InputError
 
     from . import oracle
 
     root = Path(args.dir) if args.dir else oracle.default_oracle_dir()
     paths = [p for p in oracle.discover_fixtures(root) if not args.only or args.only in p.name]
     if not paths:
-        print(f"memix cut3r parity: no fixture under {root}")
-        return 1
+        only = f" whose name contains {args.only!r}" if args.only else ""
+        raise InputError(f"cut3r parity: no fixture{only} under {root}")
     failed = 0
     for p in paths:
         fx = oracle.load_fixture(p)

@@ -1,28 +1,29 @@
 """Strict, memory-mapped loading of safetensors weights into a model.
 
 :func:`mmap_safetensors` maps a file copy-on-write (nothing is read until used);
-:func:`load_safetensors` checks names, shapes, dtype kinds and finiteness against the model
-and lists every mismatch in one :class:`~memix_cut3r.errors.CheckpointError`.
+:func:`load_safetensors` checks names, shapes, dtype kinds and finiteness (after narrowing to the
+model's float32) against the model and lists every mismatch in one
+:class:`~memix_cut3r.errors.CheckpointError`.
 """
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from .errors import (
-    CheckpointError,
-    existing_file,
-    non_finite_tensors,
-    non_finite_text,
-    not_safetensors,
-)
+from .errors import CheckpointError, existing_file, non_finite_tensors, non_finite_text
+from .safetensors_header import read_header
 
-__all__ = ["check_state_dict", "load_safetensors", "mmap_safetensors"]
+__all__ = [
+    "TENSOR_ALIGNMENT",
+    "check_state_dict",
+    "float32_state",
+    "load_safetensors",
+    "mmap_safetensors",
+]
 
 
 def check_state_dict(sd: dict[str, Any], expected: dict[str, tuple[int, ...]], source: str) -> None:
@@ -54,78 +55,72 @@ at this alignment, because some BLAS kernels give alignment-dependent last bits 
 small-matrix GEMM on AMD EPYC, seen): a model loaded from a file then computes exactly
 what the same weights compute in memory."""
 
-_ST_DTYPES = {
-    "F64": torch.float64,
-    "F32": torch.float32,
-    "F16": torch.float16,
-    "BF16": torch.bfloat16,
-    "I64": torch.int64,
-    "I32": torch.int32,
-    "I16": torch.int16,
-    "I8": torch.int8,
-    "U8": torch.uint8,
-    "BOOL": torch.bool,
-}
-
 
 def mmap_safetensors(path: str | os.PathLike) -> dict[str, torch.Tensor]:
     """Tensors of a safetensors file backed by a private (copy-on-write) memory map.
 
-    Nothing is read until a tensor's pages are touched, and in-place changes never reach the
-    file. A tensor whose data does not start on a :data:`TENSOR_ALIGNMENT` boundary is
-    copied into memory of torch's own (aligned) allocation instead.
+    The header is validated first (:func:`~memix_cut3r.safetensors_header.read_header`: a
+    malformed entry, an unsupported dtype, or byte ranges that overlap, leave gaps or run past
+    the file are a :class:`CheckpointError` naming the tensor). Nothing is read until a
+    tensor's pages are touched, and in-place changes never reach the file. A tensor whose data
+    does not start on a :data:`TENSOR_ALIGNMENT` boundary is copied into memory of torch's own
+    (aligned) allocation instead.
     """
     import mmap
-    import struct
 
     path = Path(path)
     existing_file(path)
     with open(path, "rb") as f:
-        try:
-            (n,) = struct.unpack("<Q", f.read(8))
-            if n > os.fstat(f.fileno()).st_size - 8:
-                raise ValueError(f"header length {n} exceeds the file size")
-            header = json.loads(f.read(n))
-            if not isinstance(header, dict):
-                raise ValueError("the header is not a JSON object")
-        except Exception as e:
-            raise not_safetensors(path, e) from None
         size = os.fstat(f.fileno()).st_size
+        n, entries = read_header(f, path, size)
         mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_COPY) if size > 8 + n else None
     out: dict[str, torch.Tensor] = {}
     base = 8 + n
-    for name, entry in header.items():
-        if name == "__metadata__":
+    for e in entries:
+        if e.numel == 0 or mm is None:
+            out[e.name] = torch.empty(e.shape, dtype=e.dtype)
             continue
-        try:
-            dtype = _ST_DTYPES.get(entry.get("dtype"))
-            shape = tuple(int(d) for d in entry["shape"])
-            start, end = (int(x) for x in entry["data_offsets"])
-        except (AttributeError, KeyError, TypeError, ValueError) as e:
-            raise CheckpointError(f"{path}: tensor {name}: malformed header entry ({e})") from None
-        if dtype is None:
-            raise CheckpointError(
-                f"{path}: tensor {name} has unsupported dtype {entry.get('dtype')}; "
-                f"supported: {', '.join(_ST_DTYPES)}"
-            )
-        count = 1
-        for d in shape:
-            count *= d
-        itemsize = torch.empty((), dtype=dtype).element_size()
-        if end - start != count * itemsize or base + end > size:
-            raise CheckpointError(f"{path}: tensor {name}: data offsets do not match its shape")
-        if count == 0 or mm is None:
-            out[name] = torch.empty(shape, dtype=dtype)
-            continue
-        offset = base + start
+        offset = base + e.begin
         if offset % TENSOR_ALIGNMENT:
-            t = torch.empty(count, dtype=dtype)
-            raw = torch.frombuffer(mm, dtype=torch.uint8, count=end - start, offset=offset)
+            t = torch.empty(e.numel, dtype=e.dtype)
+            raw = torch.frombuffer(mm, dtype=torch.uint8, count=e.end - e.begin, offset=offset)
             t.view(torch.uint8).copy_(raw)
         else:
-            t = torch.frombuffer(mm, dtype=dtype, count=count, offset=offset)
-        out[name] = t.view(shape)
+            t = torch.frombuffer(mm, dtype=e.dtype, count=e.numel, offset=offset)
+        out[e.name] = t.view(e.shape)
     return out
+
+
+def float32_state(sd: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], list[str]]:
+    """``sd`` with every floating-point tensor as float32, and what is wrong with its values.
+
+    The problems (empty if none) are one line for the tensors holding NaN or ±inf in the file
+    and one for float64 tensors holding a finite value that float32 cannot represent (it would
+    become inf): finiteness is checked *after* narrowing, so nothing non-finite is loaded.
+    float16 / bfloat16 values always fit float32.
+    """
+    out = {
+        k: v.float() if v.is_floating_point() and v.dtype != torch.float32 else v
+        for k, v in sd.items()
+    }
+    nonfinite = non_finite_tensors(out)
+    overflow = [
+        k for k in nonfinite if sd[k].dtype == torch.float64 and bool(torch.isfinite(sd[k]).all())
+    ]
+    damaged = [k for k in nonfinite if k not in overflow]
+    problems = [non_finite_text(damaged)] if damaged else []
+    if overflow:
+        top = torch.finfo(torch.float32).max
+        values = ", ".join(
+            f"tensor {k}: value {sd[k].abs().max().item():.6g} overflows float32"
+            for k in overflow[:5]
+        )
+        more = f" and {len(overflow) - 5} more" if len(overflow) > 5 else ""
+        problems.append(
+            f"{len(overflow)} float64 tensor(s) hold values beyond float32's range (±{top:.6g}): "
+            f"{values}{more}"
+        )
+    return out, problems
 
 
 def load_safetensors(
@@ -157,12 +152,7 @@ def load_safetensors(
             f"{path}: {len(kinds)} tensor(s) have the wrong kind of dtype (floating-point weights "
             f"need F16, BF16, F32 or F64): " + "; ".join(kinds[:10]) + more
         )
-    nonfinite = non_finite_tensors(sd)
-    if nonfinite:
-        raise CheckpointError(f"{path}: {non_finite_text(nonfinite)}")
-    # half-precision files are widened to the model's float32 (assign would adopt their dtype)
-    sd = {
-        k: v.float() if v.is_floating_point() and v.dtype != torch.float32 else v
-        for k, v in sd.items()
-    }
+    sd, problems = float32_state(sd)  # the model is float32 (assign would adopt file dtypes)
+    if problems:
+        raise CheckpointError(f"{path}: " + "; ".join(problems))
     model.load_state_dict(sd, strict=True, assign=assign)

@@ -28,16 +28,7 @@ from .errors import CheckpointError, CheckpointNotFoundError
 from .model import Cut3rModel, Cut3rState
 from .model.config import preprocess_size_for
 from .preprocess import preprocess
-
-_STATE_FIELDS = (
-    "state_feat",
-    "mem",
-    "state_pos",
-    "init_state_feat",
-    "init_mem",
-    "use_pose_token",
-    "after_reset",
-)
+from .stream_snapshot import STATE_FIELDS, check_stream_snapshot
 
 
 class Cut3rStreamer:
@@ -167,7 +158,7 @@ class Cut3rStreamer:
         policy state (``policy.*``) as CPU tensors."""
         out: dict[str, torch.Tensor] = {"stream.started": torch.tensor(self._rs is not None)}
         if self._rs is not None:
-            for f in _STATE_FIELDS:
+            for f in STATE_FIELDS:
                 out[f"model.{f}"] = getattr(self._rs, f).detach().cpu().contiguous().clone()
             out["model.frames"] = torch.tensor(self._rs.frames, dtype=torch.int64)
         if self.handle is not None:
@@ -177,66 +168,35 @@ class Cut3rStreamer:
                 out[f"policy.{k}"] = v.contiguous()
         return out
 
-    def _check_snapshot_shapes(self, tensors: dict[str, torch.Tensor], batch: int) -> None:
-        """Every recurrent-state tensor must have this model's shape (a snapshot of a model
-        with another pose-memory size would otherwise load and run, silently wrong)."""
-        c = self.model.config
-        mem = tuple(self.model.pose_retriever.mem.shape[1:])
-        want = {
-            "state_feat": (batch, c.state_size, c.dec_embed_dim),
-            "init_state_feat": (batch, c.state_size, c.dec_embed_dim),
-            "state_pos": (batch, c.state_size, 2),
-            "mem": (batch, *mem),
-            "init_mem": (batch, *mem),
-            "use_pose_token": (batch,),
-            "after_reset": (batch,),
-        }
-        bad = [
-            f"model.{f}: snapshot {tuple(tensors[f'model.{f}'].shape)} vs this model {shape}"
-            for f, shape in want.items()
-            if tuple(tensors[f"model.{f}"].shape) != shape
-        ]
-        if bad:
-            raise CheckpointError(
-                "the snapshot was taken with another CUT3R configuration: " + "; ".join(bad)
-            )
-
     def load_state_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
-        """Restore :meth:`state_tensors`; the stream then continues bit-identically."""
-        if "stream.started" not in tensors:
-            raise KeyError("not a CUT3R stream snapshot: 'stream.started' is missing")
-        has_policy = any(k.startswith("policy.") for k in tensors)
-        if has_policy != (self.handle is not None):
-            raise ValueError(
-                "snapshot and streamer disagree on the policy: the snapshot "
-                f"{'has' if has_policy else 'has no'} policy state, the streamer "
-                f"{'has' if self.handle is not None else 'has no'} policy"
-            )
-        if bool(tensors["stream.started"].item()):
-            missing = [f for f in _STATE_FIELDS if f"model.{f}" not in tensors]
-            if missing:
-                raise KeyError(f"snapshot lacks model state {missing}")
-            s = tensors["model.state_feat"]
-            want = (self.model.config.state_size, self.model.config.dec_embed_dim)
-            if s.dim() != 3 or tuple(s.shape[1:]) != want:
-                raise CheckpointError(
-                    f"snapshot state is {tuple(s.shape)}, this model's is [B, {want[0]}, {want[1]}]"
-                )
-            self._check_snapshot_shapes(tensors, int(s.shape[0]))
-            vals = {f: tensors[f"model.{f}"].to(self.device).clone() for f in _STATE_FIELDS}
-            vals["use_pose_token"] = vals["use_pose_token"].bool()
-            vals["after_reset"] = vals["after_reset"].bool()
-            self._rs = Cut3rState(**vals, frames=int(tensors["model.frames"].item()))
-        else:
-            self._rs = None
+        """Restore :meth:`state_tensors`; the stream then continues bit-identically.
+
+        Raises :class:`CheckpointError` (a ``ValueError``) listing what does not fit — not a
+        CUT3R stream snapshot, policy state without a policy (or the reverse), a missing entry,
+        a state tensor of another shape or dtype, NaN / inf, a bad frame counter, unfit policy
+        state — before anything is restored: a refused snapshot leaves the streamer as it was.
+        """
+        clock = {} if self.handle is None else self.handle.adapter.stream_state_tensors(self.model)
+        started = check_stream_snapshot(
+            self.model, tensors, has_policy=self.handle is not None, clock=clock
+        )
+        rs = None
+        if started:
+            vals = {f: tensors[f"model.{f}"].to(self.device).clone() for f in STATE_FIELDS}
+            rs = Cut3rState(**vals, frames=int(tensors["model.frames"].item()))
         if self.handle is not None:
+            try:
+                self.handle.session.load_state_tensors(
+                    {k[7:]: v for k, v in tensors.items() if k.startswith("policy.")},
+                    device=self.device,
+                )
+            except (KeyError, ValueError) as e:  # the session checks before it changes
+                text = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
+                raise CheckpointError(f"the snapshot's policy state does not fit: {text}") from None
             self.handle.adapter.load_stream_state_tensors(
                 self.model, {k[8:]: v for k, v in tensors.items() if k.startswith("adapter.")}
             )
-            self.handle.session.load_state_tensors(
-                {k[7:]: v for k, v in tensors.items() if k.startswith("policy.")},
-                device=self.device,
-            )
+        self._rs = rs
 
     def save_state(self, path: str | os.PathLike) -> None:
         """Write :meth:`state_tensors` to a safetensors file (atomically)."""
@@ -262,7 +222,8 @@ class Cut3rStreamer:
         """Restore a snapshot written by :meth:`save_state`.
 
         Raises :class:`~memix_cut3r.errors.CheckpointNotFoundError` (a ``FileNotFoundError``)
-        for a missing file, :class:`CheckpointError` for one that does not fit this model."""
+        for a missing file, :class:`CheckpointError` naming the file for one that is unreadable
+        or does not fit this streamer (see :meth:`load_state_tensors`)."""
         from safetensors.torch import load_file
 
         path = Path(path)
@@ -272,7 +233,10 @@ class Cut3rStreamer:
             tensors = load_file(str(path))
         except Exception as e:
             raise CheckpointError(f"{path}: not a readable stream snapshot: {e}") from None
-        self.load_state_tensors(tensors)
+        try:
+            self.load_state_tensors(tensors)
+        except CheckpointError as e:
+            raise CheckpointError(f"{path}: {e}") from None
 
     def close(self) -> None:
         """Detach the policy (if any); the model is left exactly as it was."""

@@ -1,0 +1,107 @@
+"""Checks for the tensors of a stream snapshot (what a streamer's and an update session's
+``state_tensors()`` return, and ``memix run --resume`` reads back from
+``.work/snapshot.safetensors``).
+
+A snapshot is a file: it can be damaged, edited, or written by another version. Each check
+returns a problem text (None when the tensor is fine) so that a loader can list every problem
+in one error of its own type and refuse the snapshot *before* changing any state: a tensor of
+the wrong dtype would otherwise fail deep inside torch on the next frame, a NaN would spread
+through the run, a fractional count or a negative frame index would be silently accepted.
+:func:`restore_snapshot` is the resume entry point: it names the snapshot file in its error.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from typing import Any, Protocol
+
+import torch
+from torch import Tensor
+
+from memix.errors import InputError
+
+__all__ = [
+    "bool_problem",
+    "count_problem",
+    "float_problem",
+    "non_finite_keys",
+    "restore_snapshot",
+]
+
+
+def _name(dtype: torch.dtype) -> str:
+    return str(dtype).removeprefix("torch.")
+
+
+def float_problem(key: str, t: Tensor, dtype: torch.dtype) -> str | None:
+    """``t`` must have exactly ``dtype`` (the live state's; a resumed stream then continues
+    bit-identically) and hold no NaN or ±inf."""
+    if t.dtype != dtype:
+        return f"{key} is {_name(t.dtype)}; this model's state is {_name(dtype)}"
+    if t.numel() and not bool(torch.isfinite(t).all()):
+        return f"{key} holds NaN or inf values (the run diverged or the snapshot is damaged)"
+    return None
+
+
+def count_problem(key: str, t: Tensor, *, scalar: bool) -> str | None:
+    """``t`` must be an integer tensor (a scalar if ``scalar``) of values ≥ 0: a frame index,
+    a frame count, per-token write counts."""
+    what = "an integer scalar ≥ 0" if scalar else "an integer tensor of counts ≥ 0"
+    if t.is_floating_point() or t.is_complex() or t.dtype == torch.bool:
+        return f"{key} is {_name(t.dtype)}; expected {what}"
+    if scalar and t.dim() != 0:
+        return f"{key} has shape {tuple(t.shape)}; expected {what}"
+    if t.numel() and int(t.min()) < 0:
+        found = f"is {int(t)}" if scalar else f"holds {int(t.min())}"
+        return f"{key} {found}; expected {what}"
+    return None
+
+
+def bool_problem(key: str, t: Tensor, shape: tuple[int, ...] | None = ()) -> str | None:
+    """``t`` must be a bool tensor of ``shape`` (``()``: a scalar; None: any shape)."""
+    if t.dtype != torch.bool:
+        return f"{key} is {_name(t.dtype)}; expected bool"
+    if shape is not None and tuple(t.shape) != shape:
+        return f"{key} has shape {tuple(t.shape)}; expected {shape}"
+    return None
+
+
+def non_finite_keys(tensors: Mapping[str, Any]) -> list[str]:
+    """The names of the floating-point tensors in ``tensors`` holding NaN or ±inf."""
+    return [
+        k
+        for k, v in tensors.items()
+        if isinstance(v, Tensor)
+        and v.is_floating_point()
+        and v.numel()
+        and not bool(torch.isfinite(v).all())
+    ]
+
+
+class _Restorable(Protocol):
+    def load_snapshot_tensors(self, tensors: dict[str, Any]) -> None: ...
+
+
+def restore_snapshot(
+    run: _Restorable, tensors: dict[str, Any], source: str | os.PathLike[str]
+) -> None:
+    """Check ``tensors`` (read from the snapshot file ``source``) and restore them into ``run``.
+
+    Raises :class:`~memix.errors.InputError` naming ``source`` and the tensor: for NaN / inf
+    values anywhere, and for whatever the streamer or the update session refuses (a missing
+    entry, a wrong shape or dtype, a fractional count, a negative frame index) — they check
+    before they change any state.
+    """
+    bad = non_finite_keys(tensors)
+    if bad:
+        more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
+        raise InputError(
+            f"{source}: tensor(s) {', '.join(bad[:5])}{more} hold NaN or inf values; the run "
+            "diverged or the snapshot is damaged"
+        )
+    try:
+        run.load_snapshot_tensors(tensors)
+    except (KeyError, ValueError) as e:  # MemixErrors of the loaders are ValueErrors
+        text = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
+        raise InputError(f"{source}: {text}") from None
