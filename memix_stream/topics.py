@@ -24,6 +24,7 @@ from memix_stream.messages import (
     ImageMsg,
     TransformMsg,
 )
+from memix_stream.transform_tree import static_links
 
 
 @dataclass(frozen=True)
@@ -316,6 +317,12 @@ def detect(
             children += [t.child for t in tfs if isinstance(t, TransformMsg)]
             if _same_frame(img_frame, children):
                 break  # found the camera's transform: no need to read further chunks
+        if not _same_frame(img_frame, children) and img_frame:
+            # a camera mounted on a moving base: its own link is static (/tf_static), the
+            # base's pose is on the pose topic; the chain joins them (transform_tree)
+            static = [tf.child for tf in static_links(mf).values()]
+            if match := _same_frame(img_frame, static):
+                children.append(match)
         if match := _same_frame(img_frame, children):
             frame = match  # spelled as the transforms spell it ('/camera' for 'camera')
         elif len(set(children)) == 1 and not img_frame:  # the image names no frame

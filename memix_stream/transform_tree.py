@@ -67,12 +67,13 @@ def chain_pose(
     """[4, 4] float64 root ← camera, composing ``links`` (those near the frame's time; they
     come first) and ``static`` ones from the camera up.
 
-    None if the camera has no link near the frame, or if the chain stops at a frame that
-    ``has_parent`` says is some link's child elsewhere in the file (the chain is broken
-    there, and a partial chain would be a wrong pose). A loop is a ``ValueError``.
+    None if the camera has neither a link near the frame nor a static one, or if the chain
+    stops at a frame that ``has_parent`` says is some link's child elsewhere in the file
+    (the chain is broken there, and a partial chain would be a wrong pose). A loop is a
+    ``ValueError``.
     """
     frame = frame_key(camera)
-    if frame not in links:
+    if frame not in links and frame not in static:
         return None
     pose = np.eye(4)
     path = [frame]

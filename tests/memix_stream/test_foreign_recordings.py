@@ -392,3 +392,27 @@ def test_a_calibration_for_another_image_size_is_noted(tmp_path, size, noted):
         if noted:
             assert "'/cam/camera_info' calibrates 640x480 images" in notes[0]
             assert "'/cam/image' has 6x4" in notes[0]
+
+
+def test_a_camera_mounted_statically_on_a_moving_base(tmp_path):
+    """TUM/robot layout: /tf holds only world → base (motion capture); the camera's mount
+    base → cam is on /tf_static. The pose is their composition at every frame."""
+    path = tmp_path / "mount.mcap"
+    with open(path, "wb") as f:
+        bag = _Bag(f)
+        img = bag.channel("/cam/image", "sensor_msgs/msg/Image")
+        tf = bag.channel("/tf", "tf2_msgs/msg/TFMessage")
+        tf_static = bag.channel("/tf_static", "tf2_msgs/msg/TFMessage")
+        mount = TransformMsg(0, "/base", "/cam", (0.0, 0.0, 0.5), QZ90)  # ROS 1 style ids
+        bag.add(tf_static, 0, ros2.encode_transforms([mount]))
+        for t in range(3):
+            bag.add(img, t, _image(t))
+            base = TransformMsg(t, "world", "base", (10.0 * t, 0.0, 0.0), IDENTITY_Q)
+            bag.add(tf, t, ros2.encode_transforms([base]))
+        bag.finish()
+    with ms.open(path) as s:
+        assert s.topics.pose == "/tf" and s.topics.pose_frame == "/cam" and not s.topics.notes
+        for fr in s:
+            expected = np.array([[0, -1, 0, 10.0 * fr.index], [1, 0, 0, 0], [0, 0, 1, 0.5],
+                                 [0, 0, 0, 1]])  # fmt: skip
+            np.testing.assert_allclose(fr.pose, expected, atol=1e-12)
