@@ -28,12 +28,30 @@ def seconds_to_ns(text: str) -> int:
     return int(m.group(1)) * 1_000_000_000 + int(frac)
 
 
+def text_lines(path: Path) -> list[str]:
+    """The lines of a dataset text file (any line ending). Data lines must be UTF-8; a ``#``
+    comment may hold other bytes (a Latin-1 author name), which are kept as Latin-1."""
+    lines = []
+    for i, raw in enumerate(path.read_bytes().splitlines(), start=1):
+        try:
+            lines.append(raw.decode("utf-8"))
+        except UnicodeDecodeError as exc:
+            if raw.lstrip().startswith(b"#"):
+                lines.append(raw.decode("latin-1"))
+                continue
+            raise ConvertError(
+                f"{path}:{i}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at column "
+                f"{exc.start + 1}); dataset lists are plain ASCII numbers and file names"
+            ) from None
+    return lines
+
+
 def read_list(path: Path) -> list[list[str]]:
     """Non-comment, non-blank lines of a whitespace-separated text file, split into fields."""
     if not path.is_file():
         raise ConvertError(f"{path}: file not found")
     rows = []
-    for line in path.read_text().splitlines():
+    for line in text_lines(path):
         line = line.strip()
         if line and not line.startswith("#"):
             rows.append(line.replace(",", " ").split())

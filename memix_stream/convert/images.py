@@ -36,6 +36,7 @@ def convert(
     k = parse_intrinsics(intrinsics)
     period = frame_period_ns(fps)
     meta = {"source": "images", "sequence": root.name, "timestamps": f"frame_index * {period} ns"}
+    first: tuple[int, int, str] | None = None
     with Recorder(out, metadata=meta) as rec:
         for i, p in enumerate(files):
             t = i * period
@@ -43,6 +44,13 @@ def convert(
                 w, h = rec.add_image(t, image_bytes(p))
             except ValueError as exc:
                 raise ConvertError(f"{p}: {exc}") from None
+            if first is None:
+                first = (w, h, p.name)
+            elif (w, h) != first[:2]:
+                raise ConvertError(
+                    f"{p}: is {w}x{h}, but {first[2]} (the first image) is {first[0]}x"
+                    f"{first[1]}; a stream's frames share one size (resize or split the folder)"
+                )
             if k is not None:
                 rec.add_intrinsics(t, k, w, h)
     return len(files)

@@ -31,6 +31,7 @@ from memix_stream.convert.common import (
     read_depth_png,
     require_dir,
     seconds_to_ns,
+    text_lines,
 )
 from memix_stream.recorder import Recorder
 
@@ -59,7 +60,7 @@ def _depth(path: Path) -> np.ndarray:
 def _calib(root: Path) -> np.ndarray | None:
     for p in (root / "calib_cam_to_cam.txt", root.parent / "calib_cam_to_cam.txt"):
         if p.is_file():
-            for line in p.read_text().splitlines():
+            for line in text_lines(p):
                 if line.startswith("P_rect_02:"):
                     try:
                         v = np.array([float(x) for x in line.split(":", 1)[1].split()])
@@ -93,7 +94,7 @@ def convert(
         )
         ts_file = root / "image_02" / "timestamps.txt"
         if ts_file.is_file():
-            lines = [ln for ln in ts_file.read_text().splitlines() if ln.strip()]
+            lines = [ln for ln in text_lines(ts_file) if ln.strip()]
             if len(lines) != len(images):
                 raise ConvertError(f"{ts_file}: {len(lines)} timestamps for {len(images)} images")
             times = []

@@ -27,13 +27,14 @@ from memix_stream.convert.common import (
     read_depth_png,
     read_matrix,
     require_dir,
+    text_lines,
 )
 from memix_stream.recorder import Recorder
 
 
 def _pose_lines(path: Path) -> list[np.ndarray]:
     poses = []
-    for i, line in enumerate(path.read_text().splitlines()):
+    for i, line in enumerate(text_lines(path)):
         if not line.strip():
             continue
         try:
@@ -76,12 +77,15 @@ def convert(
         ]
         meta["layout"] = "export"
     else:
-        subsets = sorted(p.name[len("color_") :] for p in root.glob("color_*") if p.is_dir())
+        subsets = sorted(
+            (p.name[len("color_") :] for p in root.glob("color_*") if p.is_dir()), key=natural_key
+        )
         if not subsets:
             raise ConvertError(
                 f"{root}: neither color/ (export) nor color_<N>/ (eval subset) found"
             )
-        n = subset or subsets[0]
+        # CUT3R's evaluation reads the 90-frame subset; else the shortest (numeric order)
+        n = subset or ("90" if "90" in subsets else subsets[0])
         if n not in subsets:
             raise ConvertError(f"{root}: subset {n!r} not found (have {subsets})")
         colors = sorted((root / f"color_{n}").glob("*.jpg"), key=lambda p: natural_key(p.name))

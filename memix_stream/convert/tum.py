@@ -63,15 +63,16 @@ def convert(
     )
     gt_path = root / "groundtruth.txt"
     gt = _timed(read_list(gt_path), gt_path, 8) if gt_path.is_file() else []
+    name = root.resolve().name  # "." → the folder's own name, which names the camera
     k = parse_intrinsics(intrinsics)
     if k is None:
         for key, (fx, fy, cx, cy) in TUM_INTRINSICS.items():
-            if key in root.name:
+            if key in name:
                 k = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-    bonn = "rgbd_bonn" in root.name
+    bonn = "rgbd_bonn" in name
     meta = {
         "source": "bonn" if bonn else "tum",
-        "sequence": root.name,
+        "sequence": name,
         "depth_source": "16-bit PNG, 5000 = 1 m, 0 = missing",
         "association": "depth one-to-one and ground truth nearest within 20 ms (reader)",
         "pose_frame_note": (

@@ -25,7 +25,8 @@ Reward: ``−AbsRel`` of the predicted depth after median scaling against the fr
 ground-truth depth (resized to the prediction by nearest neighbour; valid = finite and > 0),
 when the frame has depth; else, when it has a pose, ``−(rotation error + translation
 direction error)`` in radians of the predicted pose against the ground-truth pose relative to
-the episode's first frame; else 0. ``info`` holds ``abs_rel`` / ``rot_err_rad`` /
+the episode's first frame (none when that frame has no pose: the predictions are relative to
+it); else 0. ``info`` holds ``abs_rel`` / ``rot_err_rad`` /
 ``trans_dir_err_rad``, ``reward_kind``, ``tokens_written`` and the replay info.
 """
 
@@ -131,7 +132,8 @@ class ReconstructionEnv(StreamReplayEnv):
         obs["scores"] = spaces.Box(-1e6, 1e6, (s,), np.float32)
         self.observation_space = spaces.Dict(obs)
         self._scores = np.zeros(s, dtype=np.float32)
-        self._first_pose: np.ndarray | None = None
+        self._first_pose: np.ndarray | None = None  # GT pose of the episode's first frame
+        self._ran_first = False
 
     def _obs(self, fr: Any, fresh: bool = True) -> dict[str, np.ndarray]:
         obs = super()._obs(fr, fresh)
@@ -142,6 +144,7 @@ class ReconstructionEnv(StreamReplayEnv):
         self.streamer.reset()
         self._scores = np.zeros(self.num_tokens, dtype=np.float32)
         self._first_pose = None
+        self._ran_first = False
         return super().reset(seed=seed, options=options)
 
     def _apply(self, action: Any) -> None:
@@ -202,8 +205,8 @@ class ReconstructionEnv(StreamReplayEnv):
             else:
                 self._scores = np.zeros(self.num_tokens, dtype=np.float32)
         reward = 0.0
-        if fr.pose is not None and self._first_pose is None:
-            self._first_pose = fr.pose
+        if not self._ran_first:  # the model's poses are relative to the episode's first frame
+            self._ran_first, self._first_pose = True, fr.pose
         if fr.depth is not None:
             err = abs_rel_median(np.asarray(pred.depth), fr.depth)
             if err is not None:

@@ -3,8 +3,8 @@
 Observation (``spaces.Dict``):
 
 * ``image``: Box(0, 255, (H, W, 3), uint8), RGB; H, W from the stream's first frame.
-* ``intrinsics``: Box(0, 1e6, (3, 3), float64), pinhole K in pixels; zeros when the stream has
-  no calibration.
+* ``intrinsics``: Box(−1e6, 1e6, (3, 3), float64), pinhole K in pixels (a principal point
+  may lie outside a cropped image); zeros when the stream has no calibration.
 * ``timestamp``: Box(0, 2^63 − 1, (), int64), the frame's log time in ns.
 
 ``reset()`` observes the episode's first frame; each ``step`` advances one frame and sets
@@ -78,7 +78,7 @@ class StreamReplayEnv(gym.Env):
         self.observation_space = spaces.Dict(
             {
                 "image": spaces.Box(0, 255, (self.height, self.width, 3), np.uint8),
-                "intrinsics": spaces.Box(0.0, 1e6, (3, 3), np.float64),
+                "intrinsics": spaces.Box(-1e6, 1e6, (3, 3), np.float64),
                 "timestamp": spaces.Box(0, INT64_MAX, (), np.int64),
             }
         )

@@ -116,7 +116,9 @@ def test_7scenes_projected_and_raw_depth(tmp_path):
     assert convert("7scenes", seq, out) == 3
     s = ms.open(out)
     fr = list(s)
-    assert s.metadata["depth_registered"] == "false" and fr[0].intrinsics[0, 0] == 585.0
+    assert s.metadata["depth_registered"] == "false"
+    assert fr[0].intrinsics[0, 0] == 525.0  # the colour camera's K: it comes with the image
+    assert s.metadata["depth_intrinsics"] == "585 0 320 0 585 240 0 0 1"
     assert fr[0].depth[1, 1] == 0.0  # 65535 = invalid
     assert fr[1].timestamp_ns == 33_333_333
     np.testing.assert_allclose(fr[1].pose, poses[1], atol=1e-12)
@@ -128,12 +130,29 @@ def test_7scenes_projected_and_raw_depth(tmp_path):
     convert("7scenes", seq, out2)
     s2 = ms.open(out2)
     f0 = s2[0]
-    assert s2.metadata["depth_registered"] == "true"
+    assert s2.metadata["depth_registered"] == "true" and s2.metadata["depth_missing"] == "0"
     assert f0.intrinsics.tolist() == [[525.0, 0, 320.0], [0, 525.0, 240.0], [0, 0, 1]]
     assert np.array_equal(
         np.round(f0.depth.astype(np.float64) * 1000),
         np.asarray(Image.open(seq / "frame-000000.depth.proj.png")),
     )
+
+
+def test_7scenes_frame_without_depth_leaves_the_others_their_depth(tmp_path):
+    """One missing depth.png used to drop depth for the whole sequence (and change K)."""
+    seq = tmp_path / "office" / "seq-02"
+    seq.mkdir(parents=True)
+    for i in range(3):
+        _rgb(seq / f"frame-{i:06d}.color.png")
+        if i != 1:
+            _depth16(seq / f"frame-{i:06d}.depth.png", RNG.integers(500, 4000, (4, 6)))
+    out = tmp_path / "gap.mcap"
+    convert("7scenes", seq, out)
+    with ms.open(out) as s:
+        frames = list(s)
+        assert [f.depth is not None for f in frames] == [True, False, True]
+        assert s.metadata["depth_missing"] == "1"
+        assert all(f.intrinsics[0, 0] == 525.0 for f in frames)
 
 
 def test_7scenes_and_scannet_refuse_a_scaled_pose_naming_it(tmp_path):
@@ -300,3 +319,61 @@ def test_bonn_uses_tum_layout_with_its_calibration(tmp_path):
             )
         ]
     assert list(info.d) == [0.039903, -0.099343, -0.000730, -0.000144, 0.0]
+
+
+def _tiny_tum(seq):
+    (seq / "rgb").mkdir(parents=True)
+    t = "1305031102.175304"
+    _rgb(seq / "rgb" / f"{t}.png")
+    return t
+
+
+def test_tum_given_as_dot_keeps_the_camera_from_the_folder_name(tmp_path, monkeypatch):
+    """``Path(".").name`` is "": the fr3 intrinsics used to be lost when run inside it."""
+    seq = tmp_path / "rgbd_dataset_freiburg3_walking_xyz"
+    t = _tiny_tum(seq)
+    (seq / "rgb.txt").write_text(f"{t} rgb/{t}.png\n")
+    monkeypatch.chdir(seq)
+    out = tmp_path / "dot.mcap"
+    convert("tum", ".", out)
+    with ms.open(out) as s:
+        assert s[0].intrinsics[0, 0] == 535.4
+        assert s.metadata["sequence"] == "rgbd_dataset_freiburg3_walking_xyz"
+
+
+def test_dataset_lists_that_are_not_utf8(tmp_path):
+    """A Latin-1 byte in a comment is harmless; in a data line it is an error naming the
+    file and line (it used to be a bare UnicodeDecodeError)."""
+    seq = tmp_path / "rgbd_dataset_freiburg3_walking_xyz"
+    t = _tiny_tum(seq)
+    (seq / "rgb.txt").write_bytes(b"# caf\xe9\r\n" + f"{t} rgb/{t}.png\r\n".encode())
+    out = tmp_path / "l1.mcap"
+    assert convert("tum", seq, out) == 1
+    (seq / "rgb.txt").write_bytes(b"# ok\n" + f"{t} rgb/{t}\xe9.png\n".encode("latin-1"))
+    with pytest.raises(ConvertError, match=r"rgb\.txt:2: not UTF-8 text \(byte 0xe9"):
+        convert("tum", seq, out)
+
+
+def test_scannet_eval_subset_default_is_90_then_numeric_order(tmp_path):
+    sub = tmp_path / "scene0002_00"
+    for n, frames in (("1000", 3), ("90", 2), ("150", 1)):
+        (sub / f"color_{n}").mkdir(parents=True)
+        for i in range(frames):
+            _rgb(sub / f"color_{n}" / f"frame_{i:04d}.jpg", fmt="JPEG")
+    assert convert("scannet", sub, tmp_path / "a.mcap") == 2  # "1000" used to sort first
+    (sub / "color_90").rename(sub / "color_x")
+    for p in (sub / "color_x").iterdir():
+        p.unlink()
+    (sub / "color_x").rmdir()
+    assert convert("scannet", sub, tmp_path / "b.mcap") == 1  # 150 before 1000
+
+
+def test_images_of_different_sizes_are_refused_naming_both(tmp_path):
+    d = tmp_path / "mixed"
+    d.mkdir()
+    for i in range(3):
+        _rgb(d / f"img{i}.png")
+    _rgb(d / "img3.png", h=5, w=7)
+    with pytest.raises(ConvertError, match=r"img3\.png: is 7x5, but img0\.png .* is 6x4"):
+        convert("images", d, tmp_path / "m.mcap")
+    assert not (tmp_path / "m.mcap").exists()

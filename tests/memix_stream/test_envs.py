@@ -157,3 +157,33 @@ def test_reconstruction_with_a_prebuilt_model(synth_file):
     assert info["tokens_written"] == 32 and r < 0
     env.close()
     assert env.handle.attached is False  # close detaches the policy from the model
+
+
+def test_observations_stay_in_the_space_with_a_negative_principal_point(tmp_path):
+    """A crop can put the principal point left of the image: cx < 0 is a valid K."""
+    path = tmp_path / "crop.mcap"
+    k = np.array([[500.0, 0.0, -3.0], [0.0, 500.0, 2.0], [0.0, 0.0, 1.0]])
+    with ms.Recorder(path) as rec:
+        rec.add_frame(0, np.zeros((4, 6, 3), np.uint8), intrinsics=k)
+    env = gym.make("memix/StreamReplay-v0", path=str(path)).unwrapped
+    obs, _ = env.reset()
+    assert env.observation_space.contains(obs) and obs["intrinsics"][0, 2] == -3.0
+    env.close()
+
+
+def test_pose_reward_needs_the_episodes_first_frame_to_have_a_pose(tmp_path):
+    """Predicted poses are relative to the episode's first frame; with no GT pose there, the
+    later frames' GT cannot be put in the same frame, so no pose reward is computed (it used
+    to be measured against the first frame that had a pose)."""
+    from memix_stream import synth
+
+    path = tmp_path / "late_pose.mcap"
+    frames = list(synth.generate(3, width=16, height=12, seed=9))
+    with ms.Recorder(path) as rec:
+        for i, f in enumerate(frames):
+            rec.add_frame(f.timestamp_ns, f.image, pose=f.pose if i else None)
+    env = gym.make("memix/Reconstruction-v0", path=str(path), action_mode="policy").unwrapped
+    env.reset()
+    kinds = [env.step(None)[4]["reward_kind"] for _ in range(3)]
+    assert kinds == ["none", "none", "none"]
+    env.close()
