@@ -32,7 +32,12 @@ TUM_INTRINSICS = {
     "freiburg3": (535.4, 539.2, 320.1, 247.6),
     "rgbd_bonn": (542.822841, 542.576870, 315.593520, 237.756098),  # Bonn RGB-D Dynamic
 }
-BONN_DISTORTION = (0.039903, -0.099343, -0.000730, -0.000144, 0.0)  # k1 k2 p1 p2 k3
+TUM_DISTORTION = {  # plumb_bob: k1 k2 p1 p2 k3
+    "freiburg1": (0.262383, -0.953104, -0.005358, 0.002628, 1.163314),
+    "freiburg2": (0.231222, -0.784899, -0.003257, -0.000105, 0.917205),
+    "rgbd_bonn": (0.039903, -0.099343, -0.000730, -0.000144, 0.0),
+}
+"""The published distortion of each camera (fr3's is zero: its images are undistorted)."""
 DEPTH_SCALE = 5000.0
 
 
@@ -65,10 +70,12 @@ def convert(
     gt = _timed(read_list(gt_path), gt_path, 8) if gt_path.is_file() else []
     name = root.resolve().name  # "." → the folder's own name, which names the camera
     k = parse_intrinsics(intrinsics)
+    dist: tuple[float, ...] | None = None
     if k is None:
         for key, (fx, fy, cx, cy) in TUM_INTRINSICS.items():
             if key in name:
                 k = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+                dist = TUM_DISTORTION.get(key)
     bonn = "rgbd_bonn" in name
     meta = {
         "source": "bonn" if bonn else "tum",
@@ -94,7 +101,7 @@ def convert(
     with Recorder(out, metadata=meta) as rec:
         for t, kind, fields in events:
             try:
-                _record(rec, root, t, kind, fields, k, bonn)
+                _record(rec, root, t, kind, fields, k, dist)
             except ValueError as exc:  # duplicate timestamps, unreadable images, bad poses
                 raise ConvertError(
                     f"{root / lists[kind]}: entry at {t} ns ({' '.join(fields)}): {exc}"
@@ -109,7 +116,7 @@ def _record(
     kind: int,
     fields: list[str],
     k: np.ndarray | None,
-    bonn: bool,
+    dist: tuple[float, ...] | None,
 ) -> None:
     """Write one rgb.txt (kind 0), depth.txt (1) or groundtruth.txt (2) entry."""
     if kind == 0:
@@ -117,7 +124,7 @@ def _record(
         rec.add_image(t, data)
         if k is not None:
             w, h = image_size(data)
-            rec.add_intrinsics(t, k, w, h, BONN_DISTORTION if bonn else None)
+            rec.add_intrinsics(t, k, w, h, dist)
     elif kind == 1:
         rec.add_depth(t, read_depth_png(root / fields[0], DEPTH_SCALE))
     else:

@@ -297,6 +297,34 @@ def test_images_dir(tmp_path):
         convert("images", empty, out)
 
 
+def _camera_info_d(path) -> list[float]:
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        infos = [d for *_, d in reader.iter_decoded_messages(topics=["/camera/color/camera_info"])]
+    return list(infos[0].d)
+
+
+@pytest.mark.parametrize(
+    "camera,d",
+    [
+        ("freiburg1_desk", [0.262383, -0.953104, -0.005358, 0.002628, 1.163314]),
+        ("freiburg2_xyz", [0.231222, -0.784899, -0.003257, -0.000105, 0.917205]),
+        ("freiburg3_walking_xyz", []),  # undistorted images: no distortion written
+    ],
+)
+def test_tum_cameras_carry_their_published_distortion(tmp_path, camera, d):
+    """fr1/fr2 images are not undistorted; their CameraInfo used to claim D = 0."""
+    seq = tmp_path / f"rgbd_dataset_{camera}"
+    t = _tiny_tum(seq)
+    (seq / "rgb.txt").write_text(f"{t} rgb/{t}.png\n")
+    out = tmp_path / "d.mcap"
+    convert("tum", seq, out)
+    assert _camera_info_d(out) in ([d] if d else [[], [0.0] * 5])
+
+
 def test_bonn_uses_tum_layout_with_its_calibration(tmp_path):
     seq = tmp_path / "rgbd_bonn_balloon2"
     (seq / "rgb").mkdir(parents=True)
