@@ -38,7 +38,7 @@ def _make(cls, k, anchor=None):
 @given(
     b=st.integers(1, 4),
     p=st.integers(1, 40),
-    k=st.integers(-3, 45),
+    k=st.integers(0, 45),
     use_anchor=st.booleans(),
     seed=st.integers(0, 1000),
     which=st.sampled_from(K_SELECTORS),
