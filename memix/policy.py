@@ -15,10 +15,8 @@ Both phases report :class:`memix.errors.PolicyError` whose text gives the source
 from __future__ import annotations
 
 import os
-import stat
 from collections.abc import Mapping
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -27,6 +25,13 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from memix import _policy_check as check
 from memix import _policy_yaml as pyaml
+from memix._policy_sources import (
+    list_presets,
+    looks_like_yaml,
+    path_kind,
+    preset_path,
+    refuse_path,
+)
 from memix._policy_yaml import PolicyIssue
 from memix.errors import MemixError, PolicyError
 from memix.registry import Registries, get_registries
@@ -275,81 +280,6 @@ def parse_policy(
     return _validate(data, source, root, registries, components)
 
 
-# ---- presets -------------------------------------------------------------------------
-
-
-def _presets_dir() -> Any:
-    return resources.files("memix").joinpath("presets")
-
-
-def list_presets() -> list[str]:
-    """Names of the presets shipped with memix, sorted."""
-    return sorted(
-        p.name[: -len(".yaml")] for p in _presets_dir().iterdir() if p.name.endswith(".yaml")
-    )
-
-
-def preset_path(name: str) -> Path:
-    """The file of preset ``name``.
-
-    Raises:
-        PolicyError: no such preset (the message lists presets, with a did-you-mean).
-    """
-    path = _presets_dir().joinpath(f"{name}.yaml")
-    if not path.is_file():
-        raise PolicyError(
-            f"no policy file or preset named {name!r}.{check._did_you_mean(name, list_presets())}"
-            f" Presets: {', '.join(list_presets())} (`memix policy list`).",
-            source=name,
-        )
-    return Path(str(path))
-
-
-_SPECIAL_KINDS = {
-    stat.S_IFCHR: "a character device",
-    stat.S_IFBLK: "a block device",
-    stat.S_IFIFO: "a named pipe",
-    stat.S_IFSOCK: "a socket",
-}
-
-
-def _path_kind(path: Path) -> str | None:
-    """``"file"``, ``"folder"``, a description of another kind of file, or None (no such path
-    or not a usable name, e.g. too long)."""
-    try:
-        mode = path.stat().st_mode
-    except (OSError, ValueError):
-        return None
-    if stat.S_ISREG(mode):
-        return "file"
-    if stat.S_ISDIR(mode):
-        return "folder"
-    return _SPECIAL_KINDS.get(stat.S_IFMT(mode), "not a regular file")
-
-
-def _looks_like_yaml(text: str) -> bool:
-    stripped = text.strip()
-    return "\n" in stripped or stripped.startswith("{") or ": " in stripped
-
-
-def _refuse_path(path: Path, kind: str | None) -> None:
-    """Raise the :class:`PolicyError` for a path that is not a readable policy file."""
-    presets = ", ".join(list_presets())
-    if kind == "folder":
-        raise PolicyError(
-            f"{path}: is a folder, not a policy file; give a .yaml file or a preset name "
-            f"({presets})",
-            source=str(path),
-        )
-    if kind is not None:
-        raise PolicyError(
-            f"{path}: is not a regular file (it is {kind}); give a policy .yaml file or a "
-            f"preset name ({presets})",
-            source=str(path),
-        )
-    raise PolicyError(f"{path}: no such policy file", source=str(path))
-
-
 def load_policy(
     source: str | os.PathLike[str] | Mapping[str, Any] | UpdatePolicy,
     *,
@@ -377,7 +307,7 @@ def load_policy(
             source="<empty>",
         )
     path = Path(source)
-    kind = _path_kind(path) if isinstance(source, os.PathLike) or "\n" not in text else None
+    kind = path_kind(path) if isinstance(source, os.PathLike) or "\n" not in text else None
     if kind == "file":
         try:
             content = path.read_text(encoding="utf-8")
@@ -390,11 +320,11 @@ def load_policy(
             preset.read_text(encoding="utf-8"), source=str(preset), registries=registries
         )
     if kind is not None or isinstance(source, os.PathLike):
-        _refuse_path(path, kind)
-    if _looks_like_yaml(text):
+        refuse_path(path, kind)
+    if looks_like_yaml(text):
         return parse_policy(text, registries=registries)
     if text.endswith((".yaml", ".yml")) or os.sep in text:
-        _refuse_path(path, None)
+        refuse_path(path, None)
     preset_path(text)  # raises the did-you-mean error
     raise AssertionError("unreachable")
 
