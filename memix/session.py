@@ -31,7 +31,7 @@ from memix.context import AttentionStats, FrameState, LazyTensor, UpdateContext
 from memix.errors import InputError
 from memix.records import Diagnostics, StepRecord
 from memix.reductions import AttentionAccumulator, statistics_needed
-from memix.snapshots import count_problem, non_finite_keys
+from memix.snapshots import session_snapshot_problems
 
 if TYPE_CHECKING:
     from memix.adapter import FrameTokens, StateSpec
@@ -452,7 +452,9 @@ class UpdateSession:
         extra = {k for k in tensors if k not in required and not k.startswith("gate.")}
         if extra:
             raise KeyError(f"session snapshot has unknown entries {sorted(extra)}")
-        self._check_snapshot(tensors)
+        found = session_snapshot_problems(tensors, self.spec.num_tokens, self._generator)
+        if found:
+            raise InputError("session snapshot: " + "; ".join(found))
         gate_state = {
             k[len("gate.") :]: (v.clone() if device is None else v.to(device).clone())
             for k, v in tensors.items()
@@ -469,33 +471,3 @@ class UpdateSession:
             write_counts=counts.to(torch.long).clone(),
             frames=int(tensors["diagnostic_frames"].item()),
         )
-
-    def _check_snapshot(self, tensors: dict[str, Tensor]) -> None:
-        """Raise :class:`InputError` listing every entry of a session snapshot that is unfit."""
-        problems = [
-            count_problem(k, tensors[k], scalar=True) for k in ("frame_index", "diagnostic_frames")
-        ]
-        counts = tensors["write_counts"]
-        if counts.shape != (self.spec.num_tokens,):
-            problems.append(
-                f"write_counts has shape {tuple(counts.shape)}, expected "
-                f"({self.spec.num_tokens},): the snapshot is from another backbone size"
-            )
-        else:
-            problems.append(count_problem("write_counts", counts, scalar=False))
-        gen, want = tensors["generator"], self._generator.get_state()
-        if gen.dtype != torch.uint8 or gen.shape != want.shape:
-            problems.append(
-                f"generator is {str(gen.dtype).removeprefix('torch.')} {tuple(gen.shape)}; "
-                f"expected the CPU generator state, uint8 {tuple(want.shape)}"
-            )
-        else:
-            try:
-                torch.Generator(device="cpu").set_state(gen.cpu())
-            except RuntimeError as e:
-                problems.append(f"generator is not a valid CPU generator state ({e})")
-        gate = {k: v for k, v in tensors.items() if k.startswith("gate.")}
-        problems += [f"{k} holds NaN or inf values" for k in non_finite_keys(gate)]
-        found = [p for p in problems if p]
-        if found:
-            raise InputError("session snapshot: " + "; ".join(found))

@@ -27,6 +27,7 @@ __all__ = [
     "float_problem",
     "non_finite_keys",
     "restore_snapshot",
+    "session_snapshot_problems",
 ]
 
 
@@ -77,6 +78,39 @@ def non_finite_keys(tensors: Mapping[str, Any]) -> list[str]:
         and v.numel()
         and not bool(torch.isfinite(v).all())
     ]
+
+
+def session_snapshot_problems(
+    tensors: Mapping[str, Tensor], num_tokens: int, generator: torch.Generator
+) -> list[str]:
+    """What is unfit in an :class:`~memix.session.UpdateSession` snapshot (its keys already
+    checked) for a state of ``num_tokens`` tokens and a CPU ``generator`` like the live one;
+    empty when it can be restored."""
+    problems = [
+        count_problem(k, tensors[k], scalar=True) for k in ("frame_index", "diagnostic_frames")
+    ]
+    counts = tensors["write_counts"]
+    if counts.shape != (num_tokens,):
+        problems.append(
+            f"write_counts has shape {tuple(counts.shape)}, expected "
+            f"({num_tokens},): the snapshot is from another backbone size"
+        )
+    else:
+        problems.append(count_problem("write_counts", counts, scalar=False))
+    gen, want = tensors["generator"], generator.get_state()
+    if gen.dtype != torch.uint8 or gen.shape != want.shape:
+        problems.append(
+            f"generator is {_name(gen.dtype)} {tuple(gen.shape)}; "
+            f"expected the CPU generator state, uint8 {tuple(want.shape)}"
+        )
+    else:
+        try:
+            torch.Generator(device="cpu").set_state(gen.cpu())
+        except RuntimeError as e:
+            problems.append(f"generator is not a valid CPU generator state ({e})")
+    gate = {k: v for k, v in tensors.items() if k.startswith("gate.")}
+    problems += [f"{k} holds NaN or inf values" for k in non_finite_keys(gate)]
+    return [p for p in problems if p]
 
 
 class _Restorable(Protocol):

@@ -104,19 +104,24 @@ def test_a_chain_broken_near_a_frame_gives_that_frame_no_pose(tmp_path, separate
         assert poses[0] is not None and poses[2] is not None and poses[1] is None
 
 
-def test_a_loop_in_the_transform_tree_is_a_frame_error(tmp_path):
-    path = tmp_path / "loop.mcap"
+def _one_frame_with_links(path, links: list[TransformMsg]) -> None:
+    """One image in frame ``cam`` at t = 0 and one /tf message holding ``links``."""
     with open(path, "wb") as f:
         bag = _Bag(f)
         img = bag.channel("/cam/image", "sensor_msgs/msg/Image")
         tf = bag.channel("/tf", "tf2_msgs/msg/TFMessage")
         bag.add(img, 0, _image(0))
-        loop = [
-            TransformMsg(0, "a", "cam", (0.0, 0, 0), IDENTITY_Q),
-            TransformMsg(0, "cam", "a", (1.0, 0, 0), IDENTITY_Q),
-        ]
-        bag.add(tf, 0, ros2.encode_transforms(loop))
+        bag.add(tf, 0, ros2.encode_transforms(links))
         bag.finish()
+
+
+def test_a_loop_in_the_transform_tree_is_a_frame_error(tmp_path):
+    path = tmp_path / "loop.mcap"
+    loop = [
+        TransformMsg(0, "a", "cam", (0.0, 0, 0), IDENTITY_Q),
+        TransformMsg(0, "cam", "a", (1.0, 0, 0), IDENTITY_Q),
+    ]
+    _one_frame_with_links(path, loop)
     with ms.open(path) as s, pytest.raises(ms.StreamCorruptError) as ei:
         s[0]
     assert "frame 0" in str(ei.value) and "loop: cam -> a -> cam" in str(ei.value)
@@ -124,14 +129,8 @@ def test_a_loop_in_the_transform_tree_is_a_frame_error(tmp_path):
 
 def test_a_non_finite_translation_is_refused_not_returned(tmp_path):
     path = tmp_path / "nan.mcap"
-    with open(path, "wb") as f:
-        bag = _Bag(f)
-        img = bag.channel("/cam/image", "sensor_msgs/msg/Image")
-        tf = bag.channel("/tf", "tf2_msgs/msg/TFMessage")
-        bag.add(img, 0, _image(0))
-        link = TransformMsg(0, "world", "cam", (float("nan"), 0.0, 0.0), IDENTITY_Q)
-        bag.add(tf, 0, ros2.encode_transforms([link]))
-        bag.finish()
+    link = TransformMsg(0, "world", "cam", (float("nan"), 0.0, 0.0), IDENTITY_Q)
+    _one_frame_with_links(path, [link])
     with ms.open(path) as s, pytest.raises(ms.StreamCorruptError) as ei:
         s[0]
     assert "/tf" in str(ei.value) and "(nan, 0.0, 0.0) is not three finite numbers" in str(ei.value)
