@@ -227,4 +227,36 @@ def component_issues(
             resolved[field] = (cls, validate_params(params_model, params))
         except ValidationError as exc:
             issues += _params_issues(exc, field, label, params_model, root)
+    issues += combination_issues(data, resolved, root)
     return issues, resolved
+
+
+def combination_issues(
+    data: Any, resolved: dict[str, tuple[Any, BaseModel | None]], root: yaml.Node | None
+) -> list[PolicyIssue]:
+    """Components that validate alone but cannot run together (checked in phase 2).
+
+    One rule today: a score whose params read the decoded image tokens (``tokens: decoded``,
+    Y_t) cannot drive the ``per_layer`` writer, whose decisions happen inside the decoder,
+    before Y_t exists; a selector that ignores scores (``random_k``, ``all``, ``none``) makes
+    the pair harmless. :class:`memix.session.UpdateSession` refuses the same pair for explicit
+    components.
+    """
+    writer, score, selector = (resolved.get(f) for f in ("writer", "score", "selector"))
+    if writer is None or score is None or getattr(writer[0], "mode", None) != "per_layer":
+        return []
+    if selector is not None and not getattr(selector[0], "needs_scores", True):
+        return []
+    if getattr(score[1], "tokens", None) != "decoded":
+        return []
+    name = data["score"]["name"]
+    return [
+        issue_at(
+            root,
+            ("score", "params", "tokens"),
+            f"score {name!r}: tokens 'decoded' (Y_t) cannot be used with writer "
+            f"{data['writer']['name']!r}: Y_t exists only after the whole decoder ran, and "
+            "per_layer decides inside it. Valid values with writer per_layer: image; or use "
+            "writer single, or a selector that ignores scores (random_k, all, none).",
+        )
+    ]

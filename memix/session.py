@@ -28,7 +28,7 @@ from torch import Tensor
 
 from memix import rule
 from memix.context import AttentionStats, FrameState, LazyTensor, UpdateContext
-from memix.errors import InputError
+from memix.errors import InputError, PolicyError
 from memix.records import Diagnostics, StepRecord
 from memix.reductions import AttentionAccumulator, statistics_needed
 from memix.snapshots import session_snapshot_problems
@@ -121,10 +121,11 @@ class UpdateSession:
             and getattr(self.selector, "needs_scores", True)
             and getattr(self.score, "needs_decoded_tokens", False)
         ):
-            raise ValueError(
+            raise PolicyError(
                 f"score {type(self.score).__name__} reads the decoded image tokens Y_t, which "
                 "exist only after the whole decoder ran; the per_layer writer decides inside "
-                "the decoder, so use the score's tokens: image (X_t) with writer per_layer"
+                "the decoder, so use the score's tokens: image (X_t) with writer per_layer",
+                source="<policy>",
             )
         self._gate_stats = statistics_needed(self.gate)
         self._stats = self._score_stats | self._gate_stats

@@ -8,7 +8,9 @@ batch item independently, with tensor ops only (no Python loop over patches).
   * a float in (0, 1]: a fraction of P, count = round(k·P);
   * a string ``"a/b"``: a ratio, count = round(a·P/b) (``"708/768"`` → 708 at P = 768,
     52 at P = 56).
-``round`` is Python's (half to even), computed exactly with fractions.
+``round`` is Python's (half to even), computed exactly with fractions of the number as written:
+a float k is read as its shortest decimal form (``repr``), so ``0.45`` of 10 patches is 4.5 →
+4, not its binary neighbour 0.450000000000000011… → 5.
 ``anchor`` is one patch index that is never written (eligible = P − 1).
 """
 
@@ -46,7 +48,9 @@ def resolve_k(k: int | float | str, num_patches: int) -> int:
     if isinstance(k, int):
         return k
     if isinstance(k, float):
-        return round(Fraction(k) * num_patches)
+        # the decimal the user wrote (repr is the shortest round-trip form), not the binary
+        # double: Fraction(0.45) is a hair above 9/20, which would round 4.5 up to 5
+        return round(Fraction(repr(float(k))) * num_patches)
     m = _RATIO.match(k)
     if m is None and _is_number(k):
         raise ValueError(

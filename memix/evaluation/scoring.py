@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from memix.metrics.depth import depth_metrics, evaluate_depth
+from memix.metrics.depth import depth_metrics, evaluate_depth, valid_depth_mask
 from memix.metrics.pose import evaluate_poses
 from memix.metrics.recon import evaluate_recon
 
@@ -195,8 +195,16 @@ def _score_recon(
     first_inv = np.linalg.inv(first)
     g = gt_world[valid] @ first_inv[:3, :3].T + first_inv[:3, 3]  # GT in camera-1 coordinates
     p = pred_pts[valid].astype(np.float64)
-    ok = np.isfinite(p).all(axis=1)
-    g, p = g[ok], p[ok]
+    if g.shape[0] == 0:
+        raise ValueError("recon: no valid ground-truth depth pixel (finite and > 0)")
+    bad = ~np.isfinite(p).all(axis=1)
+    if bad.any():
+        at = tuple(int(i) for i in np.argwhere(valid)[int(np.argmax(bad))])
+        raise ValueError(
+            f"recon: the predicted world points are NaN or inf at {int(bad.sum())} of the "
+            f"{g.shape[0]} valid GT pixels (the first at index {at}); scoring only the "
+            "others would hide the failure"
+        )
     g_n, g_shift, g_scale = _median_normalise(g)
     p_n, _, p_scale = _median_normalise(p)
     p_n *= g_scale / float(np.clip(p_scale, 1e-3, 1e3))
@@ -289,9 +297,7 @@ def _score_depth(
     )
     per_frame = []
     for i in range(p.shape[0]):
-        mask = g[i] > 0
-        if settings.max_depth is not None:
-            mask &= g[i] < settings.max_depth
+        mask = valid_depth_mask(g[i], settings.max_depth)  # the sequence metric's mask
         if not mask.any():
             per_frame.append(float("nan"))
             continue
@@ -309,7 +315,10 @@ def score_prefix(
 
     Returns a JSON-ready dict ``{task: {...} | {"skipped": reason}}``; the pose entry also holds the
     Sim(3)-aligned predicted and GT positions (for trajectory plots), the depth entry the per-frame
-    Abs Rel under the sequence alignment (for error-vs-horizon plots).
+    Abs Rel under the sequence alignment (for error-vs-horizon plots). A task whose metric cannot
+    be computed on this prefix is skipped with the reason rather than failing the job: no Sim(3)
+    alignment (a static or straight-line trajectory), no valid GT depth pixel (e.g. all beyond
+    ``max_depth``), a prediction that is NaN or inf at a valid pixel, an undefined depth fit.
     """
     out: dict[str, Any] = {}
     mode = settings.gt_crop if settings.gt_crop != "auto" else (pred.preprocessing or "center")
@@ -349,10 +358,13 @@ def score_prefix(
             for key in keys:
                 out[key] = {"skipped": gap}
         else:
-            g = np.nan_to_num(gt.depth[:n].astype(np.float64), nan=0.0)
+            g = gt.depth[:n].astype(np.float64)  # NaN / inf pixels are invalid (not capped)
             p = resize_to(pred.depth[:n], g.shape[1:3]).astype(np.float64)
             for key, mode in zip(keys, modes):
-                out[key] = _score_depth(p, g, mode, settings)
+                try:
+                    out[key] = _score_depth(p, g, mode, settings)
+                except ValueError as exc:  # no valid GT pixel, a NaN prediction, no fit
+                    out[key] = {"skipped": f"first {n} frames: {exc}"}
     if "recon" in tasks:
         if gt.depth is None or gt.poses is None or gt.intrinsics is None:
             out["recon"] = {"skipped": "stream lacks GT depth, poses or intrinsics"}
@@ -363,5 +375,8 @@ def score_prefix(
         elif pred.pts_world is None:
             out["recon"] = {"skipped": "backbone gave no world point maps"}
         else:
-            out["recon"] = _score_recon(pred, gt, n, settings)
+            try:
+                out["recon"] = _score_recon(pred, gt, n, settings)
+            except ValueError as exc:  # no valid GT pixel, a NaN prediction, too few points
+                out["recon"] = {"skipped": f"first {n} frames: {exc}"}
     return out

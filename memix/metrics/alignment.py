@@ -88,8 +88,9 @@ def umeyama(source: np.ndarray, target: np.ndarray, with_scale: bool = True) -> 
         The :class:`Sim3` ``(R, t, s)`` minimising ``Σ ‖y_i − (s R x_i + t)‖²``.
 
     Raises:
-        AlignmentError: on shape mismatch, fewer than 2 points, or a degenerate covariance
-            (rank < 2), exactly when evo raises ``GeometryException``.
+        AlignmentError: on shape mismatch, fewer than 3 points (two points always lie on a
+            line), or a degenerate covariance (rank < 2), exactly when evo raises
+            ``GeometryException``.
     """
     x = np.asarray(source, dtype=np.float64)
     y = np.asarray(target, dtype=np.float64)
@@ -98,8 +99,11 @@ def umeyama(source: np.ndarray, target: np.ndarray, with_scale: bool = True) -> 
             f"umeyama: source and target must both be [N, 3]; got {x.shape} and {y.shape}"
         )
     n, m = x.shape
-    if n < 2:
-        raise AlignmentError(f"umeyama: need at least 2 points, got {n}")
+    if n < 3:
+        raise AlignmentError(
+            f"umeyama: need at least 3 points not on one line, got {n} "
+            "(the covariance of 2 points has rank ≤ 1)"
+        )
     mean_x = x.mean(axis=0)
     mean_y = y.mean(axis=0)
     xc = x - mean_x
@@ -133,6 +137,12 @@ def align_trajectory(
 
     Returns:
         ``(aligned_est_poses [N, 4, 4], transform)``.
+
+    Raises:
+        AlignmentError: a pose is malformed, the counts differ, or (exactly when :func:`umeyama`
+            refuses) the positions cannot be aligned; the message then says which trajectory's
+            camera positions coincide (a static camera) or lie on one line, fewer than 3 poses,
+            or, if neither is, that the two sets of positions are uncorrelated.
     """
     est = _check_poses(est_poses, "est_poses")
     ref = _check_poses(ref_poses, "ref_poses")
@@ -140,8 +150,38 @@ def align_trajectory(
         raise AlignmentError(
             f"align_trajectory: {est.shape[0]} estimated poses vs {ref.shape[0]} reference poses"
         )
-    transform = umeyama(est[:, :3, 3], ref[:, :3, 3], with_scale=with_scale)
+    kind = "Sim(3)" if with_scale else "SE(3)"
+    n = est.shape[0]
+    if n < 3:
+        raise AlignmentError(
+            f"{kind} alignment needs at least 3 poses whose positions are not on one line, got "
+            f"{n} (evo refuses too)"
+        )
+    try:
+        transform = umeyama(est[:, :3, 3], ref[:, :3, 3], with_scale=with_scale)
+    except AlignmentError:
+        why = [
+            f"{name}: the {n} camera positions {shape}"
+            for name, pos in (("ref_poses", ref[:, :3, 3]), ("est_poses", est[:, :3, 3]))
+            if (shape := _spread(pos))
+        ] or ["the estimated and reference camera positions are uncorrelated"]
+        raise AlignmentError(
+            f"{'; '.join(why)}: no {kind} alignment (the position covariance has rank < 2; "
+            "evo refuses too)"
+        ) from None
     return transform.apply_poses(est), transform
+
+
+def _spread(points: np.ndarray) -> str:
+    """``"coincide (a static camera)"`` / ``"lie on one line"`` for degenerate [N, 3] points,
+    else ``""`` (tolerances relative to the points' magnitude and spread; wording only)."""
+    centred = points - points.mean(axis=0)
+    sv = np.linalg.svd(centred, compute_uv=False)
+    if sv[0] <= 1e-12 * max(float(np.abs(points).max()), 1e-300) * np.sqrt(len(points)):
+        return "coincide (a static camera)"
+    if sv[1] <= 1e-9 * sv[0]:
+        return "lie on one line"
+    return ""
 
 
 def _check_poses(poses: np.ndarray, name: str) -> np.ndarray:

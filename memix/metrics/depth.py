@@ -4,8 +4,11 @@ Conventions
 -----------
 * Depth maps are ``[T, H, W]`` (or ``[H, W]``) float arrays of z-depth in metres; prediction and
   ground truth have the same shape (resize predictions to the GT size before calling).
-* **Valid pixels**: ``gt > 0`` and, if ``max_depth`` is given, ``gt < max_depth``. All frames of a
-  sequence are flattened together, so alignment is **per sequence**.
+* **Valid pixels** (:func:`valid_depth_mask`): ``gt`` finite, ``gt > 0`` and, if ``max_depth`` is
+  given, ``gt < max_depth``. All frames of a sequence are flattened together, so alignment is
+  **per sequence**. The prediction must be finite at every valid pixel: a NaN or inf there is
+  refused (naming how many and where the first one is) rather than left out, which would score
+  the prediction on the pixels where it did not fail.
 * **Alignment modes** (fit on the valid pixels only):
 
   - ``"metric"``: none.
@@ -14,12 +17,17 @@ Conventions
     ``w = 1 / (|s·pred − gt| + 1e-8)``, ``s = Σ w·pred·gt / Σ w·pred²``; ``s`` clamped to ≥ 1e-3.
   - ``"scale&shift"``: the official L1 scale-and-shift: Adam (lr 1e-4, β = (0.9, 0.999),
     ε = 1e-8) on ``Σ |s·pred + t − gt|`` for at most 1000 steps, stopping when the loss changes
-    by < 1e-6; initialised at ``s = median(gt)/median(pred)``, ``t = 0``. (Implemented in numpy
-    float64, step for step as ``torch.optim.Adam``.)
+    by < 1e-6; initialised at ``s = median(gt)/median(pred)``, ``t = 0``, where the medians
+    follow ``torch.median`` as the official code does: the *lower* of the two middle values for
+    an even count. (Implemented in numpy float64, step for step as ``torch.optim.Adam``.)
+
+  A fit that is undefined (the prediction's mean or median over the valid pixels is 0, e.g. an
+  all-zero prediction) raises ``ValueError`` naming the mode instead of returning NaN metrics.
 
 * ``post_clip_max`` (Sintel: 70) clips the aligned prediction from above before the metrics.
 * **Metrics** (:class:`DepthMetrics`): Abs Rel = mean(|p − g| / g); Sq Rel = mean((p − g)² / g);
-  RMSE; log RMSE (p clamped to ≥ 1e-5 first); δ<1.25ᵏ = mean(max(p/g, g/p) < 1.25ᵏ), k = 1, 2, 3.
+  RMSE; log RMSE (p clamped to ≥ 1e-5 first); δ<1.25ᵏ = mean(max(p/g, g/p) < 1.25ᵏ), k = 1, 2, 3
+  (strict, with the clamped p, as the official ``depth_evaluation``).
 * Across sequences, :func:`aggregate` averages each metric **weighted by valid pixels**.
 """
 
@@ -41,6 +49,8 @@ __all__ = [
     "evaluate_depth",
     "fit_l1_scale",
     "fit_l1_scale_shift",
+    "lower_median",
+    "valid_depth_mask",
 ]
 
 AlignMode = Literal["metric", "median", "scale", "scale&shift"]
@@ -67,13 +77,25 @@ class DepthMetrics:
 
 
 def fit_l1_scale(pred: np.ndarray, gt: np.ndarray, iterations: int = 10) -> float:
-    """The official IRLS L1 scale (see module docstring). ``pred``/``gt``: 1-D valid pixels."""
-    p = np.asarray(pred, dtype=np.float64)
-    g = np.asarray(gt, dtype=np.float64)
-    s = float(np.mean(g) / np.mean(p))
+    """The official IRLS L1 scale (see module docstring). ``pred``/``gt``: 1-D valid pixels.
+
+    Raises:
+        ValueError: the mean of ``pred`` is 0 (no scale maps it onto ``gt``) or the fit is not
+            finite.
+    """
+    p, g = _fit_inputs(pred, gt, "fit_l1_scale")
+    mean_p = float(np.mean(p))
+    if mean_p == 0.0:
+        raise ValueError(
+            f"fit_l1_scale: the prediction's mean over the {p.size} valid pixels is 0; "
+            "no scale maps it onto the ground truth"
+        )
+    s = float(np.mean(g) / mean_p)
     for _ in range(iterations):
         w = 1.0 / (np.abs(s * p - g) + 1e-8)
         s = float(np.sum(w * p * g) / np.sum(w * p * p))
+    if not np.isfinite(s):
+        raise ValueError(f"fit_l1_scale: the IRLS scale over {p.size} valid pixels is {s}")
     return max(s, 1e-3)
 
 
@@ -85,10 +107,19 @@ def fit_l1_scale_shift(
     max_iters: int = 1000,
     tol: float = 1e-6,
 ) -> tuple[float, float]:
-    """The official Adam L1 scale-and-shift fit (see module docstring). Returns ``(s, t)``."""
-    p = np.asarray(pred, dtype=np.float64)
-    g = np.asarray(gt, dtype=np.float64)
-    params = np.array([float(np.median(g) / np.median(p)), 0.0])
+    """The official Adam L1 scale-and-shift fit (see module docstring). Returns ``(s, t)``.
+
+    Raises:
+        ValueError: the (lower) median of ``pred`` is 0, so the initial scale is undefined.
+    """
+    p, g = _fit_inputs(pred, gt, "fit_l1_scale_shift")
+    med_p = lower_median(p)
+    if med_p == 0.0:
+        raise ValueError(
+            f"fit_l1_scale_shift: the prediction's median over the {p.size} valid pixels is 0; "
+            "the initial scale median(gt) / median(pred) is undefined"
+        )
+    params = np.array([lower_median(g) / med_p, 0.0])
     m = np.zeros(2)
     v = np.zeros(2)
     beta1, beta2, eps = 0.9, 0.999, 1e-8
@@ -109,11 +140,55 @@ def fit_l1_scale_shift(
     return float(params[0]), float(params[1])
 
 
-def _valid_mask(gt: np.ndarray, max_depth: float | None) -> np.ndarray:
-    mask = gt > 0
+def lower_median(x: np.ndarray) -> float:
+    """``torch.median``'s median of a non-empty array: the lower middle value for an even count
+    (``np.median`` averages the two middle values instead)."""
+    flat = np.asarray(x, dtype=np.float64).ravel()
+    k = (flat.size - 1) // 2
+    return float(np.partition(flat, k)[k])
+
+
+def _fit_inputs(pred: np.ndarray, gt: np.ndarray, who: str) -> tuple[np.ndarray, np.ndarray]:
+    p = np.asarray(pred, dtype=np.float64).ravel()
+    g = np.asarray(gt, dtype=np.float64).ravel()
+    if p.size == 0 or p.shape != g.shape:
+        raise ValueError(
+            f"{who}: need non-empty pred and gt arrays of the same size; got {p.size} and {g.size}"
+        )
+    if not (np.isfinite(p).all() and np.isfinite(g).all()):
+        raise ValueError(f"{who}: pred and gt must be finite (pass the valid pixels only)")
+    return p, g
+
+
+def valid_depth_mask(gt: np.ndarray, max_depth: float | None = None) -> np.ndarray:
+    """The valid ground-truth pixels: finite, ``> 0`` and (if given) ``< max_depth``."""
+    g = np.asarray(gt, dtype=np.float64)
+    mask = np.isfinite(g) & (g > 0)
     if max_depth is not None:
-        mask &= gt < max_depth
-    return mask & np.isfinite(gt)
+        mask &= g < max_depth
+    return mask
+
+
+def _valid_pairs(
+    pred: np.ndarray, gt: np.ndarray, max_depth: float | None, who: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """1-D ``(pred, gt)`` at the valid GT pixels; refuses a non-finite prediction there."""
+    pred_a, gt_a = _check_pair(pred, gt)
+    valid = valid_depth_mask(gt_a, max_depth)
+    n_valid = int(valid.sum())
+    if n_valid == 0:
+        raise ValueError(f"{who}: no valid ground-truth pixels (gt > 0 and below max_depth)")
+    bad = valid & ~np.isfinite(pred_a)
+    n_bad = int(bad.sum())
+    if n_bad == n_valid:
+        raise ValueError(f"{who}: the prediction is NaN or inf at all {n_valid} valid GT pixels")
+    if n_bad:
+        first = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise ValueError(
+            f"{who}: the prediction is NaN or inf at {n_bad} of the {n_valid} valid GT pixels "
+            f"(the first at index {first}); scoring only the others would hide the failure"
+        )
+    return pred_a[valid], gt_a[valid]
 
 
 def align_depth(
@@ -123,31 +198,46 @@ def align_depth(
     *,
     max_depth: float | None = None,
 ) -> tuple[float, float]:
-    """Fit the per-sequence ``(scale, shift)`` of ``mode`` on the valid pixels."""
-    pred_a, gt_a = _check_pair(pred, gt)
-    mask = _valid_mask(gt_a, max_depth) & np.isfinite(pred_a)
-    if not mask.any():
-        raise ValueError("align_depth: no valid ground-truth pixels (gt > 0 and below max_depth)")
-    p, g = pred_a[mask], gt_a[mask]
-    return _fit(p, g, mode)
+    """Fit the per-sequence ``(scale, shift)`` of ``mode`` on the valid pixels.
+
+    Raises:
+        ValueError: shapes differ, no valid GT pixel, a non-finite prediction at a valid pixel,
+            an unknown mode, or a fit that is not finite (see module docstring).
+    """
+    p, g = _valid_pairs(pred, gt, max_depth, "align_depth")
+    return _fit(p, g, mode, "align_depth")
 
 
-def _fit(p: np.ndarray, g: np.ndarray, mode: str) -> tuple[float, float]:
+def _fit(p: np.ndarray, g: np.ndarray, mode: str, who: str) -> tuple[float, float]:
+    if mode not in ALIGN_MODES:
+        raise ValueError(f"unknown depth alignment mode {mode!r}; valid: {', '.join(ALIGN_MODES)}")
     if mode == "metric":
         return 1.0, 0.0
-    if mode == "median":
-        return float(np.median(g) / np.median(p)), 0.0
-    if mode == "scale":
-        return fit_l1_scale(p, g), 0.0
-    if mode == "scale&shift":
+    try:
+        if mode == "median":
+            med_p = float(np.median(p))
+            if med_p == 0.0:
+                raise ValueError(f"the prediction's median over the {p.size} valid pixels is 0")
+            return float(np.median(g)) / med_p, 0.0
+        if mode == "scale":
+            return fit_l1_scale(p, g), 0.0
         return fit_l1_scale_shift(p, g)
-    raise ValueError(f"unknown depth alignment mode {mode!r}; valid: {', '.join(ALIGN_MODES)}")
+    except ValueError as exc:
+        raise ValueError(f"{who}: no {mode!r} alignment: {exc}") from None
 
 
 def depth_metrics(pred: np.ndarray, gt: np.ndarray) -> DepthMetrics:
-    """Errors of already aligned 1-D valid-pixel arrays (``gt > 0``)."""
-    p = np.asarray(pred, dtype=np.float64)
-    g = np.asarray(gt, dtype=np.float64)
+    """Errors of already aligned valid-pixel arrays (same size, finite, ``gt > 0``).
+
+    Raises:
+        ValueError: empty or differently sized inputs, a non-finite value, or ``gt ≤ 0``.
+    """
+    p, g = _fit_inputs(pred, gt, "depth_metrics")
+    if not (g > 0).all():
+        raise ValueError(
+            f"depth_metrics: gt must be > 0 at every pixel; {int((g <= 0).sum())} are not "
+            "(select the valid pixels first)"
+        )
     diff = p - g
     abs_rel = float(np.mean(np.abs(diff) / g))
     sq_rel = float(np.mean(diff**2 / g))
@@ -178,24 +268,18 @@ def evaluate_depth(
     """Align one sequence's prediction to its GT with ``mode`` and compute the errors.
 
     Args:
-        pred: [T, H, W] (or [H, W]) predicted depth, same shape as ``gt``.
-        gt: ground-truth depth; pixels ≤ 0 (or ≥ ``max_depth``) are ignored.
+        pred: [T, H, W] (or [H, W]) predicted depth, same shape as ``gt``, finite wherever
+            ``gt`` is valid.
+        gt: ground-truth depth; pixels ≤ 0, NaN, inf (or ≥ ``max_depth``) are ignored.
         mode: one of :data:`ALIGN_MODES`.
         max_depth: depth cap of the valid mask (Sintel/Bonn: 70; KITTI: None).
         post_clip_max: clip the aligned prediction to at most this (Sintel: 70).
+
+    Raises:
+        ValueError: as :func:`align_depth`.
     """
-    pred_a, gt_a = _check_pair(pred, gt)
-    valid_gt = _valid_mask(gt_a, max_depth)
-    mask = valid_gt & np.isfinite(pred_a)
-    if not mask.any():
-        why = (
-            "no valid ground-truth pixels (gt > 0 and below max_depth)"
-            if not valid_gt.any()
-            else f"the prediction is NaN or inf at all {int(valid_gt.sum())} valid GT pixels"
-        )
-        raise ValueError(f"evaluate_depth: {why}")
-    p, g = pred_a[mask], gt_a[mask]
-    s, t = _fit(p, g, mode)
+    p, g = _valid_pairs(pred, gt, max_depth, "evaluate_depth")
+    s, t = _fit(p, g, mode, "evaluate_depth")
     aligned = s * p + t
     if post_clip_max is not None:
         aligned = np.minimum(aligned, post_clip_max)
@@ -209,6 +293,8 @@ def aggregate(per_sequence: Sequence[DepthMetrics]) -> DepthMetrics:
         raise ValueError("aggregate: no sequences")
     w = np.array([m.valid_pixels for m in per_sequence], dtype=np.float64)
     total = float(w.sum())
+    if total <= 0:
+        raise ValueError("aggregate: the sequences have no valid pixels in total")
     fields = [f for f in DepthMetrics.__dataclass_fields__ if f != "valid_pixels"]
     vals = {
         f: float(np.sum(w * np.array([getattr(m, f) for m in per_sequence])) / total)

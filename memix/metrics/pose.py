@@ -88,6 +88,8 @@ def _prepare(
             f"{est.shape[0]} estimated poses vs {ref.shape[0]} reference poses: "
             "associate them first"
         )
+    if est.shape[0] == 0:
+        raise AlignmentError("est_poses and ref_poses hold no poses")
     if align:
         est, transform = align_trajectory(est, ref, with_scale=with_scale)
     else:
@@ -109,6 +111,11 @@ def ate(
         ref_poses: [N, 4, 4] reference camera-to-world poses.
         align: Umeyama-align the estimate to the reference first (evo ``align``).
         with_scale: include the scale in the alignment (evo ``correct_scale``; Sim(3)).
+
+    Raises:
+        AlignmentError: a malformed or non-rigid pose (named), different counts, no poses, or,
+            with ``align``, positions that cannot be aligned (fewer than 3, or a trajectory whose
+            positions coincide or lie on one line, named; evo refuses these too).
     """
     est, ref, _ = _prepare(est_poses, ref_poses, align, with_scale)
     errors = np.linalg.norm(est[:, :3, 3] - ref[:, :3, 3], axis=1)
@@ -133,9 +140,17 @@ def relative_errors(
     align: bool = True,
     with_scale: bool = True,
 ) -> np.ndarray:
-    """Per-pair RPE error matrices ``E_i`` for pairs ``(i, i+delta)``, shape [N − delta, 4, 4]."""
+    """Per-pair RPE error matrices ``E_i`` for pairs ``(i, i+delta)``, shape [N − delta, 4, 4].
+
+    Raises:
+        ValueError: ``delta`` is not an integer ≥ 1, or there are ≤ ``delta`` poses.
+        AlignmentError: as :func:`ate`.
+    """
+    if isinstance(delta, (bool, np.bool_)) or not isinstance(delta, (int, np.integer)):
+        raise ValueError(f"rpe: delta must be an integer number of frames ≥ 1, got {delta!r}")
     if delta < 1:
         raise ValueError(f"rpe: delta must be ≥ 1 frame, got {delta}")
+    delta = int(delta)
     est, ref, _ = _prepare(est_poses, ref_poses, align, with_scale)
     n = est.shape[0]
     if n <= delta:
@@ -171,7 +186,7 @@ def evaluate_poses(est_poses: np.ndarray, ref_poses: np.ndarray) -> PoseMetrics:
     if est.shape[0] >= 2:
         r_t, r_r = rpe(est, ref, delta=1, align=False)
         rpe_t, rpe_r = r_t.rmse, r_r.rmse
-    else:  # pragma: no cover - alignment already needs ≥ 2 poses
+    else:  # pragma: no cover - alignment already needs ≥ 3 poses
         rpe_t = rpe_r = float("nan")
     return PoseMetrics(
         ate=ErrorStats.of(errors).rmse,

@@ -3,7 +3,7 @@
 Conventions (CUT3R-family ``eval/mv_recon``)
 --------------------------------------------
 * Point clouds are ``[N, 3]`` float arrays in the same (world) frame and unit (m); normals are
-  ``[N, 3]`` unit vectors (sign irrelevant).
+  ``[N, 3]`` finite, non-zero vectors, normalised to unit length before use (sign irrelevant).
 * **Accuracy**: for every *predicted* point, the distance to its nearest GT point (mean, median).
 * **Completeness**: for every *GT* point, the distance to its nearest predicted point
   (mean, median).
@@ -15,7 +15,9 @@ Conventions (CUT3R-family ``eval/mv_recon``)
 * Optional ICP refinement (:func:`icp_refine`) before the metrics: point-to-point, identity init,
   no scale, correspondence threshold 0.1 m, 30 iterations, relative fitness/RMSE 1e-6, i.e. Open3D's
   ``registration_icp`` defaults. ``backend="open3d"`` needs the ``recon`` extra
-  (``pip install 'memix[recon]'``); ``backend="numpy"`` is a dependency-free re-implementation.
+  (``pip install 'memix[recon]'``); ``backend="numpy"`` is a dependency-free re-implementation,
+  which stops early, keeping the transform found so far, when the correspondences cannot fix a
+  rigid motion (fewer than 3, or all on one line).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from typing import Literal
 import numpy as np
 from scipy.spatial import cKDTree
 
-from memix.metrics.alignment import umeyama
+from memix.metrics.alignment import AlignmentError, umeyama
 
 __all__ = [
     "ReconMetrics",
@@ -70,6 +72,24 @@ def _points(x: np.ndarray, name: str) -> np.ndarray:
     return arr
 
 
+def _normals(normals: np.ndarray, points: np.ndarray, name: str) -> np.ndarray:
+    """Unit normals for ``points`` from the given ``normals`` (checked, then normalised)."""
+    arr = np.asarray(normals, dtype=np.float64)
+    if arr.shape != points.shape:
+        raise ValueError(
+            f"{name} must match their points: got {arr.shape} for points {points.shape}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} contain NaN or inf")
+    length = np.linalg.norm(arr, axis=1)
+    if not np.all(length > 0):
+        raise ValueError(
+            f"{name}: {int((length <= 0).sum())} normals are zero vectors (first at row "
+            f"{int(np.argmax(length <= 0))}); a normal needs a direction"
+        )
+    return arr / length[:, None]
+
+
 def estimate_normals(points: np.ndarray, k: int = 30) -> np.ndarray:
     """Unit PCA normals of ``[N, 3]`` points from their ``min(k, N)`` nearest neighbours."""
     pts = _points(points, "points")
@@ -94,17 +114,17 @@ def recon_metrics(
 
     Args:
         pred: [N, 3] predicted points; gt: [M, 3] ground-truth points (same frame and unit).
-        pred_normals / gt_normals: [N, 3] / [M, 3] normals; estimated by PCA when None.
+        pred_normals / gt_normals: [N, 3] / [M, 3] normals (finite, non-zero; normalised here);
+            estimated by PCA when None.
+
+    Raises:
+        ValueError: a cloud is empty, not [N, 3] or not finite; given normals of another shape,
+            non-finite or zero; fewer than 3 points where normals must be estimated.
     """
     p = _points(pred, "pred")
     g = _points(gt, "gt")
-    n_p = estimate_normals(p) if pred_normals is None else np.asarray(pred_normals, np.float64)
-    n_g = estimate_normals(g) if gt_normals is None else np.asarray(gt_normals, np.float64)
-    if n_p.shape != p.shape or n_g.shape != g.shape:
-        raise ValueError(
-            f"normals must match their points: pred {n_p.shape} vs {p.shape}, "
-            f"gt {n_g.shape} vs {g.shape}"
-        )
+    n_p = estimate_normals(p) if pred_normals is None else _normals(pred_normals, p, "pred_normals")
+    n_g = estimate_normals(g) if gt_normals is None else _normals(gt_normals, g, "gt_normals")
     d_acc, i_acc = cKDTree(g).query(p, k=1)
     d_comp, i_comp = cKDTree(p).query(g, k=1)
     nc1 = np.abs(np.sum(n_g[i_acc] * n_p, axis=-1))
@@ -178,7 +198,10 @@ def icp_refine(
     for _ in range(max_iteration):
         if ok.sum() < 3:
             break
-        step = umeyama(cur[ok], g[idx[ok]], with_scale=False)
+        try:
+            step = umeyama(cur[ok], g[idx[ok]], with_scale=False)
+        except AlignmentError:  # collinear correspondences: the rotation about the line is free
+            break
         cur = step.apply(cur)
         transform = step.matrix() @ transform
         new_fit, new_rmse, ok, idx = _score(cur)

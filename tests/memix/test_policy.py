@@ -470,3 +470,25 @@ def test_an_anchor_outside_the_partition_fails_when_built(regs):
         "<policy>: selector.params.anchor: anchor 3 is out of range: partition 'contiguous' "
         "gives 3 patches on this backbone (valid anchors 0..2)"
     )
+
+
+def test_per_layer_with_a_decoded_token_score_is_refused_at_validation(tmp_path, regs):
+    # it used to pass `memix policy validate` and fail on attach with a bare ValueError
+    text = (
+        "score: {name: dot, params: {tokens: decoded}}\n"
+        "selector: {name: bottom_k, params: {k: 3}}\n"
+        "writer: per_layer\n"
+    )
+    src, err = _error(tmp_path, text, regs)
+    assert str(err).startswith(
+        f"{src}:1:37: score.params.tokens: score 'dot': tokens 'decoded' (Y_t) cannot be used "
+        "with writer 'per_layer'"
+    )
+    assert "Valid values with writer per_layer: image" in str(err)
+    with pytest.raises(PolicyError, match=r"score\.params\.tokens"):
+        load_policy("ttt3r_memix_src_cand_decoded", registries=regs).override(
+            {"writer": "per_layer"}, registries=regs
+        )
+    # a selector that never reads the scores makes the pair harmless
+    ok = text.replace("bottom_k", "random_k")
+    assert load_policy(ok, registries=regs).writer.name == "per_layer"

@@ -9,8 +9,10 @@ from pydantic import ValidationError
 from memix.adapter import StateSpec
 from memix.builtins.partitions import ContiguousPartition, GridPartition
 from memix.builtins.scores import AttnScore, CosScore, DotScore
+from memix.builtins.writers import PerLayerWriter
 from memix.context import AttentionStats, UpdateContext
-from memix.policy import load_policy
+from memix.errors import PolicyError
+from memix.policy import build_components, load_policy
 from memix.session import UpdateSession
 
 SPEC = StateSpec(num_tokens=12, dim=4, num_layers=2, grid=(3, 4), num_prefix_keys=1)
@@ -122,6 +124,11 @@ def test_grid_partition_in_a_session_writes_whole_blocks() -> None:
 
 
 def test_per_layer_with_decoded_tokens_is_refused_up_front() -> None:
-    policy = load_policy("ttt3r_memix_per_layer").override({"score.params.tokens": "decoded"})
-    with pytest.raises(ValueError, match="decoded image tokens"):
-        UpdateSession(policy, SPEC)
+    with pytest.raises(PolicyError, match=r"score\.params\.tokens: score 'dot': tokens 'decoded'"):
+        load_policy("ttt3r_memix_per_layer").override({"score.params.tokens": "decoded"})
+    # explicit components skip policy validation: the session refuses the pair itself, with a
+    # user-facing PolicyError (the CLI prints it without a traceback)
+    comps = build_components(load_policy("ttt3r_memix_src_cand_decoded"), SPEC)
+    comps.writer = PerLayerWriter(PerLayerWriter.Params(), SPEC)
+    with pytest.raises(PolicyError, match="decoded image tokens"):
+        UpdateSession(None, SPEC, components=comps)

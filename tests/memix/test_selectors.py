@@ -155,6 +155,17 @@ def test_resolve_k(k, p, count) -> None:
 
 
 @pytest.mark.parametrize(
+    ("k", "p", "count"),
+    # exact halves of the decimal written, rounded half to even; the binary doubles of these
+    # k lie just above (0.45, 0.05) or below (0.35, 0.15, 0.95) the decimal
+    [(0.45, 10, 4), (0.35, 10, 4), (0.15, 10, 2), (0.05, 10, 0), (0.95, 10, 10), (0.1, 5, 0)],
+)
+def test_float_k_rounds_the_decimal_written_half_to_even(k, p, count) -> None:
+    assert resolve_k(k, p) == count
+    assert _make(BottomKSelector, k)(torch.randn(1, p, generator=_gen()), _gen()).sum() == count
+
+
+@pytest.mark.parametrize(
     "bad",
     [
         {"k": 1.5},

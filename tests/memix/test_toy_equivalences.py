@@ -60,10 +60,12 @@ def test_cut3r_memix_with_k_equal_s_is_cut3r() -> None:
     assert _same(p0, p1) and all(torch.equal(a, b) for a, b in zip(s0, s1))
 
 
-def test_ttt3r_memix_with_k_equal_s_is_ttt3r() -> None:
+@pytest.mark.parametrize("base", ["ttt3r", "ttsa3r"])
+def test_memix_with_k_equal_s_is_its_gate_alone(base) -> None:
+    """M ⊙ β with k = P is β (TTT3R, and TTSA3R with its per-stream memory)."""
     model = _model()
-    p0, s0, a = _run(model, "ttt3r", record=True)
-    dense = memix.load_policy("ttt3r_memix").override({"selector.params.k": S})
+    p0, s0, a = _run(model, base, record=True)
+    dense = memix.load_policy(f"{base}_memix").override({"selector.params.k": S})
     p1, s1, b = _run(model, dense, record=True)
     assert _same(p0[1:], p1[1:]) and all(torch.equal(x, y) for x, y in zip(s0[1:], s1[1:]))
     assert all(torch.equal(x, y) for x, y in zip(a.diagnostics.gates, b.diagnostics.gates))

@@ -290,7 +290,8 @@ def test_eval_skips_pose_of_a_static_camera(tmp_path) -> None:
 
     res = _eval(_stream_with(tmp_path / "still.mcap", still), tmp_path / "out", tasks=("pose",))
     assert res[8]["metrics"]["pose"]["skipped"].startswith(
-        "no Sim(3) alignment on the first 8 frames: umeyama: degenerate point sets"
+        "no Sim(3) alignment on the first 8 frames: ref_poses: the 8 camera positions coincide "
+        "(a static camera)"
     )
 
 

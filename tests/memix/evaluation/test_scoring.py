@@ -149,3 +149,67 @@ def test_scoring_settings_take_numpy_numbers_and_store_builtins() -> None:
         ScoringSettings(recon_max_points=2.5)
     with pytest.raises(InputError, match=r"--max-depth must be a finite number > 0, got '70'"):
         ScoringSettings(max_depth="70")
+
+
+def _oracle(t: int = 4, h: int = 6, w: int = 8) -> tuple[Prediction, GroundTruth]:
+    """A small exact prediction (in the first camera's frame) of a random-depth scene."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(0)
+    poses = np.tile(np.eye(4), (t, 1, 1))
+    poses[:, :3, :3] = Rotation.from_rotvec(rng.normal(0, 0.1, (t, 3))).as_matrix()
+    poses[:, :3, 3] = rng.normal(size=(t, 3))
+    k = np.tile(np.array([[5.0, 0.0, 4.0], [0.0, 5.0, 3.0], [0.0, 0.0, 1.0]]), (t, 1, 1))
+    depth = rng.uniform(1.0, 5.0, (t, h, w))
+    to_cam1 = np.linalg.inv(poses[0])
+    pts = backproject(depth, k, poses) @ to_cam1[:3, :3].T + to_cam1[:3, 3]
+    pred = Prediction(to_cam1 @ poses, depth.copy(), pts, np.ones((t, h, w)))
+    return pred, GroundTruth(poses, depth, k)
+
+
+def test_infinite_ground_truth_depth_is_invalid_not_a_huge_depth() -> None:
+    pred, gt = _oracle()
+    gt.depth[0, 0, 0] = np.inf  # nan_to_num made this 1.8e308: Abs Rel 1e283, RMSE inf
+    gt.depth[2, 1, 1] = np.nan
+    out = score_prefix(
+        pred, gt, 4, {"depth"}, ScoringSettings(max_depth=None, depth_align="metric")
+    )
+    assert out["depth"]["valid_pixels"] == 4 * 6 * 8 - 2
+    assert out["depth"]["abs_rel"] == pytest.approx(0.0, abs=1e-12)
+    assert out["depth"]["rmse"] == pytest.approx(0.0, abs=1e-12)
+    assert max(out["depth"]["per_frame_abs_rel"]) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_unscorable_depth_and_recon_are_skipped_with_the_reason() -> None:
+    """These used to raise out of score_prefix (failing the whole job, pose included), or score
+    a NaN prediction on its finite pixels only."""
+    pred, gt = _oracle()
+    tasks = {"pose", "depth", "recon"}
+    far = GroundTruth(gt.poses, gt.depth + 100.0, gt.intrinsics)  # all beyond --max-depth 70
+    out = score_prefix(pred, far, 4, tasks, ScoringSettings())
+    assert out["pose"]["ate"] == pytest.approx(0.0, abs=1e-9)
+    assert out["depth"] == {
+        "skipped": "first 4 frames: evaluate_depth: no valid ground-truth pixels (gt > 0 and "
+        "below max_depth)"
+    }
+    empty = GroundTruth(gt.poses, np.zeros_like(gt.depth), gt.intrinsics)
+    out = score_prefix(pred, empty, 4, tasks, ScoringSettings())
+    assert out["recon"] == {
+        "skipped": "first 4 frames: recon: no valid ground-truth depth pixel (finite and > 0)"
+    }
+    pred.depth[1, 2, 3] = np.nan
+    pred.pts_world[3, 0, 1] = np.inf
+    out = score_prefix(pred, gt, 4, tasks, ScoringSettings())
+    assert out["depth"]["skipped"] == (
+        "first 4 frames: evaluate_depth: the prediction is NaN or inf at 1 of the 192 valid GT "
+        "pixels (the first at index (1, 2, 3)); scoring only the others would hide the failure"
+    )
+    assert out["recon"]["skipped"].startswith(
+        "first 4 frames: recon: the predicted world points are NaN or inf at 1 of the 192 valid "
+        "GT pixels (the first at index (3, 0, 1))"
+    )
+    assert "ate" in out["pose"]
+    pred.depth[:] = 0.0
+    out = score_prefix(pred, gt, 4, {"depth"}, ScoringSettings(depth_align="scale,metric"))
+    assert out["depth"]["skipped"].startswith("first 4 frames: evaluate_depth: no 'scale' align")
+    assert out["depth@metric"]["abs_rel"] == 1.0

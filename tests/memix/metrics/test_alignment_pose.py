@@ -247,3 +247,40 @@ def test_tum_reader_takes_rounded_quaternions_as_evo_does(tmp_path) -> None:
     file_interface = pytest.importorskip("evo.tools.file_interface")
     evo_traj = file_interface.read_tum_trajectory_file(str(path))
     np.testing.assert_allclose(np.array(evo_traj.poses_se3), poses, atol=1e-12)
+
+
+def test_degenerate_trajectories_are_refused_naming_the_trajectory() -> None:
+    """evo refuses these too; the message says which trajectory and why, not only 'umeyama'."""
+    rng = np.random.default_rng(11)
+    ref = _random_trajectory(rng, 8)
+    with pytest.raises(AlignmentError) as exc:  # two positions always lie on one line
+        evaluate_poses(ref[:2], ref[:2])
+    assert str(exc.value) == (
+        "Sim(3) alignment needs at least 3 poses whose positions are not on one line, got 2 "
+        "(evo refuses too)"
+    )
+    static = np.tile(ref[:1], (8, 1, 1))
+    with pytest.raises(AlignmentError) as exc:
+        ate(ref, static)
+    assert str(exc.value).startswith(
+        "ref_poses: the 8 camera positions coincide (a static camera): no Sim(3) alignment"
+    )
+    line = ref.copy()
+    line[:, :3, 3] = np.outer(np.arange(8.0), [0.3, -0.1, 2.0]) + 1.0
+    with pytest.raises(AlignmentError, match=r"^est_poses: the 8 camera positions lie on one "):
+        rpe(line, ref)
+    with pytest.raises(AlignmentError, match=r"^est_poses: .*no SE\(3\) alignment"):
+        ate(line, ref, with_scale=False)
+    with pytest.raises(AlignmentError, match="hold no poses"):
+        ate(np.zeros((0, 4, 4)), np.zeros((0, 4, 4)), align=False)
+    assert ate(ref[:1], ref[:1], align=False).rmse == 0.0  # no alignment: one pose is enough
+    with pytest.raises(AlignmentError, match="at least 3 points"):
+        umeyama(np.eye(3)[:2], np.eye(3)[:2])
+
+
+@pytest.mark.parametrize("delta", [1.5, True, "1"])
+def test_rpe_delta_must_be_an_integer(delta) -> None:
+    ref = _random_trajectory(np.random.default_rng(12), 6)
+    with pytest.raises(ValueError, match="delta must be an integer number of frames"):
+        rpe(ref, ref, delta=delta)  # type: ignore[arg-type]
+    assert rpe(ref, ref, delta=np.int64(2))[0].count == 4

@@ -13,6 +13,7 @@ from memix.metrics.depth import (
     evaluate_depth,
     fit_l1_scale,
     fit_l1_scale_shift,
+    lower_median,
 )
 
 
@@ -56,6 +57,9 @@ def test_l1_scale_is_robust_to_outliers() -> None:
 
 
 def test_scale_and_shift_matches_torch_adam_step_for_step() -> None:
+    """The official ``absolute_value_scaling2`` as called by ``depth_evaluation``: initial scale
+    ``torch.median(gt) / torch.median(pred)`` (torch's lower median: 2000 values, an even count),
+    then Adam, stepping before the convergence test."""
     torch = pytest.importorskip("torch")
     rng = np.random.default_rng(1)
     gt = rng.uniform(1.0, 10.0, size=2000)
@@ -65,7 +69,7 @@ def test_scale_and_shift_matches_torch_adam_step_for_step() -> None:
     p_t = torch.from_numpy(pred)
     g_t = torch.from_numpy(gt)
     s = torch.tensor(
-        [float(np.median(gt) / np.median(pred))], dtype=torch.float64, requires_grad=True
+        [(torch.median(g_t) / torch.median(p_t)).item()], dtype=torch.float64, requires_grad=True
     )
     t = torch.tensor([0.0], dtype=torch.float64, requires_grad=True)
     opt = torch.optim.Adam([s, t], lr=1e-4)
@@ -81,7 +85,7 @@ def test_scale_and_shift_matches_torch_adam_step_for_step() -> None:
     assert s_ours == pytest.approx(s.item(), abs=1e-12)
     assert t_ours == pytest.approx(t.item(), abs=1e-12)
     # and it improves the L1 loss over its median initialisation
-    s0 = np.median(gt) / np.median(pred)
+    s0 = lower_median(gt) / lower_median(pred)
     assert np.abs(s_ours * pred + t_ours - gt).sum() < np.abs(s0 * pred - gt).sum()
 
 
@@ -129,3 +133,70 @@ def test_an_all_non_finite_prediction_is_named_as_such() -> None:
     assert str(exc.value) == (
         "evaluate_depth: the prediction is NaN or inf at all 18 valid GT pixels"
     )
+
+
+def test_scale_and_shift_starts_from_torch_lower_medians() -> None:
+    # Even count: torch.median (official init) takes the lower middle value, np.median averages.
+    pred = np.array([1.0, 2.0, 3.0, 4.0])
+    gt = np.array([2.0, 3.0, 10.0, 20.0])
+    assert (lower_median(pred), lower_median(gt)) == (2.0, 3.0)
+    assert lower_median(np.array([5.0, 1.0, 3.0])) == 3.0
+    assert fit_l1_scale_shift(pred, gt, max_iters=0) == (1.5, 0.0)  # np.median would give 2.6
+    torch = pytest.importorskip("torch")
+    assert lower_median(gt) == torch.median(torch.from_numpy(gt)).item()
+
+
+@pytest.mark.parametrize(
+    ("mode", "fragment"),
+    [
+        ("scale", "evaluate_depth: no 'scale' alignment: fit_l1_scale: the prediction's mean"),
+        ("median", "evaluate_depth: no 'median' alignment: the prediction's median over the 18"),
+        ("scale&shift", "evaluate_depth: no 'scale&shift' alignment: fit_l1_scale_shift: the"),
+    ],
+)
+def test_an_all_zero_prediction_cannot_be_aligned_and_says_so(mode, fragment) -> None:
+    gt = np.full((2, 3, 3), 5.0)
+    with pytest.raises(ValueError) as exc:  # it used to return NaN metrics and a NaN/inf scale
+        evaluate_depth(np.zeros_like(gt), gt, mode)
+    assert str(exc.value).startswith(fragment)
+    with pytest.raises(ValueError, match="align_depth: no 'scale' alignment"):
+        align_depth(np.zeros_like(gt), gt, "scale")
+    m = evaluate_depth(np.zeros_like(gt), gt, "metric")  # no fit: a well-defined Abs Rel of 1
+    assert m.abs_rel == 1.0 and m.delta_1 == 0.0
+
+
+def test_a_partly_non_finite_prediction_is_refused_not_scored_on_the_rest() -> None:
+    gt = np.full((2, 3, 3), 5.0)
+    pred = gt.copy()
+    pred[1, 2, 0] = np.nan
+    pred[1, 2, 2] = np.inf
+    with pytest.raises(ValueError) as exc:  # it used to score the 16 finite pixels: Abs Rel 0
+        evaluate_depth(pred, gt, "metric")
+    assert str(exc.value) == (
+        "evaluate_depth: the prediction is NaN or inf at 2 of the 18 valid GT pixels (the first "
+        "at index (1, 2, 0)); scoring only the others would hide the failure"
+    )
+    gt[1, 2] = 0.0  # at invalid GT pixels the prediction is not looked at
+    assert evaluate_depth(pred, gt, "metric").valid_pixels == 15
+    with pytest.raises(ValueError, match=r"^align_depth: the prediction is NaN or inf at all 18"):
+        align_depth(np.full((2, 3, 3), np.nan), np.ones((2, 3, 3)))
+
+
+def test_infinite_ground_truth_is_invalid() -> None:
+    gt = np.array([1.0, np.inf, 2.0])
+    m = evaluate_depth(np.array([1.0, 7.0, 2.0]), gt, "metric")
+    assert m.valid_pixels == 2 and m.abs_rel == 0.0
+
+
+def test_depth_metrics_and_aggregate_refuse_what_would_give_nan() -> None:
+    with pytest.raises(ValueError, match="gt must be > 0 at every pixel; 1 are not"):
+        depth_metrics(np.ones(3), np.array([1.0, 0.0, 2.0]))
+    with pytest.raises(ValueError, match="finite"):
+        depth_metrics(np.array([1.0, np.nan]), np.ones(2))
+    with pytest.raises(ValueError, match="same size"):
+        depth_metrics(np.ones(3), np.ones(2))
+    with pytest.raises(ValueError, match="non-empty"):
+        depth_metrics(np.ones(0), np.ones(0))
+    empty = DepthMetrics(0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0, valid_pixels=0)
+    with pytest.raises(ValueError, match="no valid pixels"):
+        aggregate([empty])

@@ -79,3 +79,27 @@ def test_open3d_backend() -> None:
     gt = _grid()
     t = icp_refine(gt + 0.01, gt, backend="open3d")
     np.testing.assert_allclose(t[:3, 3], [-0.01, -0.01, -0.01], atol=1e-6)
+
+
+def test_given_normals_are_checked_and_normalised() -> None:
+    pts = _grid(3)
+    up = np.tile([0.0, 0.0, 1.0], (9, 1))
+    m = recon_metrics(pts, pts, pred_normals=3.0 * up, gt_normals=up)  # it gave NC = 3
+    assert m.nc == pytest.approx(1.0) and m.nc_median == pytest.approx(1.0)
+    bad = up.copy()
+    bad[4] = np.nan
+    with pytest.raises(ValueError, match=r"^gt_normals contain NaN or inf"):  # it gave NC = NaN
+        recon_metrics(pts, pts, pred_normals=up, gt_normals=bad)
+    bad[4] = 0.0
+    with pytest.raises(
+        ValueError, match=r"^pred_normals: 1 normals are zero vectors \(first at row 4"
+    ):
+        recon_metrics(pts, pts, pred_normals=bad, gt_normals=up)
+    with pytest.raises(ValueError, match=r"^pred_normals must match their points: got \(9, 2\)"):
+        recon_metrics(pts, pts, pred_normals=up[:, :2], gt_normals=up)
+
+
+def test_numpy_icp_stops_on_collinear_correspondences() -> None:
+    line = np.c_[np.arange(10.0) * 0.05, np.zeros(10), np.zeros(10)]
+    t = icp_refine(line + np.array([0.0, 0.01, 0.0]), line)  # it raised from inside umeyama
+    np.testing.assert_array_equal(t, np.eye(4))
