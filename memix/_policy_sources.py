@@ -65,8 +65,11 @@ def path_kind(path: Path) -> str | None:
 
 
 def looks_like_yaml(text: str) -> bool:
+    """Whether a string that names no file or preset is meant as YAML text: it has a newline,
+    a ``": "``, or starts with ``{`` or ``[`` (so ``"3\n"`` is refused as a non-mapping policy,
+    not looked up as a preset called ``3``)."""
     stripped = text.strip()
-    return "\n" in stripped or stripped.startswith("{") or ": " in stripped
+    return "\n" in text or stripped.startswith(("{", "[")) or ": " in stripped
 
 
 def refuse_path(path: Path, kind: str | None) -> None:

@@ -103,3 +103,9 @@ def test_policy_validate_names_empty_and_special_paths(capsys) -> None:
     err = capsys.readouterr().err.splitlines()
     assert err[0].startswith("/dev/null: is not a regular file (it is a character device)")
     assert err[1].startswith("empty policy path '': give a policy .yaml file")
+
+
+@pytest.mark.parametrize(("text", "kind"), [("3\n", "int"), ("[1, 2]", "list"), ("[]\n", "list")])
+def test_non_mapping_yaml_text_is_refused_as_such_not_as_a_missing_preset(text, kind) -> None:
+    with pytest.raises(PolicyError, match=f"must be a YAML mapping.*got {kind}"):
+        load_policy(text)
