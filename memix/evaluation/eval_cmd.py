@@ -246,8 +246,11 @@ def _policy_labels(policies: list[str]) -> list[str]:
 
 
 def eval_main(args: argparse.Namespace) -> int:
-    from memix.evaluation.runner import parse_options
+    from memix.evaluation.runner import parse_options, random_weights_note
 
+    note = random_weights_note(args.backbone, args.config, args.weights)
+    if note:
+        print(note, file=sys.stderr)
     tasks = TASKS if args.task == "all" else (args.task,)
     scoring = {
         "depth_align": args.depth_align,

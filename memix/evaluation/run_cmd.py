@@ -333,8 +333,11 @@ def _remove_debris(out: Path, created: bool) -> None:
 
 
 def run_main(args: argparse.Namespace) -> int:
-    from memix.evaluation.runner import parse_options
+    from memix.evaluation.runner import parse_options, random_weights_note
 
+    note = random_weights_note(args.backbone, args.config, args.weights)
+    if note:
+        print(note, file=sys.stderr)
     summary = run_stream(
         backbone=args.backbone,
         policy=args.policy,

@@ -303,3 +303,21 @@ def parse_options(items: list[str] | None, flag: str = "--streamer-opt") -> dict
             why = "is refused" if isinstance(exc, YamlLimitError) else "is not YAML"
             raise InputError(f"{flag} {item!r}: the value {why}: {exc}") from exc
     return out
+
+
+def random_weights_note(backbone: str, config: str | None, weights: str | None) -> str | None:
+    """The stderr note for ``memix run`` / ``eval`` without ``--weights``, else None.
+
+    Without weights an adapter builds seeded random weights (for tests and speed checks), so
+    the predictions are not a reconstruction, and a full-size default configuration can take
+    minutes per frame on a CPU; a researcher who forgot ``--weights`` should learn that at
+    once, not from the numbers.
+    """
+    if weights is not None:
+        return None
+    what = f"configuration {config!r}" if config else "its default configuration"
+    return (
+        f"note: no --weights given: backbone {backbone!r} runs {what} with seeded random "
+        "weights, so its predictions are not a reconstruction (pass --weights FILE; "
+        "`memix plugins` lists the backbones)"
+    )

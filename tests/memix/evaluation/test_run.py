@@ -131,8 +131,17 @@ def test_cli_run(streams, tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert "cut3r: 5 frames" in proc.stdout
     assert "frame/s" in proc.stderr or "fps=" in proc.stderr  # tqdm progress with fps
+    assert "no --weights given: backbone 'toy'" in proc.stderr  # random weights are flagged
     for name in OUTPUTS:
         assert (tmp_path / name).exists()
+
+
+def test_random_weights_note_only_without_weights() -> None:
+    from memix.evaluation.runner import random_weights_note
+
+    assert random_weights_note("cut3r", None, "w.safetensors") is None
+    note = random_weights_note("cut3r", "cut3r-512-dpt", None)
+    assert note is not None and "'cut3r-512-dpt'" in note and "random" in note
 
 
 def test_resume_of_a_finished_run_is_a_no_op(full_run: Path, streams, tmp_path: Path) -> None:
