@@ -162,6 +162,7 @@ def run_eval(
         check_out_dir,
         check_stream_file,
         check_stride_frames,
+        random_weights_note,
         stream_length,
     )
 
@@ -187,6 +188,9 @@ def run_eval(
     )
     store = JobStore(out, settings)
     store.bind()
+    note = random_weights_note(backbone, config, weights)
+    if note:  # after every check, so a refusal stays one message
+        say(note)
     task_list = [
         Task(
             policy=p,
@@ -246,11 +250,8 @@ def _policy_labels(policies: list[str]) -> list[str]:
 
 
 def eval_main(args: argparse.Namespace) -> int:
-    from memix.evaluation.runner import parse_options, random_weights_note
+    from memix.evaluation.runner import parse_options
 
-    note = random_weights_note(args.backbone, args.config, args.weights)
-    if note:
-        print(note, file=sys.stderr)
     tasks = TASKS if args.task == "all" else (args.task,)
     scoring = {
         "depth_align": args.depth_align,

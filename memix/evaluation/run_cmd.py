@@ -36,7 +36,12 @@ from memix.atomic import atomic_path, write_json
 from memix.errors import InputError
 from memix.evaluation.jobs import json_fingerprint, stream_fingerprint
 from memix.evaluation.run_outputs import Segment, assemble, k_at_prediction, select_points
-from memix.evaluation.runner import check_out_dir, check_stream_file, check_stride_frames
+from memix.evaluation.runner import (
+    check_out_dir,
+    check_stream_file,
+    check_stride_frames,
+    random_weights_note,
+)
 
 __all__ = ["add_run_parser", "run_main", "run_stream"]
 
@@ -155,6 +160,9 @@ def run_stream(
     except BaseException:
         run.close()
         raise
+    note = random_weights_note(backbone, config, weights)
+    if progress and note:  # after every check, so a refusal stays one message
+        print(note, file=sys.stderr)
     try:
         settings = {
             "backbone": backbone,
@@ -333,11 +341,8 @@ def _remove_debris(out: Path, created: bool) -> None:
 
 
 def run_main(args: argparse.Namespace) -> int:
-    from memix.evaluation.runner import parse_options, random_weights_note
+    from memix.evaluation.runner import parse_options
 
-    note = random_weights_note(args.backbone, args.config, args.weights)
-    if note:
-        print(note, file=sys.stderr)
     summary = run_stream(
         backbone=args.backbone,
         policy=args.policy,

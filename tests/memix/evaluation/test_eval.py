@@ -83,6 +83,7 @@ def test_full_eval_writes_every_file(reference: Path) -> None:
 
 def test_prefix_scoring_equals_separate_runs(streams, reference: Path, tmp_path: Path) -> None:
     # A run of only 4 frames gives the same numbers as the 4-frame prefix of the 8-frame run.
+    said: list[str] = []
     run_eval(
         tasks=("pose", "depth", "recon"),
         policies=["ttt3r_memix"],
@@ -92,8 +93,9 @@ def test_prefix_scoring_equals_separate_runs(streams, reference: Path, tmp_path:
         threads=1,
         scoring={"recon_max_points": 3000},
         plots=False,
-        log=lambda _m: None,
+        log=said.append,
     )
+    assert any("no --weights given: backbone 'toy'" in m for m in said)  # random weights flagged
     a = json.loads((tmp_path / "jobs/room_a/ttt3r_memix/n4.json").read_text())["metrics"]
     b = json.loads((reference / "jobs/room_a/ttt3r_memix/n4.json").read_text())["metrics"]
     assert a == b
