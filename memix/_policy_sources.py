@@ -66,7 +66,7 @@ def path_kind(path: Path) -> str | None:
 
 def looks_like_yaml(text: str) -> bool:
     """Whether a string that names no file or preset is meant as YAML text: it has a newline,
-    a ``": "``, or starts with ``{`` or ``[`` (so ``"3\n"`` is refused as a non-mapping policy,
+    a ``": "``, or starts with ``{`` or ``[`` (so ``"3\\n"`` is refused as a non-mapping policy,
     not looked up as a preset called ``3``)."""
     stripped = text.strip()
     return "\n" in text or stripped.startswith(("{", "[")) or ": " in stripped
