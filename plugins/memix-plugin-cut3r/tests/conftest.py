@@ -25,6 +25,12 @@ def tiny_linear() -> Cut3rModel:
     return build_model("cut3r-tiny-224linear", seed=0)
 
 
+@pytest.fixture(scope="module")
+def state(tiny_linear) -> dict[str, torch.Tensor]:
+    """A contiguous copy of ``tiny_linear``'s state dict (per test module: tests may edit it)."""
+    return {k: v.clone().contiguous() for k, v in tiny_linear.state_dict().items()}
+
+
 @pytest.fixture(scope="session")
 def tiny_dpt() -> Cut3rModel:
     """cut3r-tiny-512dpt (62M parameters: build it once)."""

@@ -20,11 +20,6 @@ from memix_cut3r.testing import make_frames
 CONFIG = "cut3r-tiny-224linear"
 
 
-@pytest.fixture(scope="module")
-def state(tiny_linear) -> dict[str, torch.Tensor]:
-    return {k: v.clone().contiguous() for k, v in tiny_linear.state_dict().items()}
-
-
 def _meta(model) -> dict[str, str]:
     return {META_CONFIG: json.dumps(model.config.to_dict())}
 

@@ -18,11 +18,6 @@ CONFIG = "cut3r-tiny-224linear"
 NAME = "decoder_embed.weight"
 
 
-@pytest.fixture(scope="module")
-def state(tiny_linear) -> dict[str, torch.Tensor]:
-    return {k: v.clone().contiguous() for k, v in tiny_linear.state_dict().items()}
-
-
 def _meta(model) -> dict[str, str]:
     return {META_CONFIG: json.dumps(model.config.to_dict())}
 
