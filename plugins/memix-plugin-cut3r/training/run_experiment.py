@@ -5,12 +5,12 @@
 Held-out ``memix stream synth`` scenes (seeds fixed below, all < 10 000, never used in
 training) at 50, 200 and 500 frames, each run with every policy and the shipped weights
 (default) or ``--weights``. Per run: ATE, RPE (Sim(3), evo definitions), Abs Rel and
-δ<1.25 (one median scale per sequence), fps. ``ttt3r_memix_no_update`` (k = 0: the state
-is never written) is a control: it shows how much the network's outputs depend on its
-recurrent state at all. Writes ``results.json``, ``results.md``
-(mean over scenes per length, and the MeMix − base change), ``ate_vs_length.png``,
-``absrel_vs_length.png`` and ``per_frame_500.png`` (per-frame depth error and
-position error on the 500-frame streams).
+δ<1.25 (one L1 scale per sequence, CUT3R's ``--align scale``), fps.
+``ttt3r_memix_no_update`` (k = 0: the state is never written) is a control: it shows how
+much the network's outputs depend on its recurrent state at all. Writes ``results.json``,
+``results.md`` (mean over scenes per length, and the MeMix − base change),
+``ate_vs_length.png``, ``absrel_vs_length.png`` and ``per_frame_500.png`` (per-frame depth
+error and position error on the 500-frame streams).
 
 The scene seeds and lengths were fixed before any result was seen; nothing is tuned on them.
 """
@@ -42,10 +42,13 @@ METRICS = ("ate", "rpe_trans", "rpe_rot_deg", "abs_rel", "delta_1", "fps")
 
 
 def _per_frame(out, stream) -> tuple[list[float], list[float]]:
-    """Per-frame Abs Rel (sequence median scale) and position error (sequence Sim(3))."""
+    """Per-frame Abs Rel (one scale per sequence, the demo's ``DEPTH_ALIGN``) and position
+    error (one Sim(3) per sequence)."""
     from memix.metrics import align_depth, align_trajectory
 
-    s, _ = align_depth(out.depth, stream.depth, "median")
+    from memix_cut3r.demo import DEPTH_ALIGN
+
+    s, _ = align_depth(out.depth, stream.depth, DEPTH_ALIGN)
     ar = (np.abs(s * out.depth - stream.depth) / stream.depth).reshape(len(out.depth), -1)
     aligned, _ = align_trajectory(out.poses, stream.poses)
     pe = np.linalg.norm(aligned[:, :3, 3] - stream.poses[:, :3, 3], axis=1)
@@ -145,7 +148,7 @@ def plot(data: dict, out_dir: Path) -> None:
     res, pols, lengths = data["results"], data["policies"], data["lengths"]
     for key, fname, title in (
         ("ate", "ate_vs_length.png", "ATE (m, Sim(3))"),
-        ("abs_rel", "absrel_vs_length.png", "depth Abs Rel (median)"),
+        ("abs_rel", "absrel_vs_length.png", "depth Abs Rel (per-sequence L1 scale)"),
     ):
         fig, ax = plt.subplots(figsize=(6, 4))
         for p in pols:

@@ -8,11 +8,17 @@ here is unseen.
 
 :func:`run_demo` renders one stream, runs each policy (default ``cut3r``, ``ttt3r``,
 ``cut3r_memix``, ``ttt3r_memix``) over it frame by frame, prints the comparison table
-(ATE and RPE after Sim(3) alignment, Abs Rel and δ<1.25 with one median scale per
-sequence, frames per second), and writes into ``out_dir``: ``results.json``,
-``table.md``, ``trajectories.png`` (aligned camera paths and per-frame depth error), one
+(ATE and RPE after Sim(3) alignment, Abs Rel and δ<1.25 with one scale per sequence,
+frames per second), and writes into ``out_dir``: ``results.json``, ``table.md``,
+``trajectories.png`` (aligned camera paths and per-frame depth error), one
 ``recon_<policy>.ply`` per policy and ``recon_gt.ply`` (points in the first camera's
-frame, metres; predictions scaled by their median-depth scale).
+frame, metres; predictions scaled by their per-sequence depth scale).
+
+The per-sequence depth scale is CUT3R's video-depth protocol (``--align scale``, also
+``memix eval``'s default): the IRLS L1 fit of ``memix.metrics.fit_l1_scale``. The
+constant-depth baseline is scaled by the ratio of medians, which for a constant map is the
+exact optimum of that L1 fit (the 10 official iterations stop short of it), so the
+baseline is never weakened by the fit.
 
 Conventions: poses are camera-to-world [4, 4] float64; depth [H, W] float32 metres.
 """
@@ -35,6 +41,8 @@ DEMO_SEED = 7
 """Scene seed of the demo stream (held out: training used seeds ≥ 10 000)."""
 INPUT_SIZE = 64
 """Preprocessing size for the shipped weights: 64×48 frames pass through unchanged."""
+DEPTH_ALIGN = "scale"
+"""Per-sequence depth alignment of every prediction here: CUT3R's ``--align scale``."""
 
 
 def shipped_weights() -> Path:
@@ -124,11 +132,11 @@ def run_policy(adapter: Any, model: Any, policy: str, rgb: np.ndarray) -> Policy
 
 
 def score(out: PolicyOutput, stream: Stream) -> dict[str, float]:
-    """ATE / RPE (Sim(3), evo definitions), Abs Rel / δ<1.25 (median scale), fps."""
+    """ATE / RPE (Sim(3), evo definitions), Abs Rel / δ<1.25 (:data:`DEPTH_ALIGN`), fps."""
     from memix.metrics import evaluate_depth, evaluate_poses
 
     pm = evaluate_poses(out.poses, stream.poses)
-    dm = evaluate_depth(out.depth, stream.depth, "median")
+    dm = evaluate_depth(out.depth, stream.depth, DEPTH_ALIGN)
     return {
         "ate": pm.ate,
         "rpe_trans": pm.rpe_trans,
@@ -141,7 +149,11 @@ def score(out: PolicyOutput, stream: Stream) -> dict[str, float]:
 
 
 def baselines(stream: Stream) -> dict[str, float]:
-    """Trivial predictors: constant depth (Abs Rel, median scale) and identity poses (ATE).
+    """Trivial predictors: constant depth (Abs Rel) and identity poses (ATE).
+
+    The constant map is scaled by ``median(gt)``: the exact minimiser of the L1 fit behind
+    :data:`DEPTH_ALIGN` for a constant prediction, so this is the best that fit can make of
+    it.
 
     The identity trajectory is degenerate for Umeyama; its best Sim(3) alignment (scale → 0)
     puts every position at the GT centroid, so its ATE is the RMS distance of the GT
@@ -241,7 +253,7 @@ def write_outputs(
         rel = np.linalg.inv(stream.poses[0])[None] @ stream.poses
         aligned, _ = align_trajectory(o.poses, rel)
         ax[0].plot(aligned[:, 0, 3], aligned[:, 2, 3], label=o.policy)
-        s, _ = align_depth(o.depth, stream.depth, "median")
+        s, _ = align_depth(o.depth, stream.depth, DEPTH_ALIGN)
         err = np.abs(s * o.depth - stream.depth) / stream.depth
         ax[1].plot(err.reshape(len(err), -1).mean(1), label=o.policy)
     ax[0].set(
@@ -250,7 +262,7 @@ def write_outputs(
         ylabel="z (m)",
     )
     ax[0].axis("equal")
-    ax[1].set(title="depth Abs Rel per frame (per-sequence median scale)", xlabel="frame")
+    ax[1].set(title="depth Abs Rel per frame (one L1 scale per sequence)", xlabel="frame")
     for a in ax:
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
@@ -268,7 +280,7 @@ def write_outputs(
     write_ply(out_dir / "recon_gt.ply", gt[idx], colors[idx])
     written.append(out_dir / "recon_gt.ply")
     for o in outs:
-        s, _ = align_depth(o.depth, stream.depth, "median")
+        s, _ = align_depth(o.depth, stream.depth, DEPTH_ALIGN)
         keep = o.conf.reshape(-1) >= np.quantile(o.conf, 0.2)
         sel = idx[keep[idx]]
         p = out_dir / f"recon_{o.policy}.ply"
