@@ -90,6 +90,12 @@ class InputFileNotFoundError(MemixError, FileNotFoundError):
     """An input file that does not exist (or is a folder where a file is needed)."""
 
 
+class ExecutorError(MemixError, RuntimeError):
+    """An executor for jobs could not be started or reached (a local Ray instance that did not
+    come up, a Ray cluster address that does not answer). The message names what was being
+    started, the underlying reason in one line, and what to do instead."""
+
+
 def unknown_name_message(kind: str, name: str, valid: list[str], suggestions: list[str]) -> str:
     """The shared wording for an unknown component name."""
     hint = f" Did you mean {suggestions[0]!r}?" if suggestions else ""

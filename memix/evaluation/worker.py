@@ -7,6 +7,7 @@ the job results; the **driver** writes them (so Ray workers need no shared file 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from collections.abc import Callable, Iterable, Iterator
@@ -15,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from memix.errors import InputError
+from memix.errors import ExecutorError, InputError
 from memix.evaluation.jobs import Task
 
 __all__ = ["execute", "run_task"]
@@ -193,6 +194,11 @@ def execute(
 
     Returns:
         The number of tasks run.
+
+    Raises:
+        InputError: ``ray_address`` is given but ray is not installed (or cannot be imported).
+        ExecutorError: ``ray.init`` failed (a local instance that did not start, after
+            :data:`RAY_LOCAL_ATTEMPTS` tries, or an address that does not answer).
     """
     todo = [(t, missing(t)) for t in tasks]
     todo = [(t, m) for t, m in todo if m]
@@ -226,19 +232,19 @@ def _dispatch(
                 yield fut.result()
 
 
+# Ray waits a fixed 30 s for a freshly started node to register; a loaded machine can miss that
+# once, so a local instance gets one more try before the error.
+RAY_LOCAL_ATTEMPTS = 2
+_RAY_FALLBACK = "or run without --ray: serially (the default) or with --workers N local processes"
+
+
 def _dispatch_ray(
     todo: list[tuple[Task, tuple[int, ...]]], address: str
 ) -> Iterator[list[dict[str, Any]]]:
-    try:
-        import ray
-    except ImportError as exc:
-        raise InputError("--ray needs the 'ray' extra: pip install 'memix[ray]'") from exc
+    ray = _import_ray()
     started = False
     if not ray.is_initialized():
-        if address == "local":
-            ray.init(num_cpus=max(1, os.cpu_count() or 1), include_dashboard=False)
-        else:
-            ray.init(address=address)
+        _start_ray(ray, address, len(todo))
         started = True
     try:
         remote = ray.remote(num_cpus=1)(_ray_task)
@@ -249,6 +255,80 @@ def _dispatch_ray(
     finally:
         if started:
             ray.shutdown()
+
+
+def _import_ray() -> Any:
+    """``import ray``, or an :class:`InputError` naming the package to install."""
+    try:
+        import ray
+    except ImportError as exc:
+        if exc.name == "ray":
+            raise InputError(
+                "--ray needs the 'ray' extra: pip install 'memix[ray]' (or pip install "
+                f"'ray>=2.9'); {_RAY_FALLBACK}"
+            ) from exc
+        raise InputError(  # ray is there, but something it imports is not
+            f"--ray: the installed ray package cannot be imported ({_one_line(exc)}); "
+            f"reinstall it: pip install --force-reinstall 'memix[ray]'; {_RAY_FALLBACK}"
+        ) from exc
+    return ray
+
+
+def _start_ray(ray: Any, address: str, n_tasks: int) -> None:
+    """``ray.init`` for ``--ray ADDRESS``; an :class:`ExecutorError` if it fails."""
+    if address == "local":
+        cpus = _usable_cpus()
+        kwargs: dict[str, Any] = {"num_cpus": cpus, "include_dashboard": False}
+        attempts = RAY_LOCAL_ATTEMPTS
+        what = (
+            f"could not start a local Ray instance (--ray local: {cpus} CPU(s), so up to {cpus} "
+            f"parallel worker(s) for {n_tasks} task(s))"
+        )
+        todo = (
+            "Retry when the machine is less loaded, run `ray stop` if Ray processes of an "
+            f"earlier run are left over, {_RAY_FALLBACK}."
+        )
+    else:
+        kwargs = {"address": address}
+        attempts = 1  # a wrong address or a cluster that is down does not heal on a retry
+        what = f"could not connect to the Ray cluster at --ray {address} (for {n_tasks} task(s))"
+        todo = (
+            "Check the address and that the cluster is up (`ray status` on its head node), "
+            f"{_RAY_FALLBACK}."
+        )
+    for attempt in range(1, attempts + 1):
+        try:
+            ray.init(**kwargs)
+            return
+        except Exception as exc:  # Ray raises Exception, TimeoutError, ConnectionError, ...
+            _quiet_shutdown(ray)  # let a retry start clean; reap what a half start left
+            if attempt == attempts:
+                tries = f" after {attempts} attempts" if attempts > 1 else ""
+                reason = _one_line(exc)
+                end = "" if reason.endswith("…") else "."
+                raise ExecutorError(f"{what}{tries}: {reason}{end} {todo}") from exc
+
+
+def _quiet_shutdown(ray: Any) -> None:
+    with contextlib.suppress(Exception):  # best effort after a failed ray.init
+        ray.shutdown()
+
+
+def _usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _one_line(exc: BaseException, limit: int = 300) -> str:
+    """``exc`` as ``Type: message`` on one line (whitespace collapsed, long text cut)."""
+    text = " ".join(str(exc).split()).rstrip(".")
+    if len(text) > limit:
+        text = text[: limit - 1].rstrip() + "…"
+    kind = type(exc).__name__
+    return f"{kind}: {text}" if text and kind != "Exception" else (text or kind)
 
 
 def _ray_task(task: Task, frames: tuple[int, ...]) -> list[dict[str, Any]]:
