@@ -56,6 +56,19 @@ def _align_modes(text: str) -> str:
     return ",".join(dict.fromkeys(modes))
 
 
+def _recon_crop(text: str) -> int | None:
+    """``--recon-crop``: a window side in pixels; ``0`` or ``none`` is the whole frame (None)."""
+    if text.strip().lower() in ("0", "none"):
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--recon-crop: expected a window side in pixels like 224, or 0 / none for the "
+            f"whole frame; got {text!r}"
+        ) from None
+
+
 def add_eval_parser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "eval",
@@ -95,6 +108,15 @@ def add_eval_parser(subparsers: Any) -> None:
         "--post-clip-max", type=float, default=None, help="clip aligned depth (Sintel: 70)"
     )
     p.add_argument("--recon-max-points", type=int, default=20000, help="points per cloud for recon")
+    p.add_argument(
+        "--recon-crop",
+        type=_recon_crop,
+        default=224,
+        metavar="SIDE",
+        help="recon scores only the points of the central SIDE x SIDE window of the backbone's "
+        "input grid, after aligning over the whole frame (default 224: the official mv_recon "
+        "window of 512x384 inputs; a side beyond the grid is clamped; 0 or none: whole frame)",
+    )
     p.add_argument(
         "--icp",
         default="none",
@@ -259,6 +281,7 @@ def eval_main(args: argparse.Namespace) -> int:
         "max_depth": None if args.max_depth <= 0 else args.max_depth,
         "post_clip_max": args.post_clip_max,
         "recon_max_points": args.recon_max_points,
+        "recon_crop": args.recon_crop,
         "icp": args.icp,
         "gt_crop": args.gt_crop,
     }

@@ -21,13 +21,16 @@ When the prediction's aspect ratio differs from the GT's, ``gt_crop`` decides: `
 image (:func:`detect_preprocessing`); ``"center"`` centre-crops the GT depth and intrinsics to
 the prediction's field of view; ``"resize"`` compares whole frames; ``"none"`` skips.
 Reconstruction = the CUT3R ``mv_recon`` median shift/scale alignment in the first GT camera's
-frame, then accuracy / completeness / NC on at most ``recon_max_points`` randomly sampled valid
-points per cloud (a documented speed deviation: the official scripts use every point), with
-optional ICP.
+frame over every valid pixel, then only the points of the central ``recon_crop`` × ``recon_crop``
+window of the prediction's grid (default 224, the official launchers' window of their 512×384
+inputs; :func:`recon_window`) are kept, and accuracy / completeness / NC are computed on at most
+``recon_max_points`` randomly sampled ones per cloud (a documented speed deviation: the official
+scripts use every point), with optional ICP.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -37,7 +40,14 @@ from memix.metrics.depth import depth_metrics, evaluate_depth, valid_depth_mask
 from memix.metrics.pose import evaluate_poses
 from memix.metrics.recon import evaluate_recon
 
-__all__ = ["GroundTruth", "Prediction", "ScoringSettings", "backproject", "score_prefix"]
+__all__ = [
+    "GroundTruth",
+    "Prediction",
+    "ScoringSettings",
+    "backproject",
+    "recon_window",
+    "score_prefix",
+]
 
 
 @dataclass
@@ -92,6 +102,12 @@ class ScoringSettings:
     gt_crop: str = "auto"
     icp: str = "none"
     icp_threshold: float = 0.1
+    recon_crop: int | None = 224
+    """Side, in pixels of the prediction's grid (the backbone's input, ``pts_world.shape[1:3]``),
+    of the centred square window whose points the reconstruction metrics score, after the
+    alignment over the whole frame (:func:`recon_window`); a side larger than a grid side is
+    clamped to that side, so inputs of at most 224×224 are scored whole. None: the whole frame.
+    The default 224 is the official ``mv_recon`` window (cx ± 112, cy ± 112 of 512×384 inputs)."""
 
     def __post_init__(self) -> None:
         """Refuse values that would silently give empty or NaN metrics (NaN caps, no points).
@@ -122,6 +138,14 @@ class ScoringSettings:
         if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)) or n < 1:
             raise InputError(f"--recon-max-points must be an integer ≥ 1, got {n!r}")
         object.__setattr__(self, "recon_max_points", int(n))
+        c = self.recon_crop
+        if c is not None:
+            if isinstance(c, (bool, np.bool_)) or not isinstance(c, (int, np.integer)) or c < 1:
+                raise InputError(
+                    f"--recon-crop must be an integer ≥ 1 (pixels of the prediction's grid) or "
+                    f"None for the whole frame (0 or none on the command line), got {c!r}"
+                )
+            object.__setattr__(self, "recon_crop", int(c))
         modes = [m.strip() for m in self.depth_align.split(",") if m.strip()]
         bad = [m for m in modes if m not in ALIGN_MODES]
         if not modes or bad:
@@ -181,6 +205,31 @@ def _median_normalise(pts: np.ndarray) -> tuple[np.ndarray, float, float]:
     return out, shift_z, scale
 
 
+def recon_window(
+    gt_hw: tuple[int, ...], pred_hw: tuple[int, ...], side: int | None
+) -> tuple[slice, slice]:
+    """Rows and columns of the GT grid whose points the reconstruction metrics score.
+
+    The window is ``side`` × ``side`` pixels of the prediction's grid ``pred_hw`` = (h, w), at
+    rows ``h // 2 - side // 2`` to that + ``side`` and likewise for columns: with 512×384 inputs
+    and side 224, the official ``mv_recon`` window ``cy ± 112``, ``cx ± 112``. A side larger
+    than a grid side is clamped to it (whole rows or columns; the official slicing is only used
+    with 512×384 inputs). Predictions are resized to the GT grid ``gt_hw`` = (H, W) (nearest), so
+    the window's edges are scaled by H / h and W / w, rounded half up. ``side=None``: whole frame.
+    """
+    out = []
+    for big, small in zip(gt_hw[:2], pred_hw[:2]):
+        big, small = int(big), int(small)
+        if side is None or side >= small:
+            out.append(slice(0, big))
+            continue
+        lo = small // 2 - side // 2
+        out.append(
+            slice(math.floor(lo * big / small + 0.5), math.floor((lo + side) * big / small + 0.5))
+        )
+    return out[0], out[1]
+
+
 def _score_recon(
     pred: Prediction, gt: GroundTruth, n: int, settings: ScoringSettings
 ) -> dict[str, Any]:
@@ -212,6 +261,18 @@ def _score_recon(
     p_n[:, 2] += g_shift
     g_w = g_n @ first[:3, :3].T + first[:3, 3]
     p_w = p_n @ first[:3, :3].T + first[:3, 3]
+    rows, cols = recon_window(size, pred.pts_world.shape[1:3], settings.recon_crop)
+    window = np.zeros(size, dtype=bool)
+    window[rows, cols] = True
+    keep = np.broadcast_to(window, valid.shape)[valid]  # aligned over the frame, scored inside
+    if not keep.any():
+        raise ValueError(
+            f"recon: none of the {g.shape[0]} valid ground-truth pixels lies in the central "
+            f"window (recon_crop {settings.recon_crop} of the {pred.pts_world.shape[2]}x"
+            f"{pred.pts_world.shape[1]} prediction: GT rows {rows.start}-{rows.stop - 1}, "
+            f"columns {cols.start}-{cols.stop - 1})"
+        )
+    g_w, p_w = g_w[keep], p_w[keep]
     rng = np.random.default_rng(0)
     if g_w.shape[0] > settings.recon_max_points:
         idx = np.sort(rng.choice(g_w.shape[0], settings.recon_max_points, replace=False))
@@ -318,7 +379,9 @@ def score_prefix(
     Abs Rel under the sequence alignment (for error-vs-horizon plots). A task whose metric cannot
     be computed on this prefix is skipped with the reason rather than failing the job: no Sim(3)
     alignment (a static or straight-line trajectory), no valid GT depth pixel (e.g. all beyond
-    ``max_depth``), a prediction that is NaN or inf at a valid pixel, an undefined depth fit.
+    ``max_depth``; for recon, none in the ``recon_crop`` window), a prediction that is NaN or inf
+    at a valid pixel (for recon, anywhere in the frame: the alignment uses every valid pixel), an
+    undefined depth fit.
     """
     out: dict[str, Any] = {}
     mode = settings.gt_crop if settings.gt_crop != "auto" else (pred.preprocessing or "center")
@@ -377,6 +440,6 @@ def score_prefix(
         else:
             try:
                 out["recon"] = _score_recon(pred, gt, n, settings)
-            except ValueError as exc:  # no valid GT pixel, a NaN prediction, too few points
+            except ValueError as exc:  # no valid GT pixel (in the window), a NaN prediction, …
                 out["recon"] = {"skipped": f"first {n} frames: {exc}"}
     return out

@@ -332,6 +332,7 @@ def test_eval_refuses_damaged_output_folder(streams, tmp_path, capsys) -> None:
         (["--max-depth", "nan"], "--max-depth must be a finite number > 0, got nan"),
         (["--post-clip-max", "-1"], "--post-clip-max must be a finite number > 0, got -1.0"),
         (["--recon-max-points", "0"], "--recon-max-points must be an integer ≥ 1, got 0"),
+        (["--recon-crop", "-5"], "--recon-crop must be an integer ≥ 1 (pixels of the"),
     ],
 )
 def test_eval_refuses_bad_options(extra, fragment, streams, tmp_path, capsys) -> None:
@@ -339,6 +340,34 @@ def test_eval_refuses_bad_options(extra, fragment, streams, tmp_path, capsys) ->
             "--out", str(tmp_path / "o"), *extra]  # fmt: skip
     rc, err = _cli(capsys, argv)
     assert rc == 2 and fragment in err, err
+
+
+@pytest.mark.parametrize(
+    ("extra", "expected"),
+    [([], 224), (["--recon-crop", "112"], 112), (["--recon-crop", "0"], None),
+     (["--recon-crop", "None"], None)],
+)  # fmt: skip
+def test_eval_recon_crop_flag(extra, expected, monkeypatch) -> None:
+    """Default: the official 224 window; 0 or none: the whole frame (None in the settings)."""
+    import memix.evaluation.eval_cmd as eval_cmd
+
+    seen: dict = {}
+    monkeypatch.setattr(eval_cmd, "run_eval", lambda **kw: seen.update(kw) or {"pose": {}})
+    argv = ["eval", "recon", "--policy", "cut3r", "--stream", "s.mcap", "--out", "o", *extra]
+    assert main(argv) == 0
+    assert seen["scoring"]["recon_crop"] == expected
+
+
+def test_eval_recon_crop_flag_refuses_a_non_integer(capsys) -> None:
+    argv = ["eval", "recon", "--policy", "cut3r", "--stream", "s.mcap", "--out", "o",
+            "--recon-crop", "2.5"]  # fmt: skip
+    with pytest.raises(SystemExit) as exc:  # an argparse usage error
+        main(argv)
+    assert exc.value.code == 2
+    assert (
+        "--recon-crop: expected a window side in pixels like 224, or 0 / none for the whole "
+        "frame; got '2.5'" in capsys.readouterr().err
+    )
 
 
 @pytest.mark.parametrize(

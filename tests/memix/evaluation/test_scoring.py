@@ -213,3 +213,111 @@ def test_unscorable_depth_and_recon_are_skipped_with_the_reason() -> None:
     out = score_prefix(pred, gt, 4, {"depth"}, ScoringSettings(depth_align="scale,metric"))
     assert out["depth"]["skipped"].startswith("first 4 frames: evaluate_depth: no 'scale' align")
     assert out["depth@metric"]["abs_rel"] == 1.0
+
+
+def _plane(h: int = 8, w: int = 8) -> tuple[GroundTruth, np.ndarray]:
+    """One frame of the plane z = 1 seen by an identity camera with f = 1 and the principal point
+    at the grid centre: GT points (u - cx, v - cy, 1), also returned [h, w, 3] (the exact
+    prediction, in the first camera's frame)."""
+    k = np.array([[1.0, 0.0, (w - 1) / 2], [0.0, 1.0, (h - 1) / 2], [0.0, 0.0, 1.0]])
+    gt = GroundTruth(np.eye(4)[None], np.ones((1, h, w)), k[None])
+    return gt, backproject(gt.depth, gt.intrinsics, gt.poses)[0]
+
+
+def test_recon_crop_scores_only_the_central_window() -> None:
+    """8x8 plane, window 4 = rows and columns 2-5 (offsets ±0.5, ±1.5 from the centre). Inside,
+    the prediction is off by ±0.1 in z; the 16 corner points (offsets ≥ 2.5 on both axes) are
+    1000 away. Neither changes the median shift or scale (the corners stay above every median,
+    the inside points below), so the alignment is the identity and the cropped Acc / Comp are
+    exactly the inside error 0.1; the whole frame's are dominated by the corners."""
+    gt, pts = _plane()
+    a = np.abs(np.arange(8) - 3.5)
+    inside = (a[:, None] < 2) & (a[None, :] < 2)
+    corner = (a[:, None] > 2) & (a[None, :] > 2)
+    sign = np.where(np.add.outer(np.arange(8), np.arange(8)) % 2 == 0, 1.0, -1.0)
+    pts[..., 2] += np.where(inside, 0.1 * sign, 0.0) + np.where(corner, 1000.0 * sign, 0.0)
+    pred = Prediction(np.eye(4)[None], pts[..., 2][None].copy(), pts[None], np.ones((1, 8, 8)))
+    out = score_prefix(pred, gt, 1, {"recon"}, ScoringSettings(recon_crop=4))["recon"]
+    assert out["num_pred"] == out["num_gt"] == 16
+    for key in ("acc", "acc_median", "comp", "comp_median"):
+        assert out[key] == pytest.approx(0.1, rel=1e-9), key
+    whole = score_prefix(pred, gt, 1, {"recon"}, ScoringSettings(recon_crop=None))["recon"]
+    assert whole["num_gt"] == 64 and whole["acc"] > 200
+    # A window beyond the 8x8 grid is clamped to it: the whole frame.
+    clamped = score_prefix(pred, gt, 1, {"recon"}, ScoringSettings(recon_crop=9))["recon"]
+    assert clamped == whole
+
+
+def test_recon_crop_comes_after_the_whole_frame_alignment() -> None:
+    """Inside the window the prediction is exact; outside, its x and y are doubled. Over the
+    whole frame the median scale is then 2x (the median distance is an outside point's), so the
+    alignment halves every point: the inside points come out at half their offsets, 0.25 from
+    the GT grid on each axis. Cropping before aligning would score the exact inside: 0."""
+    gt, pts = _plane()
+    a = np.abs(np.arange(8) - 3.5)
+    outside = ~((a[:, None] < 2) & (a[None, :] < 2))
+    pts[..., :2] *= np.where(outside, 2.0, 1.0)[..., None]
+    pred = Prediction(np.eye(4)[None], np.ones((1, 8, 8)), pts[None], np.ones((1, 8, 8)))
+    out = score_prefix(pred, gt, 1, {"recon"}, ScoringSettings(recon_crop=4))["recon"]
+    # Every predicted point (±0.25 / ±0.75 on each axis) is 0.25 + 0.25 from a GT point.
+    assert out["acc"] == pytest.approx(np.hypot(0.25, 0.25), rel=1e-9)
+    # GT offsets 0.5 are 0.25 from the nearest prediction, GT offsets 1.5 are 0.75 from it.
+    d = {0.5: 0.25, 1.5: 0.75}
+    comp = np.mean([np.hypot(d[x], d[y]) for x in d for y in d])
+    assert out["comp"] == pytest.approx(comp, rel=1e-9)
+
+
+def test_recon_window_maps_the_prediction_grid_onto_the_gt_grid() -> None:
+    from memix.evaluation.scoring import recon_window
+
+    # The official window: cy ± 112, cx ± 112 of the 512x384 input.
+    assert recon_window((384, 512), (384, 512), 224) == (slice(80, 304), slice(144, 368))
+    # GT at 640x480: the same window scaled by 1.25 on both axes.
+    assert recon_window((480, 640), (384, 512), 224) == (slice(100, 380), slice(180, 460))
+    # Rows 2-5 and columns 2-5 of an 8x8 prediction on a 16x24 GT grid.
+    assert recon_window((16, 24), (8, 8), 4) == (slice(4, 12), slice(6, 18))
+    # Odd sides and sides round half up; clamped per axis; None is the whole frame.
+    assert recon_window((7, 9), (7, 9), 3) == (slice(2, 5), slice(3, 6))
+    assert recon_window((12, 15), (6, 10), 3) == (slice(4, 10), slice(6, 11))
+    assert recon_window((48, 64), (48, 64), 224) == (slice(0, 48), slice(0, 64))
+    assert recon_window((100, 300), (50, 300), 224) == (slice(0, 100), slice(38, 262))
+    assert recon_window((48, 64), (16, 16), None) == (slice(0, 48), slice(0, 64))
+
+
+def test_recon_crop_on_a_gt_grid_larger_than_the_prediction() -> None:
+    """A 6x8 prediction scored on a 12x16 GT grid (upsampled, nearest): window 4 is rows 1-4 and
+    columns 2-5 of the prediction, rows 2-9 and columns 4-11 of the GT (64 pixels per frame);
+    invalid GT pixels in it are left out, and a window without valid pixel skips recon."""
+    pred, small = _oracle()
+    depth = np.repeat(np.repeat(small.depth, 2, axis=1), 2, axis=2)
+    k = small.intrinsics.copy()
+    k[:, :2] *= 2
+    gt = GroundTruth(small.poses, depth, k)
+    gt.depth[0, 2, 4] = 0.0  # inside the window: left out
+    gt.depth[1, 0, 0] = 0.0  # outside: changes nothing in the count
+    out = score_prefix(pred, gt, 4, {"recon"}, ScoringSettings(recon_crop=4))["recon"]
+    assert out["num_gt"] == out["num_pred"] == 4 * 64 - 1
+    whole = score_prefix(pred, gt, 4, {"recon"}, ScoringSettings(recon_crop=None))["recon"]
+    assert whole["num_gt"] == 4 * 12 * 16 - 2
+    gt.depth[:, 2:10, 4:12] = 0.0
+    out = score_prefix(pred, gt, 4, {"recon", "pose"}, ScoringSettings(recon_crop=4))
+    assert out["recon"] == {
+        "skipped": "first 4 frames: recon: none of the 511 valid ground-truth pixels lies in the "
+        "central window (recon_crop 4 of the 8x6 prediction: GT rows 2-9, columns 4-11)"
+    }
+    assert "ate" in out["pose"]
+
+
+def test_recon_crop_values() -> None:
+    import json
+
+    from memix.errors import InputError
+
+    assert ScoringSettings().recon_crop == 224  # the official mv_recon window
+    assert ScoringSettings(recon_crop=None).recon_crop is None
+    s = ScoringSettings(recon_crop=np.int64(112))
+    assert s.recon_crop == 112 and type(s.recon_crop) is int
+    assert json.loads(json.dumps(s.to_dict()))["recon_crop"] == 112
+    for bad in (0, -224, True, np.bool_(True), 2.5, "224"):
+        with pytest.raises(InputError, match=r"^--recon-crop must be an integer ≥ 1 \(pixels"):
+            ScoringSettings(recon_crop=bad)
