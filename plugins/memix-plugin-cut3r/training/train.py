@@ -150,12 +150,18 @@ def save_ckpt(path: Path, model, opt, step: int, args) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--steps", type=int, default=4000)
-    ap.add_argument("--lr", type=float, default=5e-4)
-    ap.add_argument("--warmup", type=int, default=200)
-    ap.add_argument("--weight-decay", type=float, default=0.05)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--out", type=Path, required=True, help="run folder: logs, checkpoints, weights, curves"
+    )
+    ap.add_argument(
+        "--steps", type=int, default=4000, help="optimiser steps; the cosine schedule ends here"
+    )
+    ap.add_argument("--lr", type=float, default=5e-4, help="peak AdamW learning rate")
+    ap.add_argument("--warmup", type=int, default=200, help="linear warm-up steps")
+    ap.add_argument("--weight-decay", type=float, default=0.05, help="AdamW weight decay")
+    ap.add_argument(
+        "--seed", type=int, default=0, help="initialisation and batch seed (batch = f(seed, step))"
+    )
     ap.add_argument("--threads", type=int, default=2, help="CPU threads per process")
     ap.add_argument(
         "--procs",
@@ -165,27 +171,47 @@ def main(argv: list[str] | None = None) -> int:
         "(parallel.py); the same run as one process up to float rounding. On a 2-core CPU, "
         "--procs 2 --threads 1 trains the most frames per second",
     )
-    ap.add_argument("--min-frames", type=int, default=4)
-    ap.add_argument("--max-frames", type=int, default=16)
-    ap.add_argument("--frames-per-batch", type=int, default=32)
-    ap.add_argument("--max-stride", type=int, default=3)
-    ap.add_argument("--data", choices=["synth", "rooms"], default="synth")
+    ap.add_argument("--min-frames", type=int, default=4, help="shortest training window (frames)")
+    ap.add_argument("--max-frames", type=int, default=16, help="longest training window (frames)")
+    ap.add_argument(
+        "--frames-per-batch",
+        type=int,
+        default=32,
+        help="frames per batch: B = this // T windows of T ~ U[min, max] frames",
+    )
+    ap.add_argument(
+        "--max-stride", type=int, default=3, help="largest frame stride inside a window"
+    )
+    ap.add_argument(
+        "--data",
+        choices=["synth", "rooms"],
+        default="synth",
+        help="scene renderer: memix stream synth (every shipped run) or synthrooms.py",
+    )
     ap.add_argument(
         "--cache",
         type=Path,
         default=None,
         help="training-sequence cache (default OUT/train_cache.npz)",
     )
-    ap.add_argument("--num-seqs", type=int, default=360)
+    ap.add_argument(
+        "--num-seqs", type=int, default=360, help="training scenes in the cache (seeds ≥ 10 000)"
+    )
     ap.add_argument(
         "--fresh-scenes",
         action="store_true",
         help="render a new scene for every window (fresh.py, on a second process) instead "
         "of sampling the cache; --cache and --num-seqs are then unused",
     )
-    ap.add_argument("--seq-len", type=int, default=48)
-    ap.add_argument("--pose-weight", type=float, default=1.0)
-    ap.add_argument("--alpha", type=float, default=0.2)
+    ap.add_argument(
+        "--seq-len", type=int, default=48, help="frames rendered per cached training scene"
+    )
+    ap.add_argument(
+        "--pose-weight", type=float, default=1.0, help="weight of the pose loss against the points"
+    )
+    ap.add_argument(
+        "--alpha", type=float, default=0.2, help="confidence regulariser α of the pointmap loss"
+    )
     ap.add_argument(
         "--loss-in-log",
         action="store_true",
@@ -212,10 +238,16 @@ def main(argv: list[str] | None = None) -> int:
         "(input augmentation that rewards reading the state; not in CUT3R)",
     )
     ap.add_argument("--config", default="tiny", help="architecture preset (see model_io.CONFIGS)")
-    ap.add_argument("--log-every", type=int, default=20)
-    ap.add_argument("--val-every", type=int, default=250)
-    ap.add_argument("--ckpt-every", type=int, default=200)
-    ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--log-every", type=int, default=20, help="steps between log.csv rows")
+    ap.add_argument(
+        "--val-every", type=int, default=250, help="steps between validations (val.csv)"
+    )
+    ap.add_argument(
+        "--ckpt-every", type=int, default=200, help="steps between resumable checkpoints"
+    )
+    ap.add_argument(
+        "--resume", action="store_true", help="continue OUT/ckpt.pt (same batches as unbroken)"
+    )
     ap.add_argument(
         "--init",
         type=Path,
