@@ -22,6 +22,7 @@ from memix.evaluation.jobs import (
     policy_fingerprint,
     safe_name,
     stream_fingerprint,
+    weights_fingerprint,
 )
 
 __all__ = ["add_eval_parser", "eval_main", "run_eval"]
@@ -206,7 +207,14 @@ def run_eval(
     check_out_dir(out)
     stream_labels = _unique([safe_name(s) for s in streams], "stream")
     settings = EvalSettings(
-        backbone, config, weights, tuple(tasks), stride, score, dict(streamer_options or {})
+        backbone,
+        config,
+        weights,
+        tuple(tasks),
+        stride,
+        score,
+        dict(streamer_options or {}),
+        weights_content=weights_fingerprint(weights),
     )
     store = JobStore(out, settings)
     store.bind()

@@ -2,9 +2,10 @@
 
 A **job** is one ``(policy, stream, frames N)`` cell of an evaluation. Its result is a JSON file
 ``<out>/jobs/<stream>/<policy>/n<N>.json`` written atomically; a rerun with the same settings finds
-it and skips the job. The settings that change a result (backbone, config, weights, stride, tasks,
-metric options) form a **fingerprint** stored in ``<out>/settings.json`` and in every job file; a
-rerun with different settings into the same folder is refused rather than silently mixing results.
+it and skips the job. The settings that change a result (backbone, config, weights and their
+content, stride, tasks, metric options) form a **fingerprint** stored in ``<out>/settings.json``
+and in every job file; a rerun with different settings into the same folder is refused rather
+than silently mixing results.
 
 A **task** groups the jobs of one ``(policy, stream)`` pair: the stream is run once up to the
 largest missing N and every N is scored on its prefix (see :mod:`memix.evaluation.scoring`).
@@ -26,10 +27,12 @@ __all__ = [
     "EvalSettings",
     "JobStore",
     "Task",
+    "file_fingerprint",
     "json_fingerprint",
     "policy_fingerprint",
     "safe_name",
     "stream_fingerprint",
+    "weights_fingerprint",
 ]
 
 
@@ -50,12 +53,16 @@ class EvalSettings:
     stride: int
     scoring: dict[str, Any]
     streamer_options: dict[str, Any] = field(default_factory=dict)
+    weights_content: str | None = None
+    """:func:`file_fingerprint` of the weights file (None without one): a retrained file at the
+    same path is other settings, so its folder's old results are never reused."""
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "backbone": self.backbone,
             "config": self.config,
             "weights": self.weights,
+            "weights_content": self.weights_content,
             "tasks": list(self.tasks),
             "stride": self.stride,
             "scoring": dict(self.scoring),
@@ -88,9 +95,10 @@ def json_fingerprint(obj: Any) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def stream_fingerprint(path: str | Path, chunk: int = 1 << 16) -> str:
-    """A short hash identifying a stream file's content cheaply: its size, first and last 64 KiB
-    (an MCAP file ends with its summary and CRCs), independent of its path and mtime."""
+def file_fingerprint(path: str | Path, chunk: int = 1 << 16) -> str:
+    """A short hash identifying a file's content cheaply: its size, first and last 64 KiB (an
+    MCAP file ends with its summary and CRCs; a safetensors file starts with its header and every
+    trained tensor changes), independent of its path and mtime."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         size = f.seek(0, 2)
@@ -100,6 +108,18 @@ def stream_fingerprint(path: str | Path, chunk: int = 1 << 16) -> str:
         f.seek(max(0, size - chunk))
         h.update(f.read(chunk))
     return h.hexdigest()[:16]
+
+
+stream_fingerprint = file_fingerprint
+"""A stream file's :func:`file_fingerprint`."""
+
+
+def weights_fingerprint(weights: str | Path | None) -> str | None:
+    """:func:`file_fingerprint` of a weights file; None without weights or for a path that is not
+    a file (the backbone's loader then reports it)."""
+    if weights is None or not Path(weights).is_file():
+        return None
+    return file_fingerprint(weights)
 
 
 def policy_fingerprint(policy: Any) -> str:

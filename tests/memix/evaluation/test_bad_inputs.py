@@ -431,6 +431,47 @@ def test_a_replaced_stream_is_not_resumed_or_reused(streams, tmp_path) -> None:
     assert said[-2] == "0 task(s) run, 1 already complete"
 
 
+def _toy_weights(path: Path, shift: float) -> Path:
+    """toy-tiny weights with every parameter moved by ``shift`` (another "training run")."""
+    import torch
+    from safetensors.torch import save_file
+
+    from memix.testing.toy import ToyRecurrentModel
+
+    model = ToyRecurrentModel("toy-tiny")
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(shift)
+    save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(path))
+    return path
+
+
+def test_retrained_weights_at_the_same_path_are_not_reused(streams, tmp_path) -> None:
+    """A weights file replaced in place is other settings for eval (folder refused) and for a
+    run's resume; the same file again is reused."""
+    weights = _toy_weights(tmp_path / "w.safetensors", 0.01)
+    said: list[str] = []
+    kw = dict(tasks=("pose",), policies=["cut3r"], streams=[str(streams[0])], frames=(4,),
+              out=tmp_path / "ev", plots=False, weights=str(weights), log=said.append)  # fmt: skip
+    run_eval(**kw)
+    run_eval(**kw)
+    assert said[-2] == "0 task(s) run, 1 already complete"
+    settings = json.loads((tmp_path / "ev" / "settings.json").read_text())
+    assert len(settings["settings"]["weights_content"]) == 16
+    _toy_weights(weights, 0.02)
+    with pytest.raises(InputError, match=r"holds results made with other settings"):
+        run_eval(**kw)
+
+    run_w = _toy_weights(tmp_path / "r.safetensors", 0.01)
+    _partial(streams[0], tmp_path / "run", stop_after=4, weights=str(run_w))
+    _toy_weights(run_w, 0.02)
+    with pytest.raises(InputError, match=r"the partial run in .* used other settings"):
+        _partial(streams[0], tmp_path / "run", resume=True, weights=str(run_w))
+    _toy_weights(run_w, 0.01)
+    done = _partial(streams[0], tmp_path / "run", resume=True, weights=str(run_w))
+    assert done["frames"] == 8
+
+
 def test_eval_on_ray_without_ray_installed_is_one_message(streams, tmp_path, capsys, monkeypatch):
     import sys
 
