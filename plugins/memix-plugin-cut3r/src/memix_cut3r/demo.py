@@ -39,6 +39,9 @@ WEIGHTS_NAME = "cut3r-synth-tiny.safetensors"
 DEFAULT_POLICIES = ("cut3r", "ttt3r", "cut3r_memix", "ttt3r_memix")
 DEMO_SEED = 7
 """Scene seed of the demo stream (held out: training used seeds ≥ 10 000)."""
+DEMO_FRAMES = 32
+"""Default demo length: the weights' test length, twice their longest training window. Longer
+streams show their poses drifting (docs/experiments.md §4; the summary line says so)."""
 INPUT_SIZE = 64
 """Preprocessing size for the shipped weights: 64×48 frames pass through unchanged."""
 DEPTH_ALIGN = "scale"
@@ -292,7 +295,7 @@ def write_outputs(
 def run_demo(
     out_dir: str | Path = "memix-demo",
     *,
-    frames: int = 96,
+    frames: int = DEMO_FRAMES,
     seed: int = DEMO_SEED,
     policies: Sequence[str] = DEFAULT_POLICIES,
     weights: str | Path | None = None,
@@ -346,7 +349,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(description="the shipped tiny CUT3R with four update rules")
     ap.add_argument("out_dir", nargs="?", default="memix-demo")
-    ap.add_argument("--frames", type=int, default=96)
+    ap.add_argument("--frames", type=int, default=DEMO_FRAMES)
     ap.add_argument("--seed", type=int, default=DEMO_SEED)
     ap.add_argument("--policies", nargs="+", default=list(DEFAULT_POLICIES))
     ap.add_argument("--weights", default=None)
