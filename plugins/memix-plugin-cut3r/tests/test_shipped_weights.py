@@ -110,6 +110,25 @@ def test_depth_uses_the_official_per_sequence_scale(streams, loaded) -> None:
     assert evaluate_depth(out.depth, st.depth, "median").scale != official.scale
 
 
+def test_constant_baseline_gets_the_exact_l1_optimum(streams) -> None:
+    """The constant map's scale minimises the L1 objective of ``--align scale`` exactly, so the
+    baseline is at least as good as the official 10-iteration fit would make it."""
+    from memix.metrics import align_depth, evaluate_depth
+
+    for st in streams:
+        gt = st.depth.astype(np.float64).ravel()
+        s = float(np.median(gt))
+
+        def l1(scale: float, gt: np.ndarray = gt) -> float:
+            return float(np.abs(scale - gt).sum())
+
+        official, _ = align_depth(np.ones_like(st.depth), st.depth, "scale")
+        assert l1(s) <= min(l1(s * 0.999), l1(s * 1.001), l1(official))
+        got = baselines(st)["abs_rel_constant_depth"]
+        at_median = evaluate_depth(np.full_like(st.depth, s), st.depth, "metric").abs_rel
+        assert got == pytest.approx(at_median, rel=1e-6)
+
+
 def test_abs_rel_at_most_half_of_constant_depth(measured) -> None:
     assert measured["abs_rel"] <= 0.5 * measured["abs_rel_constant_depth"], measured
 
