@@ -82,6 +82,29 @@ def test_resume_after_a_kill_between_checkpoints_logs_every_step_once(tr, tmp_pa
         assert [(r["step"], r[value]) for r in _rows(cut / name)] == full
 
 
+def test_max_minutes_checkpoints_at_the_next_logged_step_and_resumes_exactly(
+    tr, tmp_path: Path, capsys
+) -> None:
+    assert _train(tr, tmp_path / "full", "--steps", "6") == 0
+    cut = tmp_path / "cut"
+    assert _train(tr, cut, "--steps", "6", "--max-minutes", "1e-9") == 0  # spent at once
+    assert "stopped after step 2 (--max-minutes 1e-09 spent)" in capsys.readouterr().out
+    assert torch.load(cut / "ckpt.pt", weights_only=False)["step"] == 2  # log-every 2
+    assert not (cut / "weights.safetensors").exists()
+    assert _train(tr, cut, "--steps", "6", "--resume", "--max-minutes", "600") == 0
+    a = torch.load(tmp_path / "full" / "ckpt.pt", weights_only=False)
+    b = torch.load(cut / "ckpt.pt", weights_only=False)
+    assert a["step"] == b["step"] == 6
+    for k, v in a["model"].items():
+        assert torch.equal(v, b["model"][k]), k
+    loss = [(r["step"], r["loss"]) for r in _rows(tmp_path / "full" / "log.csv")]
+    assert loss == [(r["step"], r["loss"]) for r in _rows(cut / "log.csv")]
+    for bad in ("0", "-5", "nan", "inf"):
+        with pytest.raises(SystemExit):
+            _train(tr, tmp_path / "bad", "--steps", "2", "--max-minutes", bad)
+        assert "--max-minutes must be a number of minutes > 0" in capsys.readouterr().err
+
+
 def test_resume_without_checkpoint_is_a_clear_error(tr, tmp_path: Path, capsys) -> None:
     assert _train(tr, tmp_path / "none", "--steps", "2", "--resume") == 2
     assert "no checkpoint" in capsys.readouterr().err

@@ -106,7 +106,11 @@ def test_two_processes_train_the_same_run_as_one(tr, tmp_path: Path) -> None:
 def test_two_process_run_stopped_and_resumed_is_bit_identical(tr, tmp_path: Path) -> None:
     assert _train(tr, tmp_path / "full", "--steps", "6", "--procs", "2") == 0
     assert _train(tr, tmp_path / "cut", "--steps", "6", "--procs", "2", "--stop-after", "3") == 0
-    assert _train(tr, tmp_path / "cut", "--steps", "6", "--procs", "2", "--resume") == 0
+    # a spent --max-minutes stops both workers at the same (next logged) step
+    two = ("--steps", "6", "--procs", "2", "--resume")
+    assert _train(tr, tmp_path / "cut", *two, "--max-minutes", "1e-9") == 0
+    assert torch.load(tmp_path / "cut" / "ckpt.pt", weights_only=False)["step"] == 4
+    assert _train(tr, tmp_path / "cut", *two) == 0
     a = torch.load(tmp_path / "full" / "ckpt.pt", weights_only=False)
     b = torch.load(tmp_path / "cut" / "ckpt.pt", weights_only=False)
     assert a["step"] == b["step"] == 6

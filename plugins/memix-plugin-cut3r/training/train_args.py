@@ -1,0 +1,168 @@
+"""Command-line options of ``train.py`` and their checks (one job: argv → a checked Namespace)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+
+from objective import NORM_MODES
+from validation import MAX_VAL_STREAMS
+
+
+def parse_args(argv: list[str] | None, description: str) -> argparse.Namespace:
+    """``train.py``'s options, checked (``SystemExit(2)`` with the argparse message on a bad
+    value). Sets ``started_at`` (``time.time()`` now), the start of ``--max-minutes``."""
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument(
+        "--out", type=Path, required=True, help="run folder: logs, checkpoints, weights, curves"
+    )
+    ap.add_argument(
+        "--steps", type=int, default=4000, help="optimiser steps; the cosine schedule ends here"
+    )
+    ap.add_argument("--lr", type=float, default=5e-4, help="peak AdamW learning rate")
+    ap.add_argument("--warmup", type=int, default=200, help="linear warm-up steps")
+    ap.add_argument("--weight-decay", type=float, default=0.05, help="AdamW weight decay")
+    ap.add_argument(
+        "--seed", type=int, default=0, help="initialisation and batch seed (batch = f(seed, step))"
+    )
+    ap.add_argument("--threads", type=int, default=2, help="CPU threads per process")
+    ap.add_argument(
+        "--procs",
+        type=int,
+        default=1,
+        help="data-parallel worker processes, each taking a share of every batch's windows "
+        "(parallel.py); the same run as one process up to float rounding. On a 2-core CPU, "
+        "--procs 2 --threads 1 trains the most frames per second",
+    )
+    ap.add_argument("--min-frames", type=int, default=4, help="shortest training window (frames)")
+    ap.add_argument("--max-frames", type=int, default=16, help="longest training window (frames)")
+    ap.add_argument(
+        "--frames-per-batch",
+        type=int,
+        default=32,
+        help="frames per batch: B = this // T windows of T ~ U[min, max] frames",
+    )
+    ap.add_argument(
+        "--max-stride", type=int, default=3, help="largest frame stride inside a window"
+    )
+    ap.add_argument(
+        "--data",
+        choices=["synth", "rooms"],
+        default="synth",
+        help="scene renderer: memix stream synth (every shipped run) or synthrooms.py",
+    )
+    ap.add_argument(
+        "--cache",
+        type=Path,
+        default=None,
+        help="training-sequence cache (default OUT/train_cache.npz)",
+    )
+    ap.add_argument(
+        "--num-seqs", type=int, default=360, help="training scenes in the cache (seeds ≥ 10 000)"
+    )
+    ap.add_argument(
+        "--fresh-scenes",
+        action="store_true",
+        help="render a new scene for every window (fresh.py, on a second process) instead "
+        "of sampling the cache; --cache and --num-seqs are then unused",
+    )
+    ap.add_argument(
+        "--seq-len", type=int, default=48, help="frames rendered per cached training scene"
+    )
+    ap.add_argument(
+        "--pose-weight", type=float, default=1.0, help="weight of the pose loss against the points"
+    )
+    ap.add_argument(
+        "--alpha", type=float, default=0.2, help="confidence regulariser α of the pointmap loss"
+    )
+    ap.add_argument(
+        "--loss-in-log",
+        action="store_true",
+        help="compare points after x/|x|·log(1+|x|) (MASt3R's option; CUT3R does not)",
+    )
+    ap.add_argument(
+        "--log-depth-weight",
+        type=float,
+        default=0.0,
+        help="weight of an extra mean |log ẑ − log z| self-view depth term (not in CUT3R)",
+    )
+    ap.add_argument(
+        "--norm",
+        choices=NORM_MODES,
+        default="world-mean",
+        help="scale normalisation of the objective (objective.py): world-mean (every "
+        "shipped run), cut3r (CUT3R's avg_dis) or cut3r-metric (its '?avg_dis' on metric data)",
+    )
+    ap.add_argument(
+        "--mask-patches",
+        type=float,
+        default=0.0,
+        help="blank this fraction of the patches of every frame after a window's first "
+        "(input augmentation that rewards reading the state; not in CUT3R)",
+    )
+    ap.add_argument("--config", default="tiny", help="architecture preset (see model_io.CONFIGS)")
+    ap.add_argument("--log-every", type=int, default=20, help="steps between log.csv rows")
+    ap.add_argument(
+        "--val-every", type=int, default=250, help="steps between validations (val.csv)"
+    )
+    ap.add_argument(
+        "--ckpt-every", type=int, default=200, help="steps between resumable checkpoints"
+    )
+    ap.add_argument(
+        "--resume", action="store_true", help="continue OUT/ckpt.pt (same batches as unbroken)"
+    )
+    ap.add_argument(
+        "--init",
+        type=Path,
+        default=None,
+        help="start a new run (step 0, fresh optimiser and schedule) from these weights "
+        "(a weights .safetensors or a ckpt.pt); the architecture must match --config",
+    )
+    ap.add_argument(
+        "--val-frames", type=int, default=16, help="frames per held-out validation stream"
+    )
+    ap.add_argument(
+        "--val-streams",
+        type=int,
+        default=4,
+        help="number of held-out validation streams (seeds 9000, 9001, …)",
+    )
+    ap.add_argument(
+        "--keep-val-weights",
+        action="store_true",
+        help="also write weights_stepN.safetensors at every validation, for checkpoint choice",
+    )
+    ap.add_argument(
+        "--stop-after", type=int, default=None, help="checkpoint and exit after this step"
+    )
+    ap.add_argument(
+        "--max-minutes",
+        type=float,
+        default=None,
+        help="wall-clock budget of this call, counted from its start (cache rendering "
+        "included): at the first logged step past it, checkpoint and exit; --resume continues "
+        "with the same batches (the schedule still ends at --steps)",
+    )
+    args = ap.parse_args(argv)
+    args.started_at = time.time()
+    if args.max_minutes is not None and not (
+        math.isfinite(args.max_minutes) and args.max_minutes > 0
+    ):
+        ap.error(f"--max-minutes must be a number of minutes > 0, got {args.max_minutes}")
+    if not 0.0 <= args.mask_patches < 1.0:
+        ap.error(f"--mask-patches must be in [0, 1), got {args.mask_patches}")
+    if not 1 <= args.min_frames <= args.max_frames <= args.seq_len:
+        ap.error(
+            "need 1 <= --min-frames <= --max-frames <= --seq-len, got "
+            f"{args.min_frames}, {args.max_frames}, {args.seq_len}"
+        )
+    if not 1 <= args.val_streams <= MAX_VAL_STREAMS:
+        ap.error(f"--val-streams must be in 1..{MAX_VAL_STREAMS}, got {args.val_streams}")
+
+    if args.procs < 1 or args.threads < 1:
+        ap.error(f"--procs and --threads must be >= 1, got {args.procs} and {args.threads}")
+    if args.procs > 1 and args.fresh_scenes:
+        ap.error("--fresh-scenes renders on a second process of its own; use it with --procs 1")
+    return args
