@@ -353,7 +353,7 @@ class Stream:
         else:
             cal = self._dec["calibration"](data)
             assert isinstance(cal, CalibrationMsg)
-            k = np.array(cal.k, dtype=np.float64).reshape(3, 3) if cal.k[0] != 0 else None
+            k = _pinhole(cal.k)
         self._last_calib = (j, body, k)
         return k
 
@@ -426,6 +426,24 @@ class Stream:
             i = int(near[0]) if len(near) else 0
         c = int(refs.chunk[i]) if i < len(refs) else -1
         return self._mf.index.chunks[c].offset if c >= 0 else int(refs.offset[i])
+
+
+def _pinhole(k: np.ndarray) -> np.ndarray | None:
+    """K [3, 3] of a calibration's row-major ``k``; None if uncalibrated (``fx = 0``, as an
+    all-zero ROS ``CameraInfo.k``). A K that is not finite, has ``fx`` or ``fy`` ≤ 0, or whose
+    last row is not ``0 0 1`` (a column-major K, say) is a :class:`DecodeError`: returned, it
+    would be wrong intrinsics."""
+    kk = np.asarray(k, dtype=np.float64).reshape(3, 3)
+    if kk[0, 0] == 0:
+        return None
+    last_row = np.abs(kk[2] - (0.0, 0.0, 1.0)).max() <= 1e-6  # float32-written K round-off
+    pinhole = kk[0, 0] > 0 and kk[1, 1] > 0 and bool(last_row)
+    if not (np.isfinite(kk).all() and pinhole):
+        raise DecodeError(
+            f"calibration K {kk.ravel().tolist()} is not a pinhole matrix (finite, row-major "
+            "[fx, s, cx, 0, fy, cy, 0, 0, 1] with fx, fy > 0; all zeros = uncalibrated)"
+        )
+    return kk
 
 
 def _after_header(data: bytes | memoryview) -> bytes | None:

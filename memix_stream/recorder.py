@@ -36,6 +36,9 @@ def _match_umask(path: str) -> None:
     os.chmod(path, 0o666 & ~mask)
 
 
+_Msg = tuple[str, str, bytes]
+"""A message ready to write: topic, schema name, CDR payload."""
+
 RIGID_TOL = 1e-3
 """Largest |RᵀR − I| entry accepted in a [4, 4] pose's rotation block (datasets write ~1e-6)."""
 
@@ -143,9 +146,7 @@ class Recorder:
         return cid
 
     def _put(self, topic: str, schema: str, t: int, data: bytes) -> None:
-        last = self._last.get(topic)
-        if last is not None and t <= last:
-            raise ValueError(f"{topic}: timestamp {t} ns is not after the previous {last} ns")
+        self._ordered(topic, t)
         n = self._count.get(topic, 0)
         cid = self._channel(topic, schema)
         self._w.add_message(cid, log_time=t, data=data, publish_time=t, sequence=n)
@@ -164,25 +165,30 @@ class Recorder:
             raise ValueError(f"timestamp {t} ns is out of range [0, 2^63)")
         return t
 
-    def add_image(self, timestamp_ns: int, image: np.ndarray | bytes) -> tuple[int, int]:
-        """Write one colour image; returns its ``(width, height)``.
+    def _ordered(self, topic: str, t: int) -> None:
+        last = self._last.get(topic)
+        if last is not None and t <= last:
+            raise ValueError(f"{topic}: timestamp {t} ns is not after the previous {last} ns")
 
-        ``image`` is [H, W, 3] uint8 RGB (stored per ``image_format``) or the bytes of a PNG/JPEG
-        file, stored unchanged as ``sensor_msgs/CompressedImage``.
-        """
-        t = self._check(timestamp_ns)
+    def _image_msg(self, t: int, image: np.ndarray | bytes) -> tuple[_Msg, int, int, str]:
+        """The message of one colour image, its width, height and kind (nothing written)."""
         fid = profile.CAMERA_FRAME
         if isinstance(image, (bytes, bytearray, memoryview)):
             data = bytes(image)
             fmt = image_format(data)
             from PIL import Image
 
-            with Image.open(io.BytesIO(data)) as im:
-                w, h = im.size
-            self._rgb("compressed")
+            try:
+                with Image.open(io.BytesIO(data)) as im:
+                    w, h = im.size
+            except Exception as exc:  # Pillow raises assorted errors on a damaged header
+                raise ValueError(
+                    f"image at t={t}: the {fmt} bytes are not a readable image "
+                    f"({type(exc).__name__})"
+                ) from None
             msg = ros2.encode_compressed(CompressedMsg(t, fid, fmt, data))
-            self._put(profile.RGB_COMPRESSED_TOPIC, "sensor_msgs/msg/CompressedImage", t, msg)
-            return w, h
+            topic = profile.RGB_COMPRESSED_TOPIC
+            return (topic, "sensor_msgs/msg/CompressedImage", msg), w, h, "compressed"
         arr = np.asarray(image)
         if arr.ndim != 3 or arr.shape[2] != 3 or arr.dtype != np.uint8:
             raise ValueError(
@@ -190,20 +196,58 @@ class Recorder:
             )
         h, w = arr.shape[:2]
         if self.image_format == "raw":
-            self._rgb("raw")
             data = np.ascontiguousarray(arr).tobytes()
             msg = ros2.encode_image(ImageMsg(t, fid, h, w, "rgb8", False, 3 * w, data))
-            self._put(profile.RGB_TOPIC, "sensor_msgs/msg/Image", t, msg)
-        else:
-            from PIL import Image
+            return (profile.RGB_TOPIC, "sensor_msgs/msg/Image", msg), w, h, "raw"
+        from PIL import Image
 
-            buf = io.BytesIO()
-            kind = "PNG" if self.image_format == "png" else "JPEG"
-            Image.fromarray(arr).save(buf, format=kind, quality=95)
-            self._rgb("compressed")
-            msg = ros2.encode_compressed(CompressedMsg(t, fid, self.image_format, buf.getvalue()))
-            self._put(profile.RGB_COMPRESSED_TOPIC, "sensor_msgs/msg/CompressedImage", t, msg)
+        buf = io.BytesIO()
+        kind = "PNG" if self.image_format == "png" else "JPEG"
+        Image.fromarray(arr).save(buf, format=kind, quality=95)
+        msg = ros2.encode_compressed(CompressedMsg(t, fid, self.image_format, buf.getvalue()))
+        topic = profile.RGB_COMPRESSED_TOPIC
+        return (topic, "sensor_msgs/msg/CompressedImage", msg), w, h, "compressed"
+
+    def add_image(self, timestamp_ns: int, image: np.ndarray | bytes) -> tuple[int, int]:
+        """Write one colour image; returns its ``(width, height)``.
+
+        ``image`` is [H, W, 3] uint8 RGB (stored per ``image_format``) or the bytes of a PNG/JPEG
+        file, stored unchanged as ``sensor_msgs/CompressedImage``.
+        """
+        t = self._check(timestamp_ns)
+        msg, w, h, kind = self._image_msg(t, image)
+        self._rgb(kind)
+        self._put(*msg[:2], t, msg[2])
         return w, h
+
+    def _intrinsics_msg(
+        self, t: int, k: np.ndarray, width: int, height: int, distortion: np.ndarray | None
+    ) -> _Msg:
+        kk = np.asarray(k, dtype=np.float64)
+        if kk.shape != (3, 3) or not np.isfinite(kk).all():
+            raise ValueError(
+                f"intrinsics at t={t}: must be a finite [3, 3] K, got shape {kk.shape}"
+            )
+        if not (kk[0, 0] > 0 and kk[1, 1] > 0 and kk[2].tolist() == [0.0, 0.0, 1.0]):
+            raise ValueError(
+                f"intrinsics at t={t}: K must be a pinhole matrix [[fx, 0, cx], [0, fy, cy], "
+                f"[0, 0, 1]] with fx, fy > 0 (pixels), got {kk.tolist()}"
+            )
+        for name, v in (("width", width), ("height", height)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 < v < 2**32:
+                raise ValueError(
+                    f"intrinsics at t={t}: {name} must be a positive integer, got {v!r}"
+                )
+        d = np.zeros(5) if distortion is None else np.asarray(distortion, dtype=np.float64).ravel()
+        if not np.isfinite(d).all():
+            raise ValueError(f"intrinsics at t={t}: distortion {d.tolist()} is not finite")
+        p = np.zeros((3, 4))
+        p[:, :3] = kk
+        cal = CalibrationMsg(
+            t, profile.CAMERA_FRAME, int(height), int(width), "plumb_bob",
+            d, kk.ravel(), np.eye(3).ravel(), p.ravel(),
+        )  # fmt: skip
+        return profile.CAMERA_INFO_TOPIC, "sensor_msgs/msg/CameraInfo", ros2.encode_calibration(cal)
 
     def add_intrinsics(
         self,
@@ -216,24 +260,10 @@ class Recorder:
         """Write a CameraInfo: pinhole ``k`` [3, 3] (pixels) of a ``width`` × ``height`` image;
         ``distortion`` = plumb_bob ``(k1, k2, p1, p2, k3)`` if the images are not rectified."""
         t = self._check(timestamp_ns)
-        kk = np.asarray(k, dtype=np.float64)
-        if kk.shape != (3, 3) or not np.isfinite(kk).all():
-            raise ValueError(
-                f"intrinsics at t={t}: must be a finite [3, 3] K, got shape {kk.shape}"
-            )
-        p = np.zeros((3, 4))
-        p[:, :3] = kk
-        d = np.zeros(5) if distortion is None else np.asarray(distortion, dtype=np.float64).ravel()
-        cal = CalibrationMsg(
-            t, profile.CAMERA_FRAME, int(height), int(width), "plumb_bob",
-            d, kk.ravel(), np.eye(3).ravel(), p.ravel(),
-        )  # fmt: skip
-        msg = ros2.encode_calibration(cal)
-        self._put(profile.CAMERA_INFO_TOPIC, "sensor_msgs/msg/CameraInfo", t, msg)
+        topic, schema, msg = self._intrinsics_msg(t, k, width, height, distortion)
+        self._put(topic, schema, t, msg)
 
-    def add_depth(self, timestamp_ns: int, depth: np.ndarray) -> None:
-        """Write a depth image: [H, W] metres, stored as float32 32FC1 (0 / NaN = invalid)."""
-        t = self._check(timestamp_ns)
+    def _depth_msg(self, t: int, depth: np.ndarray) -> _Msg:
         dep = np.asarray(depth)
         if dep.ndim != 2 or dep.dtype.kind != "f":
             raise ValueError(
@@ -244,14 +274,24 @@ class Recorder:
         msg = ros2.encode_image(
             ImageMsg(t, profile.CAMERA_FRAME, dh, dw, "32FC1", False, 4 * dw, dep.tobytes())
         )
-        self._put(profile.DEPTH_TOPIC, "sensor_msgs/msg/Image", t, msg)
+        return profile.DEPTH_TOPIC, "sensor_msgs/msg/Image", msg
+
+    def add_depth(self, timestamp_ns: int, depth: np.ndarray) -> None:
+        """Write a depth image: [H, W] metres, stored as float32 32FC1 (0 / NaN = invalid)."""
+        t = self._check(timestamp_ns)
+        topic, schema, msg = self._depth_msg(t, depth)
+        self._put(topic, schema, t, msg)
+
+    def _pose_msg(self, t: int, pose: np.ndarray) -> _Msg:
+        tr, q = pose_to_tq(pose)
+        tf = TransformMsg(t, profile.WORLD_FRAME, profile.CAMERA_FRAME, tr, q)
+        return profile.TF_TOPIC, "tf2_msgs/msg/TFMessage", ros2.encode_transforms([tf])
 
     def add_pose(self, timestamp_ns: int, pose: np.ndarray) -> None:
         """Write a camera-to-world pose: [4, 4] or ``[tx, ty, tz, qx, qy, qz, qw]`` (exact)."""
         t = self._check(timestamp_ns)
-        tr, q = pose_to_tq(pose)
-        tf = TransformMsg(t, profile.WORLD_FRAME, profile.CAMERA_FRAME, tr, q)
-        self._put(profile.TF_TOPIC, "tf2_msgs/msg/TFMessage", t, ros2.encode_transforms([tf]))
+        topic, schema, msg = self._pose_msg(t, pose)
+        self._put(topic, schema, t, msg)
 
     def add_frame(
         self,
@@ -264,6 +304,9 @@ class Recorder:
     ) -> None:
         """Append one frame, every part stamped ``timestamp_ns`` (integer ns, increasing).
 
+        Every part is checked before any is written: a refused frame leaves nothing behind
+        (never an image without the depth or pose given with it).
+
         Args:
             timestamp_ns: integer ns, strictly increasing.
             image: [H, W, 3] uint8 RGB, or the bytes of a PNG/JPEG file (stored unchanged).
@@ -271,13 +314,20 @@ class Recorder:
             intrinsics: [3, 3] pinhole K in pixels, or None.
             pose: camera-to-world, [4, 4] or ``[tx, ty, tz, qx, qy, qz, qw]``, or None.
         """
-        w, h = self.add_image(timestamp_ns, image)
+        t = self._check(timestamp_ns)
+        img, w, h, kind = self._image_msg(t, image)
+        msgs = [img]
         if intrinsics is not None:
-            self.add_intrinsics(timestamp_ns, intrinsics, w, h)
+            msgs.append(self._intrinsics_msg(t, intrinsics, w, h, None))
         if depth is not None:
-            self.add_depth(timestamp_ns, depth)
+            msgs.append(self._depth_msg(t, depth))
         if pose is not None:
-            self.add_pose(timestamp_ns, pose)
+            msgs.append(self._pose_msg(t, pose))
+        for topic, _, _ in msgs:
+            self._ordered(topic, t)
+        self._rgb(kind)
+        for topic, schema, data in msgs:
+            self._put(topic, schema, t, data)
         self._n += 1
 
     def add(self, frame: Any) -> None:

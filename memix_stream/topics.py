@@ -87,6 +87,19 @@ def _common_prefix(a: str, b: str) -> int:
     return n
 
 
+_TRANSPORTS = ("/compressed", "/compressedDepth", "/theora", "/zstd", "/ffmpeg")
+"""image_transport sub-topics: ``/cam/image_raw/compressed`` is ``/cam/image_raw`` encoded."""
+
+
+def _camera_info_of(image_topic: str) -> str:
+    """The calibration topic image_transport pairs with ``image_topic``: ``camera_info`` in
+    the image's namespace (``/cam/image_raw`` and ``/cam/image_raw/compressed`` →
+    ``/cam/camera_info``)."""
+    base = next((image_topic[: -len(t)] for t in _TRANSPORTS if image_topic.endswith(t)), None)
+    head, sep, _ = (base or image_topic).rpartition("/")
+    return head + sep + "camera_info"
+
+
 def _by_topic(mf: McapFile, topic: str, what: str, kinds: tuple[str, ...]) -> Channel:
     """The channel of ``topic``; of several (one per publisher), the one with most messages."""
     count = {cid: len(refs) for cid, refs in mf.index.messages.items()}
@@ -288,8 +301,16 @@ def detect(
     if calibration_topic:
         chosen["calibration"] = _by_topic(mf, calibration_topic, "calibration", (CALIBRATION,))
     elif calibration_topic is None and usable[CALIBRATION]:
+        sibling = _camera_info_of(img.topic)
+        depth_img = "depth" in img.topic.lower()
         chosen["calibration"] = max(
-            usable[CALIBRATION], key=lambda c: (_common_prefix(c.topic, img.topic), count[c.id])
+            usable[CALIBRATION],
+            key=lambda c: (
+                c.topic == sibling,
+                depth_img or "depth" not in c.topic.lower(),
+                _common_prefix(c.topic, img.topic),
+                count[c.id],
+            ),
         )
     if "calibration" in chosen:
         size = _size_mismatch(img, img_first, chosen["calibration"], first(chosen["calibration"]))

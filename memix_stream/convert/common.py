@@ -81,9 +81,14 @@ def read_depth_png(path: Path, scale: float, invalid: int | None = None) -> np.n
     return d
 
 
+_EXIF_ORIENTATION = 0x0112
+
+
 def image_bytes(path: Path) -> bytes:
     """The file's bytes (PNG/JPEG are stored unchanged, never re-encoded); ConvertError
-    naming the file if it is missing or not a PNG, JPEG or WebP image."""
+    naming the file if it is missing or not a PNG, JPEG or WebP image, or if its EXIF
+    orientation tag asks viewers to rotate or mirror it (stored unchanged, readers would
+    disagree on which way up the frame is)."""
     from memix_stream.imaging import image_format
 
     if not path.is_file():
@@ -94,11 +99,18 @@ def image_bytes(path: Path) -> bytes:
     try:
         image_format(data)
         with Image.open(io.BytesIO(data)) as im:  # the header must parse (pixels are not read)
-            im.size  # noqa: B018
+            orientation = im.getexif().get(_EXIF_ORIENTATION, 1)
     except ValueError as exc:
         raise ConvertError(f"{path}: {exc}") from None
     except Exception as exc:  # PIL raises assorted errors on a damaged header
         raise ConvertError(f"{path}: not a readable image ({type(exc).__name__})") from None
+    if orientation not in (0, 1):  # 0: unset; 1: stored the way up it is shown
+        raise ConvertError(
+            f"{path}: EXIF orientation {orientation}: viewers rotate or mirror this image, "
+            "but its pixels (which the stream stores unchanged) are not, so the frame would "
+            "be another way up than it looks; rotate the pixels first (e.g. `exiftran -ai`, "
+            "or Pillow's ImageOps.exif_transpose) and convert again"
+        )
     return data
 
 

@@ -405,3 +405,20 @@ def test_images_of_different_sizes_are_refused_naming_both(tmp_path):
     with pytest.raises(ConvertError, match=r"img3\.png: is 7x5, but img0\.png .* is 6x4"):
         convert("images", d, tmp_path / "m.mcap")
     assert not (tmp_path / "m.mcap").exists()
+
+
+def test_an_image_with_an_exif_rotation_is_refused_naming_it(tmp_path):
+    """A phone JPEG tagged "rotate 90°" used to be stored as it was: the reader returned it
+    sideways (4 rows of 6) while viewers (Foxglove, browsers) show it upright (6 rows of 4)."""
+    from PIL import Image
+
+    d = tmp_path / "phone"
+    d.mkdir()
+    exif = Image.Exif()
+    exif[0x0112] = 6  # rotate 90° clockwise to display
+    Image.new("RGB", (6, 4)).save(d / "a.jpg", exif=exif.tobytes())
+    Image.new("RGB", (6, 4)).save(d / "b.jpg", exif=Image.Exif().tobytes())  # tag absent: fine
+    with pytest.raises(ConvertError, match=r"a\.jpg: EXIF orientation 6: .*rotate the pixels"):
+        convert("images", d, tmp_path / "p.mcap")
+    (d / "a.jpg").unlink()
+    assert convert("images", d, tmp_path / "p.mcap") == 1

@@ -213,3 +213,44 @@ def test_index_and_seek_decompress_no_more_than_needed(tmp_path, monkeypatch):
     assert opened <= 2
     f = s[25]
     assert len(calls) - opened <= 3 and f.image.tobytes() == frames[25].image.tobytes()
+
+
+@pytest.mark.parametrize(
+    "k",
+    [
+        [np.nan, 0, 3, 0, 100, 2, 0, 0, 1],  # NaN fx
+        [100, 0, np.inf, 0, 100, 2, 0, 0, 1],  # infinite cx
+        [100, 0, 0, 0, 100, 0, 3, 2, 1],  # column-major: cx, cy in the last row
+        [-100, 0, 3, 0, 100, 2, 0, 0, 1],  # negative focal length
+    ],
+)
+def test_a_calibration_k_that_is_not_a_pinhole_matrix_is_a_frame_error(tmp_path, k):
+    """Such a K used to be returned as the frame's intrinsics (and put the replay env's
+    observation outside its space); an all-zero K still means uncalibrated."""
+    from memix_stream.messages import CalibrationMsg
+
+    path = tmp_path / "k.mcap"
+    img = np.zeros((4, 6, 3), np.uint8)
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start("ros2", "test")
+        sch = {
+            name: w.register_schema(name, "ros2msg", ros2.SCHEMAS[name].encode())
+            for name in ("sensor_msgs/msg/Image", "sensor_msgs/msg/CameraInfo")
+        }
+        im = w.register_channel("/cam/image", "cdr", sch["sensor_msgs/msg/Image"])
+        info = w.register_channel("/cam/camera_info", "cdr", sch["sensor_msgs/msg/CameraInfo"])
+        for t, kk in ((1, np.zeros(9)), (2, np.asarray(k, float))):
+            msg = ImageMsg(t, "cam", 4, 6, "rgb8", False, 18, img.tobytes())
+            w.add_message(im, t, ros2.encode_image(msg), t)
+            cal = CalibrationMsg(t, "cam", 4, 6, "plumb_bob", np.zeros(5), kk, np.eye(3).ravel(),
+                                 np.zeros(12))  # fmt: skip
+            w.add_message(info, t, ros2.encode_calibration(cal), t)
+        w.finish()
+    s = ms.open(path)
+    assert s[0].intrinsics is None  # all zeros: uncalibrated
+    with pytest.raises(
+        ms.StreamCorruptError, match=r"frame 1 .*/cam/camera_info.*not a pinhole"
+    ) as e:
+        s[1]
+    assert e.value.frame == 1 and str(path) in str(e.value)
