@@ -15,7 +15,6 @@ This module must stay cheap to import (no torch at import time): ``memix/__init_
 from __future__ import annotations
 
 import weakref
-from os import PathLike
 from typing import TYPE_CHECKING, Any
 
 from memix.adapter import ADAPTER_API_VERSION, BackboneAdapter
@@ -106,14 +105,16 @@ def get_handle(model: Any) -> AttachHandle | None:
     return _ATTACHED.get(model)
 
 
-def _resolve_policy(policy: Any) -> Any:
-    if isinstance(policy, (str, PathLike)):
-        from memix.policy import load_policy
+def _resolve_policy(policy: Any, registries: Any) -> Any:
+    from memix.policy import UpdatePolicy, load_policy
 
-        return load_policy(policy)
+    if isinstance(policy, UpdatePolicy):
+        return policy
     if policy is None:
         raise TypeError("attach: policy must be an UpdatePolicy, a preset name or a path")
-    return policy
+    # a mapping or YAML text too, as documented (a dict used to fail deep in the session with
+    # an AttributeError); anything else is load_policy's TypeError naming what is accepted
+    return load_policy(policy, registries=registries)
 
 
 def _resolve_adapter(model: Any, adapter: Any, registries: Any) -> BackboneAdapter:
@@ -178,13 +179,19 @@ def attach(
         AlreadyAttachedError: the model already carries an attachment.
         AttachError: no adapter matches, or it implements another adapter API version.
     """
-    existing = _ATTACHED.get(model)
+    try:
+        existing = _ATTACHED.get(model)
+    except TypeError:  # "cannot create weak reference to 'X' object"
+        raise TypeError(
+            f"attach: model must be a model instance (a torch.nn.Module), got "
+            f"{type(model).__name__}"
+        ) from None
     if existing is not None:
         raise AlreadyAttachedError(
             f"this {type(model).__name__} already has memix attached ({existing!r}); call "
             "handle.detach() before attaching another policy"
         )
-    resolved = _resolve_policy(policy)
+    resolved = _resolve_policy(policy, registries)
     ad = _resolve_adapter(model, adapter, registries)
     if getattr(ad, "api_version", None) != ADAPTER_API_VERSION:
         raise AttachError(

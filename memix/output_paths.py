@@ -10,11 +10,19 @@ from pathlib import Path
 
 from memix.errors import InputError
 
-__all__ = ["check_out_dir", "check_out_file"]
+__all__ = ["check_given", "check_out_dir", "check_out_file"]
+
+
+def check_given(path: str | os.PathLike[str], flag: str, what: str) -> None:
+    """Raise :class:`InputError` for an empty path (``Path("")`` is the current folder, so an
+    unset shell variable would otherwise read or write there); ``what`` says what to give."""
+    if not os.fspath(path):
+        raise InputError(f"{flag}: empty path; give {what}")
 
 
 def check_out_dir(path: str | os.PathLike[str], flag: str = "--out") -> None:
     """Raise :class:`InputError` unless ``path`` is (or can be created as) a writable folder."""
+    check_given(path, flag, "an output folder ('.' for the current one)")
     p = Path(path)
     if p.exists() and not p.is_dir():
         raise InputError(f"{flag} {path}: exists and is not a folder; give a folder path")
@@ -29,6 +37,7 @@ def check_out_dir(path: str | os.PathLike[str], flag: str = "--out") -> None:
 def check_out_file(path: str | os.PathLike[str], flag: str) -> None:
     """Raise :class:`InputError` unless ``path`` can be written as a file (checked before a
     long run, so that its result is not lost at the end)."""
+    check_given(path, flag, "a file name")
     p = Path(path)
     if p.is_dir():
         raise InputError(f"{flag} {path}: is a folder; give a file name")

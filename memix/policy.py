@@ -168,7 +168,13 @@ class UpdatePolicy(BaseModel):
 
         Raises:
             PolicyError: a path through a non-mapping, or the result is invalid.
+            TypeError: ``changes`` is not a mapping.
         """
+        if not isinstance(changes, Mapping):
+            raise TypeError(
+                f"override: expected a mapping of dotted paths to values, e.g. "
+                f"{{'selector.params.k': 52}}; got {type(changes).__name__}"
+            )
         data = self.to_dict()
         for dotted, value in changes.items():
             parts = str(dotted).split(".")
@@ -294,11 +300,17 @@ def load_policy(
     Raises:
         PolicyError: an empty string; a folder, device or other non-regular file; a missing
             file; unreadable, not YAML, or invalid (file, line, field path, valid names).
+        TypeError: ``source`` is none of the kinds above (None, a number, bytes, a list).
     """
     if isinstance(source, UpdatePolicy):
         return source.validate_components(registries)
     if isinstance(source, Mapping):
         return _validate(dict(source), "<dict>", None, registries)
+    if not isinstance(source, (str, os.PathLike)):  # else a TypeError from deep in pathlib
+        raise TypeError(
+            f"load_policy: expected a preset name, a policy file path, YAML text, a mapping or "
+            f"an UpdatePolicy; got {type(source).__name__} {source!r:.60}"
+        )
     text = str(source)
     if not isinstance(source, os.PathLike) and not text.strip():
         raise PolicyError(

@@ -169,9 +169,11 @@ def cmd_policy_schema(args: argparse.Namespace) -> int:
     from memix.policy import policy_json_schema
 
     text = json.dumps(policy_json_schema(), indent=2) + "\n"
-    if args.output:
+    if args.output is not None:  # -o '' must not fall back to stdout unnoticed
         from memix.errors import InputError
+        from memix.output_paths import check_given
 
+        check_given(args.output, "--output", "a file name")
         if Path(args.output).is_dir():
             raise InputError(f"--output {args.output}: is a folder; give a file name")
         try:
@@ -212,5 +214,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
         for name in demo_names():
             print(f"{name:<16} (from {demos.origin(name)})")
         return 0
+    if not args.out:  # Path("") is the current folder
+        from memix.errors import MemixError
+
+        raise MemixError(
+            "memix demo: --out: empty path; give an output folder ('.' for the current one)"
+        )
     options = DemoOptions(out_dir=Path(args.out), frames=args.frames, seed=args.seed)
     return run_demo(args.name, options)

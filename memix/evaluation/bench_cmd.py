@@ -126,12 +126,16 @@ def _check_args(args: argparse.Namespace) -> None:
             raise InputError(f"--{flag.replace('_', '-')} must be ≥ 1, got {getattr(args, flag)}")
     if args.warmup < 0:
         raise InputError(f"--warmup must be ≥ 0, got {args.warmup}")
+    if args.frames < CHECKPOINTS[0]:  # before the table: it was refused only after measuring
+        raise InputError(
+            f"--frames must be ≥ {CHECKPOINTS[0]} for the growth ratio; got {args.frames}"
+        )
     _size(args.size)
     check_device(args.device)
     if args.stream is not None:
         check_stream_file(args.stream)
     parse_options(args.streamer_opt)
-    if args.json:
+    if args.json is not None:  # --json '' must not silently skip the JSON file
         check_out_file(args.json, "--json")
     memix.get_registries().backbones.get(args.backbone)
     policies = [args.growth_policy]
@@ -293,9 +297,6 @@ def bench_main(args: argparse.Namespace) -> int:
     checks = tuple(c for c in CHECKPOINTS if c <= args.frames)
     if args.frames not in checks:
         checks = (*checks, args.frames)
-    if checks[0] != 100:
-        print(f"--frames must be ≥ 100 for the growth ratio; got {args.frames}", file=sys.stderr)
-        return 2
     g = _child(args, args.growth_policy, args.frames, checks)
     results["growth"] = g
     print(f"# memory vs stream length ({args.growth_policy}, {g['memory_kind']}):")

@@ -204,6 +204,7 @@ def run_eval(
             )
     labels = _policy_labels(policies)
     policy_fps = [policy_fingerprint(memix.load_policy(p)) for p in policies]
+    _check_backbone(backbone, policies, config, weights, device, threads, streamer_options)
     check_out_dir(out)
     stream_labels = _unique([safe_name(s) for s in streams], "stream")
     settings = EvalSettings(
@@ -256,6 +257,39 @@ def run_eval(
         write_plots(out, results, labels)
     say(f"report: {Path(out) / 'report.md'}")
     return table
+
+
+def _check_backbone(
+    backbone: str,
+    policies: list[str],
+    config: str | None,
+    weights: str | None,
+    device: str,
+    threads: int | None,
+    streamer_options: dict[str, Any] | None,
+) -> None:
+    """Build the backbone once and attach every policy, before ``--out`` is bound to these
+    settings: a bad --backbone, --config, --weights, --streamer-opt or --threads (or a policy
+    the backbone's state cannot take) used to fail in the first job, after ``settings.json``
+    was written, and that file then refused the corrected command."""
+    import memix
+    from memix.evaluation.runner import PolicyRun
+
+    probe = PolicyRun(
+        backbone,
+        policies[0],
+        config=config,
+        weights=weights,
+        device=device,
+        threads=threads,
+        streamer_options=streamer_options,
+    )
+    try:
+        probe.close()
+        for p in policies[1:]:
+            memix.attach(probe.model, p, adapter=probe.adapter).detach()
+    finally:
+        del probe
 
 
 def _unique(labels: list[str], what: str) -> list[str]:

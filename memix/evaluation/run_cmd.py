@@ -42,6 +42,7 @@ from memix.evaluation.runner import (
     check_stride_frames,
     random_weights_note,
 )
+from memix.output_paths import check_given
 
 __all__ = ["add_run_parser", "run_main", "run_stream"]
 
@@ -128,6 +129,7 @@ def run_stream(
     from memix.evaluation.scoring import detect_preprocessing
     from memix.snapshots import restore_snapshot
 
+    check_given(out, "--out", "an output folder ('.' for the current one)")
     out = Path(out)
     work = out / ".work"
     check_stream_file(stream)
@@ -220,6 +222,12 @@ def run_stream(
                     "rerun without --resume (discards it) or use another --out"
                 ) from exc
         elif work.exists():
+            if prog_path.exists():  # a resumable partial run: say what is dropped, and why
+                print(
+                    f"{work}: discarding a partial run (no --resume); pass --resume to "
+                    "continue one instead",
+                    file=sys.stderr,
+                )
             shutil.rmtree(work)
         work.mkdir(parents=True, exist_ok=True)
         if start:
@@ -310,8 +318,14 @@ def run_stream(
         write_json(out / "run.json", summary)
         shutil.rmtree(work)
         return summary
-    except BaseException:
+    except BaseException as exc:
         _remove_debris(out, created)
+        if isinstance(exc, KeyboardInterrupt) and (work / "progress.json").exists():
+            print(
+                f"{work}: the frames up to the last snapshot are kept; rerun the same command "
+                "with --resume to continue",
+                file=sys.stderr,
+            )
         raise
 
 

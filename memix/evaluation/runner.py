@@ -41,6 +41,8 @@ __all__ = [
 
 def check_stream_file(path: str | os.PathLike[str], flag: str = "--stream") -> None:
     """Raise :class:`InputFileNotFoundError` unless ``path`` is an existing file."""
+    if not os.fspath(path):
+        raise InputFileNotFoundError(f"{flag}: empty path; give a stream .mcap file")
     p = Path(path)
     if p.is_dir():
         raise InputFileNotFoundError(f"{flag} {path}: is a folder; give a stream .mcap file")

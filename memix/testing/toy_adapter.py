@@ -180,7 +180,11 @@ def _read_weights(path: str, model: nn.Module, config: str) -> dict[str, Tensor]
     from safetensors import SafetensorError
     from safetensors.torch import load_file
 
+    if not path:
+        raise InputFileNotFoundError("--weights: empty path; give a .safetensors weights file")
     p = Path(path)
+    if p.is_dir():
+        raise InputFileNotFoundError(f"--weights {path}: is a folder; give a .safetensors file")
     if not p.is_file():
         raise InputFileNotFoundError(f"--weights {path}: no such file")
     try:

@@ -94,3 +94,20 @@ def test_toy_build_loads_safetensors_weights(tmp_path) -> None:
     )
     with pytest.raises(ValueError, match="unknown config 'huge'"):
         ToyAdapter().build("huge")
+
+
+def test_attach_takes_a_mapping_and_names_bad_policies_and_models() -> None:
+    """A dict (documented: anything load_policy accepts) used to reach the session and fail
+    with ``AttributeError: 'dict' object has no attribute 'to_dict'``."""
+    from memix.errors import PolicyError
+
+    model = ToyRecurrentModel("toy-tiny")
+    with memix.attach(model, {"selector": {"name": "bottom_k", "params": {"k": 3}}}) as handle:
+        assert handle.policy.selector.params == {"k": 3}
+    with pytest.raises(PolicyError, match=r"^<dict>: selectr: unknown key 'selectr'"):
+        memix.attach(model, {"selectr": {"name": "all"}})
+    with pytest.raises(TypeError, match=r"^load_policy: expected a preset name, .*; got int 3"):
+        memix.attach(model, 3)
+    with pytest.raises(TypeError, match=r"^attach: model must be a model instance .*got object"):
+        memix.attach(object(), "cut3r")  # was "cannot create weak reference to 'object' object"
+    assert get_handle(model) is None

@@ -215,3 +215,34 @@ def test_a_missing_checkpoint_is_also_a_file_not_found_error(tmp_path) -> None:
         assert isinstance(exc.value, CheckpointError)
         with pytest.raises(FileNotFoundError, match="is a folder; give the checkpoint file"):
             read(tmp_path)
+
+
+def test_a_file_that_is_not_a_pth_is_named_before_torch_load(tmp_path, capsys) -> None:
+    empty = tmp_path / "empty.pth"
+    empty.write_bytes(b"")
+    text = tmp_path / "notes.pth"
+    text.write_text("hello world")
+    real = tmp_path / "w.pth"
+    save_file({"a": torch.zeros(2)}, str(real))
+    for path, message in (
+        (empty, f"{empty}: is empty (0 bytes); give an official CUT3R .pth checkpoint"),
+        (
+            text,
+            f"{text}: not a PyTorch .pth checkpoint (a torch.save zip archive or pickle; the "
+            "file starts with b'hell')",
+        ),
+        (
+            real,
+            f"{real}: not a PyTorch .pth checkpoint (a torch.save zip archive or pickle; the "
+            "file starts with b'8\\x00\\x00\\x00'); it looks like a safetensors file, which "
+            "needs no conversion (name it *.safetensors)",
+        ),
+    ):
+        with pytest.raises(CheckpointError) as exc:
+            read_official(path)
+        assert str(exc.value) == message
+    with pytest.raises(CheckpointError, match=r"^empty path; give the checkpoint file$"):
+        read_official("")  # was ".: is a folder" (Path("") is the current folder)
+    assert cli.main(["cut3r", "info", str(empty)]) == 2  # an IndexError traceback before
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and err.startswith(f"memix: error: {empty}: is empty")

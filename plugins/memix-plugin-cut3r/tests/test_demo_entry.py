@@ -49,3 +49,12 @@ def test_demo_summary_ratios_and_long_stream_note():
     zero = {"abs_rel_constant_depth": 0.0, "ate_identity_poses": 1.0}
     assert "Abs Rel – constant depth" in summary_lines(rows, zero, 8, True)[0]
     assert summary_lines({}, base, 8, True) == []
+
+
+def test_too_few_demo_frames_is_one_message(tmp_path, capsys):
+    """``memix demo --frames 2`` was a ValueError traceback from the CUT3R demo."""
+    assert main(["demo", "--frames", "2", "--out", str(tmp_path / "d")]) == 2
+    err = capsys.readouterr().err
+    assert err == (
+        "memix: error: memix demo cut3r: --frames must be at least 3 (Sim(3) alignment), got 2\n"
+    )

@@ -68,3 +68,36 @@ def test_snapshot_resume_is_bit_identical_with_policy_state() -> None:
         np.testing.assert_array_equal(x.depth, y.depth)
         np.testing.assert_array_equal(x.camera_pose, y.camera_pose)
     assert torch.equal(ref.memory, resumed.memory)
+
+
+def test_build_options_and_bad_weights_are_one_input_error(tmp_path) -> None:
+    """``device`` (passed by ``memix run --device``) reached LatentMemConfig as a field, and bad
+    weights were a SafetensorError / OSError / load_state_dict traceback."""
+    from memix.errors import InputError, MemixError
+    from safetensors.torch import save_file
+
+    adapter = LatentMemAdapter()
+    assert not adapter.build(device="cpu").training  # was: unexpected keyword 'device'
+    with pytest.raises(InputError, match=r"^latentmem backbone: unknown build options \['foo'\]"):
+        adapter.build(foo=1)
+    garbage = tmp_path / "g.safetensors"
+    garbage.write_bytes(b"\xff" * 16)
+    other = tmp_path / "other.safetensors"
+    save_file({"a": torch.zeros(2)}, str(other))
+    for weights, message in (
+        ("", "--weights: empty path; give a .safetensors weights file"),
+        (str(tmp_path), f"--weights {tmp_path}: is a folder; give a .safetensors file"),
+        (str(tmp_path / "nope"), f"--weights {tmp_path / 'nope'}: no such file"),
+        (str(garbage), f"--weights {garbage}: not a readable safetensors file: "),
+        (
+            str(other),
+            f"--weights {other}: does not fit latentmem config 'latentmem-tiny': missing "
+            "pos_embed; missing latents; ",
+        ),
+    ):
+        with pytest.raises(MemixError) as exc:  # InputError, or InputFileNotFoundError
+            adapter.build(weights=weights)
+        assert str(exc.value).startswith(message), str(exc.value)
+    good = tmp_path / "good.safetensors"
+    save_file(adapter.build().state_dict(), str(good))
+    assert not adapter.build(weights=str(good)).training

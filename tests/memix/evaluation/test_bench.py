@@ -52,3 +52,22 @@ def test_growth_measure_catches_per_frame_retention(monkeypatch) -> None:
     assert c["200"] - c["100"] < 16 * 2**20
     assert lk["200"] - lk["100"] > 80 * 2**20
     kept.clear()
+
+
+def test_a_too_short_growth_run_is_refused_before_the_table_is_measured(
+    tmp_path, monkeypatch, capsys
+) -> None:
+    """``--frames 50`` used to measure the whole table first, then print a bare line (no
+    ``memix: error:``) and exit without writing ``--json``."""
+    from memix.cli import main
+    from memix.evaluation import bench_cmd
+
+    def measured(*args, **kw):
+        raise AssertionError("measured before refusing --frames")
+
+    monkeypatch.setattr(bench_cmd, "_child", measured)
+    argv = ["bench", "--frames", "50", "--json", str(tmp_path / "b.json")]
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err == "memix: error: --frames must be ≥ 100 for the growth ratio; got 50\n"

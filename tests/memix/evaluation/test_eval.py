@@ -178,3 +178,30 @@ def test_too_short_stream_is_refused_up_front(streams, tmp_path: Path) -> None:
             out=tmp_path,
             log=lambda _m: None,
         )
+
+
+@pytest.mark.parametrize(
+    ("extra", "fragment"),
+    [
+        (["--backbone", "toyy"], "unknown backbone 'toyy'. Did you mean 'toy'?"),
+        (["--config", "toy-huge"], "toy backbone: unknown config 'toy-huge'"),
+        (["--streamer-opt", "crop=false"], "--streamer-opt crop=False: backbone 'toy' refused"),
+        (["--threads", "0"], "--threads must be ≥ 1, got 0"),
+        (["--policy", "anchor.yaml"], "anchor 900 is out of range"),
+    ],
+)
+def test_backbone_errors_come_before_the_folder_is_bound(extra, fragment, streams, tmp_path,
+                                                          monkeypatch, capsys) -> None:  # fmt: skip
+    """They used to fail in the first job, after <out>/settings.json was written, and that
+    file then refused the corrected command ("holds results made with other settings")."""
+    from memix.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    Path("anchor.yaml").write_text("selector: {name: bottom_k, params: {k: 3, anchor: 900}}\n")
+    argv = ["eval", "pose", "--policy", "cut3r", "--stream", str(streams[0]), "--frames", "4",
+            "--out", "o", "--no-plots", "--threads", "1"]  # fmt: skip
+    assert main(argv + extra) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("memix: error: ") and fragment in err and "note:" not in err, err
+    assert not Path("o").exists()
+    assert main(argv) == 0

@@ -176,3 +176,33 @@ def test_resume_is_identical_with_cut3r(streams, tmp_path: Path) -> None:
     run_stream(out=tmp_path / "part", resume=True, **kw)
     for name in ("predictions.mcap", "points.ply", "trajectory.tum"):
         assert (tmp_path / "part" / name).read_bytes() == (tmp_path / "full" / name).read_bytes()
+
+
+def test_an_interrupted_run_says_how_to_resume_and_a_fresh_one_what_it_drops(
+    streams, tmp_path: Path, monkeypatch, capsys
+) -> None:
+    """Ctrl-C used to print only "memix: interrupted", and rerunning without --resume threw
+    the snapshot away without a word."""
+    from memix.evaluation.runner import PolicyRun
+
+    real, calls = PolicyRun.step, []
+
+    def interrupted(self, image):
+        calls.append(1)
+        if len(calls) == 5:  # after the snapshot at frame 3
+            raise KeyboardInterrupt
+        return real(self, image)
+
+    monkeypatch.setattr(PolicyRun, "step", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        _run(streams[0], tmp_path)
+    work = tmp_path / ".work"
+    assert capsys.readouterr().err == (
+        f"{work}: the frames up to the last snapshot are kept; rerun the same command with "
+        "--resume to continue\n"
+    )
+    monkeypatch.setattr(PolicyRun, "step", real)
+    _run(streams[0], tmp_path)
+    assert capsys.readouterr().err == (
+        f"{work}: discarding a partial run (no --resume); pass --resume to continue one instead\n"
+    )

@@ -74,14 +74,16 @@ def read_official(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], Any
     Returns ``(state_dict, args)`` (``args`` may be None). A ``'module.'`` prefix on every key
     is stripped as the official loader does.
     """
-    path = Path(path)
     existing_file(path)
+    path = Path(path)
+    _check_pth_magic(path)
     try:
         with torch.serialization.safe_globals(_omegaconf_allowlist()):
             ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # UnpicklingError, or anything an unsafe payload triggers
+        first = (str(e).splitlines() or [""])[0][:300]  # some errors have no message at all
         raise CheckpointError(
-            f"{path}: refused to load: {type(e).__name__}: {str(e).splitlines()[0][:300]} "
+            f"{path}: refused to load: {type(e).__name__}: {first} "
             "(only tensors, plain containers and the OmegaConf 'args' config are allowed)"
         ) from None
     if isinstance(ckpt, dict) and "model" in ckpt and isinstance(ckpt["model"], dict):
@@ -104,6 +106,26 @@ def read_official(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], Any
     if bad:
         raise CheckpointError(f"{path}: non-tensor entries in the state dict: {bad[:5]}")
     return sd, args
+
+
+def _check_pth_magic(path: Path) -> None:
+    """Refuse a file that is not a ``torch.save`` output (a zip archive, or a legacy pickle)
+    before ``torch.load`` answers with an unpickling message about ``weights_only``."""
+    with open(path, "rb") as f:
+        head = f.read(9)
+    if not head:
+        raise CheckpointError(f"{path}: is empty (0 bytes); give an official CUT3R .pth checkpoint")
+    if head.startswith((b"PK\x03\x04", b"\x80")):
+        return
+    hint = ""
+    if head[8:9] == b"{":  # 8-byte header length, then the JSON header
+        hint = "; it looks like a safetensors file, which needs no conversion"
+        if path.suffix != ".safetensors":
+            hint += " (name it *.safetensors)"
+    raise CheckpointError(
+        f"{path}: not a PyTorch .pth checkpoint (a torch.save zip archive or pickle; the file "
+        f"starts with {head[:4]!r}){hint}"
+    )
 
 
 def _args_model_string(args: Any) -> str | None:
@@ -252,8 +274,8 @@ def read_metadata(path: str | os.PathLike) -> dict[str, str]:
     """The string metadata of a safetensors file."""
     from safetensors import safe_open
 
-    path = Path(path)
     existing_file(path)
+    path = Path(path)
     try:
         with safe_open(str(path), framework="pt") as f:
             return dict(f.metadata() or {})
@@ -283,8 +305,8 @@ def info(path: str | os.PathLike) -> dict[str, Any]:
 
     ``problems`` lists what loading would refuse: tensors missing, unexpected or mis-shaped
     for the configuration, NaN / inf values, float64 values beyond float32's range."""
-    path = Path(path)
     existing_file(path)
+    path = Path(path)
     if path.suffix == ".safetensors":
         meta = read_metadata(path)
         sd = mmap_safetensors(path)  # validates the header as loading does

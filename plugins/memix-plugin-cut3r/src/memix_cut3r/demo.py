@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 from memix.atomic import atomic_path, write_text
+from memix.errors import InputError
 
 WEIGHTS_NAME = "cut3r-synth-tiny.safetensors"
 DEFAULT_POLICIES = ("cut3r", "ttt3r", "cut3r_memix", "ttt3r_memix")
@@ -310,7 +311,10 @@ def run_demo(
     import torch
 
     if frames < 3:
-        raise ValueError(f"the demo needs at least 3 frames (Sim(3) alignment), got {frames}")
+        # an InputError (a ValueError): `memix demo --frames 2` is one message, not a traceback
+        raise InputError(
+            f"memix demo cut3r: --frames must be at least 3 (Sim(3) alignment), got {frames}"
+        )
     if threads is not None:
         torch.set_num_threads(int(threads))
     out = Path(out_dir)

@@ -3,6 +3,7 @@ weight loading (file present, a ``.pth`` where safetensors is needed, non-finite
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import torch
@@ -31,9 +32,12 @@ class CheckpointNotFoundError(CheckpointError, FileNotFoundError):
 _PICKLE_MAGIC = (b"PK\x03\x04", b"\x80")  # torch.save zip archive, legacy pickle protocol
 
 
-def existing_file(path: Path, what: str = "file") -> None:
+def existing_file(path: str | os.PathLike[str], what: str = "file") -> None:
     """Raise :class:`CheckpointNotFoundError` unless ``path`` is an existing file (a folder is
-    named)."""
+    named; an empty path, which ``Path`` would read as the current folder, is refused)."""
+    if not os.fspath(path):
+        raise CheckpointNotFoundError(f"empty path; give the checkpoint {what}")
+    path = Path(path)
     if path.is_dir():
         raise CheckpointNotFoundError(f"{path}: is a folder; give the checkpoint {what}")
     if not path.is_file():

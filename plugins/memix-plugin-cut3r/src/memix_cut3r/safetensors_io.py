@@ -68,8 +68,8 @@ def mmap_safetensors(path: str | os.PathLike) -> dict[str, torch.Tensor]:
     """
     import mmap
 
-    path = Path(path)
     existing_file(path)
+    path = Path(path)
     with open(path, "rb") as f:
         size = os.fstat(f.fileno()).st_size
         n, entries = read_header(f, path, size)

@@ -16,24 +16,70 @@ def build_model(config: str | None = None, weights: str | None = None, **options
     Args:
         config: a name from :data:`latentmem.CONFIGS` (default ``"latentmem-tiny"``).
         weights: optional path of a safetensors file holding the model's state dict.
-        **options: fields overriding the named configuration (e.g. ``seed=3``).
+        **options: ``device`` (where to put the model, default CPU), or fields overriding the
+            named configuration (e.g. ``seed=3``).
 
     Raises:
-        ValueError: unknown configuration name (the message lists the valid ones).
+        InputError: (a ``ValueError``) unknown configuration name or option, or weights that
+            are missing, not safetensors, or not this configuration's state dict; the message
+            names the file and lists what is valid.
     """
     import dataclasses
 
     from latentmem import CONFIGS, LatentMem
+    from memix.errors import InputError
 
     name = config or "latentmem-tiny"
     if name not in CONFIGS:
-        raise ValueError(f"unknown latentmem config {name!r}; valid: {', '.join(CONFIGS)}")
+        raise InputError(f"unknown latentmem config {name!r}; valid: {', '.join(CONFIGS)}")
+    device = options.pop("device", "cpu")
+    fields = sorted(f.name for f in dataclasses.fields(CONFIGS[name]))
+    unknown = sorted(set(options) - set(fields))
+    if unknown:
+        raise InputError(
+            f"latentmem backbone: unknown build options {unknown}; "
+            f"valid: device, {', '.join(fields)}"
+        )
     model = LatentMem(dataclasses.replace(CONFIGS[name], **options))
     if weights is not None:
-        from safetensors.torch import load_file
+        model.load_state_dict(_read_weights(weights, model, name))
+    return model.to(device).eval()
 
-        model.load_state_dict(load_file(weights))
-    return model.eval()
+
+def _read_weights(path: str, model: nn.Module, config: str) -> dict[str, torch.Tensor]:
+    """The tensors of ``path`` if they are ``model``'s state dict, else one :class:`InputError`
+    naming the file (was a SafetensorError, OSError or load_state_dict traceback)."""
+    from pathlib import Path
+
+    from memix.errors import InputError, InputFileNotFoundError
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    if not path:
+        raise InputFileNotFoundError("--weights: empty path; give a .safetensors weights file")
+    if Path(path).is_dir():
+        raise InputFileNotFoundError(f"--weights {path}: is a folder; give a .safetensors file")
+    if not Path(path).is_file():
+        raise InputFileNotFoundError(f"--weights {path}: no such file")
+    try:
+        sd = load_file(path)
+    except (SafetensorError, OSError) as exc:
+        raise InputError(f"--weights {path}: not a readable safetensors file: {exc}") from exc
+    want = model.state_dict()
+    problems = [f"missing {k}" for k in want if k not in sd]
+    problems += [f"unexpected {k}" for k in sd if k not in want]
+    problems += [
+        f"{k}: file {tuple(sd[k].shape)} vs model {tuple(v.shape)}"
+        for k, v in want.items()
+        if k in sd and sd[k].shape != v.shape
+    ]
+    if problems:
+        more = f"; … {len(problems) - 5} more" if len(problems) > 5 else ""
+        raise InputError(
+            f"--weights {path}: does not fit latentmem config {config!r}: "
+            f"{'; '.join(problems[:5])}{more}"
+        )
+    return sd
 
 
 class LatentMemStreamer:
