@@ -6,8 +6,8 @@ batch item independently, with tensor ops only (no Python loop over patches).
 ``k`` (k-selectors) is one of
   * an int ≥ 0: a count (0 → nothing written, ≥ eligible patches → all eligible written);
   * a float in (0, 1]: a fraction of P, count = round(k·P);
-  * a string ``"a/b"``: a ratio, count = round(a·P/b) (``"708/768"`` → 708 at P = 768,
-    52 at P = 56).
+  * a string ``"a/b"`` with 0 ≤ a ≤ b, b > 0: a ratio, count = round(a·P/b) (``"708/768"`` →
+    708 at P = 768, 52 at P = 56).
 ``round`` is Python's (half to even), computed exactly with fractions of the number as written:
 a float k is read as its shortest decimal form (``repr``), so ``0.45`` of 10 patches is 4.5 →
 4, not its binary neighbour 0.450000000000000011… → 5.
@@ -59,6 +59,11 @@ def resolve_k(k: int | float | str, num_patches: int) -> int:
         )
     if m is None or int(m.group(2)) == 0:
         raise ValueError(f"k {k!r}: a string k must be a ratio 'a/b' with b > 0, e.g. '708/768'")
+    if int(m.group(1)) > int(m.group(2)):
+        raise ValueError(
+            f"k {k!r}: a ratio is a fraction of the patches and must be at most 1 (a ≤ b, as "
+            "a float k must be in (0, 1]); write an int k for a count"
+        )
     return round(Fraction(int(m.group(1)), int(m.group(2))) * num_patches)
 
 

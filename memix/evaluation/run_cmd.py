@@ -193,6 +193,12 @@ def run_stream(
                 f"{done_path}: the finished run in {out} used other settings; rerun without "
                 "--resume (replaces its outputs) or use another --out"
             )
+        if not resume and done_path.exists() and progress:
+            print(
+                f"{out}: holds a finished run; this run replaces its outputs when it completes "
+                "(until then they are kept; use another --out to keep both)",
+                file=sys.stderr,
+            )
         start = 0
         segments: list[str] = []
         run.reset()

@@ -173,6 +173,7 @@ def test_float_k_rounds_the_decimal_written_half_to_even(k, p, count) -> None:
         {"k": -3},  # a typo for 3: it used to write nothing, silently
         {"k": "a/b"},
         {"k": "3/0"},
+        {"k": "3/2"},  # a ratio above 1, like the float 1.5 above
         {"k": True},
         {"k": 3, "anchor": -1},
         {"k": 3, "extra": 1},
@@ -187,6 +188,12 @@ def test_all_and_none() -> None:
     scores = torch.randn(3, 5)
     assert AllSelector(AllSelector.Params(), SPEC)(scores, _gen()).all()
     assert not NoneSelector(NoneSelector.Params(), SPEC)(scores, _gen()).any()
+
+
+def test_a_ratio_k_above_one_is_refused_like_a_float_one() -> None:
+    with pytest.raises(ValueError, match=r"k '769/768': a ratio .* must be at most 1"):
+        resolve_k("769/768", 768)
+    assert resolve_k("768/768", 768) == 768 and resolve_k("0/768", 768) == 0
 
 
 def test_a_number_yaml_read_as_text_is_explained() -> None:

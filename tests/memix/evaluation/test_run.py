@@ -18,17 +18,9 @@ OUTPUTS = ("predictions.mcap", "points.ply", "trajectory.tum", "run.json")
 
 
 def _run(stream: Path, out: Path, **kw):
+    opts = dict(frames=10, snapshot_every=3, threads=1, progress=False, points_per_frame=100)
     return run_stream(
-        backbone="toy",
-        policy="ttt3r_memix",
-        stream=str(stream),
-        out=out,
-        frames=10,
-        snapshot_every=3,
-        threads=1,
-        progress=False,
-        points_per_frame=100,
-        **kw,
+        backbone="toy", policy="ttt3r_memix", stream=str(stream), out=out, **{**opts, **kw}
     )
 
 
@@ -206,3 +198,17 @@ def test_an_interrupted_run_says_how_to_resume_and_a_fresh_one_what_it_drops(
     assert capsys.readouterr().err == (
         f"{work}: discarding a partial run (no --resume); pass --resume to continue one instead\n"
     )
+
+
+def test_a_fresh_run_into_a_finished_one_says_it_replaces_it(
+    full_run: Path, streams, tmp_path: Path, capsys
+) -> None:
+    import shutil
+
+    shutil.copytree(full_run, tmp_path / "r")
+    _run(streams[0], tmp_path / "r", progress=True, frames=6)
+    err = capsys.readouterr().err
+    assert "holds a finished run; this run replaces its outputs when it completes" in err
+    assert json.loads((tmp_path / "r" / "run.json").read_text())["frames"] == 6
+    _run(streams[0], tmp_path / "new", progress=True)
+    assert "holds a finished run" not in capsys.readouterr().err
