@@ -163,6 +163,30 @@ def load_value(text: str) -> Any:
         loader.dispose()
 
 
+def value_problem(exc: yaml.YAMLError) -> str:
+    """What is wrong with a CLI ``KEY=VALUE`` value, in one line (PyYAML's own text spans
+    several, with a caret drawing): ``is not valid YAML (column 3: expected ',' or ']', but got
+    '<stream end>', while parsing a flow sequence)`` or ``is refused (column 33: nested ...)``.
+    """
+    if isinstance(exc, yaml.reader.ReaderError):
+        what = f"character #x{exc.character:04x}" if isinstance(exc.character, int) else "byte"
+        return f"is not valid YAML (position {exc.position + 1}: {what}: {exc.reason})"
+    problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+    mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
+    if mark is not None:  # a value is mostly one line: then the column alone
+        line = f"line {mark.line + 1}, " if mark.line else ""
+        problem = f"{line}column {mark.column + 1}: {problem}"
+    if isinstance(exc, YamlLimitError):
+        return f"is refused ({problem})"
+    context = getattr(exc, "context", None)
+    return f"is not valid YAML ({problem}{f', {context}' if context else ''})"
+
+
+def shown_item(item: str, limit: int = 60) -> str:
+    """A CLI argument as quoted in an error message, cut to ``limit`` characters."""
+    return repr(item if len(item) <= limit else item[: limit - 1] + "…")
+
+
 def _mark_issue(exc: yaml.YAMLError) -> PolicyIssue:
     mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
     problem = getattr(exc, "problem", None) or str(exc)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from memix.errors import InputError, MemixError
-from memix.output_paths import check_out_dir
+from memix.output_paths import check_out_dir, missing_folders, remove_empty
 
 
 @dataclass(frozen=True)
@@ -21,7 +21,8 @@ class DemoOptions:
 
     Attributes:
         out_dir: folder for the demo's files (tables, plots, reconstructions); created if
-            missing.
+            missing (and removed again, with the parents made for it, if the demo fails or
+            refuses its options before writing anything there).
         frames: stream length; ``None`` lets the demo choose its default.
         seed: seed of everything random in the demo (the synthetic stream included).
     """
@@ -51,8 +52,16 @@ def run_demo(name: str | None, options: DemoOptions) -> int:
         raise MemixError("memix demo: no demo is registered (is memix installed correctly?)")
     chosen = name or names[0]
     run = get_registries().demos.get(chosen)
+    new_folders = missing_folders(options.out_dir)
     try:
-        check_out_dir(options.out_dir)
-    except InputError as exc:
-        raise MemixError(f"memix demo: {exc}") from None
-    return int(run(options))
+        try:
+            check_out_dir(options.out_dir)
+        except InputError as exc:
+            raise MemixError(f"memix demo: {exc}") from None
+        status = int(run(options))
+    except BaseException:  # a demo refusing its options (or failing) leaves no new empty folder
+        remove_empty(new_folders)
+        raise
+    if status != 0:
+        remove_empty(new_folders)
+    return status

@@ -138,7 +138,9 @@ def register_demos(register: RegisterFn) -> None:
 
     A demo is the main job of a backbone on the embedded default data: it must run on a fresh
     CPU-only machine in a few minutes, print what it measured and write its files under
-    ``options.out_dir``. ``memix demo`` runs the demo named on its command line, else the
+    ``options.out_dir`` (created before the demo runs; removed again if the demo raises or
+    returns a non-zero status and leaves it empty, so a demo that refuses its options can
+    simply raise). ``memix demo`` runs the demo named on its command line, else the
     first one registered by a plugin other than ``builtins`` (whose ``toy`` demo is the
     fallback).
 

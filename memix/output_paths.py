@@ -10,7 +10,7 @@ from pathlib import Path
 
 from memix.errors import InputError
 
-__all__ = ["check_given", "check_out_dir", "check_out_file"]
+__all__ = ["check_given", "check_out_dir", "check_out_file", "missing_folders", "remove_empty"]
 
 
 def check_given(path: str | os.PathLike[str], flag: str, what: str) -> None:
@@ -42,3 +42,26 @@ def check_out_file(path: str | os.PathLike[str], flag: str) -> None:
     if p.is_dir():
         raise InputError(f"{flag} {path}: is a folder; give a file name")
     check_out_dir(p.parent, flag=f"{flag} {path}: its folder")
+
+
+def missing_folders(path: str | os.PathLike[str]) -> list[Path]:
+    """The folders that creating ``path`` would make: ``path`` first, then its missing parents
+    (empty if it exists); what :func:`remove_empty` takes back after a refused command."""
+    out = []
+    p = Path(path)
+    while not p.exists() and p.parent != p:
+        out.append(p)
+        p = p.parent
+    return out
+
+
+def remove_empty(folders: list[Path]) -> None:
+    """Remove each of ``folders`` (deepest first) that exists and is empty; stop at the first
+    that holds something (its parents then hold it too)."""
+    for folder in folders:
+        try:
+            folder.rmdir()  # only succeeds when empty
+        except FileNotFoundError:
+            continue
+        except OSError:
+            return

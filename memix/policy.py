@@ -299,7 +299,7 @@ def load_policy(
 
     Raises:
         PolicyError: an empty string; a folder, device or other non-regular file; a missing
-            file; unreadable, not YAML, or invalid (file, line, field path, valid names).
+            file; unreadable, not UTF-8, not YAML, or invalid (file, line, field path, valid names).
         TypeError: ``source`` is none of the kinds above (None, a number, bytes, a list).
     """
     if isinstance(source, UpdatePolicy):
@@ -321,11 +321,7 @@ def load_policy(
     path = Path(source)
     kind = path_kind(path) if isinstance(source, os.PathLike) or "\n" not in text else None
     if kind == "file":
-        try:
-            content = path.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise PolicyError(f"{path}: cannot read policy file: {exc}", source=str(path)) from exc
-        return parse_policy(content, source=str(path), registries=registries)
+        return parse_policy(_read_text(path), source=str(path), registries=registries)
     if not isinstance(source, os.PathLike) and text in list_presets():
         preset = preset_path(text)  # a preset name wins over a folder of that name
         return parse_policy(
@@ -341,22 +337,47 @@ def load_policy(
     raise AssertionError("unreachable")
 
 
-def parse_overrides(items: list[str]) -> dict[str, Any]:
-    """Parse CLI ``KEY=VALUE`` overrides (values are YAML: ``selector.params.k=52``)."""
+def _read_text(path: Path) -> str:
+    """A policy file's text; a :class:`PolicyError` if it cannot be read or is not UTF-8."""
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise PolicyError(f"{path}: cannot read policy file: {exc}", source=str(path)) from exc
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        issue = PolicyIssue(
+            (),
+            f"not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start}); save the "
+            "file as UTF-8",
+            line,
+        )
+        raise PolicyError(issue.format(str(path)), source=str(path), issues=[issue]) from None
+
+
+def parse_overrides(items: list[str], *, flag: str = "--set") -> dict[str, Any]:
+    """Parse CLI ``KEY=VALUE`` overrides (values are YAML: ``selector.params.k=52``).
+
+    Raises:
+        PolicyError: an item without ``=`` or with a value that is not (bounded) YAML; the
+            one-line message names ``flag`` and the item.
+    """
     out: dict[str, Any] = {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
             raise PolicyError(
-                f"override {item!r} must look like KEY=VALUE, e.g. selector.params.k=52",
+                f"{flag} {pyaml.shown_item(item)} must look like KEY=VALUE, e.g. "
+                "selector.params.k=52",
                 source="<override>",
             )
         try:
             out[key.strip()] = pyaml.load_value(value)
         except yaml.YAMLError as exc:
-            why = "is refused" if isinstance(exc, pyaml.YamlLimitError) else "is not YAML"
             raise PolicyError(
-                f"override {item!r}: value {why}: {exc}", source="<override>"
+                f"{flag} {pyaml.shown_item(item)}: the value {pyaml.value_problem(exc)}",
+                source="<override>",
             ) from exc
     return out
 

@@ -2,9 +2,10 @@
 
 Steps: build the task list (policy × stream; each task scores every ``--frames`` prefix), skip the
 jobs already stored under ``<out>/jobs`` with the same settings fingerprint, run the rest
-(serially, ``--workers N`` processes, or ``--ray ADDRESS``), store each job result atomically as it
-arrives, then write ``report.md``, ``table.csv``, ``table.json`` and the plots from every stored
-result. An interrupted eval therefore resumes without recomputing finished jobs.
+(serially, ``--workers N`` processes, or ``--ray ADDRESS``: one of the two), store each job
+result atomically as it arrives, then write ``report.md``, ``table.csv``, ``table.json`` and the
+plots from every stored result. An interrupted eval therefore resumes without recomputing
+finished jobs. Each ``--policy`` and ``--stream`` is given once.
 """
 
 from __future__ import annotations
@@ -82,13 +83,23 @@ def add_eval_parser(subparsers: Any) -> None:
     p.add_argument("--config", default=None, help="backbone configuration name")
     p.add_argument("--weights", default=None, help="weights file for the backbone")
     p.add_argument(
-        "--policy", action="append", required=True, help="preset name or YAML file (repeat)"
+        "--policy",
+        action="append",
+        required=True,
+        help="preset name or YAML file (repeat for more; each once)",
     )
-    p.add_argument("--stream", action="append", required=True, help="stream .mcap file (repeat)")
+    p.add_argument(
+        "--stream",
+        action="append",
+        required=True,
+        help="stream .mcap file (repeat for more; each once)",
+    )
     p.add_argument("--frames", type=_frames, default=(100,), help="horizons N, e.g. 100,300,500")
     p.add_argument("--stride", type=int, default=1, help="use every k-th frame (default 1)")
     p.add_argument("--out", required=True, help="output folder (jobs/, report, plots)")
-    p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    p.add_argument(
+        "--workers", type=int, default=1, help="parallel worker processes (or --ray, not both)"
+    )
     p.add_argument(
         "--ray",
         default=None,
@@ -189,11 +200,18 @@ def run_eval(
         stream_length,
     )
 
-    score = ScoringSettings(**(scoring or {})).to_dict()  # option errors first
-    check_stride_frames(stride, None)
-    check_device(device)
+    _refuse_repeats(policies, "--policy", "policy")  # option errors first
+    _refuse_repeats(streams, "--stream", "stream")
     if workers < 1:
         raise InputError(f"--workers must be ≥ 1, got {workers}")
+    if ray_address is not None and workers > 1:
+        raise InputError(
+            f"--ray and --workers are alternatives: --ray {ray_address} runs the jobs on Ray, "
+            f"--workers {workers} in {workers} local processes; give one of them"
+        )
+    score = ScoringSettings(**(scoring or {})).to_dict()
+    check_stride_frames(stride, None)
+    check_device(device)
     for s in streams:
         check_stream_file(s)
         have = stream_length(s, stride=stride)
@@ -290,6 +308,25 @@ def _check_backbone(
             memix.attach(probe.model, p, adapter=probe.adapter).detach()
     finally:
         del probe
+
+
+def _refuse_repeats(values: list[str], flag: str, what: str) -> None:
+    """Refuse a ``--policy`` or ``--stream`` given twice (also as two spellings of one file's
+    path): it would be computed twice, under labels ``x`` and ``x_1``."""
+    import os
+
+    seen: dict[str, str] = {}
+    for value in values:
+        key = os.path.realpath(value) if os.path.isfile(value) else value
+        if key in seen:
+            first = seen[key]
+            twice = (
+                f"{flag} {value} is given twice"
+                if first == value
+                else f"{flag} {first} and {flag} {value} are the same file"
+            )
+            raise InputError(f"{twice}; give each {what} once")
+        seen[key] = value
 
 
 def _unique(labels: list[str], what: str) -> list[str]:

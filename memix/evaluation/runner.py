@@ -292,18 +292,17 @@ def parse_options(items: list[str] | None, flag: str = "--streamer-opt") -> dict
     """
     import yaml
 
-    from memix._policy_yaml import YamlLimitError, load_value
+    from memix._policy_yaml import load_value, shown_item, value_problem
 
     out: dict[str, Any] = {}
     for item in items or []:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise InputError(f"{flag} {item!r}: expected KEY=VALUE, e.g. crop=false")
+            raise InputError(f"{flag} {shown_item(item)}: expected KEY=VALUE, e.g. crop=false")
         try:
             out[key.strip()] = load_value(value)
         except yaml.YAMLError as exc:
-            why = "is refused" if isinstance(exc, YamlLimitError) else "is not YAML"
-            raise InputError(f"{flag} {item!r}: the value {why}: {exc}") from exc
+            raise InputError(f"{flag} {shown_item(item)}: the value {value_problem(exc)}") from exc
     return out
 
 

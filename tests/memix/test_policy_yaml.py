@@ -76,7 +76,7 @@ def test_ordinary_aliases_still_work() -> None:
 def test_overrides_and_values_are_bounded() -> None:
     with pytest.raises(yaml.YAMLError, match="nested more than"):
         pyaml.load_value("[" * 2000)
-    with pytest.raises(PolicyError, match=r"override 'x=\[\[.*value is refused: nested more"):
+    with pytest.raises(PolicyError, match=r"--set 'x=\[\[.*value is refused \(column 33: nested"):
         parse_overrides(["x=" + "[" * 2000])
     assert parse_overrides(["selector.params.k=[1, 2]"]) == {"selector.params.k": [1, 2]}
 
