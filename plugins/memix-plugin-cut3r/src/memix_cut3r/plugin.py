@@ -53,7 +53,13 @@ def register_commands(subparsers: argparse._SubParsersAction) -> None:
     q = sub.add_parser(
         "parity", help="replay oracle parity fixtures (official-code outputs) and compare"
     )
-    q.add_argument("dir", nargs="?", default=None, help="fixture root (default: $MEMIX_ORACLE_DIR)")
+    q.add_argument(
+        "dir",
+        nargs="?",
+        default=None,
+        help="fixture root (default: $MEMIX_ORACLE_DIR, else ../shared/oracle beside the "
+        "repository)",
+    )
     q.add_argument("--only", default=None, help="run only fixtures whose name contains this")
     q.set_defaults(func=_cmd_parity)
 
