@@ -15,7 +15,9 @@ Resume: every ``--snapshot-every`` frames the run stores, under ``DIR/.work``, t
 last snapshot (a segment ``seg_<first frame>.npz``), then the recurrent state
 (``snapshot.safetensors``: the streamer's and the update session's tensors) and ``progress.json``.
 ``--resume`` continues after the last snapshot and produces the same outputs as an uninterrupted
-run; the final files are assembled from the segments once the stream is done.
+run; the final files are assembled from the segments once the stream is done. A run without
+``--resume`` into a folder holding a resumable partial run is refused (it would throw that work
+away); ``--restart`` discards it and starts over.
 """
 
 from __future__ import annotations
@@ -63,6 +65,11 @@ def add_run_parser(subparsers: Any) -> None:
     p.add_argument("--frames", type=int, default=None, help="process at most N frames")
     p.add_argument("--stride", type=int, default=1, help="use every k-th frame")
     p.add_argument("--resume", action="store_true", help="continue from the last snapshot in --out")
+    p.add_argument(
+        "--restart",
+        action="store_true",
+        help="discard a partial run in --out and start over (without it, such a run is refused)",
+    )
     p.add_argument("--snapshot-every", type=int, default=50, help="frames between snapshots")
     p.add_argument("--device", default="cpu", help="torch device")
     p.add_argument(
@@ -82,8 +89,9 @@ def add_run_parser(subparsers: Any) -> None:
     p.set_defaults(func=run_main)
 
 
-def _read_json(path: Path, run: Any) -> dict[str, Any]:
-    """A JSON object written by an earlier run, or :class:`InputError` (the run is closed)."""
+def _read_json(path: Path, run: Any, instead: str) -> dict[str, Any]:
+    """A JSON object written by an earlier run, or :class:`InputError` (the run is closed)
+    saying what to rerun ``instead``."""
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
         if not isinstance(data, dict):
@@ -91,10 +99,18 @@ def _read_json(path: Path, run: Any) -> dict[str, Any]:
     except (OSError, ValueError) as exc:
         run.close()
         raise InputError(
-            f"{path}: unreadable ({exc}); rerun without --resume (discards the earlier run) "
-            "or use another --out"
+            f"{path}: unreadable ({exc}); {instead} (discards the earlier run) or use another --out"
         ) from exc
     return data
+
+
+def _frames_done(prog_path: Path) -> str:
+    """`` (N frames done)`` from a partial run's ``progress.json``, or "" if unreadable."""
+    try:
+        done = int(json.loads(prog_path.read_text(encoding="utf-8"))["frames_done"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return ""
+    return f" ({done} frames done)"
 
 
 def run_stream(
@@ -108,6 +124,7 @@ def run_stream(
     frames: int | None = None,
     stride: int = 1,
     resume: bool = False,
+    restart: bool = False,
     snapshot_every: int = 50,
     device: str = "cpu",
     threads: int | None = None,
@@ -130,6 +147,11 @@ def run_stream(
     from memix.snapshots import restore_snapshot
 
     check_given(out, "--out", "an output folder ('.' for the current one)")
+    if resume and restart:
+        raise InputError(
+            "--resume and --restart are alternatives: --resume continues the partial run in "
+            "--out, --restart discards it; give one of them"
+        )
     out = Path(out)
     work = out / ".work"
     check_stream_file(stream)
@@ -183,7 +205,7 @@ def run_stream(
         fp = json_fingerprint(settings)
         done_path = out / "run.json"
         if resume and done_path.exists() and not (work / "progress.json").exists():
-            prev = _read_json(done_path, run)
+            prev = _read_json(done_path, run, "rerun without --resume")
             if prev.get("fingerprint") == fp:
                 run.close()
                 print(f"{out}: run already complete ({prev.get('frames')} frames)", file=sys.stderr)
@@ -204,12 +226,12 @@ def run_stream(
         run.reset()
         prog_path = work / "progress.json"
         if resume and prog_path.exists():
-            prog = _read_json(prog_path, run)
+            prog = _read_json(prog_path, run, "rerun with --restart instead of --resume")
             if prog.get("fingerprint") != fp:
                 run.close()
                 raise InputError(
                     f"{prog_path}: the partial run in {out} used other settings; "
-                    "rerun without --resume (discards it) or use another --out"
+                    "rerun with --restart instead of --resume (discards it) or use another --out"
                 )
             try:
                 start = int(prog["frames_done"])
@@ -225,15 +247,17 @@ def run_stream(
                 run.close()
                 raise InputError(
                     f"{work}: the partial run cannot be resumed ({type(exc).__name__}: {exc}); "
-                    "rerun without --resume (discards it) or use another --out"
+                    "rerun with --restart instead of --resume (discards it) or use another --out"
                 ) from exc
         elif work.exists():
-            if prog_path.exists():  # a resumable partial run: say what is dropped, and why
-                print(
-                    f"{work}: discarding a partial run (no --resume); pass --resume to "
-                    "continue one instead",
-                    file=sys.stderr,
+            if prog_path.exists() and not restart:  # never throw resumable work away unasked
+                run.close()
+                raise InputError(
+                    f"{out}: holds a partial run{_frames_done(prog_path)}; pass --resume to "
+                    "continue it, --restart to discard it and start over, or use another --out"
                 )
+            if prog_path.exists():
+                print(f"{work}: discarding a partial run (--restart)", file=sys.stderr)
             shutil.rmtree(work)
         work.mkdir(parents=True, exist_ok=True)
         if start:
@@ -374,6 +398,7 @@ def run_main(args: argparse.Namespace) -> int:
         frames=args.frames,
         stride=args.stride,
         resume=args.resume,
+        restart=args.restart,
         snapshot_every=args.snapshot_every,
         device=args.device,
         threads=args.threads,

@@ -110,4 +110,6 @@ def test_resume_refuses_a_damaged_snapshot_naming_file_and_tensor(
         run_stream(resume=True, **kw)
     text = str(exc.value)
     assert f"{snap}: " in text and message in text, text
-    assert "rerun without --resume" in text
+    assert "rerun with --restart instead of --resume" in text
+    run_stream(restart=True, **kw)  # what the message says works
+    assert (tmp_path / "run" / "run.json").is_file()

@@ -154,9 +154,13 @@ def test_resume_refuses_a_damaged_partial_run(damage, fragment, streams, tmp_pat
         (work / "snapshot.safetensors").write_bytes(b"\x08" + bytes(20))
     else:
         (work / "seg_00000000.npz").unlink()
-    with pytest.raises(InputError, match="rerun without --resume") as exc:
+    with pytest.raises(InputError, match="rerun with --restart instead of --resume") as exc:
         _partial(streams[0], tmp_path, resume=True)
     assert fragment in str(exc.value)
+    refused = r"holds a partial run( \(3 frames done\))?; pass --resume"  # unreadable: no count
+    with pytest.raises(InputError, match=refused):
+        _partial(streams[0], tmp_path)  # without --restart the damaged run is not thrown away
+    assert _partial(streams[0], tmp_path, restart=True)["frames"] == 8
 
 
 def test_resume_refuses_a_finished_run_with_other_settings(streams, tmp_path) -> None:

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from memix.errors import InputError
 from memix.evaluation.ply import read_ply
 from memix.evaluation.run_cmd import run_stream
 from memix.metrics.trajectory_io import read_tum
@@ -194,10 +195,13 @@ def test_an_interrupted_run_says_how_to_resume_and_a_fresh_one_what_it_drops(
         "--resume to continue\n"
     )
     monkeypatch.setattr(PolicyRun, "step", real)
-    _run(streams[0], tmp_path)
-    assert capsys.readouterr().err == (
-        f"{work}: discarding a partial run (no --resume); pass --resume to continue one instead\n"
-    )
+    with pytest.raises(InputError, match=r"holds a partial run \(3 frames done\); pass --resume"):
+        _run(streams[0], tmp_path)  # a fresh run no longer throws the snapshot away
+    assert (work / "progress.json").is_file()
+    with pytest.raises(InputError, match="--resume and --restart are alternatives"):
+        _run(streams[0], tmp_path, resume=True, restart=True)
+    _run(streams[0], tmp_path, restart=True)
+    assert capsys.readouterr().err == f"{work}: discarding a partial run (--restart)\n"
 
 
 def test_a_fresh_run_into_a_finished_one_says_it_replaces_it(
