@@ -215,9 +215,9 @@ class Recorder:
         file, stored unchanged as ``sensor_msgs/CompressedImage``.
         """
         t = self._check(timestamp_ns)
-        msg, w, h, kind = self._image_msg(t, image)
+        (topic, schema, msg), w, h, kind = self._image_msg(t, image)
         self._rgb(kind)
-        self._put(*msg[:2], t, msg[2])
+        self._put(topic, schema, t, msg)
         return w, h
 
     def _intrinsics_msg(

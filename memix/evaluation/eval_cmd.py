@@ -20,9 +20,9 @@ from memix.evaluation.jobs import (
     EvalSettings,
     JobStore,
     Task,
+    file_fingerprint,
     policy_fingerprint,
     safe_name,
-    stream_fingerprint,
     weights_fingerprint,
 )
 
@@ -250,7 +250,7 @@ def run_eval(
             settings=settings,
             extra={"device": device, "threads": threads},
             policy_fingerprint=fp,
-            stream_fingerprint=stream_fingerprint(s),
+            stream_fingerprint=file_fingerprint(s),
         )
         for s, sl in zip(streams, stream_labels)
         for p, lab, fp in zip(policies, labels, policy_fps)
@@ -302,12 +302,9 @@ def _check_backbone(
         threads=threads,
         streamer_options=streamer_options,
     )
-    try:
-        probe.close()
-        for p in policies[1:]:
-            memix.attach(probe.model, p, adapter=probe.adapter).detach()
-    finally:
-        del probe
+    probe.close()
+    for p in policies[1:]:
+        memix.attach(probe.model, p, adapter=probe.adapter).detach()
 
 
 def _refuse_repeats(values: list[str], flag: str, what: str) -> None:

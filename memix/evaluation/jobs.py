@@ -31,7 +31,6 @@ __all__ = [
     "json_fingerprint",
     "policy_fingerprint",
     "safe_name",
-    "stream_fingerprint",
     "weights_fingerprint",
 ]
 
@@ -87,7 +86,7 @@ class Task:
     policy_fingerprint: str = ""
     """Hash of the resolved policy: a stored result of an edited policy file is recomputed."""
     stream_fingerprint: str = ""
-    """Hash of the stream file (:func:`stream_fingerprint`): a replaced stream is recomputed."""
+    """Hash of the stream file (:func:`file_fingerprint`): a replaced stream is recomputed."""
 
 
 def json_fingerprint(obj: Any) -> str:
@@ -108,10 +107,6 @@ def file_fingerprint(path: str | Path, chunk: int = 1 << 16) -> str:
         f.seek(max(0, size - chunk))
         h.update(f.read(chunk))
     return h.hexdigest()[:16]
-
-
-stream_fingerprint = file_fingerprint
-"""A stream file's :func:`file_fingerprint`."""
 
 
 def weights_fingerprint(weights: str | Path | None) -> str | None:

@@ -36,7 +36,7 @@ import numpy as np
 
 from memix.atomic import atomic_path, write_json
 from memix.errors import InputError
-from memix.evaluation.jobs import json_fingerprint, stream_fingerprint, weights_fingerprint
+from memix.evaluation.jobs import file_fingerprint, json_fingerprint, weights_fingerprint
 from memix.evaluation.run_outputs import Segment, assemble, k_at_prediction, select_points
 from memix.evaluation.runner import (
     check_out_dir,
@@ -195,7 +195,7 @@ def run_stream(
             "weights_content": weights_fingerprint(weights),
             "policy": run.policy.to_yaml(),
             "stream": str(Path(stream).resolve()),
-            "stream_content": stream_fingerprint(stream),
+            "stream_content": file_fingerprint(stream),
             "frames": frames,
             "stride": stride,
             "streamer_options": dict(streamer_options or {}),

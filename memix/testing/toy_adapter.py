@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,10 +30,11 @@ from memix.adapter import (
     StateSpec,
     UpdateEngine,
 )
-from memix.errors import InputError, InputFileNotFoundError
+from memix.errors import InputError
 from memix.patching import add_forward_hook, add_forward_pre_hook, capture_sdpa, patch_method
 from memix.snapshots import count_problem, float_problem
 from memix.testing.toy import CONFIGS, ToyRecurrentModel, ToyStreamState
+from memix.weights_io import read_state_dict
 
 __all__ = ["ToyAdapter", "ToyStreamer"]
 
@@ -167,49 +167,11 @@ class ToyAdapter(BackboneAdapter):
             raise InputError(f"toy backbone: unknown config {name!r}; valid: {sorted(CONFIGS)}")
         model = ToyRecurrentModel(name)
         if weights is not None:
-            model.load_state_dict(_read_weights(weights, model, name))
+            model.load_state_dict(read_state_dict(weights, model, f"toy config {name!r}"))
         return model.to(options.get("device", "cpu")).eval()
 
     def streamer(self, model: nn.Module) -> ToyStreamer:
         return ToyStreamer(model)
-
-
-def _read_weights(path: str, model: nn.Module, config: str) -> dict[str, Tensor]:
-    """The tensors of ``path``, checked against ``model``'s state dict (names, shapes, dtypes,
-    finiteness); :class:`InputError` naming the file and every mismatch."""
-    from safetensors import SafetensorError
-    from safetensors.torch import load_file
-
-    if not path:
-        raise InputFileNotFoundError("--weights: empty path; give a .safetensors weights file")
-    p = Path(path)
-    if p.is_dir():
-        raise InputFileNotFoundError(f"--weights {path}: is a folder; give a .safetensors file")
-    if not p.is_file():
-        raise InputFileNotFoundError(f"--weights {path}: no such file")
-    try:
-        sd = load_file(str(p))
-    except (SafetensorError, OSError) as exc:
-        raise InputError(f"--weights {path}: not a readable safetensors file: {exc}") from exc
-    want = model.state_dict()
-    problems = [f"missing {k}" for k in want if k not in sd]
-    problems += [f"unexpected {k}" for k in sd if k not in want]
-    for k, v in want.items():
-        got = sd.get(k)
-        if got is None:
-            continue
-        if got.shape != v.shape or got.dtype != v.dtype:
-            problems.append(
-                f"{k}: file {got.dtype} {tuple(got.shape)} vs model {v.dtype} {tuple(v.shape)}"
-            )
-        elif got.is_floating_point() and not bool(torch.isfinite(got).all()):
-            problems.append(f"{k}: has NaN or inf values")
-    if problems:
-        shown = "; ".join(problems[:10]) + (
-            f"; … {len(problems) - 10} more" if len(problems) > 10 else ""
-        )
-        raise InputError(f"--weights {path}: does not fit toy config {config!r}: {shown}")
-    return sd
 
 
 class ToyStreamer:

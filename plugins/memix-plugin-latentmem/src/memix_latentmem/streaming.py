@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 import torch
 from memix.adapter import FramePrediction
+from memix.weights_io import read_state_dict
 from torch import nn
 
 
@@ -42,44 +43,8 @@ def build_model(config: str | None = None, weights: str | None = None, **options
         )
     model = LatentMem(dataclasses.replace(CONFIGS[name], **options))
     if weights is not None:
-        model.load_state_dict(_read_weights(weights, model, name))
+        model.load_state_dict(read_state_dict(weights, model, f"latentmem config {name!r}"))
     return model.to(device).eval()
-
-
-def _read_weights(path: str, model: nn.Module, config: str) -> dict[str, torch.Tensor]:
-    """The tensors of ``path`` if they are ``model``'s state dict, else one :class:`InputError`
-    naming the file (was a SafetensorError, OSError or load_state_dict traceback)."""
-    from pathlib import Path
-
-    from memix.errors import InputError, InputFileNotFoundError
-    from safetensors import SafetensorError
-    from safetensors.torch import load_file
-
-    if not path:
-        raise InputFileNotFoundError("--weights: empty path; give a .safetensors weights file")
-    if Path(path).is_dir():
-        raise InputFileNotFoundError(f"--weights {path}: is a folder; give a .safetensors file")
-    if not Path(path).is_file():
-        raise InputFileNotFoundError(f"--weights {path}: no such file")
-    try:
-        sd = load_file(path)
-    except (SafetensorError, OSError) as exc:
-        raise InputError(f"--weights {path}: not a readable safetensors file: {exc}") from exc
-    want = model.state_dict()
-    problems = [f"missing {k}" for k in want if k not in sd]
-    problems += [f"unexpected {k}" for k in sd if k not in want]
-    problems += [
-        f"{k}: file {tuple(sd[k].shape)} vs model {tuple(v.shape)}"
-        for k, v in want.items()
-        if k in sd and sd[k].shape != v.shape
-    ]
-    if problems:
-        more = f"; … {len(problems) - 5} more" if len(problems) > 5 else ""
-        raise InputError(
-            f"--weights {path}: does not fit latentmem config {config!r}: "
-            f"{'; '.join(problems[:5])}{more}"
-        )
-    return sd
 
 
 class LatentMemStreamer:
