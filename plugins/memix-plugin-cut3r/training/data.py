@@ -253,3 +253,34 @@ def mask_patches(imgs: torch.Tensor, frac: float, patch: int, seed: int, step: i
     b, t, _, h, w = imgs.shape
     blank = blanked_pixels(np.random.default_rng((seed, step, 1)), b, t, h, w, frac, patch)
     return imgs * torch.from_numpy(~blank)[:, :, None].to(imgs.dtype)
+
+
+def blanked_frames(rng: np.random.Generator, b: int, t: int, frac: float) -> np.ndarray:
+    """[B, T] bool: True on a random ``frac`` of the frames after each window's first.
+
+    The draw is ``rng.random((B, T))``; frame 0 is never blanked.
+    """
+    if not 0.0 <= frac < 1.0:
+        raise ValueError(f"blanked-frame fraction must be in [0, 1), got {frac}")
+    blank = rng.random((b, t)) < frac
+    blank[:, 0] = False
+    return blank
+
+
+def blank_frames(imgs: torch.Tensor, frac: float, seed: int, step: int) -> torch.Tensor:
+    """Set a random ``frac`` of the frames after each window's first to 0 (mid grey).
+
+    ``imgs`` [B, T, 3, H, W] in [-1, 1]. A blanked frame is a view that is fully blocked:
+    the targets (its depth and pose) are unchanged, so the network can only get them from
+    what its state holds of the earlier frames and the smooth motion. Drawn from
+    ``default_rng((seed, step, 2))`` (:func:`mask_patches` uses stream 1), so a resumed
+    run blanks the same frames. Returns a new tensor; ``frac`` = 0 or a one-frame window
+    returns ``imgs`` itself.
+    """
+    if not 0.0 <= frac < 1.0:
+        raise ValueError(f"blanked-frame fraction must be in [0, 1), got {frac}")
+    if frac == 0.0 or imgs.shape[1] < 2:
+        return imgs
+    b, t = imgs.shape[:2]
+    blank = blanked_frames(np.random.default_rng((seed, step, 2)), b, t, frac)
+    return imgs * torch.from_numpy(~blank)[:, :, None, None, None].to(imgs.dtype)

@@ -30,11 +30,12 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import torch
-from data import build_cache, mask_patches, sample_batch
+from data import blank_frames, build_cache, mask_patches, sample_batch
 from fresh import FreshBatches
 from model_io import build_model, save_weights
 from objective import cut3r_loss, make_targets
 from parallel import Replicas, cpu_count, launch
+from pose_memory import ablate_pose_memory
 from rollout import rollout
 from train_args import parse_args
 from validation import VAL_FIELDS, val_streams, validate
@@ -140,9 +141,12 @@ def load_init(model: torch.nn.Module, path: Path) -> None:
 
 
 def save_ckpt(path: Path, model, opt, step: int, args) -> None:
+    """Write the resumable checkpoint atomically. Paths in ``args`` are stored as the
+    strings given (relative stays relative), so the file holds nothing tied to one machine."""
     tmp = path.with_suffix(".tmp")
+    run_args = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
     torch.save(
-        {"model": model.state_dict(), "opt": opt.state_dict(), "step": step, "args": vars(args)},
+        {"model": model.state_dict(), "opt": opt.state_dict(), "step": step, "args": run_args},
         tmp,
     )
     os.replace(tmp, path)
@@ -195,6 +199,10 @@ def _run(rep: Replicas, args, cache) -> int:
         if rep.is_main:
             for p in (args.out / "log.csv", args.out / "val.csv"):
                 p.unlink(missing_ok=True)
+    if args.ablate_pose_memory:
+        n = ablate_pose_memory(model)
+        if rep.is_main:
+            print(f"pose memory ablated: {n} write-block parameters zeroed/frozen", flush=True)
     rep.barrier()  # no worker starts before rank 0 has reset the logs
 
     window_args = dict(
@@ -248,6 +256,7 @@ def _train(args, model, cfg, opt, start: int, next_batch, rep: Replicas | None =
             g["lr"] = lr
         b = next_batch(step)
         imgs = mask_patches(b.imgs, args.mask_patches, cfg["patch_size"], args.seed, step)
+        imgs = blank_frames(imgs, args.blank_frames, args.seed, step)
         own, share = rep.share(imgs.shape[0])
         terms = None
         if share > 0:

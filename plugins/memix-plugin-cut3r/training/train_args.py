@@ -102,6 +102,19 @@ def parse_args(argv: list[str] | None, description: str) -> argparse.Namespace:
         help="blank this fraction of the patches of every frame after a window's first "
         "(input augmentation that rewards reading the state; not in CUT3R)",
     )
+    ap.add_argument(
+        "--blank-frames",
+        type=float,
+        default=0.0,
+        help="blank (mid grey) this fraction of whole frames after a window's first: a "
+        "blocked view whose depth and pose must come from the state (not in CUT3R)",
+    )
+    ap.add_argument(
+        "--ablate-pose-memory",
+        action="store_true",
+        help="make the pose retriever's memory writes the identity and freeze them "
+        "(pose_memory.py), so poses must come from the state (not in CUT3R)",
+    )
     ap.add_argument("--config", default="tiny", help="architecture preset (see model_io.CONFIGS)")
     ap.add_argument("--log-every", type=int, default=20, help="steps between log.csv rows")
     ap.add_argument(
@@ -153,6 +166,8 @@ def parse_args(argv: list[str] | None, description: str) -> argparse.Namespace:
         ap.error(f"--max-minutes must be a number of minutes > 0, got {args.max_minutes}")
     if not 0.0 <= args.mask_patches < 1.0:
         ap.error(f"--mask-patches must be in [0, 1), got {args.mask_patches}")
+    if not 0.0 <= args.blank_frames < 1.0:
+        ap.error(f"--blank-frames must be in [0, 1), got {args.blank_frames}")
     if not 1 <= args.min_frames <= args.max_frames <= args.seq_len:
         ap.error(
             "need 1 <= --min-frames <= --max-frames <= --seq-len, got "

@@ -1,0 +1,163 @@
+"""Issue #28's training levers and measurements: a backbone whose outputs need its state.
+
+* ``--ablate-pose-memory`` (pose_memory.py): the pose retriever's writes are the identity,
+  in training and in the plugin's model, and stay so after optimiser steps;
+* ``--blank-frames`` (data.blank_frames): whole frames after the first are blanked,
+  reproducibly by (seed, step);
+* ckpt_pack.py: a checkpoint stored as git-sized parts resumes bit-identically;
+* state_dependence.py: the never-write figure on a hand-computed case.
+
+Runs ``train.py`` on the ``micro`` configuration with a two-scene cache (seconds).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+
+@pytest.fixture(scope="module")
+def tr(training_modules):
+    return training_modules(
+        "train", "data", "model_io", "pose_memory", "ckpt_pack", "state_dependence"
+    )
+
+
+def _train(tr, out: Path, *extra: str) -> int:
+    args = [
+        "--out", str(out), "--config", "micro", "--cache", str(out.parent / "cache.npz"),
+        "--num-seqs", "2", "--seq-len", "8", "--min-frames", "2", "--max-frames", "4",
+        "--frames-per-batch", "4", "--val-frames", "3", "--log-every", "2",
+        "--val-every", "3", "--ckpt-every", "100", "--warmup", "2",
+        "--threads", str(torch.get_num_threads()),
+    ]  # fmt: skip
+    return tr["train"].main([*args, *extra])
+
+
+def _ckpt(path: Path) -> dict:
+    return torch.load(path, map_location="cpu", weights_only=False)
+
+
+def test_ablated_pose_memory_is_written_as_the_identity(tr) -> None:
+    torch.manual_seed(0)
+    net, _ = tr["model_io"].build_model("micro")
+    mem0 = net.pose_retriever.mem.detach().clone()
+    g = torch.randn(1, 1, net.cfg.enc_embed_dim)
+    p = torch.randn(1, 1, net.cfg.dec_embed_dim)
+    assert not torch.equal(net.pose_retriever.update_mem(mem0, g, p), mem0)
+    frozen = tr["pose_memory"].ablate_pose_memory(net)
+    assert frozen == sum(p.numel() for p in net.pose_retriever.write_blocks.parameters())
+    assert torch.equal(net.pose_retriever.update_mem(mem0, g, p), mem0)
+    assert all(not q.requires_grad for q in net.pose_retriever.write_blocks.parameters())
+    assert tr["pose_memory"].pose_memory_is_ablated(net.state_dict())
+
+
+def test_training_with_ablated_pose_memory_keeps_it_ablated_in_the_plugin(
+    tr, tmp_path: Path
+) -> None:
+    """After training steps (AdamW with weight decay) the writes are still exactly the
+    identity, and the plugin's model built from the exported weights keeps its initial
+    memory over a stream while its state changes."""
+    from memix_cut3r.demo import held_out_stream, load_model
+
+    assert _train(tr, tmp_path / "plain", "--steps", "4") == 0
+    assert not tr["pose_memory"].pose_memory_is_ablated(_ckpt(tmp_path / "plain/ckpt.pt")["model"])
+    assert _train(tr, tmp_path / "abl", "--steps", "4", "--ablate-pose-memory") == 0
+    assert tr["pose_memory"].pose_memory_is_ablated(_ckpt(tmp_path / "abl/ckpt.pt")["model"])
+    _, model = load_model(tmp_path / "abl" / "weights.safetensors")
+    stream = held_out_stream(3, 0)
+    rs = None
+    with torch.no_grad():
+        for img in stream.rgb:
+            x = torch.from_numpy(img).permute(2, 0, 1)[None].float() / 127.5 - 1.0
+            _, rs = model.forward_step({"img": x}, rs)
+    assert rs is not None
+    assert torch.equal(rs.mem, rs.init_mem)
+    assert not torch.equal(rs.state_feat, rs.init_state_feat)
+
+
+def test_blank_frames_blanks_whole_later_frames_reproducibly(tr) -> None:
+    data = tr["data"]
+    imgs = torch.rand(8, 6, 3, 4, 4) * 2 - 1
+    out = data.blank_frames(imgs, 0.5, seed=3, step=7)
+    blank = (out == 0).flatten(2).all(-1)  # [B, T]: the whole frame is 0
+    kept = torch.equal(out[~blank], imgs[~blank])
+    assert kept and not blank[:, 0].any() and 5 <= int(blank.sum()) <= 35
+    assert torch.equal(out, data.blank_frames(imgs, 0.5, seed=3, step=7))
+    assert not torch.equal(out, data.blank_frames(imgs, 0.5, seed=3, step=8))
+    assert data.blank_frames(imgs, 0.0, 3, 7) is imgs
+    with pytest.raises(ValueError, match=r"\[0, 1\)"):
+        data.blank_frames(imgs, 1.0, 3, 7)
+
+
+def test_train_refuses_a_bad_blank_fraction(tr, tmp_path: Path, capsys) -> None:
+    with pytest.raises(SystemExit):
+        _train(tr, tmp_path / "r", "--steps", "2", "--blank-frames", "1.5")
+    assert "--blank-frames must be in [0, 1), got 1.5" in capsys.readouterr().err
+
+
+def test_packed_checkpoint_resumes_bit_identically_and_holds_no_path_objects(
+    tr, tmp_path: Path
+) -> None:
+    lever = ("--ablate-pose-memory", "--blank-frames", "0.3", "--steps", "6")
+    assert _train(tr, tmp_path / "full", *lever) == 0
+    assert _train(tr, tmp_path / "cut", *lever, "--stop-after", "3") == 0
+    ck = _ckpt(tmp_path / "cut" / "ckpt.pt")
+    assert not any(isinstance(v, Path) for v in ck["args"].values())
+    assert ck["args"]["out"] == str(tmp_path / "cut")
+    pack = tr["ckpt_pack"]
+    assert pack.main(["pack", str(tmp_path / "cut/ckpt.pt"), str(tmp_path / "parts")]) == 0
+    parts = sorted(p.name for p in (tmp_path / "parts").iterdir())
+    assert parts == ["ckpt.json", "exp_avg.safetensors", "exp_avg_sq.safetensors",
+                     "weights.safetensors"]  # fmt: skip
+    (tmp_path / "cut" / "ckpt.pt").unlink()
+    assert pack.main(["unpack", str(tmp_path / "parts"), str(tmp_path / "cut/ckpt.pt")]) == 0
+    back = _ckpt(tmp_path / "cut" / "ckpt.pt")
+    for k, v in ck["model"].items():
+        assert torch.equal(v, back["model"][k]), k
+    assert back["opt"]["state"].keys() == ck["opt"]["state"].keys()
+    for i, st in ck["opt"]["state"].items():
+        for name, v in st.items():
+            assert torch.equal(v, back["opt"]["state"][i][name]), (i, name)
+    assert _train(tr, tmp_path / "cut", *lever, "--resume") == 0
+    a, b = _ckpt(tmp_path / "full/ckpt.pt"), _ckpt(tmp_path / "cut/ckpt.pt")
+    assert a["step"] == b["step"] == 6
+    for k, v in a["model"].items():
+        assert torch.equal(v, b["model"][k]), k
+
+
+def test_unpack_names_a_folder_without_parts(tr, tmp_path: Path) -> None:
+    with pytest.raises(SystemExit, match=r"no .*ckpt\.json"):
+        tr["ckpt_pack"].main(["unpack", str(tmp_path), str(tmp_path / "ckpt.pt")])
+
+
+def test_state_dependence_figure_on_a_hand_computed_case(tr) -> None:
+    sd = tr["state_dependence"]
+    rows = [
+        {"cut3r": {"ate": 1.0, "abs_rel": 0.2}, "ttt3r_memix_no_update": {"ate": 1.1, "abs_rel": 0.2}},
+        {"cut3r": {"ate": 3.0, "abs_rel": 0.2}, "ttt3r_memix_no_update": {"ate": 3.5, "abs_rel": 0.26}},
+    ]  # fmt: skip
+    d = sd.dependence(rows)
+    assert d.ate == (2.0, 2.3) and d.abs_rel == pytest.approx((0.2, 0.23))
+    assert d.ate_worse == pytest.approx(0.15) and d.abs_rel_worse == pytest.approx(0.15)
+    assert d.figure == pytest.approx(0.15)
+    assert sd.dependence(rows[:1]).figure == pytest.approx(0.1)
+    assert not sd.dependence(rows[:1]).meets_bar()
+    assert len(set(sd.HELD_OUT_SEEDS)) >= 5 and all(s < 10_000 for s in sd.HELD_OUT_SEEDS)
+    with pytest.raises(ValueError, match="no scenes"):
+        sd.dependence([])
+
+
+def test_state_dependence_refuses_training_seeds(tr, capsys) -> None:
+    with pytest.raises(SystemExit):
+        tr["state_dependence"].main(["--seeds", "10001"])
+    assert "held-out scene seeds" in capsys.readouterr().err
+
+
+def test_held_out_seeds_are_fixed(tr) -> None:
+    """Issue #28's scenes were fixed before training; changing them would be tuning."""
+    assert tr["state_dependence"].HELD_OUT_SEEDS == (101, 202, 303, 404, 505, 606, 707)
+    assert np.all(np.diff(tr["state_dependence"].HELD_OUT_SEEDS) > 0)

@@ -1,0 +1,130 @@
+"""How much do a model's outputs depend on its state? ``cut3r`` against the never-write control.
+
+Usage::
+
+    python plugins/memix-plugin-cut3r/training/state_dependence.py [--weights W] \
+        [--seeds 101 202 ...] [--frames 200]
+
+Each held-out stream (``memix stream synth`` scenes, seeds < 10 000) runs twice through
+the plugin: with the ``cut3r`` policy (the state is written in full every frame) and with
+``ttt3r_memix_no_update`` (k = 0: the state is never written after its initialisation;
+the pose retriever's memory is written as usual). Both are scored like the long-stream
+experiment (``memix_cut3r.demo.score``: ATE after one Sim(3) per sequence, Abs Rel with
+one L1 depth scale per sequence). The figure is the control's mean over the scenes
+relative to ``cut3r``'s, minus one, for ATE and for Abs Rel: +0.15 means the control is
+15 % worse. Issue #28's bar: at least +0.15 on either, at 200 frames, on the held-out
+scenes :data:`HELD_OUT_SEEDS` (fixed before any state-dependent model was trained).
+
+The last line is the headline, ``state_dependence: X`` with X the larger of the two.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+HELD_OUT_SEEDS = (101, 202, 303, 404, 505, 606, 707)
+"""Held-out scenes of issue #28's bar and experiment, fixed on 2026-12-24 before training
+(the first three are the long-stream experiment's earlier scenes)."""
+BAR = 0.15
+"""The control must be at least this much worse (relative) on ATE or on Abs Rel."""
+STREAMED = "cut3r"
+NEVER_WRITE = "ttt3r_memix_no_update"
+
+
+@dataclass(frozen=True)
+class Dependence:
+    """Means over the scenes and the control's relative worsening (``never / streamed - 1``)."""
+
+    ate: tuple[float, float]  # (streamed, never-write) mean ATE, metres
+    abs_rel: tuple[float, float]  # (streamed, never-write) mean Abs Rel
+
+    @property
+    def ate_worse(self) -> float:
+        return self.ate[1] / self.ate[0] - 1.0
+
+    @property
+    def abs_rel_worse(self) -> float:
+        return self.abs_rel[1] / self.abs_rel[0] - 1.0
+
+    @property
+    def figure(self) -> float:
+        """The larger relative worsening: the number the bar applies to."""
+        return max(self.ate_worse, self.abs_rel_worse)
+
+    def meets_bar(self, bar: float = BAR) -> bool:
+        return self.figure >= bar
+
+
+def dependence(rows: list[dict[str, dict[str, float]]]) -> Dependence:
+    """Means over ``rows`` (one per scene: ``{policy: {"ate": …, "abs_rel": …}}``)."""
+    if not rows:
+        raise ValueError("no scenes to average")
+
+    def m(pol: str, key: str) -> float:
+        return float(np.mean([r[pol][key] for r in rows]))
+
+    return Dependence(
+        ate=(m(STREAMED, "ate"), m(NEVER_WRITE, "ate")),
+        abs_rel=(m(STREAMED, "abs_rel"), m(NEVER_WRITE, "abs_rel")),
+    )
+
+
+def measure(adapter, model, seeds, frames: int) -> list[dict[str, dict[str, float]]]:
+    """One row per seed: ``{policy: score}`` for the streamed and the never-write policy."""
+    from memix_cut3r.demo import held_out_stream, run_policy, score
+
+    rows = []
+    for seed in seeds:
+        stream = held_out_stream(frames, seed)
+        rows.append(
+            {
+                pol: score(run_policy(adapter, model, pol, stream.rgb), stream)
+                for pol in (STREAMED, NEVER_WRITE)
+            }
+        )
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--weights", type=Path, default=None, help="default: the shipped weights")
+    ap.add_argument("--seeds", type=int, nargs="+", default=list(HELD_OUT_SEEDS))
+    ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--threads", type=int, default=1)
+    a = ap.parse_args(argv)
+    if a.frames < 2:
+        ap.error(f"--frames must be at least 2, got {a.frames}")
+    if any(seed >= 10_000 or seed < 0 for seed in a.seeds):
+        ap.error(f"--seeds must be held-out scene seeds in [0, 10000), got {a.seeds}")
+    import torch
+
+    from memix_cut3r.checkpoint import CheckpointError
+    from memix_cut3r.demo import load_model
+
+    torch.set_num_threads(a.threads)
+    try:
+        adapter, model = load_model(a.weights)
+    except CheckpointError as exc:
+        raise SystemExit(f"--weights: {exc}") from None
+    rows = measure(adapter, model, a.seeds, a.frames)
+    print(f"| seed | ATE {STREAMED} | ATE never-write | Abs Rel {STREAMED} | Abs Rel never-write |")
+    print("|---|---|---|---|---|")
+    for seed, r in zip(a.seeds, rows, strict=True):
+        s, n = r[STREAMED], r[NEVER_WRITE]
+        print(f"| {seed} | {s['ate']:.4f} | {n['ate']:.4f} | {s['abs_rel']:.4f} | {n['abs_rel']:.4f} |")
+    d = dependence(rows)
+    print(
+        f"| mean | {d.ate[0]:.4f} | {d.ate[1]:.4f} | {d.abs_rel[0]:.4f} | {d.abs_rel[1]:.4f} |"
+    )
+    print(f"never-write vs {STREAMED}: ATE {d.ate_worse:+.1%}, Abs Rel {d.abs_rel_worse:+.1%}")
+    print(f"bar (>= {BAR:+.0%} on either): {'met' if d.meets_bar() else 'not met'}")
+    print(f"state_dependence: {d.figure:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
