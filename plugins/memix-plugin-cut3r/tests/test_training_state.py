@@ -136,10 +136,11 @@ def test_unpack_names_a_folder_without_parts(tr, tmp_path: Path) -> None:
 
 def test_state_dependence_figure_on_a_hand_computed_case(tr) -> None:
     sd = tr["state_dependence"]
+    never = sd.NEVER_WRITE
     rows = [
-        {"cut3r": {"ate": 1.0, "abs_rel": 0.2}, "ttt3r_memix_no_update": {"ate": 1.1, "abs_rel": 0.2}},
-        {"cut3r": {"ate": 3.0, "abs_rel": 0.2}, "ttt3r_memix_no_update": {"ate": 3.5, "abs_rel": 0.26}},
-    ]  # fmt: skip
+        {"cut3r": {"ate": 1.0, "abs_rel": 0.2}, never: {"ate": 1.1, "abs_rel": 0.2}},
+        {"cut3r": {"ate": 3.0, "abs_rel": 0.2}, never: {"ate": 3.5, "abs_rel": 0.26}},
+    ]
     d = sd.dependence(rows)
     assert d.ate == (2.0, 2.3) and d.abs_rel == pytest.approx((0.2, 0.23))
     assert d.ate_worse == pytest.approx(0.15) and d.abs_rel_worse == pytest.approx(0.15)

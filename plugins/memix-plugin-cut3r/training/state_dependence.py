@@ -115,11 +115,12 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---|---|---|---|")
     for seed, r in zip(a.seeds, rows, strict=True):
         s, n = r[STREAMED], r[NEVER_WRITE]
-        print(f"| {seed} | {s['ate']:.4f} | {n['ate']:.4f} | {s['abs_rel']:.4f} | {n['abs_rel']:.4f} |")
+        print(
+            f"| {seed} | {s['ate']:.4f} | {n['ate']:.4f} | {s['abs_rel']:.4f} | "
+            f"{n['abs_rel']:.4f} |"
+        )
     d = dependence(rows)
-    print(
-        f"| mean | {d.ate[0]:.4f} | {d.ate[1]:.4f} | {d.abs_rel[0]:.4f} | {d.abs_rel[1]:.4f} |"
-    )
+    print(f"| mean | {d.ate[0]:.4f} | {d.ate[1]:.4f} | {d.abs_rel[0]:.4f} | {d.abs_rel[1]:.4f} |")
     print(f"never-write vs {STREAMED}: ATE {d.ate_worse:+.1%}, Abs Rel {d.abs_rel_worse:+.1%}")
     print(f"bar (>= {BAR:+.0%} on either): {'met' if d.meets_bar() else 'not met'}")
     print(f"state_dependence: {d.figure:.3f}")
