@@ -162,3 +162,37 @@ def test_held_out_seeds_are_fixed(tr) -> None:
     """Issue #28's scenes were fixed before training; changing them would be tuning."""
     assert tr["state_dependence"].HELD_OUT_SEEDS == (101, 202, 303, 404, 505, 606, 707)
     assert np.all(np.diff(tr["state_dependence"].HELD_OUT_SEEDS) > 0)
+
+
+# The state-dependence check on one small held-out stream (seed 101, 100 frames): issue
+# #28's property test. STATE_MODEL is the file the issue's model will ship as; until it
+# exists the test says so and skips. The shipped model, which barely uses its state
+# (figure 0.059 here: ATE +0.1 %, Abs Rel +5.9 %), must fail the same check, so the check
+# can tell the two apart.
+STATE_MODEL = (
+    Path(__file__).resolve().parents[1] / "src/memix_cut3r/weights/cut3r-synth-state.safetensors"
+)
+CHECK_SEED, CHECK_FRAMES = 101, 100
+
+
+def _figure(tr, weights: Path | None):
+    from memix_cut3r.demo import load_model
+
+    sd = tr["state_dependence"]
+    adapter, model = load_model(weights)
+    return sd.dependence(sd.measure(adapter, model, [CHECK_SEED], CHECK_FRAMES))
+
+
+def test_the_shipped_model_fails_the_state_dependence_check(tr) -> None:
+    d = _figure(tr, None)
+    assert not d.meets_bar(), d
+    assert d.figure == pytest.approx(0.059, abs=0.01)
+
+
+@pytest.mark.skipif(
+    not STATE_MODEL.is_file(),
+    reason=f"{STATE_MODEL.name} is not trained yet "
+    "(docs/experiments/2026-12-24-state-dependent.md)",
+)
+def test_the_state_dependent_model_needs_its_state(tr) -> None:
+    assert _figure(tr, STATE_MODEL).meets_bar()
