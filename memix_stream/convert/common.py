@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import decimal
 import io
 import os
 import re
@@ -17,8 +18,14 @@ class ConvertError(StreamError):
 
 
 def seconds_to_ns(text: str) -> int:
-    """Exact integer ns from a decimal seconds string (``"1305031102.175304"``); no floats."""
+    """Exact integer ns from a decimal seconds string (``"1305031102.175304"``, or with an
+    exponent as KITTI odometry's ``times.txt`` writes them: ``"1.036223e-01"``); no floats."""
     s = text.strip()
+    if re.fullmatch(r"\d+(?:\.\d*)?[eE][+-]?\d+", s):
+        ns = decimal.Decimal(s).scaleb(9)
+        if ns != ns.to_integral_value():
+            raise ValueError(f"{text!r} has sub-nanosecond digits")
+        return int(ns)
     m = re.fullmatch(r"(\d+)(?:\.(\d*))?", s)
     if m is None:
         raise ValueError(f"{text!r} is not a non-negative decimal number of seconds")
@@ -159,7 +166,9 @@ def frame_period_ns(fps: float) -> int:
 
 
 def require_dir(path: str | os.PathLike) -> Path:
+    """``path`` made absolute and resolved (``"."`` → the folder itself, so its name and
+    parent are real), or ConvertError if it is not a directory."""
     p = Path(path)
     if not p.is_dir():
         raise ConvertError(f"{p}: not a directory")
-    return p
+    return p.resolve()

@@ -1,138 +1,205 @@
-"""KITTI depth (no poses): annotated depth PNGs are uint16, depth = value / 256 m, 0 = invalid.
+"""KITTI: raw drives, MonST3R's gathered eval copy, odometry sequences, the depth-selection folder.
 
-Two layouts:
+Depth PNGs are uint16, depth = value / 256 m, 0 = invalid; one whose maximum is ≤ 255 is
+rejected (an 8-bit save of a 16-bit map). ``camera`` picks ``image_02`` (left colour, default)
+or ``image_03`` (right colour) where a layout has both.
 
-* **Raw drive**: ``SRC = <date>_drive_XXXX_sync`` with ``image_02/data/<frame>.png`` and
-  ``image_02/timestamps.txt`` (exact ns). Depth comes from ``--depth DIR`` or
-  ``SRC/proj_depth/groundtruth/image_02`` (the ``data_depth_annotated`` tree, same file names;
-  frames without depth keep none). Intrinsics: ``P_rect_02`` of ``calib_cam_to_cam.txt`` in
-  SRC or its parent (the date directory).
+* **Raw drive**: ``SRC = <date>/<date>_drive_XXXX_sync`` with ``<camera>/data/<frame>.png`` and
+  ``<camera>/timestamps.txt`` (exact ns). Depth comes from ``--depth DIR`` (a folder of depth
+  PNGs named like the images, or an annotated drive folder holding
+  ``proj_depth/groundtruth/<camera>``) or ``SRC/proj_depth/groundtruth/<camera>``; frames
+  without a depth file keep none. Intrinsics: ``P_rect_0X`` of ``calib_cam_to_cam.txt`` in
+  SRC or its parent (the date directory). No poses.
 * **Gathered** (MonST3R ``prepare_kitti.py``): ``SRC/image_gathered/<drive>_02/<frame>.png`` and
   ``SRC/groundtruth_depth_gathered/<drive>_02/<frame>.png``; ``--sequence`` picks the drive
-  (default: the first). Frame i is at ``i · round(1e9 / fps)`` ns (fps 10).
-
-A depth PNG whose maximum is ≤ 255 is rejected (an 8-bit save of a 16-bit map).
+  (default: the first, with a warning when there are several). Frame i is at
+  ``i · round(1e9 / fps)`` ns (fps 10). No calibration, no poses.
+* **Odometry** and **depth selection**: :mod:`memix_stream.convert.kitti_odometry`,
+  :mod:`memix_stream.convert.kitti_selection`.
 """
 
 from __future__ import annotations
 
-import datetime as dt
 import os
 from pathlib import Path
 
 import numpy as np
 
+from memix_stream.convert import kitti_odometry, kitti_selection
+from memix_stream.convert.calibration import describe
 from memix_stream.convert.common import (
     ConvertError,
     frame_period_ns,
-    image_bytes,
     natural_key,
     parse_intrinsics,
-    read_depth_png,
     require_dir,
-    seconds_to_ns,
-    text_lines,
 )
-from memix_stream.recorder import Recorder
+from memix_stream.convert.kitti_files import (
+    calib_entries,
+    camera_name,
+    kitti_time_ns,
+    projection,
+    read_times,
+)
+from memix_stream.convert.kitti_write import write_stream
+from memix_stream.convert.report import ConvertLog
 
-
-def kitti_time_ns(text: str) -> int:
-    """``"2011-09-26 13:02:25.964389445"`` (UTC) → exact integer ns since the epoch."""
-    s = text.strip()
-    try:
-        day, clock = s.split(" ")
-        hms, _, frac = clock.partition(".")
-        base = dt.datetime.strptime(f"{day} {hms}", "%Y-%m-%d %H:%M:%S").replace(
-            tzinfo=dt.timezone.utc
-        )
-    except ValueError:
-        raise ConvertError(f"bad KITTI timestamp {text!r}") from None
-    return seconds_to_ns(f"{int(base.timestamp())}.{frac or '0'}")
-
-
-def _depth(path: Path) -> np.ndarray:
-    d = read_depth_png(path, 256.0)
-    if float(d.max()) * 256.0 <= 255.0:
-        raise ConvertError(f"{path}: maximum value ≤ 255, looks like an 8-bit save of 16-bit depth")
-    return d
-
-
-def _calib(root: Path) -> np.ndarray | None:
-    for p in (root / "calib_cam_to_cam.txt", root.parent / "calib_cam_to_cam.txt"):
-        if p.is_file():
-            for line in text_lines(p):
-                if line.startswith("P_rect_02:"):
-                    try:
-                        v = np.array([float(x) for x in line.split(":", 1)[1].split()])
-                        return v.reshape(3, 4)[:, :3].copy()
-                    except ValueError:
-                        raise ConvertError(f"{p}: P_rect_02 is not 12 numbers: {line!r}") from None
-    return None
+__all__ = ["convert", "kitti_time_ns"]
 
 
 def convert(
     src: str | os.PathLike,
     out: str | os.PathLike,
     *,
+    log: ConvertLog,
     fps: float = 10.0,
     intrinsics: str | None = None,
     sequence: str | None = None,
     depth: str | None = None,
+    camera: str | None = None,
     **_: object,
-) -> int:
-    """Convert one KITTI drive; returns the frame count."""
+) -> None:
+    """Convert one KITTI drive / odometry sequence / depth-selection drive (see the module)."""
     root = require_dir(src)
+    cam = camera_name(camera)
     k = parse_intrinsics(intrinsics)
+    if kitti_odometry.is_odometry(root):
+        if depth:
+            raise ConvertError(f"{root}: --depth is for raw drives; odometry has no depth maps")
+        kitti_odometry.convert(root, Path(out), log, cam, k, sequence, fps)
+    elif kitti_selection.is_selection(root):
+        if depth:
+            raise ConvertError(f"{root}: --depth is for raw drives; this folder has its own")
+        kitti_selection.convert(root, Path(out), log, cam, k, sequence, fps)
+    elif (root / cam / "data").is_dir():
+        if sequence:
+            raise ConvertError(f"{root}: is one raw drive; --sequence picks a drive elsewhere")
+        _raw(root, Path(out), log, cam, k, depth, fps)
+    elif (root / "image_gathered").is_dir():
+        if depth:
+            raise ConvertError(f"{root}: --depth is for raw drives; gathered has its own")
+        _gathered(root, Path(out), log, k, sequence, fps)
+    else:
+        raise ConvertError(
+            f"{root}: not a KITTI layout: found none of {cam}/data (raw drive), image_gathered/ "
+            "(gathered eval copy), image_2/ + calib.txt or sequences/ (odometry), image/ + "
+            "intrinsics/ (depth selection)"
+        )
+
+
+def _raw_calibration(root: Path, cam: str, log: ConvertLog) -> tuple[np.ndarray | None, str]:
+    key = f"P_rect_0{cam[-1]}"
+    looked = [root / "calib_cam_to_cam.txt", root.parent / "calib_cam_to_cam.txt"]
+    for p in looked:
+        if p.is_file():
+            return projection(p, calib_entries(p), key)[:, :3].copy(), f"{p} {key}"
+    log.warn(
+        f"{looked[1]}: not found (nor {looked[0].name} in the drive folder): the stream has no "
+        "intrinsics; put the date folder's calibration there or pass --intrinsics"
+    )
+    return None, ""
+
+
+def _depth_dir(root: Path, cam: str, depth: str | None) -> Path | None:
+    """The folder of depth maps for a raw drive (None: looked for, not found)."""
+    if depth is None:
+        d = root / "proj_depth" / "groundtruth" / cam
+        return d if d.is_dir() else None
+    d = Path(depth).resolve()
+    if (d / "proj_depth" / "groundtruth" / cam).is_dir():
+        d = d / "proj_depth" / "groundtruth" / cam
+    if not d.is_dir():
+        raise ConvertError(f"--depth {depth}: not a directory")
+    return d
+
+
+def _raw(
+    root: Path,
+    out: Path,
+    log: ConvertLog,
+    cam: str,
+    k: np.ndarray | None,
+    depth: str | None,
+    fps: float,
+) -> None:
+    images = sorted((root / cam / "data").glob("*.png"), key=lambda p: natural_key(p.name))
+    if not images:
+        raise ConvertError(f"{root / cam / 'data'}: no .png images")
+    ts_file = root / cam / "timestamps.txt"
+    if ts_file.is_file():
+        times = read_times(ts_file, len(images), kitti_time_ns)
+        stamps = f"{cam}/timestamps.txt (exact ns)"
+    else:
+        period = frame_period_ns(fps)
+        times = [i * period for i in range(len(images))]
+        stamps = f"frame_index * {period} ns"
+        log.warn(f"{ts_file}: not found, frames are {period} ns apart ({fps:g} fps)")
+    k_from = "--intrinsics"
+    if k is None:
+        k, k_from = _raw_calibration(root, cam, log)
+    ddir = _depth_dir(root, cam, depth)
+    depths = [ddir / p.name if ddir and (ddir / p.name).is_file() else None for p in images]
+    if ddir is None:
+        log.warn(
+            f"{root / 'proj_depth' / 'groundtruth' / cam}: not found, the stream has no depth "
+            "(point --depth at data_depth_annotated/<split>/<drive>)"
+        )
+    elif not any(depths):
+        raise ConvertError(
+            f"{ddir}: holds no depth map named like the {cam} images ({images[0].name} …); "
+            "--depth must be the drive's proj_depth/groundtruth/" + cam + " folder"
+        )
     meta = {
         "source": "kitti",
-        "depth_source": "uint16 PNG, value / 256 m, 0 invalid",
+        "sequence": root.name,
+        "layout": "raw",
+        "camera": cam,
+        "depth_source": "none"
+        if ddir is None
+        else f"{ddir} (uint16 PNG, value / 256 m, 0 invalid)",
+        "depth_registered": "true",
         "poses": "none",
+        "timestamps": stamps,
+        "intrinsics": "none" if k is None else f"{k_from}: fx fy cx cy {describe(k)}",
     }
-    if (root / "image_02" / "data").is_dir():
-        images = sorted(
-            (root / "image_02" / "data").glob("*.png"), key=lambda p: natural_key(p.name)
+    write_stream(out, log, meta, times, images, depths, [k] * len(images), k_from)
+
+
+def _gathered(
+    root: Path, out: Path, log: ConvertLog, k: np.ndarray | None, sequence: str | None, fps: float
+) -> None:
+    gathered = root / "image_gathered"
+    drives = sorted(p.name for p in gathered.iterdir() if p.is_dir())
+    name = sequence or (drives[0] if drives else None)
+    if name not in drives:
+        raise ConvertError(f"{gathered}: drive {name!r} not found (have {drives})")
+    if sequence is None and len(drives) > 1:
+        log.warn(
+            f"{gathered}: {len(drives)} drives, converting the first ({name}); "
+            "--sequence picks another"
         )
-        ts_file = root / "image_02" / "timestamps.txt"
-        if ts_file.is_file():
-            lines = [ln for ln in text_lines(ts_file) if ln.strip()]
-            if len(lines) != len(images):
-                raise ConvertError(f"{ts_file}: {len(lines)} timestamps for {len(images)} images")
-            times = []
-            for i, ln in enumerate(lines):
-                try:
-                    times.append(kitti_time_ns(ln))
-                except ConvertError as exc:
-                    raise ConvertError(f"{ts_file}: line {i + 1}: {exc}") from None
-        else:
-            times = [i * frame_period_ns(fps) for i in range(len(images))]
-        ddir = Path(depth) if depth else root / "proj_depth" / "groundtruth" / "image_02"
-        depths = [ddir / p.name if (ddir / p.name).is_file() else None for p in images]
-        k = k if k is not None else _calib(root)
-        meta.update(sequence=root.name, layout="raw")
-    else:
-        gathered = root / "image_gathered"
-        if not gathered.is_dir():
-            raise ConvertError(
-                f"{root}: neither image_02/data (raw drive) nor image_gathered/ found"
-            )
-        drives = sorted(p.name for p in gathered.iterdir() if p.is_dir())
-        name = sequence or (drives[0] if drives else None)
-        if name not in drives:
-            raise ConvertError(f"{gathered}: drive {name!r} not found (have {drives})")
-        images = sorted((gathered / name).glob("*.png"), key=lambda p: natural_key(p.name))
-        ddir = root / "groundtruth_depth_gathered" / name
-        depths = [ddir / p.name if (ddir / p.name).is_file() else None for p in images]
-        times = [i * frame_period_ns(fps) for i in range(len(images))]
-        meta.update(
-            sequence=name, layout="gathered", timestamps=f"frame_index * {frame_period_ns(fps)} ns"
-        )
+    images = sorted((gathered / name).glob("*.png"), key=lambda p: natural_key(p.name))
     if not images:
-        raise ConvertError(f"{root}: no images found")
-    with Recorder(out, metadata=meta) as rec:
-        for t, img, dpath in zip(times, images, depths):
-            w, h = rec.add_image(t, image_bytes(img))
-            if k is not None:
-                rec.add_intrinsics(t, k, w, h)
-            if dpath is not None:
-                rec.add_depth(t, _depth(dpath))
-    return len(images)
+        raise ConvertError(f"{gathered / name}: no .png images")
+    ddir = root / "groundtruth_depth_gathered" / name
+    depths = [ddir / p.name if (ddir / p.name).is_file() else None for p in images]
+    if not any(depths):
+        log.warn(f"{ddir}: no depth maps named like the images, the stream has no depth")
+    if k is None:
+        log.warn(
+            f"{root}: the gathered layout holds no calibration, the stream has no intrinsics; "
+            "pass --intrinsics (the cropped K of depth_selection/val_selection_cropped/intrinsics)"
+        )
+    period = frame_period_ns(fps)
+    meta = {
+        "source": "kitti",
+        "sequence": name,
+        "layout": "gathered",
+        "depth_source": "uint16 PNG, value / 256 m, 0 invalid",
+        "depth_registered": "true",
+        "poses": "none",
+        "timestamps": f"frame_index * {period} ns",
+        "intrinsics": "none" if k is None else f"--intrinsics: fx fy cx cy {describe(k)}",
+    }
+    times = [i * period for i in range(len(images))]
+    write_stream(out, log, meta, times, images, depths, [k] * len(images), "--intrinsics")

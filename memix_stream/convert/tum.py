@@ -10,10 +10,13 @@ from __future__ import annotations
 
 import heapq
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from memix_stream.association import associate_one_to_one, nearest_candidates
+from memix_stream.convert.calibration import FitChecker, describe
 from memix_stream.convert.common import (
     ConvertError,
     image_bytes,
@@ -24,6 +27,7 @@ from memix_stream.convert.common import (
     require_dir,
     seconds_to_ns,
 )
+from memix_stream.convert.report import ConvertLog
 from memix_stream.recorder import Recorder
 
 TUM_INTRINSICS = {
@@ -39,6 +43,8 @@ TUM_DISTORTION = {  # plumb_bob: k1 k2 p1 p2 k3
 }
 """The published distortion of each camera (fr3's is zero: its images are undistorted)."""
 DEPTH_SCALE = 5000.0
+ASSOCIATION_NS = 20_000_000
+"""The reader's default association tolerance (20 ms, TUM's ``associate.py``)."""
 
 
 def _timed(rows: list[list[str]], path: os.PathLike, width: int) -> list[tuple[int, list[str]]]:
@@ -54,42 +60,57 @@ def _timed(rows: list[list[str]], path: os.PathLike, width: int) -> list[tuple[i
 
 
 def convert(
-    src: str | os.PathLike, out: str | os.PathLike, *, intrinsics: str | None = None, **_: object
-) -> int:
-    """Convert one TUM sequence directory; returns the number of RGB frames."""
+    src: str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    log: ConvertLog,
+    intrinsics: str | None = None,
+    **_: object,
+) -> None:
+    """Convert one TUM sequence directory (``rgb.txt``, ``depth.txt``, ``groundtruth.txt``)."""
     root = require_dir(src)
     rgb = _timed(read_list(root / "rgb.txt"), root / "rgb.txt", 2)
     if not rgb:
         raise ConvertError(f"{root / 'rgb.txt'}: lists no images")
-    depth = (
-        _timed(read_list(root / "depth.txt"), root / "depth.txt", 2)
-        if (root / "depth.txt").is_file()
-        else []
-    )
+    depth, gt = [], []
+    if (root / "depth.txt").is_file():
+        depth = _timed(read_list(root / "depth.txt"), root / "depth.txt", 2)
+    else:
+        log.warn(f"{root / 'depth.txt'}: not found, the stream has no depth")
     gt_path = root / "groundtruth.txt"
-    gt = _timed(read_list(gt_path), gt_path, 8) if gt_path.is_file() else []
-    name = root.resolve().name  # "." → the folder's own name, which names the camera
+    if gt_path.is_file():
+        gt = _timed(read_list(gt_path), gt_path, 8)
+    else:
+        log.warn(f"{gt_path}: not found, the stream has no poses")
+    name = root.name  # resolved: "." is the folder's own name, which names the camera
     k = parse_intrinsics(intrinsics)
     dist: tuple[float, ...] | None = None
+    k_from = "--intrinsics"
     if k is None:
         for key, (fx, fy, cx, cy) in TUM_INTRINSICS.items():
             if key in name:
                 k = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
                 dist = TUM_DISTORTION.get(key)
+                k_from = f"the published {key} calibration (from the folder name {name!r})"
+    if k is None:
+        log.warn(
+            f"{root}: no intrinsics: the folder name {name!r} does not name a TUM camera "
+            "(rgbd_dataset_freiburg1/2/3_* or rgbd_bonn_*), so its calibration is unknown; "
+            "pass --intrinsics fx,fy,cx,cy"
+        )
     bonn = "rgbd_bonn" in name
     meta = {
         "source": "bonn" if bonn else "tum",
         "sequence": name,
         "depth_source": "16-bit PNG, 5000 = 1 m, 0 = missing",
+        "depth_registered": "true",
         "association": "depth one-to-one and ground truth nearest within 20 ms (reader)",
         "pose_frame_note": (
             "Bonn ground truth is the mocap marker pose as given (no marker-to-camera transform)"
             if bonn
             else "ground truth is the colour camera's optical centre"
         ),
-        "intrinsics": "none"
-        if k is None
-        else "fx fy cx cy " + " ".join(f"{v:g}" for v in (k[0, 0], k[1, 1], k[0, 2], k[1, 2])),
+        "intrinsics": "none" if k is None else "fx fy cx cy " + describe(k),
     }
     rgb.sort(key=lambda e: e[0])
     depth.sort(key=lambda e: e[0])
@@ -98,15 +119,31 @@ def convert(
         ((t, 0, f) for t, f in rgb), ((t, 1, f) for t, f in depth), ((t, 2, f) for t, f in gt)
     )
     lists = ("rgb.txt", "depth.txt", "groundtruth.txt")
+    fit = FitChecker(log.warn)
     with Recorder(out, metadata=meta) as rec:
+        log.start(out)
+        gt_times = []
         for t, kind, fields in events:
             try:
-                _record(rec, root, t, kind, fields, k, dist)
+                if _record(rec, root, t, kind, fields, k, dist, lambda w, h: fit(k, w, h, k_from)):
+                    gt_times.append(t)
             except ValueError as exc:  # duplicate timestamps, unreadable images, bad poses
                 raise ConvertError(
                     f"{root / lists[kind]}: entry at {t} ns ({' '.join(fields)}): {exc}"
                 ) from None
-    return len(rgb)
+        _tally(log, [t for t, _ in rgb], [t for t, _ in depth], gt_times, k is not None)
+        if fit.note():
+            log.note(fit.note())
+
+
+def _tally(log: ConvertLog, rgb: list[int], depth: list[int], gt: list[int], has_k: bool) -> None:
+    """Count per RGB frame what the reader will associate (depth one-to-one, nearest pose)."""
+    a = np.asarray(rgb, np.int64)
+    d = associate_one_to_one(a, np.asarray(depth, np.int64), ASSOCIATION_NS)
+    g = np.asarray(gt, np.int64)
+    for i, t in enumerate(rgb):
+        has_pose = len(nearest_candidates(t, g, ASSOCIATION_NS)) > 0 if len(g) else False
+        log.frame(depth=bool(d[i] >= 0), pose=has_pose, intrinsics=has_k)
 
 
 def _record(
@@ -117,13 +154,17 @@ def _record(
     fields: list[str],
     k: np.ndarray | None,
     dist: tuple[float, ...] | None,
-) -> None:
-    """Write one rgb.txt (kind 0), depth.txt (1) or groundtruth.txt (2) entry."""
+    check: Callable[[int, int], None],
+) -> bool:
+    """Write one rgb.txt (kind 0), depth.txt (1) or groundtruth.txt (2) entry; True for a
+    written (finite) pose."""
     if kind == 0:
         data = image_bytes(root / fields[0])
+        w, h = image_size(data)
+        if k is not None:
+            check(w, h)
         rec.add_image(t, data)
         if k is not None:
-            w, h = image_size(data)
             rec.add_intrinsics(t, k, w, h, dist)
     elif kind == 1:
         rec.add_depth(t, read_depth_png(root / fields[0], DEPTH_SCALE))
@@ -131,3 +172,5 @@ def _record(
         p7 = np.array([float(v) for v in fields[:7]], dtype=np.float64)  # ValueError: bad pose
         if np.isfinite(p7).all():
             rec.add_pose(t, p7)
+            return True
+    return False
