@@ -22,23 +22,26 @@ TOPIC_ROLES = ("image", "depth", "calibration", "pose")
 
 
 def _convert(args: argparse.Namespace) -> int:
-    from memix_stream.convert import convert
+    from memix_stream.convert import convert_dataset
     from memix_stream.errors import StreamError
 
     opts = {
-        "intrinsics": args.intrinsics,
-        "sequence": args.sequence,
-        "subset": args.subset,
-        "depth": args.depth,
+        name: getattr(args, name)
+        for name in ("intrinsics", "sequence", "subset", "depth", "camera", "split")
+        if getattr(args, name, None) is not None
     }
     if args.fps is not None:
         opts["fps"] = args.fps
     try:
-        n = convert(args.dataset, args.src, args.out, **opts)
+        log = convert_dataset(args.dataset, args.src, args.out, strict=args.strict, **opts)
     except (StreamError, ValueError, OSError) as exc:
         print(f"memix stream convert: {exc}", file=sys.stderr)
         return 1
-    print(f"wrote {args.out}: {n} frames from {args.dataset} {args.src}")
+    for message in log.warnings:
+        print(f"memix stream convert: warning: {message}", file=sys.stderr)
+    for line in log.summary():
+        print(line)
+    print(f"wrote {args.out}: {log.frames} frames from {args.dataset} {args.src}")
     return 0
 
 
@@ -83,6 +86,54 @@ def _synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_convert_dataset(datasets: argparse._SubParsersAction, name: str) -> None:
+    from memix_stream.convert_layouts import LAYOUTS, SHORT
+
+    d = datasets.add_parser(
+        name,
+        help=SHORT[name],
+        description=LAYOUTS[name],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    d.add_argument("src", help="dataset directory (the layout above)")
+    out_help = "output .mcap (written atomically)"
+    if name == "7scenes":
+        out_help += "; a directory for a scene folder (one seq-XX.mcap per sequence)"
+    d.add_argument("out", help=out_help)
+    d.add_argument("--intrinsics", metavar="FX,FY,CX,CY", help="override the camera intrinsics")
+    d.add_argument(
+        "--fps",
+        type=float,
+        help="frame rate where the dataset has no timestamps "
+        "(default: 30 for tum/7scenes/scannet/images, 10 for kitti)",
+    )
+    d.add_argument(
+        "--strict", action="store_true", help="fail on any warning (for scripted conversions)"
+    )
+    if name == "kitti":
+        d.add_argument("--sequence", help="gathered / depth selection: drive; odometry: NN")
+        d.add_argument(
+            "--depth",
+            metavar="DIR",
+            help="raw drive: folder of depth PNGs named like the images, or an annotated "
+            "drive folder holding proj_depth/groundtruth/<camera>",
+        )
+        d.add_argument(
+            "--camera",
+            choices=("image_02", "image_03"),
+            help="left (image_02, default) or right (image_03) colour camera",
+        )
+    elif name == "scannet":
+        d.add_argument("--subset", help="eval layout: N of color_N/depth_N/pose_N.txt")
+    elif name == "7scenes":
+        d.add_argument("--sequence", help="scene folder: sequences to convert, e.g. 1,3 or seq-01")
+        d.add_argument(
+            "--split",
+            choices=("train", "test"),
+            help="scene folder: the sequences of TrainSplit.txt / TestSplit.txt",
+        )
+
+
 def add_commands(subparsers: argparse._SubParsersAction) -> None:
     """Add ``stream`` and its subcommands to ``subparsers``."""
     p = subparsers.add_parser(
@@ -91,15 +142,18 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     sub = p.add_subparsers(dest="stream_command", metavar="{convert,info,synth}")
     sub.required = True
 
-    c = sub.add_parser("convert", help="convert a dataset directory to a memix stream (.mcap)")
-    c.add_argument("dataset", choices=DATASETS, help="dataset layout of SRC")
-    c.add_argument("src", help="dataset directory (one sequence / scene / drive)")
-    c.add_argument("out", help="output .mcap (written atomically)")
-    c.add_argument("--intrinsics", metavar="FX,FY,CX,CY", help="override the camera intrinsics")
-    c.add_argument("--fps", type=float, help="frame rate for datasets without timestamps")
-    c.add_argument("--sequence", help="kitti gathered layout: which drive directory")
-    c.add_argument("--subset", help="scannet eval layout: N of color_N/depth_N/pose_N.txt")
-    c.add_argument("--depth", help="kitti raw layout: directory of annotated depth PNGs")
+    c = sub.add_parser(
+        "convert",
+        help="convert a dataset directory to a memix stream (.mcap)",
+        description="Convert a dataset directory to a memix stream. `memix stream convert "
+        "DATASET --help` shows the layout DATASET expects. Every conversion ends with a "
+        "summary of what the frames carry (image, depth, pose, intrinsics) and warns about "
+        "each missing kind; --strict makes those warnings errors.",
+    )
+    datasets = c.add_subparsers(dest="dataset", metavar="{" + ",".join(DATASETS) + "}")
+    datasets.required = True
+    for name in DATASETS:
+        _add_convert_dataset(datasets, name)
     c.set_defaults(func=_convert)
 
     i = sub.add_parser(
