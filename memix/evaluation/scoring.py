@@ -75,6 +75,8 @@ class GroundTruth:
     depth: np.ndarray | None
     intrinsics: np.ndarray | None
     missing: dict[str, tuple[int, ...]] = field(default_factory=dict)
+    unusable: dict[str, str] = field(default_factory=dict)
+    """Kind → why the stream's GT of that kind is not scored (e.g. depth from another camera)."""
 
 
 def _gaps(gt: GroundTruth, kinds: tuple[str, ...], n: int) -> str | None:
@@ -342,7 +344,7 @@ def _crop_gt(gt: GroundTruth, pred_hw: tuple[int, ...], mode: str) -> GroundTrut
         k = gt.intrinsics.copy()
         k[:, 0, 2] -= x0
         k[:, 1, 2] -= y0
-    return GroundTruth(gt.poses, gt.depth[:, y0 : y0 + h, x0 : x0 + w], k, gt.missing)
+    return GroundTruth(gt.poses, gt.depth[:, y0 : y0 + h, x0 : x0 + w], k, gt.missing, gt.unusable)
 
 
 def _score_depth(
@@ -413,7 +415,7 @@ def score_prefix(
         keys = ["depth"] + [f"depth@{m}" for m in modes[1:]]
         if gt.depth is None:
             for key in keys:
-                out[key] = {"skipped": "stream has no ground-truth depth"}
+                out[key] = {"skipped": gt.unusable.get("depth", "stream has no ground-truth depth")}
         elif mismatch:
             for key in keys:
                 out[key] = {"skipped": mismatch}
@@ -429,7 +431,9 @@ def score_prefix(
                 except ValueError as exc:  # no valid GT pixel, a NaN prediction, no fit
                     out[key] = {"skipped": f"first {n} frames: {exc}"}
     if "recon" in tasks:
-        if gt.depth is None or gt.poses is None or gt.intrinsics is None:
+        if "depth" in gt.unusable:
+            out["recon"] = {"skipped": gt.unusable["depth"]}
+        elif gt.depth is None or gt.poses is None or gt.intrinsics is None:
             out["recon"] = {"skipped": "stream lacks GT depth, poses or intrinsics"}
         elif mismatch:
             out["recon"] = {"skipped": mismatch}

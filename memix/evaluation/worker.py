@@ -29,6 +29,7 @@ def run_task(task: Task, frames: tuple[int, ...] | None = None) -> list[dict[str
     ``metrics``, ``write_counts``, ``timing``, …). Raises ``ValueError`` when the stream is
     shorter than a requested prefix.
     """
+    from memix.evaluation.gt_camera import depth_intrinsics, depth_unusable, stream_metadata
     from memix.evaluation.runner import PolicyRun, iter_stream
     from memix.evaluation.scoring import (
         GroundTruth,
@@ -56,11 +57,13 @@ def run_task(task: Task, frames: tuple[int, ...] | None = None) -> list[dict[str
         gt_pose, gt_depth, gt_k = [], [], []
         counts_at: dict[int, list[int]] = {}
         preprocessing = None
+        image_hw: tuple[int, ...] = (0, 0)
         t0 = time.perf_counter()
         for fr in iter_stream(task.stream, stride=s.stride, max_frames=n_max):
             pred = run.step(fr.image)
             if fr.index == 0:
                 preprocessing = detect_preprocessing(fr.image, np.asarray(pred.rgb))
+                image_hw = fr.image.shape[:2]
             poses.append(np.asarray(pred.camera_pose, dtype=np.float64))
             depth.append(np.asarray(pred.depth, dtype=np.float32))
             conf.append(np.asarray(pred.conf, dtype=np.float32))
@@ -91,11 +94,18 @@ def run_task(task: Task, frames: tuple[int, ...] | None = None) -> list[dict[str
     gt_poses, miss_pose = stack_ground_truth(gt_pose, "pose", where)
     gt_depths, miss_depth = stack_ground_truth(gt_depth, "depth", where)
     gt_ks, miss_k = stack_ground_truth(gt_k, "intrinsics", where)
+    meta = stream_metadata(task.stream)  # which camera the GT depth belongs to
+    unusable = {}
+    if gt_depths is not None and (reason := depth_unusable(meta)):
+        gt_depths, unusable["depth"] = None, reason
+    elif gt_depths is not None:
+        gt_ks = depth_intrinsics(meta, gt_ks, image_hw, gt_depths.shape[1:3], len(gt_depths))
     gt = GroundTruth(
         poses=gt_poses,
         depth=gt_depths,
         intrinsics=gt_ks,
         missing={"pose": miss_pose, "depth": miss_depth, "intrinsics": miss_k},
+        unusable=unusable,
     )
     settings = ScoringSettings(**s.scoring)
     results = []
