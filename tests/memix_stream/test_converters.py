@@ -254,7 +254,13 @@ def test_scannet_export_and_eval_subset(tmp_path):
     assert convert("scannet", scene, out) == 3
     s = ms.open(out)
     fr = list(s)
-    assert fr[0].intrinsics[0, 0] == 1170.19 and fr[0].image.shape == (8, 10, 3)
+    # the 1296x968 K on 10x8 images (a resized export) is rescaled to them
+    from memix_stream.convert.calibration import rescale_intrinsics
+
+    np.testing.assert_allclose(
+        fr[0].intrinsics, rescale_intrinsics(k4[:3, :3], (1296, 968), (10, 8)), atol=1e-12
+    )
+    assert fr[0].image.shape == (8, 10, 3)
     assert fr[0].depth.shape == (4, 5) and np.array_equal(
         np.round(fr[2].depth.astype(np.float64) * 1000), deps[2]
     )
