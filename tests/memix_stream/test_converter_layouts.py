@@ -455,12 +455,9 @@ def test_scannet_resized_colour_gets_a_rescaled_k(tmp_path, info):
 def test_scannet_k_that_fits_no_known_size_is_refused_naming_both(tmp_path):
     scene = tmp_path / "scene0002_00"
     _scannet_export(scene, frames=(0,), size=(640, 480))
-    np.savetxt(
-        scene / "intrinsic" / "intrinsic_color.txt", _k4(KC * [[1, 1, 1.4]] + [[0], [0], [0]])
-    )
-    k = np.loadtxt(scene / "intrinsic" / "intrinsic_color.txt")
-    k[2, 2] = 1.0
-    np.savetxt(scene / "intrinsic" / "intrinsic_color.txt", k)
+    k = KC.copy()
+    k[:2, 2] *= 1.4  # a principal point of neither these images nor ScanNet's sensor
+    np.savetxt(scene / "intrinsic" / "intrinsic_color.txt", _k4(k))
     with pytest.raises(
         ConvertError,
         match=r"intrinsic_color\.txt: .* 1815x1356 image, but the color images are 640x480",
