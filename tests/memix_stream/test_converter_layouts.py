@@ -527,3 +527,20 @@ def test_evaluation_uses_the_camera_the_depth_comes_from():
     np.testing.assert_allclose(got[0], rescale_intrinsics(KC, (1296, 968), (648, 484)))
     assert "not registered" in depth_unusable({"depth_registered": "false"})
     assert depth_unusable({"depth_registered": "true"}) is None
+
+
+@pytest.mark.parametrize(
+    "dataset,tree_line",
+    [
+        ("tum", "rgb/1305031102.175304.png"),
+        ("7scenes", "frame-000000.depth.proj.png"),
+        ("kitti", "poses/00.txt"),
+        ("scannet", "frame-000000.depth.pgm"),
+        ("images", "img1.png"),
+    ],
+)
+def test_each_converter_help_shows_its_layout(dataset, tree_line, capsys):
+    with pytest.raises(SystemExit):
+        _run(["stream", "convert", dataset, "--help"])
+    out = capsys.readouterr().out
+    assert tree_line in out and "--strict" in out and "--intrinsics" in out
