@@ -37,8 +37,10 @@ FOLDERS = {"image_02": "image_2", "image_03": "image_3"}
 
 
 def is_odometry(root: Path) -> bool:
-    """An odometry sequence folder, or a folder holding ``sequences/`` or sequence folders."""
-    if (root / "calib.txt").is_file() and any((root / f).is_dir() for f in FOLDERS.values()):
+    """An odometry sequence folder (``image_2``/``image_3`` beside ``calib.txt`` or
+    ``times.txt``), or a folder holding ``sequences/`` or sequence folders."""
+    marker = (root / "calib.txt").is_file() or (root / "times.txt").is_file()
+    if marker and any((root / f).is_dir() for f in FOLDERS.values()):
         return True
     return (root / "sequences").is_dir() or (
         root.name == "sequences" and any(re.fullmatch(r"\d+", p.name) for p in root.iterdir())
@@ -46,7 +48,7 @@ def is_odometry(root: Path) -> bool:
 
 
 def _sequence_dir(root: Path, sequence: str | None) -> Path:
-    if (root / "calib.txt").is_file():
+    if any((root / f).is_dir() for f in FOLDERS.values()):
         if sequence and sequence != root.name:
             raise ConvertError(f"{root}: is sequence {root.name}, but --sequence asks {sequence}")
         return root

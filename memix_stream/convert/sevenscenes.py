@@ -199,5 +199,10 @@ def _convert_sequence(
         rec.metadata["poses_missing"] = str(no_pose)
         rec.metadata["depth_missing"] = str(missing)
         log.note(fit.note())
+        if raw:
+            log.note(
+                "depth is the raw depth camera's (depth.png), not registered to the colour "
+                "image: evaluation does not score it (depth.proj.png is)"
+            )
         if skipped:
             log.note(f"{skipped} non-finite pose(s) left out")

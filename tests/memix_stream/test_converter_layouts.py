@@ -213,7 +213,7 @@ def test_7scenes_raw_depth_names_the_depth_camera_and_missing_parts(tmp_path):
     (seq / "frame-000002.pose.txt").unlink()
     log = convert_dataset("7scenes", seq, tmp_path / "a.mcap")
     assert any("1 frame(s) have no .pose.txt" in w for w in log.warnings)
-    assert "depth 3/3, pose 2/3" in _summary(log)
+    assert "depth 3/3, pose 2/3" in _summary(log) and "not registered" in _summary(log)
     with ms.open(tmp_path / "a.mcap") as s:
         m = s.metadata
         assert s[0].depth[0, 0] == 0.0  # 65535 = invalid
@@ -348,6 +348,12 @@ def test_kitti_odometry_poses_are_the_colour_cameras(tmp_path):
     assert log.warnings[0].startswith(str(tmp_path / "dataset" / "poses" / "05.txt"))
     with pytest.raises(ConvertError, match="--sequence picks one"):
         convert_dataset("kitti", tmp_path / "dataset", tmp_path / "q.mcap")
+    (seq / "calib.txt").unlink()  # without calib.txt: no K, and the poses cannot be moved
+    log = convert_dataset("kitti", seq, tmp_path / "r.mcap")
+    assert [w.split(":")[0] for w in log.warnings] == [
+        str(seq / "calib.txt"),
+        str(tmp_path / "dataset" / "poses" / "05.txt"),
+    ]
 
 
 def test_kitti_depth_selection_folder(tmp_path):
@@ -410,7 +416,7 @@ def _scannet_export(scene, frames=(0, 10, 20), size=(1296, 968), info=None):
         (scene / f"{scene.name}.txt").write_text(info)
 
 
-def test_scannet_frame_skip_export_times_come_from_frame_numbers(tmp_path):
+def test_scannet_frame_skip_export_times_come_from_frame_numbers(tmp_path, monkeypatch):
     scene = tmp_path / "scene0000_00"
     _scannet_export(scene, frames=(0, 10, 20, 2))
     (scene / "pose" / "10.txt").unlink()
@@ -434,6 +440,10 @@ def test_scannet_frame_skip_export_times_come_from_frame_numbers(tmp_path):
     assert m["depth_size"] == "640x480" and "depth camera" in m["depth_intrinsics_note"]
     with pytest.raises(ConvertError, match=r"pose/10\.txt: not found.*\(--strict\)"):
         convert_dataset("scannet", scene, tmp_path / "b.mcap", strict=True)
+    monkeypatch.chdir(scene)  # "." used to be recorded as an empty sequence name
+    convert_dataset("scannet", ".", tmp_path / "c.mcap")
+    with ms.open(tmp_path / "c.mcap") as s:
+        assert s.metadata["sequence"] == "scene0000_00"
 
 
 @pytest.mark.parametrize("info", [None, "colorWidth = 1296\ncolorHeight = 968\n"])
