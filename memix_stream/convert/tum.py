@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import heapq
 import os
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -125,7 +124,7 @@ def convert(
         gt_times = []
         for t, kind, fields in events:
             try:
-                if _record(rec, root, t, kind, fields, k, dist, lambda w, h: fit(k, w, h, k_from)):
+                if _record(rec, root, t, kind, fields, k, dist, fit, k_from):
                     gt_times.append(t)
             except ValueError as exc:  # duplicate timestamps, unreadable images, bad poses
                 raise ConvertError(
@@ -154,15 +153,16 @@ def _record(
     fields: list[str],
     k: np.ndarray | None,
     dist: tuple[float, ...] | None,
-    check: Callable[[int, int], None],
+    fit: FitChecker,
+    k_from: str,
 ) -> bool:
     """Write one rgb.txt (kind 0), depth.txt (1) or groundtruth.txt (2) entry; True for a
-    written (finite) pose."""
+    written (finite) pose. ``fit`` checks K (from ``k_from``) against each image size."""
     if kind == 0:
         data = image_bytes(root / fields[0])
         w, h = image_size(data)
         if k is not None:
-            check(w, h)
+            fit(k, w, h, k_from)
         rec.add_image(t, data)
         if k is not None:
             rec.add_intrinsics(t, k, w, h, dist)
