@@ -33,7 +33,8 @@ def _convert(args: argparse.Namespace) -> int:
     if args.fps is not None:
         opts["fps"] = args.fps
     try:
-        log = convert_dataset(args.dataset, args.src, args.out, strict=args.strict, **opts)
+        strict = getattr(args, "strict", False)
+        log = convert_dataset(args.dataset, args.src, args.out, strict=strict, **opts)
     except (StreamError, ValueError, OSError) as exc:
         print(f"memix stream convert: {exc}", file=sys.stderr)
         return 1
