@@ -93,9 +93,10 @@ def convert(
         items, k, notes = _eval_subset(root, log, meta, k_user, subset)
     if not items:
         raise ConvertError(f"{root}: no colour images found")
+    numbered = meta["layout"] != "eval subset" and "frame_numbers" not in meta
     meta["timestamps"] = (
         f"frame number * {period} ns (no timestamps in the export)"
-        if meta["layout"] != "eval subset"
+        if numbered
         else f"frame_index * {period} ns (no timestamps in the dataset)"
     )
     _write(root, Path(out), log, meta, items, k, period, notes)
@@ -104,12 +105,12 @@ def convert(
 def _python_export(
     root: Path, log: ConvertLog, meta: dict[str, str], k: np.ndarray | None
 ) -> tuple[list[_Item], np.ndarray | None, list[str]]:
-    colors = []
-    for c in root.glob("color/*.jpg"):
-        if not c.stem.isdigit():
-            raise ConvertError(f"{c}: expected color/<frame number>.jpg")
-        colors.append((int(c.stem), c))
-    colors.sort()
+    files = sorted(root.glob("color/*.jpg"), key=lambda p: natural_key(p.name))
+    if all(c.stem.isdigit() for c in files):  # SensReader names: the frame number
+        colors = sorted((int(c.stem), c) for c in files)
+    else:  # renamed by another tool: positions (natural order), said in the metadata
+        colors = list(enumerate(files))
+        meta["frame_numbers"] = "positions (colour file names are not frame numbers)"
     meta["layout"] = "export"
     meta["depth_files"] = "depth/<n>.png"
     depth_of = {p.stem: p for p in root.glob("depth/*.png")}

@@ -440,6 +440,13 @@ def test_scannet_frame_skip_export_times_come_from_frame_numbers(tmp_path, monke
     assert m["depth_size"] == "640x480" and "depth camera" in m["depth_intrinsics_note"]
     with pytest.raises(ConvertError, match=r"pose/10\.txt: not found.*\(--strict\)"):
         convert_dataset("scannet", scene, tmp_path / "b.mcap", strict=True)
+    for n in (0, 2, 10, 20):  # names that are not frame numbers: natural order, positions
+        for d, ext in (("color", "jpg"), ("depth", "png"), ("pose", "txt")):
+            if (scene / d / f"{n}.{ext}").exists():
+                (scene / d / f"{n}.{ext}").rename(scene / d / f"frame_{n}.{ext}")
+    with ms.open(convert_dataset("scannet", scene, tmp_path / "p.mcap").streams[0].out) as s:
+        assert [f.timestamp_ns for f in s] == [0, period, 2 * period, 3 * period]
+        assert "positions" in s.metadata["frame_numbers"]
     monkeypatch.chdir(scene)  # "." used to be recorded as an empty sequence name
     convert_dataset("scannet", ".", tmp_path / "c.mcap")
     with ms.open(tmp_path / "c.mcap") as s:
