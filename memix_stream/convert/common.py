@@ -166,9 +166,10 @@ def frame_period_ns(fps: float) -> int:
 
 
 def require_dir(path: str | os.PathLike) -> Path:
-    """``path`` made absolute and resolved (``"."`` → the folder itself, so its name and
-    parent are real), or ConvertError if it is not a directory."""
+    """``path`` made absolute and normalised (``"."`` → the folder itself, so its name and
+    parent are real), or ConvertError if it is not a directory. Symbolic links are kept, not
+    followed: a link's name (which may name the camera, as TUM folder names do) stays."""
     p = Path(path)
     if not p.is_dir():
         raise ConvertError(f"{p}: not a directory")
-    return p.resolve()
+    return Path(os.path.abspath(p))

@@ -129,6 +129,17 @@ def test_tum_without_a_camera_name_warns_and_strict_fails(tmp_path, capsys):
     assert log.warnings == [] and "intrinsics 2/2" in _summary(log)
 
 
+def test_tum_through_a_symlink_keeps_the_links_camera_name(tmp_path):
+    real = tmp_path / "download_1234"
+    _tum(real)
+    link = tmp_path / "rgbd_dataset_freiburg2_xyz"
+    link.symlink_to(real, target_is_directory=True)
+    log = convert_dataset("tum", link, tmp_path / "a.mcap")
+    assert log.warnings == []
+    with ms.open(tmp_path / "a.mcap") as s:
+        assert s[0].intrinsics[0, 0] == 520.9 and s.metadata["sequence"] == link.name
+
+
 def test_tum_missing_depth_and_ground_truth_lists_are_named(tmp_path):
     seq = tmp_path / "rgbd_dataset_freiburg1_desk"
     _tum(seq, with_depth=False, with_gt=False)
