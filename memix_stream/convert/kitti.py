@@ -78,7 +78,7 @@ def convert(
     elif (root / "image_gathered").is_dir():
         if depth:
             raise ConvertError(f"{root}: --depth is for raw drives; gathered has its own")
-        _gathered(root, Path(out), log, k, sequence, fps)
+        _gathered(root, Path(out), log, k, sequence, fps, cam if camera else None)
     else:
         raise ConvertError(
             f"{root}: not a KITTI layout: found none of {cam}/data (raw drive), image_gathered/ "
@@ -166,11 +166,26 @@ def _raw(
 
 
 def _gathered(
-    root: Path, out: Path, log: ConvertLog, k: np.ndarray | None, sequence: str | None, fps: float
+    root: Path,
+    out: Path,
+    log: ConvertLog,
+    k: np.ndarray | None,
+    sequence: str | None,
+    fps: float,
+    cam: str | None,
 ) -> None:
+    """``image_gathered/<drive>_0X``: ``sequence`` names the folder, with or without the
+    camera suffix; an explicit ``cam`` keeps only that camera's folders."""
     gathered = root / "image_gathered"
     drives = sorted(p.name for p in gathered.iterdir() if p.is_dir())
-    name = sequence or (drives[0] if drives else None)
+    if cam is not None:
+        drives = [d for d in drives if d.endswith(f"_{cam[-2:]}")]
+    if sequence and sequence not in drives and f"{sequence}_{(cam or 'image_02')[-2:]}" in drives:
+        sequence = f"{sequence}_{(cam or 'image_02')[-2:]}"
+    if not drives:
+        which = f"{cam} drive folders (<drive>_{cam[-2:]})" if cam else "drive folders"
+        raise ConvertError(f"{gathered}: no {which}")
+    name = sequence or drives[0]
     if name not in drives:
         raise ConvertError(f"{gathered}: drive {name!r} not found (have {drives})")
     if sequence is None and len(drives) > 1:

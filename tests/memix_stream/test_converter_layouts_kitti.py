@@ -176,3 +176,22 @@ def test_kitti_depth_selection_folder(tmp_path):
     log = convert_dataset("kitti", test, tmp_path / "c.mcap")
     assert any("groundtruth_depth" in w and "no depth" in w for w in log.warnings)
     assert "depth 0/2, pose 0/2, intrinsics 2/2" in summary_line(log)
+
+
+def test_kitti_gathered_drive_named_without_its_camera_suffix(tmp_path):
+    root = tmp_path / "val_selection_cropped"
+    for drive in ("2011_09_26_drive_0002_sync_02", "2011_09_26_drive_0005_sync_02"):
+        (root / "image_gathered" / drive).mkdir(parents=True)
+        (root / "groundtruth_depth_gathered" / drive).mkdir(parents=True)
+        write_rgb(root / "image_gathered" / drive / "0000000005.png", 1216, 352)
+        write_depth16(
+            root / "groundtruth_depth_gathered" / drive / "0000000005.png",
+            depth_map(352, 1216, 256),
+        )
+    log = convert_dataset("kitti", root, tmp_path / "a.mcap", sequence="2011_09_26_drive_0005_sync")
+    with ms.open(tmp_path / "a.mcap") as s:
+        assert s.metadata["sequence"] == "2011_09_26_drive_0005_sync_02"
+    assert [w.split(":")[0] for w in log.warnings] == [str(root)]  # no calibration: named
+    assert "depth 1/1, pose 0/1, intrinsics 0/1" in summary_line(log)
+    with pytest.raises(ConvertError, match=r"image_gathered: no image_03 drive folders"):
+        convert_dataset("kitti", root, tmp_path / "b.mcap", camera="image_03")
