@@ -13,6 +13,9 @@ from memix_stream.convert.kitti import kitti_time_ns
 from memix_stream.messages import quat_to_matrix
 
 RNG = np.random.default_rng(0)
+# tiny 4x6 fixtures carry the datasets' real K (a warning each: it cannot fit them); the
+# warnings themselves are tested in test_converter_layouts*.py
+pytestmark = pytest.mark.filterwarnings("ignore::memix_stream.convert.ConvertWarning")
 
 
 def _rgb(path, h=4, w=6, fmt="PNG"):
