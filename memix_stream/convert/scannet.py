@@ -140,7 +140,12 @@ def _cpp_export(
     meta["depth_files"] = "frame-<n>.depth.pgm"
     info_path = root / "_info.txt"
     info = read_info(info_path) if info_path.is_file() else {}
-    scale = float(info.get("m_depthShift", "1000") or 1000)
+    try:
+        scale = float(info.get("m_depthShift") or 1000)
+    except ValueError:
+        raise ConvertError(f"{info_path}: m_depthShift is not a number") from None
+    if not (np.isfinite(scale) and scale > 0):
+        raise ConvertError(f"{info_path}: m_depthShift must be > 0 (units per metre), got {scale}")
     meta["depth_source"] = f"frame-*.depth.pgm (16-bit, {scale:g} = 1 m, 0 invalid)"
     meta["depth_scale"] = f"{scale:g}"
     items = []

@@ -142,6 +142,10 @@ def test_scannet_cpp_sensreader_output(tmp_path):
     assert fr[1].depth[5, 5] == 3.0 and fr[1].depth[1, 2] == 1.0 and fr[1].depth[0, 0] == 0.0
     np.testing.assert_allclose(fr[1].pose, rigid_pose(20.0), atol=1e-12)
     np.testing.assert_allclose(fr[0].intrinsics, KC, atol=1e-9)
+    info = (scene / "_info.txt").read_text()
+    (scene / "_info.txt").write_text(info.replace("m_depthShift = 1000", "m_depthShift = mm"))
+    with pytest.raises(ConvertError, match=r"_info\.txt: m_depthShift is not a number"):
+        convert_dataset("scannet", scene, tmp_path / "d.mcap")
 
 
 def test_scannet_eval_subset_warns_it_has_no_calibration(tmp_path):
