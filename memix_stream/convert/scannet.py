@@ -146,13 +146,17 @@ def _cpp_export(
         raise ConvertError(f"{info_path}: m_depthShift is not a number") from None
     if not (np.isfinite(scale) and scale > 0):
         raise ConvertError(f"{info_path}: m_depthShift must be > 0 (units per metre), got {scale}")
-    meta["depth_source"] = f"frame-*.depth.pgm (16-bit, {scale:g} = 1 m, 0 invalid)"
+    meta["depth_source"] = f"frame-*.depth.pgm or .depth.png (16-bit, {scale:g} = 1 m, 0 invalid)"
     meta["depth_scale"] = f"{scale:g}"
     items = []
     for n, c in frames:
         stem = c.name[: -len(".color.jpg")]
-        d = root / f"{stem}.depth.pgm"
-        items.append((n, c, d if d.is_file() else None, root / f"{stem}.pose.txt"))
+        # .depth.png: the same 16-bit depth after a PGM → PNG conversion some tools apply
+        d = next(
+            (p for p in (root / f"{stem}.depth.pgm", root / f"{stem}.depth.png") if p.is_file()),
+            None,
+        )
+        items.append((n, c, d, root / f"{stem}.pose.txt"))
     kc = info_matrix(info_path, info, "m_calibrationColorIntrinsic")
     kd = info_matrix(info_path, info, "m_calibrationDepthIntrinsic")
     where = (info_path, info_path)

@@ -142,6 +142,10 @@ def test_scannet_cpp_sensreader_output(tmp_path):
     assert fr[1].depth[5, 5] == 3.0 and fr[1].depth[1, 2] == 1.0 and fr[1].depth[0, 0] == 0.0
     np.testing.assert_allclose(fr[1].pose, rigid_pose(20.0), atol=1e-12)
     np.testing.assert_allclose(fr[0].intrinsics, KC, atol=1e-9)
+    (scene / "frame-000001.depth.pgm").rename(scene / "x.pgm")  # a PGM converted to PNG
+    write_depth16(scene / "frame-000001.depth.png", depth_map(480, 640, 1000, metres=3.0))
+    with ms.open(convert_dataset("scannet", scene, tmp_path / "e.mcap").streams[0].out) as s:
+        assert s[1].depth[5, 5] == 3.0
     info = (scene / "_info.txt").read_text()
     (scene / "_info.txt").write_text(info.replace("m_depthShift = 1000", "m_depthShift = mm"))
     with pytest.raises(ConvertError, match=r"_info\.txt: m_depthShift is not a number"):
