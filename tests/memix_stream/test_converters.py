@@ -13,6 +13,9 @@ from memix_stream.convert.kitti import kitti_time_ns
 from memix_stream.messages import quat_to_matrix
 
 RNG = np.random.default_rng(0)
+# tiny 4x6 fixtures carry the datasets' real K (a warning each: it cannot fit them); the
+# warnings themselves are tested in test_converter_layouts*.py
+pytestmark = pytest.mark.filterwarnings("ignore::memix_stream.convert.ConvertWarning")
 
 
 def _rgb(path, h=4, w=6, fmt="PNG"):
@@ -254,7 +257,13 @@ def test_scannet_export_and_eval_subset(tmp_path):
     assert convert("scannet", scene, out) == 3
     s = ms.open(out)
     fr = list(s)
-    assert fr[0].intrinsics[0, 0] == 1170.19 and fr[0].image.shape == (8, 10, 3)
+    # the 1296x968 K on 10x8 images (a resized export) is rescaled to them
+    from memix_stream.convert.calibration import rescale_intrinsics
+
+    np.testing.assert_allclose(
+        fr[0].intrinsics, rescale_intrinsics(k4[:3, :3], (1296, 968), (10, 8)), atol=1e-12
+    )
+    assert fr[0].image.shape == (8, 10, 3)
     assert fr[0].depth.shape == (4, 5) and np.array_equal(
         np.round(fr[2].depth.astype(np.float64) * 1000), deps[2]
     )
