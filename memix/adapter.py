@@ -1,4 +1,4 @@
-"""The hook-file contract: what a backbone adapter tells the memix core (adapter API v1).
+"""The hook-file contract: what a backbone adapter tells the memix core (adapter API v2).
 
 A backbone adopts MeMix by shipping one *hook file*: a :class:`BackboneAdapter` subclass.
 The adapter knows **where** things are in its model; the core (:class:`UpdateEngine`,
@@ -35,8 +35,14 @@ if TYPE_CHECKING:
     import torch
     from torch import nn
 
-ADAPTER_API_VERSION = 1
+    from memix.slots import StateSlot
+
+ADAPTER_API_VERSION = 2
 """Version of this contract. Adapters declare the version they implement in ``api_version``."""
+SUPPORTED_ADAPTER_API_VERSIONS = (1, 2)
+"""Versions :func:`memix.attach` accepts. v2 adds state slots (:meth:`BackboneAdapter.state_slots`,
+``engine.commit_slot``) and the prefix read (``engine.prefix_read_mask``); a v1 adapter keeps
+working unchanged (its only slot is the token state)."""
 
 Lazy = Callable[[], "torch.Tensor"]
 """A zero-argument callable returning a tensor; evaluated only if a component needs it."""
@@ -98,6 +104,10 @@ class UpdateEngine(Protocol):
     writer: Literal["single", "per_layer"]
     """Where the blend happens; adapters install layer seams only for ``per_layer``."""
 
+    prefix_read: Literal["all", "selected"]
+    """v2: ``selected`` when the policy restricts the prefix queries' read of the state
+    (``prefix_read_mask``); adapters install that seam only then."""
+
     def begin_frame(self, tokens: FrameTokens) -> None:
         """Start a frame. Called once per frame before the first state-decoder layer."""
 
@@ -135,6 +145,23 @@ class UpdateEngine(Protocol):
         Returns:
             The blended state, to be used by the model in place of ``layer_output``.
         """
+        ...
+
+    def commit_slot(
+        self, name: str, prev: torch.Tensor, candidate: torch.Tensor
+    ) -> torch.Tensor:  # v2
+        """Write-back of the extra state slot ``name`` (adapter API v2, :mod:`memix.slots`).
+
+        Called by a v2 adapter at the slot's write point, after this frame's ``commit``, with
+        the slot's previous value and the backbone's new one ([B, ...]); returns what the
+        backbone writes instead of ``candidate`` (``candidate`` itself under the default
+        ``dense`` rule). The backbone's own masks apply afterwards."""
+        ...
+
+    def prefix_read_mask(self) -> torch.Tensor | None:  # v2
+        """BoolTensor [B, S] of the state tokens the image stream's prefix queries (CUT3R:
+        the pose token) may attend to this frame, or None for all (adapter API v2,
+        :mod:`memix.prefix_read`). Valid after ``begin_frame``."""
         ...
 
     def commit(self, prev_state: torch.Tensor, candidate: torch.Tensor) -> torch.Tensor:
@@ -225,6 +252,16 @@ class BackboneAdapter:
         must leave the model exactly as it was once every handle is removed.
         """
         raise NotImplementedError
+
+    def state_slots(self, model: nn.Module) -> Sequence[StateSlot]:
+        """Adapter API v2: every recurrent memory of ``model`` a policy can address, the token
+        state first (:class:`memix.slots.StateSlot`: name, per-item shape, where written).
+
+        The default declares the token state alone (named ``"state"``); a backbone with more
+        memories overrides it and writes each extra slot through ``engine.commit_slot``."""
+        from memix.slots import token_state_slot
+
+        return (token_state_slot(self.state_spec(model)),)
 
     # ---- optional: construction and streaming, used by `memix run/eval/demo/check` ----
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import weakref
 from typing import TYPE_CHECKING, Any
 
-from memix.adapter import ADAPTER_API_VERSION, BackboneAdapter
+from memix.adapter import SUPPORTED_ADAPTER_API_VERSIONS, BackboneAdapter
 from memix.errors import MemixError
 
 if TYPE_CHECKING:
@@ -193,15 +193,22 @@ def attach(
         )
     resolved = _resolve_policy(policy, registries)
     ad = _resolve_adapter(model, adapter, registries)
-    if getattr(ad, "api_version", None) != ADAPTER_API_VERSION:
+    version = getattr(ad, "api_version", None)
+    if version not in SUPPORTED_ADAPTER_API_VERSIONS:
         raise AttachError(
-            f"adapter {ad.name!r} implements adapter API v{ad.api_version}, this memix "
-            f"supports v{ADAPTER_API_VERSION}"
+            f"adapter {ad.name!r} implements adapter API v{version}, this memix supports "
+            f"{', '.join(f'v{v}' for v in SUPPORTED_ADAPTER_API_VERSIONS)}"
         )
     from memix.session import UpdateSession
+    from memix.slots import check_slots, token_state_slot
 
     spec = ad.state_spec(model)
-    session = UpdateSession(resolved, spec, components, registries, record)
+    slots = (
+        check_slots(ad.state_slots(model), spec, ad.name)
+        if version >= 2
+        else (token_state_slot(spec),)
+    )
+    session = UpdateSession(resolved, spec, components, registries, record, slots=slots)
     removables = list(ad.install(model, session))
     handle = AttachHandle(model, ad, session, resolved, removables)
     _ATTACHED[model] = handle

@@ -132,6 +132,12 @@ class UpdatePolicy(BaseModel):
     seed: int = Field(default=0, ge=0, le=2**64 - 1)
     """Seed of the generator given to selectors (``random_k``); reseeded on reset. 0 ≤ seed <
     2^64 (what ``torch.Generator.manual_seed`` accepts)."""
+    slots: dict[str, Literal["dense", "frozen", "with_state"]] = Field(default_factory=dict)
+    """Adapter API v2: the write rule of each state slot beyond the token state (CUT3R:
+    ``pose_memory``); unnamed slots are ``dense`` (:mod:`memix.slots`, docs/method.md §5)."""
+    prefix_read: Literal["all", "selected"] = "all"
+    """``selected``: the image stream's prefix queries (CUT3R: the pose token) attend only to
+    the state tokens this policy selects from S_{t−1} (MeMix's pose sparse read, §5)."""
 
     @field_validator("version", mode="before")
     @classmethod
@@ -149,8 +155,14 @@ class UpdatePolicy(BaseModel):
     # ---- YAML ------------------------------------------------------------------------
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain data (what :meth:`to_yaml` writes)."""
-        return self.model_dump(mode="python")
+        """Plain data (what :meth:`to_yaml` writes); ``slots`` and ``prefix_read`` only when
+        they differ from their defaults, so policies without them dump as before."""
+        data = self.model_dump(mode="python")
+        if not data["slots"]:
+            del data["slots"]
+        if data["prefix_read"] == "all":
+            del data["prefix_read"]
+        return data
 
     def to_yaml(self) -> str:
         """YAML text that :func:`load_policy` reads back into an equal policy."""

@@ -21,16 +21,18 @@ component needs it (``needs_attention`` is False and adapters capture nothing).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, Literal
 
 import torch
 from torch import Tensor
 
-from memix import rule
+from memix import prefix_read, rule
 from memix.context import AttentionStats, FrameState, LazyTensor, UpdateContext
 from memix.errors import InputError, PolicyError
 from memix.records import Diagnostics, StepRecord
 from memix.reductions import AttentionAccumulator, statistics_needed
+from memix.slots import SlotRules, StateSlot, token_state_slot
 from memix.snapshots import session_snapshot_problems
 
 if TYPE_CHECKING:
@@ -53,6 +55,8 @@ class UpdateSession:
         record: keep per-frame masks and gates in :attr:`diagnostics`.
         first_frame: override the policy's first-frame rule (``"full"`` or ``"masked"``).
         seed: override the policy's generator seed.
+        slots: the backbone's state slots (adapter API v2, :mod:`memix.slots`; default: the
+            token state alone); the policy's ``slots`` rules are checked against them.
 
     Attributes:
         needs_attention: True iff a component that will run needs cross-attention statistics.
@@ -70,6 +74,7 @@ class UpdateSession:
         *,
         first_frame: Literal["full", "masked"] | None = None,
         seed: int | None = None,
+        slots: Sequence[StateSlot] | None = None,
     ) -> None:
         if components is None:
             if policy is None:
@@ -133,6 +138,14 @@ class UpdateSession:
         self._attention = AttentionAccumulator(
             self._stats, spec.num_tokens, keep_layers=self.writer == "per_layer"
         )
+        # adapter API v2 (memix/slots.py, memix/prefix_read.py)
+        self.slot_rules = SlotRules(
+            getattr(policy, "slots", None) or {}, slots or (token_state_slot(spec),)
+        )
+        self.prefix_read: str = getattr(policy, "prefix_read", "all") or "all"
+        if self.prefix_read == "selected":
+            prefix_read.check_readable_policy(self.score, self.selector)
+        self._read_cache: tuple[FrameState, Tensor | None] | None = None
         self._generator = torch.Generator(device="cpu")
         self._frame: FrameState | None = None
         self._frame_index = 0
@@ -416,6 +429,28 @@ class UpdateSession:
         self._frame = None
         self._frame_index += 1
         return out
+
+    # ------------------------------------------------------------------ adapter API v2
+    def commit_slot(self, name: str, prev: Tensor, candidate: Tensor) -> Tensor:
+        """The value a v2 backbone writes into its state slot ``name`` this frame.
+
+        Called at the slot's write point, after this frame's :meth:`commit`; returns
+        ``candidate`` itself under the ``dense`` rule, else per batch item ``candidate`` or
+        ``prev`` bit for bit (:class:`memix.slots.SlotRules`). The backbone's own masks
+        (CUT3R: ``img_mask & update``, ``reset``) still apply to what it returns."""
+        return self.slot_rules.write(name, prev, candidate, self.last_step)
+
+    def prefix_read_mask(self) -> Tensor | None:
+        """BoolTensor [B, S]: the state tokens the image stream's prefix queries may read
+        this frame (``prefix_read: selected``), or None for no restriction (the default, and
+        frames where the selection is empty for an item or full for all;
+        :mod:`memix.prefix_read`). Computed once per frame, after :meth:`begin_frame`."""
+        if self.prefix_read != "selected":
+            return None
+        fr = self._require_frame("prefix_read_mask")
+        if self._read_cache is None or self._read_cache[0] is not fr:
+            self._read_cache = (fr, prefix_read.read_mask(self, fr))
+        return self._read_cache[1]
 
     # ------------------------------------------------------------------ snapshots
     def state_tensors(self) -> dict[str, Tensor]:

@@ -4,12 +4,12 @@ A gate maps a :class:`~memix.context.GateContext` to a soft gate β [B, S] in [0
 meaning 1 everywhere). The write gate is ``G = M ⊙ β`` with M the selector's mask. Every
 built-in gate returns None (β = 1, a full write) on first frames, as TTT3R and TTSA3R do.
 Gates are batch-correct: each batch item gets its own statistics (unlike the reference code,
-which assumes B = 1).
+which assumes B = 1; ``ttt3r`` reproduces that with ``batch: mean``).
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict
 
@@ -64,19 +64,30 @@ def _expect_keys(name: str, tensors: dict[str, Tensor], allowed: set[str]) -> No
         )
 
 
+class Ttt3rParams(BaseModel):
+    """``batch``: ``per_item`` (default) gives every batch item its own β; ``mean`` reproduces
+    the official TTT3R code, which averages the logits over the batch as well (its B = 1
+    assumption): one β shared by all items, ``σ(mean_b mean_{l,h,k} logits)``."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+    batch: Literal["per_item", "mean"] = "per_item"
+
+
 class Ttt3rGate:
     """TTT3R: ``β_j = σ(mean over layers × heads × (prefix + N) keys of scale·q·k)``.
 
     The mean runs over every reported layer (CUT3R: 12), head (16) and key (1 + N, the pose
-    key included), computed per batch item. β = 1 (None) on first frames. Stateless.
+    key included), computed per batch item; with ``batch: mean`` also over the batch items
+    (the official code: every item gets the same β [S]). β = 1 (None) on first frames.
+    Stateless.
     """
 
-    Params = EmptyParams
+    Params = Ttt3rParams
     needs_attention: ClassVar[bool] = True
     attention_statistics: ClassVar[frozenset[str]] = frozenset({"logit_mean"})
     attention_on_first_frame: ClassVar[bool] = False
 
-    def __init__(self, params: EmptyParams, spec: StateSpec) -> None:
+    def __init__(self, params: Ttt3rParams, spec: StateSpec) -> None:
         self.params = params
 
     def __call__(self, ctx: GateContext) -> Tensor | None:
@@ -87,6 +98,10 @@ class Ttt3rGate:
         mean = ctx.logit_mean
         if mean is None:
             raise _missing_attention("ttt3r", ctx)
+        if self.params.batch == "mean":
+            # every item holds the same number of logits, so the batch mean of the per-item
+            # means is the official code's mean over (batch, layers, heads, keys)
+            mean = mean.mean(dim=0, keepdim=True).expand_as(mean)
         return torch.sigmoid(mean)
 
     def reset(self) -> None:

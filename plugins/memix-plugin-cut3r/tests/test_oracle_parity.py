@@ -5,16 +5,23 @@ the repository) and in ``data/oracle_extra`` here: three more, made the same way
 upstream code, for what the shared six leave out (TTSA3R, portrait frames, ``reset`` and
 ``update=False`` frames; see that folder's README). Models are shared between fixtures
 with the same architecture and weights (the numerics options are switched per fixture).
+
+Fixtures at the released model size (``*_full224linear`` and the like: about 3 GB each and
+minutes on two cores) carry the ``fullsize`` marker and run only with
+``MEMIX_FULLSIZE_PARITY=1`` (README: "Full-size parity"); ``memix cut3r parity`` replays
+them always.
 """
 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
 
 from memix_cut3r import oracle
+from memix_cut3r.oracle_replay import is_full_size
 
 EXTRA_DIR = Path(__file__).resolve().parent / "data" / "oracle_extra"
 FIXTURES = oracle.discover_fixtures() + oracle.discover_fixtures(EXTRA_DIR)
@@ -50,11 +57,24 @@ def test_fixtures_are_discovered():
     assert not extra & {p.name for p in shared}, "fixture names must be unique"
 
 
+RUN_FULL_SIZE = os.environ.get("MEMIX_FULLSIZE_PARITY") == "1"
+
+
+def _param(path: Path):
+    if not is_full_size(path):
+        return pytest.param(path, id=path.name)
+    skip = pytest.mark.skipif(
+        not RUN_FULL_SIZE,
+        reason=f"{path.name} has the released model size (~3 GB, minutes): run it with "
+        "MEMIX_FULLSIZE_PARITY=1 or `memix cut3r parity`",
+    )
+    return pytest.param(path, id=path.name, marks=[pytest.mark.fullsize, skip])
+
+
 @pytest.mark.parametrize(
     "path",
     # group fixtures of one architecture together so each model is built once
-    sorted(FIXTURES, key=lambda p: (p.name.split("_")[-1], p.name)),
-    ids=lambda p: p.name,
+    [_param(p) for p in sorted(FIXTURES, key=lambda p: (p.name.split("_")[-1], p.name))],
 )
 def test_parity(path):
     fx = oracle.load_fixture(path)

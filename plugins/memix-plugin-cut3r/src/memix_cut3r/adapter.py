@@ -31,6 +31,7 @@ from typing import Any
 
 import torch
 from memix.adapter import BackboneAdapter, FrameTokens, Removable, StateSpec, UpdateEngine
+from memix.slots import StateSlot, token_state_slot
 from torch import nn
 
 _MODEL_CLASSES = ("Cut3rModel", "ARCroco3DStereo")
@@ -85,8 +86,22 @@ def _state_layout(model: nn.Module) -> tuple[int, str]:
     return int(size), str(pe)
 
 
+def _install_v2_seams(model: nn.Module, engine: UpdateEngine, prefix: int) -> list[Removable]:
+    """The adapter API v2 seams (:mod:`memix_cut3r.adapter_v2`); none for a v1 engine."""
+    from .adapter_v2 import install_pose_memory_seam, install_prefix_read_seam
+
+    out: list[Removable] = []
+    if callable(getattr(engine, "commit_slot", None)) and hasattr(model, "pose_retriever"):
+        out.append(install_pose_memory_seam(model, engine))
+    if getattr(engine, "prefix_read", "all") == "selected":
+        if not prefix:
+            raise TypeError("prefix_read: selected needs a model with a pose token")
+        out.append(install_prefix_read_seam(list(model.dec_blocks), engine, prefix))
+    return out
+
+
 class Cut3rAdapter(BackboneAdapter):
-    """memix hook file for CUT3R (adapter API v1).
+    """memix hook file for CUT3R (adapter API v2: slots ``state`` and ``pose_memory``).
 
     Args:
         reset_starts_stream: treat the frame after a ``reset`` as a first frame
@@ -94,6 +109,7 @@ class Cut3rAdapter(BackboneAdapter):
     """
 
     name = "cut3r"
+    api_version = 2
 
     def __init__(self, reset_starts_stream: bool = True) -> None:
         self.reset_starts_stream = bool(reset_starts_stream)
@@ -122,6 +138,14 @@ class Cut3rAdapter(BackboneAdapter):
             grid=grid,
             num_prefix_keys=1 if hasattr(model, "pose_token") else 0,
         )
+
+    def state_slots(self, model: nn.Module) -> Sequence[StateSlot]:
+        """``state`` (S, D) and, with a pose head, ``pose_memory`` (M, 2D) (adapter_v2)."""
+        from .adapter_v2 import pose_memory_slot
+
+        state = token_state_slot(self.state_spec(model))
+        mem = pose_memory_slot(model)
+        return (state,) if mem is None else (state, mem)
 
     # ------------------------------------------------------------------ seams
     def install(self, model: nn.Module, engine: UpdateEngine) -> Sequence[Removable]:
@@ -192,6 +216,7 @@ class Cut3rAdapter(BackboneAdapter):
                 )
             if engine.writer == "per_layer":
                 removables.extend(self._install_layer_seams(model, blocks, engine))
+            removables.extend(_install_v2_seams(model, engine, prefix))
         except Exception:
             for r in reversed(removables):
                 r.remove()

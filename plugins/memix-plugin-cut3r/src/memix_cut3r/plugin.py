@@ -61,6 +61,12 @@ def register_commands(subparsers: argparse._SubParsersAction) -> None:
         "repository)",
     )
     q.add_argument("--only", default=None, help="run only fixtures whose name contains this")
+    q.add_argument(
+        "--in-process",
+        action="store_true",
+        help="replay in this process instead of one child process per fixture (the peak "
+        "memory printed is then the process's peak so far)",
+    )
     q.set_defaults(func=_cmd_parity)
 
 
@@ -97,7 +103,9 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_parity(args: argparse.Namespace) -> int:
-    """Replay fixtures; exit 1 if any fails. No fixture found is an :class:`InputError`."""
+    """Replay fixtures, one child process each (bounded memory); print each one's result,
+    wall time and peak resident memory. Exit 1 if any fails; no fixture found is an
+    :class:`InputError`."""
     from pathlib import Path
 
     from memix.errors import InputError
@@ -109,15 +117,21 @@ def _cmd_parity(args: argparse.Namespace) -> int:
     if not paths:
         only = f" whose name contains {args.only!r}" if args.only else ""
         raise InputError(f"cut3r parity: no fixture{only} under {root}")
+    from .oracle_replay import replay_measured
+
     failed = 0
+    total = 0.0
     for p in paths:
-        fx = oracle.load_fixture(p)
-        cmp = oracle.compare(fx, oracle.run_fixture(fx))
-        worst = max(cmp.worst.values(), default=0.0)
-        status = "PASS" if cmp.passed else "FAIL"
-        print(f"{status}  {fx.name:<32} {cmp.statistic} worst {worst:.3g} (rtol {cmp.rtol:g})")
-        for line in cmp.failures[:10]:
+        m = replay_measured(p, in_process=args.in_process)
+        status = "PASS" if m.passed else "FAIL"
+        total += m.seconds
+        print(
+            f"{status}  {m.name:<32} {m.statistic} worst {m.worst:.3g} (rtol {m.rtol:g})  "
+            f"{m.seconds:.1f} s  peak {m.peak_bytes / 2**30:.2f} GiB",
+            flush=True,
+        )
+        for line in m.failures[:10]:
             print(f"      {line}")
-        failed += not cmp.passed
-    print(f"{len(paths) - failed}/{len(paths)} fixtures pass")
+        failed += not m.passed
+    print(f"{len(paths) - failed}/{len(paths)} fixtures pass ({total:.1f} s)")
     return 1 if failed else 0
