@@ -124,3 +124,26 @@ def test_frame_statistic_values_and_zero_reference_frames():
     assert oracle.frame_statistic(np.array([np.nan, 0.0]), x, "max") == float("inf")
     with pytest.raises(ValueError, match="unknown statistic"):
         oracle.frame_statistic(x, x, "mean")
+
+
+def test_sparse_read_and_k_nonpositive_fixtures_map_to_policy_options():
+    """A MeMix fixture with its pose sparse read on, or with k ≤ 0, is replayed (no refusal):
+    the read becomes ``prefix_read: selected``, and the MeMix tree's pose memory follows the
+    state (``with_state``: frozen when nothing is written)."""
+    fx = oracle.Fixture(
+        Path("memix_fixture"),
+        {
+            "topk": -1,
+            "num_patches": 56,
+            "state_size": 56,
+            "first_frame_masked": True,
+            "variant_setup": {"tree_kind": "memix", "mom_pose_sparse_read": True},
+        },
+        {},
+        {},
+        {},
+    )
+    over = oracle.fixture_policy_overrides(fx)
+    assert over["prefix_read"] == "selected"
+    assert over["slots.pose_memory"] == "with_state"
+    assert over["selector.params.k"] == 0 and over["first_frame"] == "masked"

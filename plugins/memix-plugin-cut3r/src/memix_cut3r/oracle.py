@@ -193,7 +193,7 @@ def fixture_policy_overrides(fx: Fixture) -> dict[str, Any]:
     over: dict[str, Any] = {}
     c = fx.config
     if c.get("topk") is not None:
-        over["selector.params.k"] = int(c["topk"])
+        over["selector.params.k"] = max(int(c["topk"]), 0)  # MeMix: every k ≤ 0 writes nothing
     if c.get("num_patches") is not None and int(c["num_patches"]) != int(c["state_size"]):
         over["partition.params.num_patches"] = int(c["num_patches"])
     if c.get("topk") is not None:
@@ -202,10 +202,10 @@ def fixture_policy_overrides(fx: Fixture) -> dict[str, Any]:
     if setup.get("mom_update_anchor") is False and setup.get("mom_anchor_idx") is not None:
         over["selector.params.anchor"] = int(setup["mom_anchor_idx"])
     if setup.get("mom_pose_sparse_read"):
-        raise NotImplementedError(
-            f"{fx.name}: MeMix's pose sparse read (mom_pose_sparse_read) changes the image "
-            "stream's cross-attention; memix policies do not model it"
-        )
+        over["prefix_read"] = "selected"
+    if fx.tree_kind == "memix":
+        # MeMix zeroes its update mask at k ≤ 0, which freezes the pose memory too
+        over["slots.pose_memory"] = "with_state"
     return over
 
 
