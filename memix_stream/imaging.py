@@ -99,12 +99,53 @@ def depth_array(m: ImageMsg) -> np.ndarray:
 _COMPRESSED_FORMATS = ("PNG", "JPEG", "WEBP")
 
 
+_ORIENTATIONS = {
+    2: "mirrored left-right",
+    3: "rotated 180°",
+    4: "mirrored top-bottom",
+    5: "transposed",
+    6: "to be turned 90° clockwise",
+    7: "transversed",
+    8: "to be turned 90° counter-clockwise",
+}
+
+
+def exif_orientation_problem(im: object) -> str | None:
+    """Why an image with an EXIF orientation other than 1 (upright) is refused, else None.
+
+    memix streams hold pixels as stored: the intrinsics, the depth image and the poses all
+    refer to the stored pixel grid, so rotating the colour image alone to honour the tag would
+    break them, and ignoring it would silently feed a viewer-rotated scene in another
+    orientation. Such an image is refused with this reason."""
+    try:
+        value = int(im.getexif().get(0x0112, 1) or 1)  # type: ignore[attr-defined]
+    except Exception:  # an unreadable EXIF block carries no usable orientation
+        return None
+    if value == 1 or value not in _ORIENTATIONS:
+        return None
+    return (
+        f"the image has EXIF orientation {value} (stored {_ORIENTATIONS[value]} for display); "
+        "memix streams carry pixels upright as stored, with intrinsics and depth on that grid, "
+        "so rotated images are refused: re-encode them upright without the tag (e.g. "
+        "PIL.ImageOps.exif_transpose) and transform their intrinsics and depth the same way"
+    )
+
+
 def decode_compressed(data: bytes | memoryview, fmt: str = "") -> np.ndarray:
-    """Decode PNG/JPEG/WebP bytes to [H, W, 3] uint8 RGB."""
+    """Decode PNG/JPEG/WebP bytes to [H, W, 3] uint8 RGB.
+
+    Raises:
+        DecodeError: not a readable PNG, JPEG or WebP image.
+        UnsupportedEncodingError: an EXIF orientation other than 1 (see
+            :func:`exif_orientation_problem`).
+    """
     from PIL import Image, UnidentifiedImageError
 
     try:
         with Image.open(io.BytesIO(bytes(data)), formats=_COMPRESSED_FORMATS) as im:
+            problem = exif_orientation_problem(im)
+            if problem is not None:
+                raise UnsupportedEncodingError(problem)
             im.load()
             if im.mode in ("I;16", "I;16B", "I"):
                 arr = np.asarray(im, dtype=np.uint32) >> 8
@@ -112,6 +153,8 @@ def decode_compressed(data: bytes | memoryview, fmt: str = "") -> np.ndarray:
             if im.mode != "RGB":
                 im = im.convert("RGB")
             return np.array(im, dtype=np.uint8)  # one fresh copy
+    except UnsupportedEncodingError:
+        raise
     except UnidentifiedImageError:
         raise DecodeError(
             f"cannot decode {fmt or 'compressed'} image bytes: not a PNG, JPEG or WebP image "

@@ -16,7 +16,7 @@ from typing import overload
 
 import numpy as np
 
-from memix_stream import profile
+from memix_stream import calibration_match, profile
 from memix_stream.association import associate_one_to_one, latest_at_or_before, nearest_candidates
 from memix_stream.codec import make_decoder
 from memix_stream.errors import (
@@ -80,8 +80,11 @@ class Stream:
         tolerance_ns: default association tolerance (20 ms); ``depth_tolerance_ns`` and
             ``pose_tolerance_ns`` override it per stream. Depth is matched one-to-one, greedily
             by smallest |Δt| (TUM associate.py); poses are the nearest transform for the camera
-            frame within tolerance; intrinsics the latest calibration at or before the frame
-            (the first one for frames before it).
+            frame within tolerance; intrinsics the calibration with the latest header stamp at
+            or before the image's, among those logged before the next image (a
+            ``CameraInfo`` logged just after its image still belongs to it); unstamped ones
+            by log time: the latest at or before the frame (the first one for frames before
+            it). See :mod:`memix_stream.calibration_match`.
         validate_crcs: check chunk CRCs when present (detects flipped bytes).
         cache_chunks: decompressed chunks kept in memory.
         prefetch: read and decompress the next chunk in a background thread while frames are
@@ -211,10 +214,12 @@ class Stream:
             self._depth_match = associate_one_to_one(self._t, dt, tol if dtol is None else dtol)
         self._pose_tol = tol if ptol is None else ptol
         self._calib_match = None
+        self._calib_window = None
         if "calibration" in ch:
-            self._calib_match = latest_at_or_before(
-                self._t, idx.messages[ch["calibration"].id].log_time
-            )
+            cal_t = idx.messages[ch["calibration"].id].log_time
+            self._calib_match = latest_at_or_before(self._t, cal_t)
+            nxt = np.append(rgb_t[1:], np.iinfo(np.int64).max)[sel] if len(sel) else rgb_t[:0]
+            self._calib_window = calibration_match.window_ends(cal_t, nxt)
         self._small: OrderedDict[tuple[str, int], object] = OrderedDict()
         self._static_links: dict[str, TransformMsg] = {}
         self._tree_children: frozenset[str] = frozenset()
@@ -222,6 +227,7 @@ class Stream:
             self._static_links = static_links(self._mf)
             self._tree_children = frozenset(self._static_links) | self._first_children()
         self._last_calib: tuple[int, bytes | None, np.ndarray | None] | None = None
+        self._calib_chosen: dict[int, int] = {}
         self._calib_is_cdr = "calibration" in ch and ch["calibration"].message_encoding == "cdr"
         self.metadata: dict[str, str] = {}
         for name, data in idx.metadata:
@@ -341,6 +347,21 @@ class Stream:
                 self._small.popitem(last=False)
         return hit
 
+    def _calibration_of(self, k: int, image_msg: object) -> int:
+        """Index of frame ``k``'s calibration message, by header stamp (calibration_match)."""
+        assert self._calib_match is not None and self._calib_window is not None
+        stamp = int(getattr(image_msg, "stamp_ns", 0) or 0)
+        j = calibration_match.by_stamp(
+            int(self._calib_match[k]),
+            int(self._calib_window[k]),
+            stamp,
+            lambda i: int(getattr(self._small_msg("calibration", i), "stamp_ns", 0) or 0),
+        )
+        self._calib_chosen[k] = j
+        if len(self._calib_chosen) > 64:
+            self._calib_chosen.pop(next(iter(self._calib_chosen)))
+        return j
+
     def _intrinsics(self, j: int) -> np.ndarray | None:
         """K [3, 3] of calibration message ``j`` (None if uncalibrated). Consecutive messages
         that differ only in their header (per-frame CameraInfo) are decoded once."""
@@ -375,7 +396,8 @@ class Stream:
         role = "image"
         try:
             raw = self._mf.read_message(self._ch["image"].id, int(self._sel[k]))
-            image = color_array(self._dec["image"](raw.data))
+            image_msg = self._dec["image"](raw.data)
+            image = color_array(image_msg)
             depth = None
             if self._depth_match is not None and self._depth_match[k] >= 0:
                 role = "depth"
@@ -386,7 +408,7 @@ class Stream:
             intr = None
             if self._calib_match is not None:
                 role = "calibration"
-                k_raw = self._intrinsics(int(self._calib_match[k]))
+                k_raw = self._intrinsics(self._calibration_of(k, image_msg))
                 intr = None if k_raw is None else k_raw.copy()
             pose = None
             if "pose" in self._ch:
@@ -420,7 +442,7 @@ class Stream:
         elif role == "depth" and self._depth_match is not None:
             i = int(self._depth_match[k])
         elif role == "calibration" and self._calib_match is not None:
-            i = int(self._calib_match[k])
+            i = self._calib_chosen.get(k, int(self._calib_match[k]))
         else:  # pose: the transform message nearest the frame (the first one read)
             near = nearest_candidates(int(self._t[k]), refs.log_time, self._pose_tol)
             i = int(near[0]) if len(near) else 0

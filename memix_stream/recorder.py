@@ -10,7 +10,7 @@ from typing import Any, BinaryIO
 import numpy as np
 
 from memix_stream import profile, ros2
-from memix_stream.imaging import image_format
+from memix_stream.imaging import exif_orientation_problem, image_format
 from memix_stream.messages import (
     CalibrationMsg,
     CompressedMsg,
@@ -181,11 +181,14 @@ class Recorder:
             try:
                 with Image.open(io.BytesIO(data)) as im:
                     w, h = im.size
+                    problem = exif_orientation_problem(im)
             except Exception as exc:  # Pillow raises assorted errors on a damaged header
                 raise ValueError(
                     f"image at t={t}: the {fmt} bytes are not a readable image "
                     f"({type(exc).__name__})"
                 ) from None
+            if problem is not None:
+                raise ValueError(f"image at t={t}: {problem}")
             msg = ros2.encode_compressed(CompressedMsg(t, fid, fmt, data))
             topic = profile.RGB_COMPRESSED_TOPIC
             return (topic, "sensor_msgs/msg/CompressedImage", msg), w, h, "compressed"

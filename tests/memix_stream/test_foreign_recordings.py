@@ -415,3 +415,82 @@ def test_a_camera_mounted_statically_on_a_moving_base(tmp_path):
             expected = np.array([[0, -1, 0, 10.0 * fr.index], [1, 0, 0, 0], [0, 0, 1, 0.5],
                                  [0, 0, 0, 1]])  # fmt: skip
             np.testing.assert_allclose(fr.pose, expected, atol=1e-12)
+
+
+def _late_calibration_file(path, delay_ns: int, stamped: bool = True) -> list[float]:
+    """Three images at t = 0, 10, 20 ms, each followed ``delay_ns`` later by a CameraInfo with
+    the image's header stamp (0 if not ``stamped``) and its own fx; returns the fx values."""
+    from memix_stream.messages import CalibrationMsg
+
+    fxs = [100.0, 200.0, 300.0]
+    with open(path, "wb") as f:
+        bag = _Bag(f)
+        img = bag.channel("/cam/image", "sensor_msgs/msg/Image")
+        info = bag.channel("/cam/camera_info", "sensor_msgs/msg/CameraInfo")
+        for i, fx in enumerate(fxs):
+            t = 1_000_000_000 + i * 10_000_000
+            k = np.array([fx, 0, 3.0, 0, fx, 2.0, 0, 0, 1])
+            cal = CalibrationMsg(t if stamped else 0, "cam", 4, 6, "plumb_bob", np.zeros(5), k,
+                                 np.eye(3).ravel(), np.zeros(12))  # fmt: skip
+            bag.add(img, t, _image(t))
+            bag.w.add_message(info, t + delay_ns, ros2.encode_calibration(cal), t + delay_ns)
+        bag.finish()
+    return fxs
+
+
+@pytest.mark.parametrize("delay_ns", [0, 1_000_000, 9_000_000])
+def test_a_calibration_logged_after_its_image_applies_to_that_image(tmp_path, delay_ns):
+    """Matched by header stamp: the CameraInfo stamped like the image is its calibration even
+    when it arrives (is logged) after the image; by log time it was applied a frame late."""
+    path = tmp_path / "late.mcap"
+    fxs = _late_calibration_file(path, delay_ns)
+    with ms.open(path) as s:
+        assert [float(f.intrinsics[0, 0]) for f in s] == fxs
+        assert float(s[1].intrinsics[0, 0]) == fxs[1]  # random access agrees
+
+
+def test_unstamped_calibrations_keep_the_log_time_match(tmp_path):
+    path = tmp_path / "late_unstamped.mcap"
+    fxs = _late_calibration_file(path, 1_000_000, stamped=False)
+    with ms.open(path) as s:  # the latest logged at or before; the first one before any
+        assert [float(f.intrinsics[0, 0]) for f in s] == [fxs[0], fxs[0], fxs[1]]
+
+
+def _jpeg(orientation: int | None) -> bytes:
+    buf = io.BytesIO()
+    exif = Image.Exif()
+    if orientation is not None:
+        exif[0x0112] = orientation
+    Image.fromarray(np.kron(IMG, np.ones((4, 4, 1), dtype=np.uint8))).save(
+        buf, "JPEG", quality=95, exif=exif
+    )
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize("orientation", [None, 1, 6])
+def test_jpeg_exif_orientation_is_refused_not_ignored(tmp_path, orientation):
+    """A compressed image whose EXIF says it must be rotated for display is refused with a
+    reason naming the frame, the topic and the orientation (its intrinsics and depth refer to
+    the stored grid); upright ones (no tag, or 1) decode as stored."""
+    path = tmp_path / "exif.mcap"
+    with open(path, "wb") as f:
+        bag = _Bag(f)
+        img = bag.channel("/cam/image/compressed", "sensor_msgs/msg/CompressedImage")
+        bag.add(img, 5, ros2.encode_compressed(CompressedMsg(5, "cam", "jpeg", _jpeg(orientation))))
+        bag.finish()
+    with ms.open(path) as s:
+        if orientation in (None, 1):
+            assert s[0].image.shape == (16, 24, 3)
+            return
+        with pytest.raises(ms.UnsupportedEncodingError) as err:
+            s[0]
+    msg = str(err.value)
+    assert "frame 0 (t=5 ns), topic /cam/image/compressed" in msg
+    assert "EXIF orientation 6 (stored to be turned 90° clockwise" in msg
+
+
+def test_the_recorder_refuses_a_rotated_jpeg(tmp_path):
+    with ms.Recorder(tmp_path / "out.mcap") as rec:
+        rec.add_image(0, _jpeg(1))
+        with pytest.raises(ValueError, match=r"image at t=1: .*EXIF orientation 3 \(stored rotated 180°"):
+            rec.add_image(1, _jpeg(3))
