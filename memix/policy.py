@@ -134,10 +134,11 @@ class UpdatePolicy(BaseModel):
     2^64 (what ``torch.Generator.manual_seed`` accepts)."""
     slots: dict[str, Literal["dense", "frozen", "with_state"]] = Field(default_factory=dict)
     """Adapter API v2: the write rule of each state slot beyond the token state (CUT3R:
-    ``pose_memory``); unnamed slots are ``dense`` (:mod:`memix.slots`, docs/method.md §5)."""
+    ``pose_memory``); unnamed slots are ``dense`` (:mod:`memix.slots`, docs/method.md §6.1)."""
     prefix_read: Literal["all", "selected"] = "all"
     """``selected``: the image stream's prefix queries (CUT3R: the pose token) attend only to
-    the state tokens this policy selects from S_{t−1} (MeMix's pose sparse read, §5)."""
+    the state tokens this policy selects from S_{t−1} (MeMix's pose sparse read,
+    docs/method.md §6.2)."""
 
     @field_validator("version", mode="before")
     @classmethod

@@ -492,5 +492,7 @@ def test_jpeg_exif_orientation_is_refused_not_ignored(tmp_path, orientation):
 def test_the_recorder_refuses_a_rotated_jpeg(tmp_path):
     with ms.Recorder(tmp_path / "out.mcap") as rec:
         rec.add_image(0, _jpeg(1))
-        with pytest.raises(ValueError, match=r"image at t=1: .*EXIF orientation 3 \(stored rotated 180°"):
+        with pytest.raises(
+            ValueError, match=r"image at t=1: .*EXIF orientation 3 \(stored rotated 180°"
+        ):
             rec.add_image(1, _jpeg(3))

@@ -50,7 +50,11 @@ def run(model, views, policy=None, batch=1):
 
 
 def bitwise(a, b) -> bool:
-    return a.dtype == b.dtype and a.shape == b.shape and torch.equal(a.view(torch.int32), b.view(torch.int32))
+    return (
+        a.dtype == b.dtype
+        and a.shape == b.shape
+        and torch.equal(a.view(torch.int32), b.view(torch.int32))
+    )
 
 
 def memix_k(k, **changes):
@@ -108,7 +112,9 @@ def test_frozen_rule_keeps_the_initial_memory_while_the_state_moves(tiny_linear,
 
 
 def test_slot_rules_are_checked_against_the_backbone(tiny_linear):
-    with pytest.raises(PolicyError, match=r"slots.pose_mem: this backbone declares no such.*pose_memory"):
+    with pytest.raises(
+        PolicyError, match=r"slots.pose_mem: this backbone declares no such.*pose_memory"
+    ):
         memix.attach(tiny_linear, memix_k(K, **{"slots.pose_mem": "frozen"}))
     with pytest.raises(PolicyError, match="the token state is written by the policy"):
         memix.attach(tiny_linear, memix_k(K, **{"slots.state": "frozen"}))
@@ -183,7 +189,7 @@ def test_sparse_read_is_unrestricted_when_nothing_or_everything_is_selected(tiny
 
 def test_sparse_read_refuses_a_score_that_needs_the_decoder(tiny_linear):
     pol = memix_k(K, prefix_read="selected", **{"score.params.tokens": "decoded"})
-    with pytest.raises(PolicyError, match="prefix_read: selected: score .* decoded"):
+    with pytest.raises(PolicyError, match=r"prefix_read: selected: score .* decoded"):
         memix.attach(tiny_linear, pol)
 
 
@@ -211,7 +217,7 @@ def test_ttt3r_batch_mean_shares_the_official_gate_on_two_streams(tiny_linear):
     stat = memix.load_policy("ttt3r_memix_attn").override({"selector.params.k": S})
     _, _, _, with_scores = run(tiny_linear, views[:2], stat, batch=2)
     mean = memix.load_policy("ttt3r").override({"gate.params.batch": "mean"})
-    _, states, _, shared = run(tiny_linear, views, mean, batch=2)
+    _, _, _, shared = run(tiny_linear, views, mean, batch=2)
     logit_means = with_scores[1].scores  # [2, S]: per-item mean logits on frame 1
     expected = torch.sigmoid(logit_means.mean(dim=0, keepdim=True)).expand(2, -1)
     torch.testing.assert_close(shared[1].gate, expected, rtol=1e-6, atol=1e-6)

@@ -125,3 +125,16 @@ def test_random_k_is_reproducible_and_seed_dependent(model: LatentMem) -> None:
 
     assert _same(masks(0), masks(0))
     assert not _same(masks(0), masks(1))
+
+
+def test_declares_one_state_slot_and_refuses_rules_for_others(model: LatentMem) -> None:
+    """Adapter API v2: LatentMem keeps one memory, declared as the single default slot."""
+    from memix.errors import PolicyError
+
+    slots = LatentMemAdapter().state_slots(model)
+    assert [(s.name, s.shape) for s in slots] == [
+        ("state", (model.config.num_latents, model.config.width))
+    ]
+    policy = load_policy("cut3r_memix").override({"slots.pose_memory": "with_state"})
+    with pytest.raises(PolicyError, match="declares no such state slot.*none"):
+        attach(model, policy, adapter=LatentMemAdapter())

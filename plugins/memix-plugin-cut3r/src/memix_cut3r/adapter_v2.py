@@ -102,9 +102,9 @@ def install_prefix_read_seam(
                 f"state has {s} tokens"
             )
         add = torch.zeros(b, nq, s, dtype=q.dtype, device=q.device)
-        add[:, :num_prefix, :] = (
-            (~keys).to(q.dtype)[:, None, :] * torch.finfo(q.dtype).min
-        ).to(q.device)
+        add[:, :num_prefix, :] = ((~keys).to(q.dtype)[:, None, :] * torch.finfo(q.dtype).min).to(
+            q.device
+        )
         mask = add.unsqueeze(1)
         cache["mask"] = (keys, (nq, q.dtype), mask)
         return mask
