@@ -136,5 +136,5 @@ def test_declares_one_state_slot_and_refuses_rules_for_others(model: LatentMem) 
         ("state", (model.config.num_latents, model.config.width))
     ]
     policy = load_policy("cut3r_memix").override({"slots.pose_memory": "with_state"})
-    with pytest.raises(PolicyError, match="declares no such state slot.*none"):
+    with pytest.raises(PolicyError, match=r"declares no such state slot.*none"):
         attach(model, policy, adapter=LatentMemAdapter())
