@@ -238,7 +238,8 @@ def test_unknown_key(tmp_path, regs):
     src, err = _error(tmp_path, "version: 1\nselectr: {name: all}\n", regs)
     assert str(err) == (
         f"{src}:2:1: selectr: unknown key 'selectr'. Did you mean 'selector'? Valid keys: "
-        "description, first_frame, gate, name, partition, score, seed, selector, version, writer."
+        "description, first_frame, gate, name, partition, prefix_read, score, seed, selector, "
+        "slots, version, writer."
     )
     (issue,) = err.issues
     assert (issue.path, issue.line, issue.column) == (("selectr",), 2, 1)
