@@ -147,3 +147,15 @@ def test_sparse_read_and_k_nonpositive_fixtures_map_to_policy_options():
     assert over["prefix_read"] == "selected"
     assert over["slots.pose_memory"] == "with_state"
     assert over["selector.params.k"] == 0 and over["first_frame"] == "masked"
+
+
+def test_a_fixture_that_cannot_replay_is_a_failed_row_not_a_crash(tmp_path):
+    from memix_cut3r.oracle_replay import is_full_size, replay_measured
+
+    bad = tmp_path / "broken_fixture"
+    bad.mkdir()
+    (bad / "config.json").write_text(json.dumps({"tolerance": {"statistic": "max", "rtol": 1e-4}}))
+    m = replay_measured(bad, in_process=True)
+    assert not m.passed and m.error is not None
+    assert m.failures == [f"broken_fixture: {m.error}"] and m.seconds >= 0 and m.peak_bytes > 0
+    assert not is_full_size(bad)  # no weights manifest: not counted as full size

@@ -17,11 +17,11 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing
-import queue
 import resource
 import sys
 import time
 from dataclasses import dataclass
+from multiprocessing.connection import Connection
 from pathlib import Path
 
 FULL_SIZE_ELEMENTS = 200_000_000
@@ -100,8 +100,9 @@ def _replay(path: str) -> Measured:
     )
 
 
-def _child(path: str, out: multiprocessing.Queue) -> None:
-    out.put(_replay(path))
+def _child(path: str, out: Connection) -> None:
+    out.send(_replay(path))
+    out.close()
 
 
 def replay_measured(path: Path, *, in_process: bool = False) -> Measured:
@@ -113,19 +114,23 @@ def replay_measured(path: Path, *, in_process: bool = False) -> Measured:
     if in_process:
         return _replay(str(path))
     ctx = multiprocessing.get_context("spawn")
-    results = ctx.Queue()
-    proc = ctx.Process(target=_child, args=(str(path), results), daemon=True)
+    receiver, sender = ctx.Pipe(duplex=False)  # a pipe: no semaphores to leak, unlike a Queue
+    proc = ctx.Process(target=_child, args=(str(path), sender), daemon=True)
     start = time.perf_counter()
     proc.start()
+    sender.close()  # the child holds the sending end now
     result: Measured | None = None
     try:
         while result is None:
-            try:
-                result = results.get(timeout=1.0)
-            except queue.Empty:
-                if not proc.is_alive():  # died without an answer (killed for memory, …)
+            if receiver.poll(1.0):
+                try:
+                    result = receiver.recv()
+                except EOFError:  # the child closed the pipe without an answer
                     break
+            elif not proc.is_alive():  # died without an answer (killed for memory, …)
+                break
     finally:
+        receiver.close()
         if result is None and proc.is_alive():
             proc.terminate()
         proc.join()
