@@ -32,6 +32,14 @@ if TYPE_CHECKING:
     from torch import Tensor
 
 
+def mode_of(policy: Any, score: Any, selector: Any) -> str:
+    """The policy's ``prefix_read`` (``"all"`` when it has none), checked to be feasible."""
+    mode = str(getattr(policy, "prefix_read", None) or "all")
+    if mode == "selected":
+        check_readable_policy(score, selector)
+    return mode
+
+
 def check_readable_policy(score: Any, selector: Any) -> None:
     """Refuse a policy whose selection cannot be made before the decoder runs."""
     if not getattr(selector, "needs_scores", True):

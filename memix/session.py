@@ -32,7 +32,7 @@ from memix.context import AttentionStats, FrameState, LazyTensor, UpdateContext
 from memix.errors import InputError, PolicyError
 from memix.records import Diagnostics, StepRecord
 from memix.reductions import AttentionAccumulator, statistics_needed
-from memix.slots import SlotRules, StateSlot, token_state_slot
+from memix.slots import SlotRules, StateSlot
 from memix.snapshots import session_snapshot_problems
 
 if TYPE_CHECKING:
@@ -139,12 +139,8 @@ class UpdateSession:
             self._stats, spec.num_tokens, keep_layers=self.writer == "per_layer"
         )
         # adapter API v2 (memix/slots.py, memix/prefix_read.py)
-        self.slot_rules = SlotRules(
-            getattr(policy, "slots", None) or {}, slots or (token_state_slot(spec),)
-        )
-        self.prefix_read: str = getattr(policy, "prefix_read", "all") or "all"
-        if self.prefix_read == "selected":
-            prefix_read.check_readable_policy(self.score, self.selector)
+        self.slot_rules = SlotRules.for_policy(policy, spec, slots)
+        self.prefix_read: str = prefix_read.mode_of(policy, self.score, self.selector)
         self._read_cache: tuple[FrameState, Tensor | None] | None = None
         self._generator = torch.Generator(device="cpu")
         self._frame: FrameState | None = None
@@ -432,19 +428,13 @@ class UpdateSession:
 
     # ------------------------------------------------------------------ adapter API v2
     def commit_slot(self, name: str, prev: Tensor, candidate: Tensor) -> Tensor:
-        """The value a v2 backbone writes into its state slot ``name`` this frame.
-
-        Called at the slot's write point, after this frame's :meth:`commit`; returns
-        ``candidate`` itself under the ``dense`` rule, else per batch item ``candidate`` or
-        ``prev`` bit for bit (:class:`memix.slots.SlotRules`). The backbone's own masks
-        (CUT3R: ``img_mask & update``, ``reset``) still apply to what it returns."""
+        """What a v2 backbone writes into slot ``name`` this frame, after :meth:`commit`
+        (``candidate`` itself under ``dense``; :class:`memix.slots.SlotRules`)."""
         return self.slot_rules.write(name, prev, candidate, self.last_step)
 
     def prefix_read_mask(self) -> Tensor | None:
-        """BoolTensor [B, S]: the state tokens the image stream's prefix queries may read
-        this frame (``prefix_read: selected``), or None for no restriction (the default, and
-        frames where the selection is empty for an item or full for all;
-        :mod:`memix.prefix_read`). Computed once per frame, after :meth:`begin_frame`."""
+        """BoolTensor [B, S] the prefix queries may read this frame, or None for all; once
+        per frame, after :meth:`begin_frame` (:mod:`memix.prefix_read`)."""
         if self.prefix_read != "selected":
             return None
         fr = self._require_frame("prefix_read_mask")

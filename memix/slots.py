@@ -116,6 +116,15 @@ class SlotRules:
                 )
         self.rules: dict[str, str] = {n: str(rules.get(n, "dense")) for n in extra}
 
+    @classmethod
+    def for_policy(
+        cls, policy: object, spec: StateSpec, slots: Sequence[StateSlot] | None
+    ) -> SlotRules:
+        """The rules of ``policy.slots`` (none when absent) for ``slots`` (default: the token
+        state of ``spec`` alone, as for a v1 adapter)."""
+        rules = getattr(policy, "slots", None) or {}
+        return cls(rules, slots or (token_state_slot(spec),))
+
     def rule(self, name: str) -> str:
         """The rule of slot ``name`` (``dense`` for a slot the policy does not name)."""
         return self.rules.get(name, "dense")
