@@ -27,7 +27,7 @@ pose token), d_h head width.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar, Literal, Protocol
 
@@ -231,6 +231,29 @@ class BackboneAdapter:
     def configs(self) -> Sequence[str]:
         """Named configurations this backbone can build (e.g. ``"cut3r-224-linear"``)."""
         return ()
+
+    default_weights: ClassVar[str | None] = None
+    """The name (a key of :meth:`named_weights`) of the weights ``memix run / eval / bench /
+    check`` use when neither ``--weights`` nor ``--config`` is given; None → seeded random
+    weights of the default configuration (with a note saying so)."""
+
+    def named_weights(self) -> Mapping[str, str]:
+        """Weights files shipped with the backbone, by name → path (e.g. CUT3R's
+        ``"cut3r-synth-tiny"``). Each name is accepted wherever a weights path is."""
+        return {}
+
+    def resolve_weights(self, weights: str | None) -> str | None:
+        """``weights`` as a path: a name of :meth:`named_weights` becomes its file (an existing
+        file of that name wins); anything else is returned unchanged."""
+        if weights is None:
+            return None
+        import os
+
+        named = self.named_weights()
+        text = os.fspath(weights)
+        if text in named and not os.path.exists(text):
+            return str(named[text])
+        return weights
 
     def build(
         self, config: str | None = None, weights: str | None = None, **options: Any

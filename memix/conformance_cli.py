@@ -21,7 +21,9 @@ This module is the plugin ``conformance`` (entry point ``memix.conformance_cli``
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 from memix.errors import MemixError
@@ -151,9 +153,13 @@ def _identity_under_grad(adapter: Any, model: Any, frames: Sequence[Any]) -> str
 
 
 def conformance_results(
-    adapter: Any, make_model: Callable[[], Any], frames: Sequence[Any]
+    adapter: Any,
+    make_model: Callable[[], Any],
+    frames: Sequence[Any],
+    on_check: Callable[[str], None] | None = None,
 ) -> list[Any]:
-    """``seams_found`` followed by :func:`memix.testing.check_adapter`'s results."""
+    """``seams_found`` followed by :func:`memix.testing.check_adapter`'s results
+    (``on_check(name)`` after each check, for a progress bar)."""
     from memix.testing import CheckResult, check_adapter
 
     try:
@@ -161,7 +167,9 @@ def conformance_results(
     except Exception as exc:
         passed, detail = False, f"raised {type(exc).__name__}: {exc}"
     results = [CheckResult("seams_found", passed, detail)]
-    checks = check_adapter(adapter, make_model, frames)
+    if on_check is not None:
+        on_check("seams_found")
+    checks = check_adapter(adapter, make_model, frames, on_check=on_check)
     for i, r in enumerate(checks):
         if r.name == "identity_grad" and not r.passed:
             try:
@@ -185,47 +193,95 @@ def format_table(results: Sequence[Any]) -> str:
     return "\n".join(lines)
 
 
+CHECK_COUNT_HINT = 12
+"""About how many checks ``memix check`` runs (the progress bar's total; it grows if more)."""
+
+
 def run(args: argparse.Namespace) -> int:
     """Build the backbone, run the checks, print the table; 1 if any check failed."""
+    from memix.evaluation.runner import resolve_backbone_weights
+    from memix.progress import progress_bar
     from memix.registry import get_registries
+    from memix.sizes import parse_wxh
     from memix.testing import random_frames
 
     try:
-        size = tuple(int(v) for v in args.size.lower().split("x"))
-    except ValueError:
-        size = ()
-    if len(size) != 2 or min(size) < 1:
-        raise CheckUsageError(
-            f"memix check: --size must look like HxW (e.g. 64x96), got {args.size!r}"
-        )
+        width, height = parse_wxh(args.size, "memix check: --size")
+    except MemixError as exc:
+        raise CheckUsageError(str(exc)) from None
     if args.frames < 2:
         raise CheckUsageError(f"memix check: --frames must be >= 2, got {args.frames}")
+    if args.threads < 1:
+        raise CheckUsageError(f"memix check: --threads must be >= 1, got {args.threads}")
+    import torch
+
+    torch.set_num_threads(args.threads)
     adapter = get_registries().backbones.get(args.backbone)()
-    frames = random_frames(args.frames, size=size, seed=args.seed)
+    weights, note = resolve_backbone_weights(args.backbone, args.config, args.weights)
+    if note:
+        print(note, file=sys.stderr)
+    frames = random_frames(args.frames, size=(height, width), seed=args.seed)
 
     def make_model() -> Any:
-        return adapter.build(args.config, args.weights)
+        return adapter.build(args.config, weights)
 
-    results = conformance_results(adapter, make_model, frames)
-    print(f"memix check {args.backbone} (config {args.config or 'default'}, {args.frames} frames)")
+    bar = progress_bar(
+        CHECK_COUNT_HINT, desc=f"check {args.backbone}", unit="check", enabled=not args.no_progress
+    )
+
+    def advance(name: str) -> None:
+        if bar.n + 1 > (bar.total or 0):
+            bar.total = bar.n + 1
+        bar.set_postfix_str(name)
+        bar.update(1)
+
+    try:
+        results = conformance_results(adapter, make_model, frames, on_check=advance)
+    finally:
+        bar.close()
+    if args.config:
+        model = f"config {args.config}"
+    elif weights:
+        model = f"weights {args.weights or Path(weights).stem}"
+    else:
+        model = "default config, seeded random weights"
+    print(f"memix check {args.backbone} ({model}, {args.frames} frames {width}x{height})")
     print(format_table(results))
     return 0 if all(r.passed for r in results) else 1
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``check BACKBONE [--config C] [--weights W] [--frames N] [--size HxW] [--seed S]``."""
+    """Add ``check BACKBONE [--config C] [--weights W] [--frames N] [--size WxH] [--seed S]``."""
+    from memix.evaluation.runner import DEFAULT_THREADS, THREADS_HELP
+
     p = subparsers.add_parser(
         "check",
         help="run the adapter conformance kit on an installed backbone",
         description="Run memix.testing.check_adapter (and a seam probe) on a model built by "
-        "the backbone plugin; exit 1 if any check fails.",
+        "the backbone plugin; exit 1 if any check fails. Without --weights and --config the "
+        "backbone's shipped weights are used (cut3r: cut3r-synth-tiny, under two minutes on a "
+        "laptop CPU); --config alone builds that configuration with seeded random weights.",
     )
     p.add_argument("backbone", help="registered backbone name (see `memix plugins`)")
-    p.add_argument("--config", default=None, help="named configuration (default: the adapter's)")
-    p.add_argument("--weights", default=None, help="weights file passed to the adapter's build()")
+    p.add_argument(
+        "--config",
+        default=None,
+        help="named configuration; without --weights: seeded random weights",
+    )
+    p.add_argument(
+        "--weights",
+        default=None,
+        help="weights file or shipped name (default: the backbone's shipped weights if any)",
+    )
     p.add_argument("--frames", type=int, default=3, help="frames per check stream (>= 2)")
-    p.add_argument("--size", default="64x96", help="frame size HxW before the backbone resizes")
+    p.add_argument(
+        "--size",
+        default="96x64",
+        help="frame size WIDTHxHEIGHT before the backbone resizes (default 96x64)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the random frames")
+    p.add_argument("--threads", type=int, default=DEFAULT_THREADS, help=THREADS_HELP)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 

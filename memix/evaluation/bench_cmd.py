@@ -37,38 +37,57 @@ from memix.evaluation.procmem import peak_rss_bytes, reset_peak_rss
 __all__ = ["add_bench_parser", "bench_main", "measure"]
 
 BASES = ("cut3r", "ttt3r", "ttsa3r")
+DEFAULT_BASES = ("cut3r", "ttt3r")
+DEFAULT_FRAMES = 200
 CHECKPOINTS = (100, 200, 500, 1000, 2000, 5000, 10000)
 
 
 def add_bench_parser(subparsers: Any) -> None:
+    from memix.evaluation.runner import add_backbone_arguments
+
     p = subparsers.add_parser(
         "bench",
         help="fps and peak memory per policy, and memory vs stream length",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--backbone", default="toy", help="registered backbone name (default: toy)")
-    p.add_argument("--config", default=None, help="backbone configuration name")
-    p.add_argument("--weights", default=None, help="weights file")
+    add_backbone_arguments(p)
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
-    p.add_argument("--threads", type=int, default=None, help="torch threads")
     p.add_argument(
         "--streamer-opt", action="append", default=[], metavar="KEY=VALUE", help="streamer option"
     )
-    p.add_argument("--frames", type=int, default=2000, help="stream length of the memory run")
-    p.add_argument("--fps-frames", type=int, default=100, help="timed frames per policy")
-    p.add_argument("--warmup", type=int, default=5, help="untimed frames first")
+    p.add_argument(
+        "--frames",
+        type=int,
+        default=DEFAULT_FRAMES,
+        help=f"stream length of the memory run (default {DEFAULT_FRAMES}; ≥ 100; the paper's "
+        "growth check uses 2000)",
+    )
+    p.add_argument(
+        "--fps-frames", type=int, default=30, help="timed frames per policy (default 30)"
+    )
+    p.add_argument("--warmup", type=int, default=3, help="untimed frames first (default 3)")
     p.add_argument(
         "--repeats",
         type=int,
         default=3,
-        help="fresh-process measurements per policy, base and MeMix interleaved (median fps)",
+        help="fresh-process measurements per policy, base and MeMix interleaved (median fps; "
+        "default 3)",
     )
-    p.add_argument("--size", default="64x48", help="synthetic frame size WxH")
+    p.add_argument(
+        "--size",
+        default="64x48",
+        help="synthetic frame size WIDTHxHEIGHT in pixels (default 64x48)",
+    )
     p.add_argument(
         "--stream", default=None, help="stream .mcap to replay instead of synthetic frames"
     )
-    p.add_argument("--bases", default=",".join(BASES), help="comma-separated base rules")
+    p.add_argument(
+        "--bases",
+        default=",".join(DEFAULT_BASES),
+        help=f"comma-separated base rules, each timed with its _memix variant (default "
+        f"{','.join(DEFAULT_BASES)}; also ttsa3r)",
+    )
     p.add_argument("--growth-policy", default="ttt3r_memix", help="policy of the memory run")
     p.add_argument("--skip-table", action="store_true", help="only the memory-vs-length run")
     p.add_argument("--json", default=None, help="also write the results to this JSON file")
@@ -101,14 +120,9 @@ def _frames(size: str, stream: str | None, n: int) -> Any:
 
 def _size(text: str) -> tuple[int, int]:
     """``"64x48"`` → (64, 48); :class:`InputError` for anything else."""
-    parts = text.lower().split("x")
-    try:
-        w, h = (int(v) for v in parts)
-    except ValueError:
-        w = h = 0
-    if w < 1 or h < 1:
-        raise InputError(f"--size {text!r}: expected WIDTHxHEIGHT in pixels, e.g. 64x48")
-    return w, h
+    from memix.sizes import parse_wxh
+
+    return parse_wxh(text, "--size")
 
 
 def _check_args(args: argparse.Namespace) -> None:
@@ -253,6 +267,17 @@ def _median_run(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _model_words(config: str | None, given: str | None, weights: str | None) -> str:
+    """The header's model description: ``config X, weights Y`` without a ``None``."""
+    cfg = (
+        f"config {config}"
+        if config
+        else ("config from the weights" if weights else "default config")
+    )
+    w = f"weights {given or Path(weights).stem}" if weights else "seeded random weights"
+    return f"{cfg}, {w}"
+
+
 def _mb(b: int) -> str:
     return f"{b / 2**20:.1f}"
 
@@ -264,15 +289,27 @@ def bench_main(args: argparse.Namespace) -> int:
         res = measure(spec.pop("backbone"), spec.pop("policy"), **spec)
         print(json.dumps(res))
         return 0
+    from memix.evaluation.runner import resolve_backbone_weights
+
     _check_args(args)
+    given = args.weights
+    args.weights, note = resolve_backbone_weights(args.backbone, args.config, args.weights)
+    if note:
+        print(note, file=sys.stderr)
     results: dict[str, Any] = {
         "backbone": args.backbone,
         "config": args.config,
+        "weights": args.weights,
         "device": args.device,
+        "threads": args.threads,
     }
+    model = _model_words(args.config, given, args.weights)
     if not args.skip_table:
         rows = []
-        print(f"# memix bench: backbone {args.backbone} config {args.config} device {args.device}")
+        print(
+            f"# memix bench: backbone {args.backbone}, {model}, device {args.device}, "
+            f"{args.threads} thread{'s' if args.threads != 1 else ''}"
+        )
         print(
             f"# speed/memory over {args.fps_frames} frames after {args.warmup} warm-up frames; "
             f"median fps of {args.repeats} interleaved fresh-process runs"

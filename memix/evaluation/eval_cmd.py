@@ -72,6 +72,8 @@ def _recon_crop(text: str) -> int | None:
 
 
 def add_eval_parser(subparsers: Any) -> None:
+    from memix.evaluation.runner import add_backbone_arguments
+
     p = subparsers.add_parser(
         "eval",
         help="evaluate policies on streams (pose / depth / recon) and write a report",
@@ -79,9 +81,7 @@ def add_eval_parser(subparsers: Any) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("task", choices=[*TASKS, "all"], help="which protocol(s) to score")
-    p.add_argument("--backbone", default="toy", help="registered backbone name (default: toy)")
-    p.add_argument("--config", default=None, help="backbone configuration name")
-    p.add_argument("--weights", default=None, help="weights file for the backbone")
+    add_backbone_arguments(p)
     p.add_argument(
         "--policy",
         action="append",
@@ -94,7 +94,13 @@ def add_eval_parser(subparsers: Any) -> None:
         required=True,
         help="stream .mcap file (repeat for more; each once)",
     )
-    p.add_argument("--frames", type=_frames, default=(100,), help="horizons N, e.g. 100,300,500")
+    p.add_argument(
+        "--frames",
+        type=_frames,
+        default=None,
+        help="horizons N, e.g. 100,300,500: each task scores the first N frames of its stream "
+        "(default: the whole of the shortest stream)",
+    )
     p.add_argument("--stride", type=int, default=1, help="use every k-th frame (default 1)")
     p.add_argument("--out", required=True, help="output folder (jobs/, report, plots)")
     p.add_argument(
@@ -144,13 +150,6 @@ def add_eval_parser(subparsers: Any) -> None:
     )
     p.add_argument("--device", default="cpu", help="torch device for every job")
     p.add_argument(
-        "--threads",
-        type=int,
-        default=1,
-        help="torch threads per job (default 1: CPU numbers are then identical whatever "
-        "--workers / --ray, since float reductions depend on the thread count)",
-    )
-    p.add_argument(
         "--gt-crop",
         default="auto",
         choices=["auto", "center", "resize", "none"],
@@ -168,7 +167,7 @@ def run_eval(
     tasks: tuple[str, ...],
     policies: list[str],
     streams: list[str],
-    frames: tuple[int, ...],
+    frames: tuple[int, ...] | None = None,
     out: str | Path,
     backbone: str = "toy",
     config: str | None = None,
@@ -196,7 +195,7 @@ def run_eval(
         check_out_dir,
         check_stream_file,
         check_stride_frames,
-        random_weights_note,
+        resolve_backbone_weights,
         stream_length,
     )
 
@@ -212,14 +211,24 @@ def run_eval(
     score = ScoringSettings(**(scoring or {})).to_dict()
     check_stride_frames(stride, None)
     check_device(device)
+    lengths = []
     for s in streams:
         check_stream_file(s)
-        have = stream_length(s, stride=stride)
+        lengths.append(stream_length(s, stride=stride))
+    if frames is None:  # the default horizon: the whole of the shortest stream
+        frames = (min(lengths),)
+        if frames[0] < 2:
+            raise InputError(
+                f"--stream {streams[lengths.index(frames[0])]}: {frames[0]} frame(s) at stride "
+                f"{stride}; pose scoring needs ≥ 2 (Sim(3) alignment)"
+            )
+    for s, have in zip(streams, lengths):
         if have < frames[-1]:
             raise InputError(
                 f"--stream {s}: {have} frames at stride {stride}, but --frames asks for "
                 f"{frames[-1]}; pass smaller --frames or a longer stream"
             )
+    weights, note = resolve_backbone_weights(backbone, config, weights)
     labels = _policy_labels(policies)
     policy_fps = [policy_fingerprint(memix.load_policy(p)) for p in policies]
     _check_backbone(backbone, policies, config, weights, device, threads, streamer_options)
@@ -237,7 +246,6 @@ def run_eval(
     )
     store = JobStore(out, settings)
     store.bind()
-    note = random_weights_note(backbone, config, weights)
     if note:  # after every check, so a refusal stays one message
         say(note)
     task_list = [

@@ -39,12 +39,14 @@ from memix.errors import InputError
 from memix.evaluation.jobs import file_fingerprint, json_fingerprint, weights_fingerprint
 from memix.evaluation.run_outputs import Segment, assemble, k_at_prediction, select_points
 from memix.evaluation.runner import (
+    add_backbone_arguments,
     check_out_dir,
     check_stream_file,
     check_stride_frames,
-    random_weights_note,
+    resolve_backbone_weights,
 )
 from memix.output_paths import check_given
+from memix.progress import rate_text
 
 __all__ = ["add_run_parser", "run_main", "run_stream"]
 
@@ -56,9 +58,7 @@ def add_run_parser(subparsers: Any) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--backbone", required=True, help="registered backbone name (toy, cut3r, …)")
-    p.add_argument("--config", default=None, help="backbone configuration name")
-    p.add_argument("--weights", default=None, help="weights file")
+    add_backbone_arguments(p)
     p.add_argument("--policy", required=True, help="preset name or policy YAML file")
     p.add_argument("--stream", required=True, help="input stream .mcap")
     p.add_argument("--out", required=True, help="output folder")
@@ -79,7 +79,6 @@ def add_run_parser(subparsers: Any) -> None:
         metavar="KEY=VALUE",
         help="option for the backbone's streamer (repeat), e.g. crop=false",
     )
-    p.add_argument("--threads", type=int, default=None, help="torch threads")
     p.add_argument("--points-per-frame", type=int, default=2000, help="PLY/MCAP points per frame")
     p.add_argument("--max-points", type=int, default=1_000_000, help="PLY points in all")
     p.add_argument(
@@ -164,6 +163,7 @@ def run_stream(
     if not 0.0 <= conf_quantile <= 1.0:  # also refuses NaN (it silently dropped every point)
         raise InputError(f"--conf-quantile must be in [0, 1], got {conf_quantile}")
     _precheck_out(out)
+    weights, note = resolve_backbone_weights(backbone, config, weights)
     # Everything that can refuse the arguments (device, threads, policy, backbone, config,
     # weights, streamer options, the stream's content) runs before the folder is created.
     run = PolicyRun(
@@ -184,7 +184,6 @@ def run_stream(
     except BaseException:
         run.close()
         raise
-    note = random_weights_note(backbone, config, weights)
     if progress and note:  # after every check, so a refusal stays one message
         print(note, file=sys.stderr)
     try:
@@ -265,9 +264,9 @@ def run_stream(
 
         bar = None
         if progress:
-            from tqdm import tqdm
+            from memix.progress import progress_bar
 
-            bar = tqdm(total=total, initial=start, unit="frame", desc=run.label, dynamic_ncols=True)
+            bar = progress_bar(total, initial=start, desc=run.label)
         seg = Segment(start)
         preprocessing: str | None = None
         t0 = time.perf_counter()
@@ -311,7 +310,7 @@ def run_stream(
                 done_here += 1
                 if bar is not None:
                     bar.update(1)
-                    bar.set_postfix(fps=f"{done_here / max(time.perf_counter() - t0, 1e-9):.1f}")
+                    bar.set_postfix_str(rate_text(done_here, time.perf_counter() - t0))
                 if len(seg) >= snapshot_every or last == total:
                     name = f"seg_{seg.first:08d}.npz"
                     seg.save(work / name)

@@ -306,7 +306,78 @@ def parse_options(items: list[str] | None, flag: str = "--streamer-opt") -> dict
     return out
 
 
-def random_weights_note(backbone: str, config: str | None, weights: str | None) -> str | None:
+DEFAULT_BACKBONE = "cut3r"
+"""``--backbone`` of ``memix run / eval / bench`` when not given: CUT3R, which then loads its
+shipped trained weights ``cut3r-synth-tiny`` (see :func:`resolve_backbone_weights`)."""
+
+DEFAULT_THREADS = 1
+"""``--threads`` of ``memix run / eval / bench / demo``: one torch thread. The tiny shipped
+model runs about 4× faster single-threaded than with torch's default on a 2-core machine, and
+CPU numbers do not then depend on the machine's core count."""
+
+THREADS_HELP = (
+    "torch threads (default 1: small models run fastest single-threaded and CPU numbers do not "
+    "depend on the core count; raise it for the full-size CUT3R configurations)"
+)
+
+
+def add_backbone_arguments(p: Any) -> None:
+    """``--backbone``, ``--config``, ``--weights``, ``--threads`` with the shared defaults."""
+    p.add_argument(
+        "--backbone",
+        default=DEFAULT_BACKBONE,
+        help=f"registered backbone name (default: {DEFAULT_BACKBONE}; `memix plugins` lists them)",
+    )
+    p.add_argument(
+        "--config",
+        default=None,
+        help="backbone configuration name; given without --weights the model has seeded "
+        "random weights",
+    )
+    p.add_argument(
+        "--weights",
+        default=None,
+        help="weights file or shipped name (default: the backbone's shipped weights, for "
+        "cut3r: cut3r-synth-tiny, configuration implied)",
+    )
+    p.add_argument("--threads", type=int, default=DEFAULT_THREADS, help=THREADS_HELP)
+
+
+def _adapter(backbone: str) -> Any:
+    import memix
+
+    cls = memix.get_registries().backbones.get(backbone)
+    return cls() if isinstance(cls, type) else cls
+
+
+def resolve_backbone_weights(
+    backbone: str, config: str | None, weights: str | None
+) -> tuple[str | None, str | None]:
+    """``(weights path, note)`` for ``memix run / eval / bench / check``.
+
+    A shipped weights name (the adapter's ``named_weights``) becomes its file. Without
+    ``weights`` and ``config`` the adapter's ``default_weights`` are used (CUT3R: the trained
+    ``cut3r-synth-tiny``); without weights otherwise the model has seeded random weights and
+    the note says so. The note (or None) is for stderr.
+    """
+    adapter = _adapter(backbone)
+    resolve = getattr(adapter, "resolve_weights", lambda w: w)
+    if weights is not None:
+        return resolve(weights), None
+    default = getattr(adapter, "default_weights", None)
+    if config is None and default:
+        return resolve(default), (
+            f"note: no --weights given: backbone {backbone!r} uses its shipped trained weights "
+            f"{default!r} (pass --weights FILE for others)"
+        )
+    return None, random_weights_note(
+        backbone, config, None, tuple(getattr(adapter, "named_weights", dict)())
+    )
+
+
+def random_weights_note(
+    backbone: str, config: str | None, weights: str | None, named: tuple[str, ...] = ()
+) -> str | None:
     """The stderr note for ``memix run`` / ``eval`` without ``--weights``, else None.
 
     Without weights an adapter builds seeded random weights (for tests and speed checks), so
@@ -319,6 +390,7 @@ def random_weights_note(backbone: str, config: str | None, weights: str | None) 
     what = f"configuration {config!r}" if config else "its default configuration"
     return (
         f"note: no --weights given: backbone {backbone!r} runs {what} with seeded random "
-        "weights, so its predictions are not a reconstruction (pass --weights FILE; "
-        "`memix plugins` lists the backbones)"
+        "weights, so its predictions are not a reconstruction (pass --weights FILE"
+        + "".join(f" or --weights {n}" for n in named)
+        + "; `memix plugins` lists the backbones)"
     )

@@ -135,8 +135,12 @@ def check_adapter(
     adapter: BackboneAdapter,
     make_model: Callable[[], nn.Module],
     frames: Sequence[Any],
+    on_check: Callable[[str], None] | None = None,
 ) -> list[CheckResult]:
-    """Run every conformance check; never raises for a failing check (see ``passed``)."""
+    """Run every conformance check; never raises for a failing check (see ``passed``).
+
+    ``on_check(name)`` (optional) is called after each check, e.g. to advance a progress bar.
+    """
     from memix.attach import AlreadyAttachedError, attach
 
     if len(frames) < 2:
@@ -152,6 +156,8 @@ def check_adapter(
         except Exception as exc:  # a crashing check is a failing check
             problem = f"raised {type(exc).__name__}: {exc}"
         results.append(CheckResult(name, problem is None, problem or "ok"))
+        if on_check is not None:
+            on_check(name)
 
     with torch.no_grad():
         baseline = _run(adapter, model, frames)

@@ -58,9 +58,9 @@ def test_cli_refuses_an_empty_path(case, fragment, stream, tmp_path, monkeypatch
         "run stream": _run("", "o"),
         "run weights": _run(str(stream), "o", "--weights", ""),
         "run weights folder": _run(str(stream), "o", "--weights", str(tmp_path)),
-        "eval out": ["eval", "pose", "--policy", "cut3r", "--stream", str(stream),
+        "eval out": ["eval", "pose", "--backbone", "toy", "--policy", "cut3r", "--stream", str(stream),
                      "--frames", "2", "--out", "", "--no-plots"],
-        "bench json": ["bench", "--frames", "100", "--json", ""],
+        "bench json": ["bench", "--backbone", "toy", "--frames", "100", "--json", ""],
         "schema": ["policy", "schema", "-o", ""],
         "demo": ["demo", "--out", ""],
     }[case]  # fmt: skip

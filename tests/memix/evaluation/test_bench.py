@@ -66,7 +66,7 @@ def test_a_too_short_growth_run_is_refused_before_the_table_is_measured(
         raise AssertionError("measured before refusing --frames")
 
     monkeypatch.setattr(bench_cmd, "_child", measured)
-    argv = ["bench", "--frames", "50", "--json", str(tmp_path / "b.json")]
+    argv = ["bench", "--backbone", "toy", "--frames", "50", "--json", str(tmp_path / "b.json")]
     assert main(argv) == 2
     captured = capsys.readouterr()
     assert captured.out == ""

@@ -144,7 +144,7 @@ def test_ray_local_matches_serial(streams, reference: Path, tmp_path: Path) -> N
 def test_cli_eval(streams, tmp_path: Path) -> None:
     out = tmp_path / "cli"
     cmd = [
-        sys.executable, "-m", "memix.cli", "eval", "pose", "--policy", "cut3r",
+        sys.executable, "-m", "memix.cli", "eval", "pose", "--backbone", "toy", "--policy", "cut3r",
         "--policy", "cut3r_memix", "--stream", str(streams[0]), "--frames", "4,6",
         "--out", str(out), "--threads", "1", "--no-plots",
     ]  # fmt: skip
@@ -198,7 +198,7 @@ def test_backbone_errors_come_before_the_folder_is_bound(extra, fragment, stream
 
     monkeypatch.chdir(tmp_path)
     Path("anchor.yaml").write_text("selector: {name: bottom_k, params: {k: 3, anchor: 900}}\n")
-    argv = ["eval", "pose", "--policy", "cut3r", "--stream", str(streams[0]), "--frames", "4",
+    argv = ["eval", "pose", "--backbone", "toy", "--policy", "cut3r", "--stream", str(streams[0]), "--frames", "4",
             "--out", "o", "--no-plots", "--threads", "1"]  # fmt: skip
     assert main(argv + extra) == 2
     err = capsys.readouterr().err

@@ -12,7 +12,7 @@ from memix.cli import main
 
 
 def _argv(stream: Path, out: Path, *extra: str) -> list[str]:
-    return ["eval", "pose", "--stream", str(stream), "--frames", "4", "--out", str(out),
+    return ["eval", "pose", "--backbone", "toy", "--stream", str(stream), "--frames", "4", "--out", str(out),
             "--threads", "1", "--no-plots", *extra]  # fmt: skip
 
 

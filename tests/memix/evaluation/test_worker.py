@@ -152,7 +152,8 @@ def test_broken_ray_install_says_what_is_missing(monkeypatch) -> None:
 
 def _eval_argv(stream, out, address: str) -> list[str]:
     return [
-        "eval", "pose", "--policy", "cut3r", "--stream", str(stream), "--frames", "4",
+        "eval", "pose", "--backbone", "toy", "--policy", "cut3r", "--stream", str(stream),
+        "--frames", "4",
         "--out", str(out), "--threads", "1", "--no-plots", "--ray", address,
     ]  # fmt: skip
 

@@ -247,6 +247,14 @@ class Cut3rAdapter(BackboneAdapter):
 
         return tuple(NAMED_CONFIGS)
 
+    default_weights = "cut3r-synth-tiny"
+
+    def named_weights(self) -> dict[str, str]:
+        """The shipped weights: ``cut3r-synth-tiny`` (:mod:`memix_cut3r.named_weights`)."""
+        from .named_weights import NAMED_WEIGHTS, shipped_weights
+
+        return {name: str(shipped_weights(name)) for name in NAMED_WEIGHTS}
+
     def build(
         self, config: str | None = None, weights: str | None = None, **options: Any
     ) -> nn.Module:
@@ -256,7 +264,8 @@ class Cut3rAdapter(BackboneAdapter):
             config: a name from :meth:`configs`; default ``cut3r-512-dpt`` (or the config
                 stored in ``weights``' metadata).
             weights: a ``.safetensors`` file written by ``memix cut3r convert`` (memory-mapped,
-                strict: missing / unexpected / mis-shaped tensors are listed in the error).
+                strict: missing / unexpected / mis-shaped tensors are listed in the error), or
+                a shipped name (``cut3r-synth-tiny``, its configuration implied).
                 None → random weights (seeded by ``options['seed']``, default 0).
             options: ``encoder_rope_dtype``, ``pose_query_after_reset``, ``state_write_rule``,
                 ``seed``, ``device``.

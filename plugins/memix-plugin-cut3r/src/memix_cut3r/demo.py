@@ -36,6 +36,8 @@ import numpy as np
 from memix.atomic import atomic_path, write_text
 from memix.errors import InputError
 
+from .named_weights import shipped_weights
+
 WEIGHTS_NAME = "cut3r-synth-tiny.safetensors"
 DEFAULT_POLICIES = ("cut3r", "ttt3r", "cut3r_memix", "ttt3r_memix")
 DEMO_SEED = 7
@@ -47,19 +49,6 @@ INPUT_SIZE = 64
 """Preprocessing size for the shipped weights: 64×48 frames pass through unchanged."""
 DEPTH_ALIGN = "scale"
 """Per-sequence depth alignment of every prediction here: CUT3R's ``--align scale``."""
-
-
-def shipped_weights() -> Path:
-    """Path of the shipped weights file (package data of memix-plugin-cut3r)."""
-    from importlib.resources import files
-
-    path = Path(str(files("memix_cut3r") / "weights" / WEIGHTS_NAME))
-    if not path.is_file():
-        raise FileNotFoundError(
-            f"{path}: the shipped CUT3R weights are missing; reinstall memix-plugin-cut3r "
-            "or train them with plugins/memix-plugin-cut3r/training/train.py"
-        )
-    return path
 
 
 @dataclass

@@ -10,6 +10,7 @@ import torch
 
 from .checkpoint import CheckpointError, config_from_file, load_safetensors
 from .model import Cut3rConfig, Cut3rModel, get_config
+from .named_weights import resolve_weights
 
 DEFAULT_CONFIG = "cut3r-512-dpt"
 
@@ -48,13 +49,15 @@ def build_model(
     Args:
         config: a named configuration, a :class:`Cut3rConfig`, or None (the configuration in
             ``weights``' metadata, else ``cut3r-512-dpt``).
-        weights: a safetensors file (strictly checked; memory-mapped); None → random weights.
+        weights: a safetensors file (strictly checked; memory-mapped) or a shipped name
+            (``cut3r-synth-tiny``, :mod:`memix_cut3r.named_weights`); None → random weights.
         seed: seed of the random weights.
         device: where to put the model.
         options: ``encoder_rope_dtype`` ('float16' official / 'float32' MeMix),
             ``pose_query_after_reset`` ('retriever' / 'pose_token'), ``state_write_rule``
             ('masked' / 'ttsa3r').
     """
+    weights = resolve_weights(weights)
     unknown = sorted(set(options) - set(_OPTION_KEYS))
     if unknown:
         raise TypeError(f"unknown build options {unknown}; valid: {list(_OPTION_KEYS)}")

@@ -284,8 +284,34 @@ NAMED_CONFIGS: dict[str, dict[str, Any]] = {
         local_mem_size=64,
         head_type="linear",
     ),
+    # The shipped trained model's architecture (memix_cut3r.named_weights); its weights file
+    # stores the same configuration, so --config and --weights cut3r-synth-tiny agree.
+    "cut3r-synth-tiny": dict(
+        output_mode="pts3d+pose",
+        head_type="linear",
+        freeze="none",
+        ray_enc_depth=1,
+        state_size=64,
+        local_mem_size=16,
+        state_pe="2d",
+        state_dec_num_heads=4,
+        rgb_head=False,
+        pose_head=True,
+        img_size=(48, 64),
+        patch_size=8,
+        enc_embed_dim=192,
+        enc_depth=6,
+        enc_num_heads=6,
+        dec_embed_dim=64,
+        dec_depth=4,
+        dec_num_heads=4,
+        pos_embed="RoPE100",
+        landscape_only=False,
+        encoder_rope_dtype="float32",
+    ),
 }
-"""Named configurations. The tiny ones follow the oracle fixtures' ``model_config``."""
+"""Named configurations. The tiny ones follow the oracle fixtures' ``model_config``;
+``cut3r-synth-tiny`` is the architecture of the shipped trained weights of that name."""
 
 PREPROCESS_SIZE: dict[str, int] = {
     "cut3r-224-linear": 224,
@@ -293,6 +319,7 @@ PREPROCESS_SIZE: dict[str, int] = {
     "cut3r-tiny-224linear": 224,
     "cut3r-tiny-512dpt": 512,
     "cut3r-mini": 224,
+    "cut3r-synth-tiny": 64,
 }
 """The official demo's ``size`` argument used to preprocess images for each configuration."""
 
