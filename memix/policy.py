@@ -420,6 +420,7 @@ def build_components(
                 source="<policy>",
             ) from exc
     _check_anchor(policy, built)
+    _check_k(policy, built)
     return Components(**built)
 
 
@@ -432,6 +433,28 @@ def _check_anchor(policy: UpdatePolicy, built: dict[str, Any]) -> None:
             f"<policy>: selector.params.anchor: anchor {anchor} is out of range: partition "
             f"{policy.partition.name!r} gives {patches} patches on this backbone (valid anchors "
             f"0..{patches - 1})",
+            source="<policy>",
+        )
+
+
+def _check_k(policy: UpdatePolicy, built: dict[str, Any]) -> None:
+    """An int ``k`` (a patch count) must not exceed the patches the selector may write (the
+    partition's, less an anchor): a larger count used to mean "write all" silently, which is
+    plain CUT3R under a MeMix name. Fractions and ratios always fit."""
+    params = getattr(built["selector"], "params", None)
+    k = getattr(params, "k", None)
+    patches = getattr(built["partition"], "num_patches", None)
+    if not isinstance(k, int) or isinstance(k, bool) or not isinstance(patches, int):
+        return
+    anchor = getattr(params, "anchor", None)
+    eligible = patches - (anchor is not None)
+    if k > eligible:
+        without = f", less the anchor {anchor}" if anchor is not None else ""
+        raise PolicyError(
+            f"<policy>: selector.params.k: k {k} is out of range: partition "
+            f"{policy.partition.name!r} gives {patches} patches on this backbone{without} "
+            f"(valid int k 0..{eligible}; a fraction like 0.9 or a ratio like '708/768' "
+            "scales with the patches)",
             source="<policy>",
         )
 

@@ -4,7 +4,9 @@ A selector maps patch scores [B, P] to a write mask BoolTensor [B, P] (True = wr
 batch item independently, with tensor ops only (no Python loop over patches).
 
 ``k`` (k-selectors) is one of
-  * an int ≥ 0: a count (0 → nothing written, ≥ eligible patches → all eligible written);
+  * an int ≥ 0: a count (0 → nothing written); a policy whose int k exceeds the eligible
+    patches is refused when it is built for a backbone (:func:`memix.policy.build_components`),
+    while the selector itself, called directly, writes all eligible patches for such a k;
   * a float in (0, 1]: a fraction of P, count = round(k·P);
   * a string ``"a/b"`` with 0 ≤ a ≤ b, b > 0: a ratio, count = round(a·P/b) (``"708/768"`` →
     708 at P = 768, 52 at P = 56).

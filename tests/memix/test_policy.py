@@ -492,3 +492,23 @@ def test_per_layer_with_a_decoded_token_score_is_refused_at_validation(tmp_path,
     # a selector that never reads the scores makes the pair harmless
     ok = text.replace("bottom_k", "random_k")
     assert load_policy(ok, registries=regs).writer.name == "per_layer"
+
+
+def test_an_int_k_beyond_the_patches_fails_when_built_like_an_anchor(regs):
+    spec = StateSpec(num_tokens=12, dim=4, num_layers=1, grid=(3, 4), num_prefix_keys=1)
+    fits = load_policy("selector: {name: bottom_k, params: {k: 12}}\n", registries=regs)
+    assert build_components(fits, spec, regs).selector.params.k == 12  # all 12: allowed
+    many = load_policy("selector: {name: bottom_k, params: {k: 13}}\n", registries=regs)
+    with pytest.raises(PolicyError) as exc:
+        build_components(many, spec, regs)
+    assert str(exc.value).startswith(
+        "<policy>: selector.params.k: k 13 is out of range: partition 'contiguous' gives 12 "
+        "patches on this backbone (valid int k 0..12;"
+    )
+    anchored = load_policy(
+        "selector: {name: top_k, params: {k: 12, anchor: 0}}\n", registries=regs
+    )
+    with pytest.raises(PolicyError, match=r"less the anchor 0 \(valid int k 0\.\.11;"):
+        build_components(anchored, spec, regs)
+    ratio = load_policy("selector: {name: bottom_k, params: {k: '12/12'}}\n", registries=regs)
+    assert build_components(ratio, spec, regs).selector.params.k == "12/12"

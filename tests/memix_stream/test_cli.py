@@ -70,7 +70,7 @@ def test_synth_info_convert(tmp_path, capsys):
 
 
 def test_info_on_a_file_without_images(capsys):
-    talker = Path(__file__).resolve().parents[2] / ".." / "shared" / "mcap" / "talker.mcap"
+    talker = Path(__file__).resolve().parents[1] / "data" / "mcap" / "talker.mcap"
     assert _run(["stream", "info", str(talker)]) == 2
     out = capsys.readouterr().out
     assert "/rosout" in out and "no image topic" in out

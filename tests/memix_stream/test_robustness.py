@@ -12,7 +12,7 @@ from memix_stream.mcap_io import McapFile
 
 from .conftest import random_frames
 
-SHARED = Path(__file__).resolve().parents[2] / ".." / "shared" / "mcap"  # shared/ beside the repo
+SHARED = Path(__file__).resolve().parents[1] / "data" / "mcap"  # real rosbag2 files, README there
 
 
 def _write(path, n=8, **kw):
@@ -170,7 +170,9 @@ def test_real_files_scan_and_summary_agree():
     from memix_stream.mcap_index import _scan
     from memix_stream.mcap_records import McapIndex
 
-    for p in sorted(SHARED.glob("*.mcap")):
+    files = sorted(SHARED.glob("*.mcap"))
+    assert len(files) == 5, f"{SHARED}: expected the five rosbag2 files"
+    for p in files:
         with McapFile(p) as mf, open(p, "rb") as f:
             scanned = McapIndex(path=str(p), size=mf.index.size)
             f.seek(8)

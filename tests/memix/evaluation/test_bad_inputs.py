@@ -377,7 +377,7 @@ def test_eval_recon_crop_flag_refuses_a_non_integer(capsys) -> None:
 @pytest.mark.parametrize(
     ("extra", "fragment"),
     [
-        (["--size", "64"], "--size '64': expected WIDTHxHEIGHT in pixels, e.g. 64x48"),
+        (["--size", "64"], "--size '64': expected WIDTHxHEIGHT in pixels, width first, e.g. 64x48"),
         (["--bases", "cut4r"], "no policy file or preset named 'cut4r'. Did you mean 'cut3r'?"),
         (["--fps-frames", "0"], "--fps-frames must be ≥ 1, got 0"),
         (["--stream", "/nonexistent/s.mcap"], "--stream /nonexistent/s.mcap: no such file"),
@@ -408,7 +408,7 @@ def test_eval_recomputes_a_policy_whose_file_changed(streams, tmp_path) -> None:
     first = json.loads(job.read_text())
     run_eval(policies=[str(policy)], log=said.append, **kw)
     assert said[-2] == "0 task(s) run, 1 already complete"  # unchanged: reused
-    policy.write_text("selector: {name: bottom_k, params: {k: 30}}\n")
+    policy.write_text("selector: {name: bottom_k, params: {k: 10}}\n")
     run_eval(policies=[str(policy)], log=said.append, **kw)
     second = json.loads(job.read_text())
     assert said[-2] == "1 task(s) run, 0 already complete"  # edited: recomputed
