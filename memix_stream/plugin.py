@@ -51,9 +51,9 @@ def _info(args: argparse.Namespace) -> int:
     topics = {f"{role}_topic": getattr(args, f"{role}_topic") for role in TOPIC_ROLES}
     try:
         d = describe(args.file, **topics)
-    except StreamError as exc:
-        print(f"memix stream info: {exc}", file=sys.stderr)
-        return 1
+    except StreamError as exc:  # the CLI's one error form: "memix: error: …", exit 2
+        print(f"memix: error: {exc}", file=sys.stderr)
+        return 2
     print(json.dumps(d, indent=2) if args.json else format_text(d))
     return 0 if d.get("stream") is not None else 2
 
@@ -115,17 +115,28 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
         )
     i.set_defaults(func=_info)
 
-    s = sub.add_parser("synth", help="render a procedural scene with exact depth and poses")
-    s.add_argument("out", help="output .mcap")
-    s.add_argument("--frames", type=int, required=True)
-    s.add_argument("--width", type=int, default=64)
-    s.add_argument("--height", type=int, default=48)
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--fps", type=float, default=30.0)
+    s = sub.add_parser(
+        "synth",
+        help="render a procedural scene with exact depth and poses",
+        description="Render a procedural room (walls, boxes, spheres; one scene per seed) seen by a moving camera, "
+        "with exact depth, camera-to-world poses and intrinsics, into a memix stream.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    s.add_argument("out", help="output .mcap (written atomically)")
+    s.add_argument("--frames", type=int, required=True, help="number of frames (required)")
+    s.add_argument("--width", type=int, default=64, help="image width in pixels")
+    s.add_argument("--height", type=int, default=48, help="image height in pixels")
+    s.add_argument("--seed", type=int, default=0, help="scene and trajectory seed")
+    s.add_argument("--fps", type=float, default=30.0, help="frame rate of the timestamps")
     s.add_argument(
         "--revisits", action="store_true", help="closed-loop trajectory, viewpoints repeat"
     )
-    s.add_argument("--image-format", choices=("raw", "png", "jpeg"), default="raw")
+    s.add_argument(
+        "--image-format",
+        choices=("raw", "png", "jpeg"),
+        default="raw",
+        help="how images are stored (raw: lossless, png: lossless compressed, jpeg: lossy)",
+    )
     s.set_defaults(func=_synth)
 
 

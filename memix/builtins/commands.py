@@ -211,8 +211,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     if args.list:
         demos = get_registries().demos
-        for name in demo_names():
-            print(f"{name:<16} (from {demos.origin(name)})")
+        for i, name in enumerate(demo_names()):  # the first is what `memix demo` runs
+            mark = "  [default]" if i == 0 else ""
+            print(f"{name:<16} (from {demos.origin(name)}){mark}")
         return 0
     if not args.out:  # Path("") is the current folder
         from memix.errors import MemixError

@@ -31,6 +31,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from memix.cli_text import plain_doc
 from memix.errors import InputError
 from memix.evaluation.procmem import peak_rss_bytes, reset_peak_rss
 
@@ -48,7 +49,7 @@ def add_bench_parser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "bench",
         help="fps and peak memory per policy, and memory vs stream length",
-        description=__doc__,
+        description=plain_doc(__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_backbone_arguments(p)

@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from memix.cli_text import plain_doc
 from memix.errors import InputError
 from memix.evaluation.jobs import (
     EvalSettings,
@@ -77,7 +78,7 @@ def add_eval_parser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "eval",
         help="evaluate policies on streams (pose / depth / recon) and write a report",
-        description=__doc__,
+        description=plain_doc(__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("task", choices=[*TASKS, "all"], help="which protocol(s) to score")

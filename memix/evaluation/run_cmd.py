@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from memix.atomic import atomic_path, write_json
+from memix.cli_text import plain_doc
 from memix.errors import InputError
 from memix.evaluation.jobs import file_fingerprint, json_fingerprint, weights_fingerprint
 from memix.evaluation.run_outputs import Segment, assemble, k_at_prediction, select_points
@@ -55,7 +56,7 @@ def add_run_parser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "run",
         help="run a backbone with a policy over a stream (MCAP, PLY, TUM outputs)",
-        description=__doc__,
+        description=plain_doc(__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_backbone_arguments(p)

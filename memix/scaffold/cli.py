@@ -14,9 +14,9 @@ def run(args: argparse.Namespace) -> int:
     target = generate_plugin(args.name, args.dir)
     print(f"wrote {target}")
     print("next steps:")
-    print(f"  pip install -e {target}")
-    print(f"  memix plugins            # lists backbone {args.name!r}")
-    print(f"  pytest {target}/tests     # check_adapter on the stand-in model")
+    print(f'  pip install -e "{target}[dev]"   # the plugin, and pytest for its tests')
+    print(f"  memix plugins                      # lists backbone {args.name!r}")
+    print(f"  python -m pytest {target}/tests    # check_adapter on the stand-in model")
     print(f"  then edit {target}/src/memix_{args.name}/adapter.py for your model")
     return 0
 

@@ -62,7 +62,8 @@ def test_existing_target_is_refused(tmp_path: Path) -> None:
 
 def test_cli_writes_the_skeleton(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["new-plugin", "mymodel", "--dir", str(tmp_path)]) == 0
-    assert "pip install -e" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "pip install -e" in out and "[dev]" in out and "python -m pytest" in out
     assert (tmp_path / "memix-plugin-mymodel/src/memix_mymodel/adapter.py").is_file()
     assert main(["new-plugin", "mymodel", "--dir", str(tmp_path)]) == 2  # exists: user error
 
