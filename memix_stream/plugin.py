@@ -33,11 +33,20 @@ def _convert(args: argparse.Namespace) -> int:
     }
     if args.fps is not None:
         opts["fps"] = args.fps
+    from memix.progress import progress_bar
+    from memix_stream.recorder import Recorder
+
+    bar = progress_bar(desc=f"convert {args.dataset}", enabled=not args.no_progress)
+    token = Recorder.frame_listener.set(lambda: bar.update(1))
     try:
         n = convert(args.dataset, args.src, args.out, **opts)
     except (StreamError, ValueError, OSError) as exc:
+        bar.close()
         print(f"memix stream convert: {exc}", file=sys.stderr)
         return 1
+    finally:
+        Recorder.frame_listener.reset(token)
+    bar.close()
     print(f"wrote {args.out}: {n} frames from {args.dataset} {args.src}")
     return 0
 
@@ -100,6 +109,11 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     c.add_argument("--sequence", help="kitti gathered layout: which drive directory")
     c.add_argument("--subset", help="scannet eval layout: N of color_N/depth_N/pose_N.txt")
     c.add_argument("--depth", help="kitti raw layout: directory of annotated depth PNGs")
+    c.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no progress bar (it is also off when stderr is not a terminal)",
+    )
     c.set_defaults(func=_convert)
 
     i = sub.add_parser(
@@ -118,8 +132,9 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     s = sub.add_parser(
         "synth",
         help="render a procedural scene with exact depth and poses",
-        description="Render a procedural room (walls, boxes, spheres; one scene per seed) seen by a moving camera, "
-        "with exact depth, camera-to-world poses and intrinsics, into a memix stream.",
+        description="Render a procedural room (walls, boxes, spheres; one scene per seed) seen "
+        "by a moving camera, with exact depth, camera-to-world poses and intrinsics, into a "
+        "memix stream.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     s.add_argument("out", help="output .mcap (written atomically)")

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextvars
 import io
 import os
 import tempfile
+from collections.abc import Callable
 from typing import Any, BinaryIO
 
 import numpy as np
@@ -293,6 +295,12 @@ class Recorder:
         topic, schema, msg = self._pose_msg(t, pose)
         self._put(topic, schema, t, msg)
 
+    frame_listener: contextvars.ContextVar[Callable[[], None] | None] = contextvars.ContextVar(
+        "memix_stream_frame_listener", default=None
+    )
+    """Called (no arguments) after every frame :meth:`add_frame` writes, by any recorder in
+    this context: how ``memix stream convert`` shows progress without touching converters."""
+
     def add_frame(
         self,
         timestamp_ns: int,
@@ -329,6 +337,9 @@ class Recorder:
         for topic, schema, data in msgs:
             self._put(topic, schema, t, data)
         self._n += 1
+        listener = Recorder.frame_listener.get()
+        if listener is not None:
+            listener()
 
     def add(self, frame: Any) -> None:
         """Append a :class:`memix_stream.Frame` (its timestamp, image, depth, intrinsics, pose)."""

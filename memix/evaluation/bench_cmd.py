@@ -3,13 +3,13 @@
 Two parts, each policy measured in a **fresh child process** (so one measurement's allocations
 cannot leak into the next):
 
-1. **Speed and memory** (paper Table 5 layout): for each base rule (``cut3r``, ``ttt3r``,
-   ``ttsa3r``) and its MeMix variant (``<base>_memix``), frames per second over ``--fps-frames``
+1. **Speed and memory** (paper Table 5 layout): for each base rule (``--bases``, default
+   ``cut3r,ttt3r``; also ``ttsa3r``) and its MeMix variant (``<base>_memix``), frames per second over ``--fps-frames``
    frames after ``--warmup`` frames (median of ``--repeats`` runs, base and variant
    interleaved so that load changes on a shared machine hit both), and the peak memory of the
    streaming loop.
 2. **Memory against stream length**: one policy (``--growth-policy``, default ``ttt3r_memix``)
-   streams ``--frames`` frames (≥ 2000 by default); peak memory is read at frames 100, 200, 500,
+   streams ``--frames`` frames (default 200; 2000 for the paper's check); peak memory is read at frames 100, 200, 500,
    1000, 2000, … The last line printed is ``memory_growth: <peak at the last frame / peak at 100>``.
 
 Peak memory: on CUDA ``torch.cuda.max_memory_allocated`` (reset after warm-up); on CPU the
@@ -17,7 +17,11 @@ process's peak resident set (``VmHWM`` from ``/proc/self/status``, reset after w
 5 to ``/proc/self/clear_refs``), which includes the interpreter and libraries, so the growth ratio
 catches per-frame retention (e.g. keeping every frame's state) rather than measuring small
 constant working sets. Predictions are discarded as they come; frames are synthetic RGB at
-``--size`` (default 64x48) unless ``--stream`` is given.
+``--size`` (default 64x48, WIDTHxHEIGHT) unless ``--stream`` is given.
+
+Defaults: ``--backbone cut3r`` with its shipped trained weights (``cut3r-synth-tiny``), one torch
+thread per child (``--threads``), 30 timed frames after 3 warm-up frames, 3 repeats: a few
+minutes on a laptop CPU. A progress bar counts the child runs (off under ``--no-progress``).
 """
 
 from __future__ import annotations
@@ -92,6 +96,11 @@ def add_bench_parser(subparsers: Any) -> None:
     p.add_argument("--growth-policy", default="ttt3r_memix", help="policy of the memory run")
     p.add_argument("--skip-table", action="store_true", help="only the memory-vs-length run")
     p.add_argument("--json", default=None, help="also write the results to this JSON file")
+    p.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no progress bar (it is also off when stderr is not a terminal)",
+    )
     p.add_argument("--child", default=None, help=argparse.SUPPRESS)
     p.set_defaults(func=bench_main)
 
@@ -305,6 +314,32 @@ def bench_main(args: argparse.Namespace) -> int:
         "threads": args.threads,
     }
     model = _model_words(args.config, given, args.weights)
+    from memix.progress import progress_bar
+
+    bases = [] if args.skip_table else [b for b in args.bases.split(",") if b]
+    bar = progress_bar(
+        len(bases) * 2 * max(1, args.repeats) + 1,
+        desc="bench",
+        unit="run",
+        enabled=not args.no_progress,
+    )
+    try:
+        return _bench(args, results, model, bases, bar)
+    finally:
+        bar.close()
+
+
+def _bench(
+    args: argparse.Namespace, results: dict[str, Any], model: str, bases: list[str], bar: Any
+) -> int:
+    """The table and the memory run (``bar`` advances once per child process)."""
+
+    def child(policy: str, frames: int, checkpoints: tuple[int, ...]) -> dict[str, Any]:
+        bar.set_postfix_str(policy)
+        out = _child(args, policy, frames, checkpoints)
+        bar.update(1)
+        return out
+
     if not args.skip_table:
         rows = []
         print(
@@ -317,11 +352,11 @@ def bench_main(args: argparse.Namespace) -> int:
         )
         print("| Method | FPS | Peak mem (MB) | +MeMix FPS | +MeMix peak (MB) | ΔFPS | Δmem |")
         print("|---|---|---|---|---|---|---|")
-        for base in [b for b in args.bases.split(",") if b]:
+        for base in bases:
             runs_a, runs_m = [], []
             for _ in range(max(1, args.repeats)):
-                runs_a.append(_child(args, base, args.fps_frames, ()))
-                runs_m.append(_child(args, f"{base}_memix", args.fps_frames, ()))
+                runs_a.append(child(base, args.fps_frames, ()))
+                runs_m.append(child(f"{base}_memix", args.fps_frames, ()))
             a, m = _median_run(runs_a), _median_run(runs_m)
             d_fps = (m["fps"] - a["fps"]) / a["fps"] * 100
             d_mem = (m["peak_bytes"] - a["peak_bytes"]) / a["peak_bytes"] * 100
@@ -335,7 +370,7 @@ def bench_main(args: argparse.Namespace) -> int:
     checks = tuple(c for c in CHECKPOINTS if c <= args.frames)
     if args.frames not in checks:
         checks = (*checks, args.frames)
-    g = _child(args, args.growth_policy, args.frames, checks)
+    g = child(args.growth_policy, args.frames, checks)
     results["growth"] = g
     print(f"# memory vs stream length ({args.growth_policy}, {g['memory_kind']}):")
     for k, v in g["checkpoints"].items():

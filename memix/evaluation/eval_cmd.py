@@ -160,6 +160,11 @@ def add_eval_parser(subparsers: Any) -> None:
     )
     p.add_argument("--title", default="memix evaluation", help="report title")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no progress bars (they are also off when stderr is not a terminal)",
+    )
     p.set_defaults(func=eval_main)
 
 
@@ -183,6 +188,7 @@ def run_eval(
     threads: int | None = 1,
     streamer_options: dict[str, Any] | None = None,
     log: Any = None,
+    progress: bool = True,
 ) -> dict[str, Any]:
     """Python entry point of ``memix eval`` (see module docstring); returns the table."""
     import memix
@@ -271,6 +277,7 @@ def run_eval(
         workers=workers,
         ray_address=ray_address,
         progress=say,
+        bars=progress,
     )
     say(f"{n_run} task(s) run, {len(task_list) - n_run} already complete")
     wanted = {
@@ -388,5 +395,6 @@ def eval_main(args: argparse.Namespace) -> int:
         device=args.device,
         threads=args.threads,
         streamer_options=parse_options(args.streamer_opt),
+        progress=not args.no_progress,
     )
     return 0 if table else 1

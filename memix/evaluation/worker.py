@@ -22,8 +22,13 @@ from memix.evaluation.jobs import Task
 __all__ = ["execute", "run_task"]
 
 
-def run_task(task: Task, frames: tuple[int, ...] | None = None) -> list[dict[str, Any]]:
-    """Run ``task`` over ``max(frames)`` frames and score each prefix in ``frames``.
+def run_task(
+    task: Task,
+    frames: tuple[int, ...] | None = None,
+    on_frame: Callable[[], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Run ``task`` over ``max(frames)`` frames and score each prefix in ``frames``
+    (``on_frame()``, optional, after each frame: a progress bar).
 
     Returns one JSON-ready result dict per prefix (keys ``policy``, ``stream``, ``frames``,
     ``metrics``, ``write_counts``, ``timing``, …). Raises ``ValueError`` when the stream is
@@ -71,6 +76,8 @@ def run_task(task: Task, frames: tuple[int, ...] | None = None) -> list[dict[str
             gt_k.append(fr.intrinsics)
             if fr.index + 1 in wanted:
                 counts_at[fr.index + 1] = run.write_counts().tolist()
+            if on_frame is not None:
+                on_frame()
         elapsed = time.perf_counter() - t0
     finally:
         run.close()
@@ -181,6 +188,7 @@ def execute(
     workers: int = 1,
     ray_address: str | None = None,
     progress: Callable[[str], None] | None = None,
+    bars: bool = False,
 ) -> int:
     """Run every task that still has missing prefixes; call ``on_result`` for each job result.
 
@@ -191,6 +199,9 @@ def execute(
         workers: processes for a local pool (1: run in this process).
         ray_address: run on Ray instead (``"local"`` starts a local instance, otherwise passed
             to ``ray.init(address=...)``).
+        progress: receives one line per finished job (used when ``bars`` are not shown).
+        bars: show progress bars (:func:`memix.progress.progress_bar`, only on a terminal):
+            overall jobs with ETA, and the running job's frames when jobs run in this process.
 
     Returns:
         The number of tasks run.
@@ -202,16 +213,33 @@ def execute(
     """
     todo = [(t, missing(t)) for t in tasks]
     todo = [(t, m) for t, m in todo if m]
+    from memix.progress import progress_bar, shown
+
     say = progress or (lambda _msg: None)
-    for result_list in _dispatch(todo, workers, ray_address):
-        for r in result_list:
-            on_result(r)
-            say(f"done {r['policy']} on {r['stream']} @ {r['frames']} frames")
+    drawn = shown(bars)
+    overall = progress_bar(len(todo), desc="eval jobs", unit="job", enabled=bars, position=0)
+    job_bar = None
+    if drawn and workers <= 1 and ray_address is None:
+        job_bar = progress_bar(None, desc="job", enabled=bars, position=1, leave=False)
+    try:
+        for result_list in _dispatch(todo, workers, ray_address, job_bar):
+            for r in result_list:
+                on_result(r)
+                if not drawn:
+                    say(f"done {r['policy']} on {r['stream']} @ {r['frames']} frames")
+            overall.update(1)
+    finally:
+        if job_bar is not None:
+            job_bar.close()
+        overall.close()
     return len(todo)
 
 
 def _dispatch(
-    todo: list[tuple[Task, tuple[int, ...]]], workers: int, ray_address: str | None
+    todo: list[tuple[Task, tuple[int, ...]]],
+    workers: int,
+    ray_address: str | None,
+    job_bar: Any = None,
 ) -> Iterator[list[dict[str, Any]]]:
     if not todo:
         return
@@ -219,7 +247,12 @@ def _dispatch(
         yield from _dispatch_ray(todo, ray_address)
     elif workers <= 1:
         for task, frames in todo:
-            yield run_task(task, frames)
+            on_frame = None
+            if job_bar is not None:
+                job_bar.reset(total=max(frames))
+                job_bar.set_description(f"{task.policy_label} on {task.stream_label}")
+                on_frame = lambda: job_bar.update(1)  # noqa: E731
+            yield run_task(task, frames, on_frame)
     else:
         import multiprocessing as mp
 
