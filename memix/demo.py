@@ -25,11 +25,15 @@ class DemoOptions:
             refuses its options before writing anything there).
         frames: stream length; ``None`` lets the demo choose its default.
         seed: seed of everything random in the demo (the synthetic stream included).
+        threads: torch threads (``memix demo --threads``, default 1 as for run / eval / bench).
+        progress: progress bars on stderr (off under ``--no-progress``; only on a terminal).
     """
 
     out_dir: Path
     frames: int | None = None
     seed: int = 0
+    threads: int = 1
+    progress: bool = True
 
 
 def demo_names() -> list[str]:

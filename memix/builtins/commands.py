@@ -54,6 +54,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     d.add_argument(
         "--out", metavar="DIR", default="memix-demo", help="output folder (default ./memix-demo)"
     )
+    d.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads (default 1, as for run / eval / bench: small models run fastest "
+        "single-threaded)",
+    )
+    d.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no progress bars (they are also off when stderr is not a terminal)",
+    )
     d.set_defaults(func=cmd_demo)
 
 
@@ -221,5 +233,15 @@ def cmd_demo(args: argparse.Namespace) -> int:
         raise MemixError(
             "memix demo: --out: empty path; give an output folder ('.' for the current one)"
         )
-    options = DemoOptions(out_dir=Path(args.out), frames=args.frames, seed=args.seed)
+    if args.threads < 1:
+        from memix.errors import MemixError
+
+        raise MemixError(f"memix demo: --threads must be at least 1, got {args.threads}")
+    options = DemoOptions(
+        out_dir=Path(args.out),
+        frames=args.frames,
+        seed=args.seed,
+        threads=args.threads,
+        progress=not args.no_progress,
+    )
     return run_demo(args.name, options)

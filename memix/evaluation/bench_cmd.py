@@ -4,13 +4,14 @@ Two parts, each policy measured in a **fresh child process** (so one measurement
 cannot leak into the next):
 
 1. **Speed and memory** (paper Table 5 layout): for each base rule (``--bases``, default
-   ``cut3r,ttt3r``; also ``ttsa3r``) and its MeMix variant (``<base>_memix``), frames per second over ``--fps-frames``
-   frames after ``--warmup`` frames (median of ``--repeats`` runs, base and variant
-   interleaved so that load changes on a shared machine hit both), and the peak memory of the
-   streaming loop.
+   ``cut3r,ttt3r``; also ``ttsa3r``) and its MeMix variant (``<base>_memix``), frames per
+   second over ``--fps-frames`` frames after ``--warmup`` frames (median of ``--repeats``
+   runs, base and variant interleaved so that load changes on a shared machine hit both), and
+   the peak memory of the streaming loop.
 2. **Memory against stream length**: one policy (``--growth-policy``, default ``ttt3r_memix``)
-   streams ``--frames`` frames (default 200; 2000 for the paper's check); peak memory is read at frames 100, 200, 500,
-   1000, 2000, … The last line printed is ``memory_growth: <peak at the last frame / peak at 100>``.
+   streams ``--frames`` frames (default 200; 2000 for the paper's check); peak memory is read
+   at frames 100, 200, 500, 1000, 2000, … The last line printed is
+   ``memory_growth: <peak at the last frame / peak at 100>``.
 
 Peak memory: on CUDA ``torch.cuda.max_memory_allocated`` (reset after warm-up); on CPU the
 process's peak resident set (``VmHWM`` from ``/proc/self/status``, reset after warm-up by writing

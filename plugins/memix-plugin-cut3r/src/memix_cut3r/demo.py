@@ -7,12 +7,13 @@ used scene seeds ≥ 10 000; the demo and the tests use seeds below that, so eve
 here is unseen.
 
 :func:`run_demo` renders one stream, runs each policy (default ``cut3r``, ``ttt3r``,
-``cut3r_memix``, ``ttt3r_memix``) over it frame by frame, prints the comparison table
-(ATE and RPE after Sim(3) alignment, Abs Rel and δ<1.25 with one scale per sequence,
-frames per second), and writes into ``out_dir``: ``results.json``, ``table.md``,
-``trajectories.png`` (aligned camera paths and per-frame depth error), one
-``recon_<policy>.ply`` per policy and ``recon_gt.ply`` (points in the first camera's
-frame, metres; predictions scaled by their per-sequence depth scale).
+``cut3r_memix``, ``ttt3r_memix`` and the never-write control ``ttt3r_memix_no_update``) over
+it frame by frame, prints the comparison table (ATE and RPE after Sim(3) alignment, Abs Rel
+and δ<1.25 with one scale per sequence, frames per second), and writes into ``out_dir``:
+``results.json``, ``table.md``, the plots of :mod:`memix_cut3r.demo_plots`
+(``trajectories.png``, ``errors_per_frame.png``, ``write_counts.png``,
+``writes_over_time.png``), one ``recon_<policy>.ply`` per policy and ``recon_gt.ply`` (points
+in the first camera's frame, metres; predictions scaled by their per-sequence depth scale).
 
 The per-sequence depth scale is CUT3R's video-depth protocol (``--align scale``, also
 ``memix eval``'s default): the IRLS L1 fit of ``memix.metrics.fit_l1_scale``. The
@@ -33,13 +34,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from memix.atomic import atomic_path, write_text
+from memix.atomic import write_text
 from memix.errors import InputError
 
 from .named_weights import shipped_weights
 
 WEIGHTS_NAME = "cut3r-synth-tiny.safetensors"
-DEFAULT_POLICIES = ("cut3r", "ttt3r", "cut3r_memix", "ttt3r_memix")
+NEVER_WRITE = "ttt3r_memix_no_update"
+"""The never-write control: selector ``none``, so the state stays at its initial value; its row
+shows how much the stream's memory matters at all."""
+DEFAULT_POLICIES = ("cut3r", "ttt3r", "cut3r_memix", "ttt3r_memix", NEVER_WRITE)
 DEMO_SEED = 7
 """Scene seed of the demo stream (held out: training used seeds ≥ 10 000)."""
 DEMO_FRAMES = 32
@@ -82,7 +86,9 @@ def held_out_stream(frames: int, seed: int = DEMO_SEED, revisits: bool = False) 
 @dataclass
 class PolicyOutput:
     """Per-frame predictions of one run: depth [T, H, W], poses [T, 4, 4] (camera-to-world,
-    world = first camera), world points [T, H, W, 3], confidence [T, H, W], seconds."""
+    world = first camera), world points [T, H, W, 3], confidence [T, H, W], seconds; and what
+    the rule wrote: gates [T, S] (G = M ⊙ β per frame and state token) and write_counts [S]
+    (frames in which each token's mask was set)."""
 
     policy: str
     depth: np.ndarray
@@ -90,6 +96,8 @@ class PolicyOutput:
     world: np.ndarray
     conf: np.ndarray
     seconds: float
+    gates: np.ndarray | None = None
+    write_counts: np.ndarray | None = None
 
     @property
     def fps(self) -> float:
@@ -105,11 +113,16 @@ def load_model(weights: str | Path | None = None) -> tuple[Any, Any]:
     return adapter, model
 
 
-def run_policy(adapter: Any, model: Any, policy: str, rgb: np.ndarray) -> PolicyOutput:
-    """Stream ``rgb`` [T, H, W, 3] through ``model`` with ``policy`` attached (then detached)."""
+def run_policy(
+    adapter: Any, model: Any, policy: str, rgb: np.ndarray, progress: bool = False
+) -> PolicyOutput:
+    """Stream ``rgb`` [T, H, W, 3] through ``model`` with ``policy`` attached (then detached);
+    ``progress``: a frame bar for this policy (on a terminal only)."""
     import torch
+    from memix.progress import progress_bar
 
-    depth, poses, world, conf = [], [], [], []
+    depth, poses, world, conf, gates = [], [], [], [], []
+    bar = progress_bar(len(rgb), desc=policy, enabled=progress, leave=False)
     with adapter.streamer(model, policy, size=INPUT_SIZE) as st, torch.inference_mode():
         t0 = time.perf_counter()
         for img in rgb:
@@ -118,9 +131,20 @@ def run_policy(adapter: Any, model: Any, policy: str, rgb: np.ndarray) -> Policy
             poses.append(p.camera_pose)
             world.append(p.pts3d_world)
             conf.append(p.conf)
+            gates.append(st.session.last_step.gate.reshape(-1, st.session.spec.num_tokens)[0])
+            bar.update(1)
         dt = time.perf_counter() - t0
+        counts = st.session.diagnostics.write_counts.detach().cpu().numpy().astype(np.int64)
+    bar.close()
     return PolicyOutput(
-        policy, np.stack(depth), np.stack(poses), np.stack(world), np.stack(conf), dt
+        policy,
+        np.stack(depth),
+        np.stack(poses),
+        np.stack(world),
+        np.stack(conf),
+        dt,
+        gates=torch.stack(gates).float().cpu().numpy(),
+        write_counts=counts.reshape(-1),
     )
 
 
@@ -168,8 +192,9 @@ def format_table(rows: dict[str, dict[str, float]], base: dict[str, float] | Non
     head = "| policy | ATE (m) | RPE trans (m) | RPE rot (°) | Abs Rel | δ<1.25 | fps |"
     lines = [head, "|" + "---|" * 7]
     for name, r in rows.items():
+        shown = f"{name} (control: never writes the state)" if name == NEVER_WRITE else name
         lines.append(
-            f"| {name} | {r['ate']:.4f} | {r['rpe_trans']:.4f} | {r['rpe_rot_deg']:.3f} | "
+            f"| {shown} | {r['ate']:.4f} | {r['rpe_trans']:.4f} | {r['rpe_rot_deg']:.3f} | "
             f"{r['abs_rel']:.4f} | {r['delta_1']:.4f} | {r['fps']:.1f} |"
         )
     if base:
@@ -230,42 +255,32 @@ def _gt_world_points(stream: Stream) -> np.ndarray:
 def write_outputs(
     out_dir: Path, stream: Stream, outs: Sequence[PolicyOutput], max_points: int = 60_000
 ) -> list[Path]:
-    """Plots and PLY reconstructions (see module docstring); returns the written paths."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """Plots (:mod:`memix_cut3r.demo_plots`) and PLY reconstructions (see module docstring);
+    returns the written paths."""
     from memix.evaluation.ply import subsample_points, write_ply
     from memix.metrics import align_depth, align_trajectory
 
-    written = []
-    gt_c = (np.linalg.inv(stream.poses[0])[None] @ stream.poses)[:, :3, 3]
-    fig, ax = plt.subplots(1, 2, figsize=(11, 4.5))
-    ax[0].plot(gt_c[:, 0], gt_c[:, 2], "k-", lw=2.5, label="ground truth")
+    from .demo_plots import write_plots
+
+    rel = np.linalg.inv(stream.poses[0])[None] @ stream.poses
+    gt_c = rel[:, :3, 3]
+    centres, depth_err = [], []
     for o in outs:
-        rel = np.linalg.inv(stream.poses[0])[None] @ stream.poses
         aligned, _ = align_trajectory(o.poses, rel)
-        ax[0].plot(aligned[:, 0, 3], aligned[:, 2, 3], label=o.policy)
+        centres.append(aligned[:, :3, 3])
         s, _ = align_depth(o.depth, stream.depth, DEPTH_ALIGN)
         err = np.abs(s * o.depth - stream.depth) / stream.depth
-        ax[1].plot(err.reshape(len(err), -1).mean(1), label=o.policy)
-    ax[0].set(
-        title="camera centres, first camera frame (x–z, Sim(3) aligned)",
-        xlabel="x (m)",
-        ylabel="z (m)",
+        depth_err.append(err.reshape(len(err), -1).mean(1))
+    s_tokens = next((o.gates.shape[1] for o in outs if o.gates is not None), 0)
+    written = write_plots(
+        out_dir,
+        [o.policy for o in outs],
+        centres,
+        gt_c,
+        depth_err,
+        [o.gates if o.gates is not None else np.zeros((len(gt_c), s_tokens)) for o in outs],
+        [o.write_counts if o.write_counts is not None else np.zeros(s_tokens) for o in outs],
     )
-    ax[0].axis("equal")
-    ax[1].set(title="depth Abs Rel per frame (one L1 scale per sequence)", xlabel="frame")
-    for a in ax:
-        a.grid(alpha=0.3)
-        a.legend(fontsize=8)
-    fig.tight_layout()
-    for name, f in (("trajectories.png", fig),):
-        p = out_dir / name
-        with atomic_path(p) as tmp:
-            f.savefig(tmp, dpi=100, format="png")
-        written.append(p)
-    plt.close(fig)
     colors = stream.rgb.reshape(-1, 3)
     n = colors.shape[0]
     idx = subsample_points(n, max_points, seed=0)
@@ -291,11 +306,13 @@ def run_demo(
     weights: str | Path | None = None,
     threads: int | None = 1,
     echo: Callable[[str], Any] = print,
+    progress: bool = True,
 ) -> dict[str, Any]:
     """Run the demo (module docstring); returns ``{"scores", "baselines", "files"}``.
 
     ``threads``: torch intra-op threads (process-wide; None leaves torch's default). One
-    thread is as fast for this tiny model and far faster on a busy machine.
+    thread is as fast for this tiny model and far faster on a busy machine. ``progress``: a
+    frame bar per policy on stderr (on a terminal only).
     """
     import torch
 
@@ -313,7 +330,7 @@ def run_demo(
     adapter, model = load_model(weights)
     outs, rows = [], {}
     for pol in policies:
-        o = run_policy(adapter, model, pol, stream.rgb)
+        o = run_policy(adapter, model, pol, stream.rgb, progress=progress)
         outs.append(o)
         rows[pol] = score(o, stream)
         echo(f"  {pol}: {o.fps:.1f} fps")
@@ -332,7 +349,10 @@ def run_demo(
     }
     write_text(out / "table.md", table + "\n")
     write_text(out / "results.json", json.dumps(result, indent=1))
-    echo(f"wrote {out}/ (results.json, table.md, trajectories.png, recon_*.ply)")
+    echo(
+        f"wrote {out}/ (results.json, table.md, trajectories.png, errors_per_frame.png, "
+        "write_counts.png, writes_over_time.png, recon_*.ply)"
+    )
     return result
 
 

@@ -1,7 +1,8 @@
 """The ``cut3r`` entry of ``memix demo`` (registered through the ``register_demos`` hook).
 
 Runs :func:`memix_cut3r.demo.run_demo` with the shipped tiny CUT3R weights: a held-out
-synthetic stream under ``cut3r``, ``ttt3r``, ``cut3r_memix`` and ``ttt3r_memix``.
+synthetic stream under ``cut3r``, ``ttt3r``, ``cut3r_memix``, ``ttt3r_memix`` and the
+never-write control ``ttt3r_memix_no_update``.
 """
 
 from __future__ import annotations
@@ -16,7 +17,11 @@ def run(options: Any) -> int:
     """
     from memix_cut3r.demo import DEMO_SEED, run_demo
 
-    kwargs: dict[str, Any] = {"seed": DEMO_SEED + int(options.seed)}
+    kwargs: dict[str, Any] = {
+        "seed": DEMO_SEED + int(options.seed),
+        "threads": getattr(options, "threads", 1),
+        "progress": getattr(options, "progress", True),
+    }
     if options.frames is not None:
         kwargs["frames"] = int(options.frames)
     run_demo(options.out_dir, **kwargs)

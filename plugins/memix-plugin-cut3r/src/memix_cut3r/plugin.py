@@ -32,7 +32,9 @@ def register_demos(register) -> None:
 
 @hookimpl
 def register_commands(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("cut3r", help="CUT3R checkpoints: convert, inspect, replay the parity fixtures (parity)")
+    p = subparsers.add_parser(
+        "cut3r", help="CUT3R checkpoints: convert, inspect, replay the parity fixtures (parity)"
+    )
     sub = p.add_subparsers(dest="cut3r_command", metavar="SUBCOMMAND", required=True)
     c = sub.add_parser(
         "convert",
