@@ -35,8 +35,16 @@ def test_python_snippet_runs_on_a_synthetic_stream(tmp_path, monkeypatch, capsys
     (snippet,) = _blocks("python")
     namespace: dict = {}
     exec(compile(snippet, str(README), "exec"), namespace)
-    handle, pred = namespace["handle"], namespace["pred"]
+    handle, pred, model = namespace["handle"], namespace["pred"], namespace["model"]
     assert not handle.attached  # the with-block detached it
+    # the trained weights, not random ones: every tensor equals the shipped file's
+    from memix_cut3r.named_weights import shipped_weights
+    from safetensors.torch import load_file
+
+    shipped = load_file(str(shipped_weights()))
+    state = model.state_dict()
+    assert set(shipped) <= set(state)
+    assert all(torch.equal(state[k], v) for k, v in shipped.items())
     assert int(handle.session.diagnostics.write_counts.max()) == 3
     assert pred.camera_pose.shape == (4, 4)
     assert "tensor(" in capsys.readouterr().out

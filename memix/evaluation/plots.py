@@ -1,4 +1,5 @@
-"""Eval report plots (matplotlib, Agg backend, written atomically as PNG).
+"""Eval report plots (matplotlib `Figure` objects, no pyplot and no global backend switch;
+written atomically as PNG).
 
 * ``ate_vs_frames.png``: ATE (mean over streams) against the number of frames N, per policy.
 * ``trajectories.png``: top-down (x–z plane of the world = first camera; y points down) GT and
@@ -41,11 +42,17 @@ def _style(policies: Sequence[str]) -> dict[str, dict[str, Any]]:
 
 
 def _save(fig: Any, path: Path) -> None:
-    import matplotlib.pyplot as plt
-
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
+
+
+def _subplots(*args: Any, figsize: tuple[float, float], **kw: Any) -> tuple[Any, Any]:
+    """``(fig, axes)`` like ``pyplot.subplots``, on a ``matplotlib.figure.Figure`` (rendered by
+    the Agg canvas on save; the global backend is never switched)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(*args, **kw)
 
 
 def _by(results: list[dict[str, Any]], task: str) -> dict[tuple[str, str, int], dict[str, Any]]:
@@ -71,17 +78,12 @@ def write_plots(
     out_dir: str | Path, results: list[dict[str, Any]], policies: Sequence[str]
 ) -> list[Path]:
     """Write every plot whose data is present; returns the paths written."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-
     out = Path(out_dir)
     styles = _style(policies)
     written: list[Path] = []
     pose = _by(results, "pose")
     if pose:
-        fig, ax = plt.subplots(figsize=(6, 4))
+        fig, ax = _subplots(figsize=(6, 4))
         _metric_vs_frames(ax, pose, policies, "ate", styles)
         ax.set_xlabel("number of frames N")
         ax.set_ylabel("ATE (m, Sim(3)-aligned)")
@@ -91,7 +93,7 @@ def write_plots(
         written.append(out / "ate_vs_frames.png")
 
         streams = sorted({s for s, _, _ in pose})
-        fig, axes = plt.subplots(1, len(streams), figsize=(5 * len(streams), 4.5), squeeze=False)
+        fig, axes = _subplots(1, len(streams), figsize=(5 * len(streams), 4.5), squeeze=False)
         for ax, s in zip(axes[0], streams):
             n_max = max(n for q, _, n in pose if q == s)
             gt_drawn = False
@@ -116,7 +118,7 @@ def write_plots(
         written.append(out / "trajectories.png")
     depth = _by(results, "depth")
     if depth:
-        fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+        fig, (ax1, ax2) = _subplots(1, 2, figsize=(11, 4))
         _metric_vs_frames(ax1, depth, policies, "abs_rel", styles)
         ax1.set_xlabel("number of frames N")
         ax1.set_ylabel("Abs Rel (mean over streams)")

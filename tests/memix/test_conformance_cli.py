@@ -65,7 +65,7 @@ def _rows(out: str) -> dict[str, tuple[str, str]]:
 def test_cli_passes_on_toy(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["check", "toy", "--frames", "2", "--size", "16x16"]) == 0
     out = capsys.readouterr().out
-    assert out.startswith("memix check toy (config default, 2 frames)")
+    assert out.startswith("memix check toy (default config, seeded random weights, 2 frames 16x16)")
     assert out.rstrip().endswith("8/8 checks passed")
     rows = _rows(out)
     assert list(rows) == ROWS
@@ -79,7 +79,7 @@ def test_cli_passes_on_toy(capsys: pytest.CaptureFixture[str]) -> None:
     [
         (["check", "no_such_backbone"], "unknown backbone 'no_such_backbone'"),
         (["check", "toy", "--frames", "1"], "--frames must be >= 2"),
-        (["check", "toy", "--size", "big"], "--size must look like HxW"),
+        (["check", "toy", "--size", "big"], "--size 'big': expected WIDTHxHEIGHT in pixels"),
     ],
 )
 def test_cli_usage_errors_exit_2(

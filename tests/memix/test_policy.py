@@ -505,9 +505,7 @@ def test_an_int_k_beyond_the_patches_fails_when_built_like_an_anchor(regs):
         "<policy>: selector.params.k: k 13 is out of range: partition 'contiguous' gives 12 "
         "patches on this backbone (valid int k 0..12;"
     )
-    anchored = load_policy(
-        "selector: {name: top_k, params: {k: 12, anchor: 0}}\n", registries=regs
-    )
+    anchored = load_policy("selector: {name: top_k, params: {k: 12, anchor: 0}}\n", registries=regs)
     with pytest.raises(PolicyError, match=r"less the anchor 0 \(valid int k 0\.\.11;"):
         build_components(anchored, spec, regs)
     ratio = load_policy("selector: {name: bottom_k, params: {k: '12/12'}}\n", registries=regs)

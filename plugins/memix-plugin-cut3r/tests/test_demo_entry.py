@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import torch
 from memix.cli import main
 from memix.demo import demo_names
@@ -16,16 +17,23 @@ def test_cut3r_demo_is_the_default():
     assert "toy" in demo_names()
 
 
-def test_memix_demo_runs_the_four_rules_and_writes_its_files(tmp_path, capsys):
-    assert main(["demo", "--frames", "8", "--out", str(tmp_path)]) == 0
+RULES = ("cut3r", "ttt3r", "cut3r_memix", "ttt3r_memix", "ttt3r_memix_no_update")
+PLOTS = ("trajectories.png", "errors_per_frame.png", "write_counts.png", "writes_over_time.png")
+
+
+def test_memix_demo_runs_the_rules_and_the_never_write_control(tmp_path, capsys):
+    assert main(["demo", "--frames", "8", "--out", str(tmp_path), "--no-progress"]) == 0
     printed = capsys.readouterr().out
-    for policy in ("cut3r", "ttt3r", "cut3r_memix", "ttt3r_memix"):
+    for policy in RULES:
         assert policy in printed
+    assert "ttt3r_memix_no_update (control: never writes the state)" in printed
     result = json.loads((tmp_path / "results.json").read_text())
     assert result["frames"] == 8
-    assert set(result["scores"]) == {"cut3r", "ttt3r", "cut3r_memix", "ttt3r_memix"}
+    assert set(result["scores"]) == set(RULES)
     assert (tmp_path / "table.md").read_text().strip()
-    assert list(tmp_path.glob("*.ply")) and list(tmp_path.glob("*.png"))
+    assert list(tmp_path.glob("*.ply"))
+    for name in PLOTS:
+        assert (tmp_path / name).stat().st_size > 1000, name
     assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp files
     assert "vs trivial predictors: Abs Rel " in printed
     assert "poses drift" not in printed  # 8 frames: inside the training windows
@@ -58,3 +66,37 @@ def test_too_few_demo_frames_is_one_message(tmp_path, capsys):
     assert err == (
         "memix: error: memix demo cut3r: --frames must be at least 3 (Sim(3) alignment), got 2\n"
     )
+
+
+def test_demo_records_what_each_rule_wrote():
+    """The write pictures come from the session: CUT3R writes every token every frame, the
+    never-write control none, MeMix keeps some tokens bit-exactly (gate 0)."""
+    from memix_cut3r.demo import NEVER_WRITE, held_out_stream, load_model, run_policy
+
+    stream = held_out_stream(4)
+    adapter, model = load_model()
+    full = run_policy(adapter, model, "cut3r", stream.rgb)
+    never = run_policy(adapter, model, NEVER_WRITE, stream.rgb)
+    memix_ = run_policy(adapter, model, "cut3r_memix", stream.rgb)
+    s = model.config.state_size
+    assert full.gates.shape == (4, s) and full.write_counts.shape == (s,)
+    assert (full.gates == 1).all() and (full.write_counts == 4).all()
+    assert (never.gates == 0).all() and (never.write_counts == 0).all()
+    assert set(np.unique(memix_.gates[1:])) == {0.0, 1.0}
+    kept = (memix_.gates[1:] == 0).sum(1)
+    assert (kept == s - round(708 * s / 768)).all()  # Bottom-k: k = round(708/768 · S)
+    assert int(memix_.write_counts.sum()) == int(memix_.gates.astype(bool).sum())
+
+
+def test_demo_plots_do_not_switch_the_matplotlib_backend(tmp_path):
+    import matplotlib
+
+    from memix_cut3r.demo_plots import write_plots
+
+    before = matplotlib.get_backend()
+    t, s = 5, 8
+    c = np.zeros((t, 3))
+    files = write_plots(tmp_path, ["a", "b"], [c, c + 0.001], c, [np.ones(t)] * 2,
+                        [np.ones((t, s))] * 2, [np.full(s, t)] * 2)  # fmt: skip
+    assert [f.name for f in files] == list(PLOTS)
+    assert matplotlib.get_backend() == before

@@ -319,8 +319,8 @@ def test_eval_refuses_damaged_output_folder(streams, tmp_path, capsys) -> None:
     out = tmp_path / "out"
     out.mkdir()
     (out / "settings.json").write_text("{")
-    argv = ["eval", "pose", "--backbone", "toy", "--policy", "cut3r", "--stream", str(streams[0]), "--frames", "4",
-            "--out", str(out), "--no-plots"]  # fmt: skip
+    argv = ["eval", "pose", "--backbone", "toy", "--policy", "cut3r", "--stream", str(streams[0]),
+            "--frames", "4", "--out", str(out), "--no-plots"]  # fmt: skip
     rc, err = _cli(capsys, argv)
     assert rc == 2
     assert f"{out / 'settings.json'}: unreadable (Expecting" in err
@@ -340,8 +340,8 @@ def test_eval_refuses_damaged_output_folder(streams, tmp_path, capsys) -> None:
     ],
 )
 def test_eval_refuses_bad_options(extra, fragment, streams, tmp_path, capsys) -> None:
-    argv = ["eval", "pose", "--backbone", "toy", "--policy", "cut3r", "--stream", str(streams[0]), "--frames", "4",
-            "--out", str(tmp_path / "o"), *extra]  # fmt: skip
+    argv = ["eval", "pose", "--backbone", "toy", "--policy", "cut3r", "--stream", str(streams[0]),
+            "--frames", "4", "--out", str(tmp_path / "o"), *extra]  # fmt: skip
     rc, err = _cli(capsys, argv)
     assert rc == 2 and fragment in err, err
 
@@ -357,14 +357,15 @@ def test_eval_recon_crop_flag(extra, expected, monkeypatch) -> None:
 
     seen: dict = {}
     monkeypatch.setattr(eval_cmd, "run_eval", lambda **kw: seen.update(kw) or {"pose": {}})
-    argv = ["eval", "recon", "--backbone", "toy", "--policy", "cut3r", "--stream", "s.mcap", "--out", "o", *extra]
+    argv = ["eval", "recon", "--backbone", "toy", "--policy", "cut3r", "--stream", "s.mcap",
+            "--out", "o", *extra]  # fmt: skip
     assert main(argv) == 0
     assert seen["scoring"]["recon_crop"] == expected
 
 
 def test_eval_recon_crop_flag_refuses_a_non_integer(capsys) -> None:
-    argv = ["eval", "recon", "--backbone", "toy", "--policy", "cut3r", "--stream", "s.mcap", "--out", "o",
-            "--recon-crop", "2.5"]  # fmt: skip
+    argv = ["eval", "recon", "--backbone", "toy", "--policy", "cut3r", "--stream", "s.mcap",
+            "--out", "o", "--recon-crop", "2.5"]  # fmt: skip
     with pytest.raises(SystemExit) as exc:  # an argparse usage error
         main(argv)
     assert exc.value.code == 2
@@ -480,7 +481,7 @@ def test_eval_on_ray_without_ray_installed_is_one_message(streams, tmp_path, cap
     import sys
 
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` now raises ImportError
-    argv = ["eval", "pose", "--backbone", "toy", "--policy", "cut3r", "--stream", str(streams[0]), "--frames", "4",
-            "--out", str(tmp_path), "--ray", "local", "--no-plots"]  # fmt: skip
+    argv = ["eval", "pose", "--backbone", "toy", "--policy", "cut3r", "--stream", str(streams[0]),
+            "--frames", "4", "--out", str(tmp_path), "--ray", "local", "--no-plots"]  # fmt: skip
     rc, err = _cli(capsys, argv)
     assert rc == 2 and "--ray needs the 'ray' extra: pip install 'memix[ray]'" in err

@@ -198,8 +198,8 @@ def test_backbone_errors_come_before_the_folder_is_bound(extra, fragment, stream
 
     monkeypatch.chdir(tmp_path)
     Path("anchor.yaml").write_text("selector: {name: bottom_k, params: {k: 3, anchor: 900}}\n")
-    argv = ["eval", "pose", "--backbone", "toy", "--policy", "cut3r", "--stream", str(streams[0]), "--frames", "4",
-            "--out", "o", "--no-plots", "--threads", "1"]  # fmt: skip
+    argv = ["eval", "pose", "--backbone", "toy", "--policy", "cut3r", "--stream", str(streams[0]),
+            "--frames", "4", "--out", "o", "--no-plots", "--threads", "1"]  # fmt: skip
     assert main(argv + extra) == 2
     err = capsys.readouterr().err
     assert err.startswith("memix: error: ") and fragment in err and "note:" not in err, err

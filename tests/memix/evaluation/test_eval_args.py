@@ -12,8 +12,8 @@ from memix.cli import main
 
 
 def _argv(stream: Path, out: Path, *extra: str) -> list[str]:
-    return ["eval", "pose", "--backbone", "toy", "--stream", str(stream), "--frames", "4", "--out", str(out),
-            "--threads", "1", "--no-plots", *extra]  # fmt: skip
+    return ["eval", "pose", "--backbone", "toy", "--stream", str(stream), "--frames", "4",
+            "--out", str(out), "--threads", "1", "--no-plots", *extra]  # fmt: skip
 
 
 def test_a_policy_given_twice_is_refused(streams, tmp_path, capsys) -> None:

@@ -123,7 +123,7 @@ def test_cli_run(streams, tmp_path: Path) -> None:
     proc = subprocess.run(cmd, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert "cut3r: 5 frames" in proc.stdout
-    assert "frame/s" in proc.stderr or "fps=" in proc.stderr  # tqdm progress with fps
+    assert "frame/s" not in proc.stderr and "fps" not in proc.stderr  # no bar: not a terminal
     assert "no --weights given: backbone 'toy'" in proc.stderr  # random weights are flagged
     for name in OUTPUTS:
         assert (tmp_path / name).exists()
