@@ -1,5 +1,10 @@
-"""Strict reading of a safetensors header: the JSON table naming each tensor's dtype, shape
-and byte range.
+"""Diagnosis of a safetensors header the library refused: which tensor, and what is wrong.
+
+The safetensors library (``safe_open``) parses, validates and reads every file memix loads
+(:func:`memix_cut3r.safetensors_io.mmap_safetensors`). Its errors often do not name the tensor
+("invalid shape, data type, or offset for tensor"), and it accepts a header that lists a name
+twice. So memix checks the names first (:func:`check_unique_names`) and, only when the library
+has refused a file, walks the header here (:func:`read_header`) to name the tensor at fault.
 
 The format (https://github.com/huggingface/safetensors, "Format") requires every entry to be
 ``{"dtype": str, "shape": [int ≥ 0, ...], "data_offsets": [begin, end]}`` with
@@ -62,11 +67,15 @@ def _is_int(x: object) -> bool:
     return isinstance(x, int) and not isinstance(x, bool)
 
 
+class _DuplicateName(ValueError):
+    """A header that names one tensor twice."""
+
+
 def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for k, v in pairs:
         if k in out:
-            raise ValueError(f"the header names {k!r} twice")
+            raise _DuplicateName(f"the header names {k!r} twice")
         out[k] = v
     return out
 
@@ -147,6 +156,24 @@ def _check_tiling(path: Path, entries: list[TensorEntry], data_size: int) -> Non
             f"{path}: the tensors cover {pos} of the data section's {data_size} bytes; "
             "the file has trailing bytes that belong to no tensor"
         )
+
+
+def check_unique_names(f: BinaryIO, path: Path, file_size: int) -> None:
+    """Refuse a header that names a tensor twice (the safetensors library keeps one silently).
+
+    Only the JSON is read; everything else about the header is left to the library.
+    """
+    import struct
+
+    try:
+        head = f.read(8)
+        (n,) = struct.unpack("<Q", head) if len(head) == 8 else (file_size,)
+        if n <= file_size - 8:
+            json.loads(f.read(n), object_pairs_hook=_no_duplicates)
+    except _DuplicateName as e:
+        raise not_safetensors(path, e) from None
+    except Exception:  # not JSON at all: the library says why
+        return
 
 
 def read_header(f: BinaryIO, path: Path, file_size: int) -> tuple[int, list[TensorEntry]]:

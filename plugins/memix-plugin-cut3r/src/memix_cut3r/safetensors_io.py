@@ -1,6 +1,6 @@
 """Strict, memory-mapped loading of safetensors weights into a model.
 
-:func:`mmap_safetensors` maps a file copy-on-write (nothing is read until used);
+:func:`mmap_safetensors` reads a file through the safetensors library (``safe_open``);
 :func:`load_safetensors` checks names, shapes, dtype kinds and finiteness (after narrowing to the
 model's float32) against the model and lists every mismatch in one
 :class:`~memix_cut3r.errors.CheckpointError`.
@@ -14,8 +14,14 @@ from typing import Any
 
 import torch
 
-from .errors import CheckpointError, existing_file, non_finite_tensors, non_finite_text
-from .safetensors_header import read_header
+from .errors import (
+    CheckpointError,
+    existing_file,
+    non_finite_tensors,
+    non_finite_text,
+    not_safetensors,
+)
+from .safetensors_header import check_unique_names, read_header
 
 __all__ = [
     "TENSOR_ALIGNMENT",
@@ -57,38 +63,37 @@ what the same weights compute in memory."""
 
 
 def mmap_safetensors(path: str | os.PathLike) -> dict[str, torch.Tensor]:
-    """Tensors of a safetensors file backed by a private (copy-on-write) memory map.
+    """Every tensor of a safetensors file, read by the safetensors library (``safe_open``).
 
-    The header is validated first (:func:`~memix_cut3r.safetensors_header.read_header`: a
-    malformed entry, an unsupported dtype, or byte ranges that overlap, leave gaps or run past
-    the file are a :class:`CheckpointError` naming the tensor). Nothing is read until a
-    tensor's pages are touched, and in-place changes never reach the file. A tensor whose data
-    does not start on a :data:`TENSOR_ALIGNMENT` boundary is copied into memory of torch's own
-    (aligned) allocation instead.
+    The library parses and validates the header (entries, dtypes, byte ranges that tile the
+    data section) and reads the tensors. memix adds what it does not check or say: a name that
+    the header lists twice is refused (the library keeps one of them silently), and when the
+    library refuses a file, :func:`~memix_cut3r.safetensors_header.read_header` names the
+    tensor at fault (the library's message often does not). Tensors are copies owned by torch
+    (64-byte aligned, see :data:`TENSOR_ALIGNMENT`); the file is never written.
     """
-    import mmap
+    from safetensors import SafetensorError, safe_open
 
     existing_file(path)
     path = Path(path)
     with open(path, "rb") as f:
         size = os.fstat(f.fileno()).st_size
-        n, entries = read_header(f, path, size)
-        mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_COPY) if size > 8 + n else None
-    out: dict[str, torch.Tensor] = {}
-    base = 8 + n
-    for e in entries:
-        if e.numel == 0 or mm is None:
-            out[e.name] = torch.empty(e.shape, dtype=e.dtype)
-            continue
-        offset = base + e.begin
-        if offset % TENSOR_ALIGNMENT:
-            t = torch.empty(e.numel, dtype=e.dtype)
-            raw = torch.frombuffer(mm, dtype=torch.uint8, count=e.end - e.begin, offset=offset)
-            t.view(torch.uint8).copy_(raw)
-        else:
-            t = torch.frombuffer(mm, dtype=e.dtype, count=e.numel, offset=offset)
-        out[e.name] = t.view(e.shape)
+        check_unique_names(f, path, size)
+    try:
+        with safe_open(str(path), framework="pt") as st:
+            out = {k: _aligned(st.get_tensor(k)) for k in st.keys()}  # noqa: SIM118
+    except SafetensorError as exc:
+        with open(path, "rb") as f:
+            read_header(f, path, size)  # raises naming the tensor when it can
+        raise not_safetensors(path, exc) from None
     return out
+
+
+def _aligned(t: torch.Tensor) -> torch.Tensor:
+    """``t``, or a copy of it in torch's own (aligned) memory if its data is not aligned."""
+    if t.numel() and t.data_ptr() % TENSOR_ALIGNMENT:
+        return t.clone()
+    return t
 
 
 def float32_state(sd: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], list[str]]:
@@ -126,17 +131,12 @@ def float32_state(sd: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor],
 def load_safetensors(
     model: torch.nn.Module, path: str | os.PathLike, *, assign: bool = False
 ) -> None:
-    """Load weights into ``model`` from a memory-mapped safetensors file, strictly.
+    """Load weights into ``model`` from a safetensors file, strictly.
 
-    ``assign=True`` (for a model built on the meta device) adopts the mapped tensors instead
-    of copying them into existing parameters: float32 weights that lie on a
-    :data:`TENSOR_ALIGNMENT` boundary in the file are then never copied."""
-    import warnings
-
+    ``assign=True`` (for a model built on the meta device) adopts the read tensors instead of
+    copying them into existing parameters."""
     path = Path(path)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # frombuffer on a copy-on-write map
-        sd = mmap_safetensors(path)
+    sd = mmap_safetensors(path)
     model_sd = model.state_dict()
     expected = {k: tuple(v.shape) for k, v in model_sd.items()}
     check_state_dict(sd, expected, str(path))
