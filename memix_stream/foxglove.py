@@ -212,8 +212,14 @@ def make_decoder(
     """
     if message_encoding == "protobuf" and schema_encoding == "protobuf":
         from mcap.records import Schema as McapSchema
-        from mcap_protobuf.decoder import DecoderFactory
 
+        try:
+            from mcap_protobuf.decoder import DecoderFactory
+        except ImportError:
+            raise DecodeError(
+                f"schema {schema_name!r}: protobuf channels need the 'foxglove' extra "
+                "(mcap-protobuf-support is not installed): pip install 'memix[foxglove]'"
+            ) from None
         try:
             fn = DecoderFactory().decoder_for(
                 "protobuf",

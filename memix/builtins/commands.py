@@ -237,6 +237,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
         from memix.errors import MemixError
 
         raise MemixError(f"memix demo: --threads must be at least 1, got {args.threads}")
+    from memix.extras import require
+
+    require("eval", "memix demo")  # scores and plots
     options = DemoOptions(
         out_dir=Path(args.out),
         frames=args.frames,

@@ -364,6 +364,9 @@ def _policy_labels(policies: list[str]) -> list[str]:
 
 
 def eval_main(args: argparse.Namespace) -> int:
+    from memix.extras import require
+
+    require("eval", "memix eval")
     from memix.evaluation.runner import parse_options
 
     tasks = TASKS if args.task == "all" else (args.task,)

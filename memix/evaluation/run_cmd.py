@@ -386,6 +386,9 @@ def _remove_debris(out: Path, created: bool) -> None:
 
 
 def run_main(args: argparse.Namespace) -> int:
+    from memix.extras import require
+
+    require("eval", "memix run")  # poses in predictions.mcap, trajectory output
     from memix.evaluation.runner import parse_options
 
     summary = run_stream(

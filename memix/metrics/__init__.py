@@ -1,4 +1,5 @@
-"""Evaluation metrics (numpy/scipy only): pose (ATE/RPE), video depth, reconstruction.
+"""Evaluation metrics (numpy/scipy only): pose (ATE/RPE), video depth, reconstruction; each
+name is imported on first access.
 
 See each module's docstring for the exact conventions:
 
@@ -9,24 +10,41 @@ See each module's docstring for the exact conventions:
 * :mod:`memix.metrics.trajectory_io`: TUM trajectory files.
 """
 
-from memix.metrics.alignment import AlignmentError, Sim3, align_trajectory, umeyama
-from memix.metrics.depth import (
-    ALIGN_MODES,
-    DepthMetrics,
-    aggregate,
-    align_depth,
-    depth_metrics,
-    evaluate_depth,
-)
-from memix.metrics.pose import ErrorStats, PoseMetrics, ate, evaluate_poses, rpe
-from memix.metrics.recon import (
-    ReconMetrics,
-    estimate_normals,
-    evaluate_recon,
-    icp_refine,
-    recon_metrics,
-)
-from memix.metrics.trajectory_io import read_tum, write_tum
+import importlib
+from typing import Any
+
+_SOURCES = {
+    "alignment": ("AlignmentError", "Sim3", "align_trajectory", "umeyama"),
+    "depth": (
+        "ALIGN_MODES",
+        "DepthMetrics",
+        "aggregate",
+        "align_depth",
+        "depth_metrics",
+        "evaluate_depth",
+    ),
+    "pose": ("ErrorStats", "PoseMetrics", "ate", "evaluate_poses", "rpe"),
+    "recon": ("ReconMetrics", "estimate_normals", "evaluate_recon", "icp_refine", "recon_metrics"),
+    "trajectory_io": ("read_tum", "write_tum"),
+}
+"""Module of each public name: imported on first access, so ``memix.metrics.depth`` (numpy
+only) loads without scipy, which pose, recon and trajectory_io need (the ``eval`` extra)."""
+
+_MODULE_OF = {name: mod for mod, names in _SOURCES.items() for name in names}
+
+
+def __getattr__(name: str) -> Any:
+    mod = _MODULE_OF.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'memix.metrics' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"memix.metrics.{mod}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)
+
 
 __all__ = [
     "ALIGN_MODES",

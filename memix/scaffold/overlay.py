@@ -34,9 +34,12 @@ def create_overlay_venv(path: str | os.PathLike[str]) -> Path:
         capture_output=True,
         text=True,
     )
-    parent = sysconfig.get_paths()["purelib"]
-    line = f"import site; site.addsitedir({parent!r})\n"
-    (Path(out.stdout.strip()) / "_memix_overlay_parent.pth").write_text(line, encoding="utf-8")
+    # the parent's own site-packages and, for a parent venv made with
+    # --system-site-packages, the base interpreter's ones after it
+    parents = [sysconfig.get_paths()["purelib"]]
+    parents += [p for p in sys.path if p.endswith("-packages") and p not in parents]
+    lines = "".join(f"import site; site.addsitedir({p!r})\n" for p in parents)
+    (Path(out.stdout.strip()) / "_memix_overlay_parent.pth").write_text(lines, encoding="utf-8")
     return python
 
 

@@ -114,3 +114,34 @@ def test_eval_without_frames_scores_the_whole_shortest_stream(tmp_path):
     jobs = sorted(p.relative_to(tmp_path / "o" / "jobs").as_posix()
                   for p in (tmp_path / "o" / "jobs").rglob("n*.json"))  # fmt: skip
     assert jobs == ["a/cut3r/n5.json", "b/cut3r/n5.json"]
+
+
+@pytest.mark.parametrize(
+    ("argv", "command"),
+    [
+        (["eval", "pose", "--policy", "cut3r", "--stream", "s.mcap", "--out", "o"], "memix eval"),
+        (["run", "--policy", "cut3r", "--stream", "s.mcap", "--out", "o"], "memix run"),
+        (["demo", "toy", "--out", "o"], "memix demo"),
+    ],
+)
+def test_a_command_missing_its_extra_names_it(argv, command, monkeypatch, capsys):
+    monkeypatch.setitem(__import__("sys").modules, "scipy", None)  # `import scipy` now fails
+    assert main(argv) == 2
+    assert capsys.readouterr().err == (
+        f"memix: error: {command} needs the 'eval' extra (scipy is not installed): "
+        "pip install 'memix[eval]'\n"
+    )
+
+
+def test_core_dependencies_leave_the_heavy_parts_to_extras():
+    from pathlib import Path
+
+    import tomllib
+
+    meta = tomllib.loads((Path(__file__).parents[2] / "pyproject.toml").read_text())["project"]
+    core = {d.split(">")[0].split("<")[0].split("[")[0] for d in meta["dependencies"]}
+    assert {"torch", "numpy", "pluggy", "gymnasium", "pydantic", "safetensors", "mcap"} <= core
+    assert not core & {"scipy", "matplotlib", "ray", "evo", "open3d"}
+    extras = meta["optional-dependencies"]
+    assert {"eval", "ray", "foxglove", "dev"} <= set(extras)
+    assert any(d.startswith("memix[eval") for d in extras["dev"])
