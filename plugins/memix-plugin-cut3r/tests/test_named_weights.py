@@ -77,3 +77,31 @@ def test_memix_help_lists_parity(capsys):
     with pytest.raises(SystemExit):
         main(["--help"])
     assert "parity" in capsys.readouterr().out
+
+
+def test_the_environment_takes_the_shipped_weights_by_name(tmp_path):
+    import gymnasium as gym
+    import memix_stream  # noqa: F401  (registers the environments)
+    import numpy as np
+    from memix_stream import synth
+
+    path = tmp_path / "s.mcap"
+    synth.write(path, 3, seed=2)
+    env = gym.make(
+        "memix/Reconstruction-v0",
+        path=str(path),
+        backbone="cut3r",
+        weights="cut3r-synth-tiny",
+        action_mode="mask",
+        max_frames=2,
+    ).unwrapped
+    try:
+        assert env.num_tokens == 64  # the shipped model's S, not a random default config
+        shipped = Cut3rAdapter().build(weights=str(shipped_weights())).state_dict()
+        got = env.model.state_dict()
+        assert all(torch.equal(got[k], v) for k, v in shipped.items())
+        obs, _ = env.reset(seed=0)
+        obs, *_ = env.step(np.ones(env.num_tokens, dtype=np.int8))
+        assert np.isfinite(obs["scores"]).all()
+    finally:
+        env.close()
