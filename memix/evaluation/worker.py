@@ -257,12 +257,12 @@ def _dispatch(
         yield from _dispatch_ray(todo, ray_address)
     elif workers <= 1:
         for task, frames in todo:
-            on_frame = None
-            if job_bar is not None:
-                job_bar.reset(total=max(frames))
-                job_bar.set_description(f"{task.policy_label} on {task.stream_label}")
-                on_frame = lambda: job_bar.update(1)  # noqa: E731
-            yield run_task(task, frames, on_frame)
+            if job_bar is None:
+                yield run_task(task, frames)
+                continue
+            job_bar.reset(total=max(frames))
+            job_bar.set_description(f"{task.policy_label} on {task.stream_label}")
+            yield run_task(task, frames, on_frame=lambda: job_bar.update(1))
     else:
         import multiprocessing as mp
 

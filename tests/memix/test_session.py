@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from memix.adapter import FrameTokens, StateSpec
+from memix.errors import PolicyError
 from memix.policy import UpdatePolicy, load_policy
 from memix.session import UpdateSession
 
@@ -56,10 +57,15 @@ def test_unselected_tokens_bit_identical_and_k_patches_written(
 ) -> None:
 
     partition = {"name": "contiguous", "params": {"num_patches": patches}}
-    session = UpdateSession(
-        _policy(score=score, selector={"name": selector, "params": {"k": k}}, partition=partition),
-        SPEC,
+    policy = _policy(
+        score=score, selector={"name": selector, "params": {"k": k}}, partition=partition
     )
+    n_patches = UpdateSession(_policy(partition=partition), SPEC).partition.num_patches
+    if k > n_patches:  # an int k beyond the patches is refused, like an out-of-range anchor
+        with pytest.raises(PolicyError, match=rf"k {k} is out of range"):
+            UpdateSession(policy, SPEC)
+        return
+    session = UpdateSession(policy, SPEC)
     gen = torch.Generator().manual_seed(seed)
     prev = _weird_prev(b, 12, 4, gen)
     cand = torch.randn(b, 12, 4, generator=gen)
@@ -69,10 +75,9 @@ def test_unselected_tokens_bit_identical_and_k_patches_written(
     assert torch.equal(_bits(out[~mask]), _bits(prev[~mask]))
     assert torch.equal(_bits(out[mask]), _bits(cand[mask]))
     pot = session.partition.patch_of_token
-    n_patches = session.partition.num_patches
     for i in range(b):
         written_patches = torch.unique(pot[mask[i]])
-        assert written_patches.numel() == min(k, n_patches)
+        assert written_patches.numel() == k
         # whole patches only
         assert bool(mask[i][torch.isin(pot, written_patches)].all())
 
