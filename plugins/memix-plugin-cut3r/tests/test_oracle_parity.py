@@ -147,6 +147,9 @@ def test_sparse_read_and_k_nonpositive_fixtures_map_to_policy_options():
     assert over["prefix_read"] == "selected"
     assert over["slots.pose_memory"] == "with_state"
     assert over["selector.params.k"] == 0 and over["first_frame"] == "masked"
+    fx.config.update(topk=708, num_patches=768)  # MeMix's defaults on a 56-token state: capped
+    over = oracle.fixture_policy_overrides(fx)
+    assert over["selector.params.k"] == 56 and "partition.params.num_patches" not in over
 
 
 def test_a_fixture_that_cannot_replay_is_a_failed_row_not_a_crash(tmp_path):

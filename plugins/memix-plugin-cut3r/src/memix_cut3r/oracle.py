@@ -192,14 +192,18 @@ def fixture_policy_overrides(fx: Fixture) -> dict[str, Any]:
     """Overrides of the memix preset for the fixture's k, patch count and first-frame rule."""
     over: dict[str, Any] = {}
     c = fx.config
-    if c.get("topk") is not None:
-        over["selector.params.k"] = max(int(c["topk"]), 0)  # MeMix: every k ≤ 0 writes nothing
-    if c.get("num_patches") is not None and int(c["num_patches"]) != int(c["state_size"]):
-        over["partition.params.num_patches"] = int(c["num_patches"])
-    if c.get("topk") is not None:
-        over["first_frame"] = "masked" if c.get("first_frame_masked") else "full"
     setup = c.get("variant_setup", {})
-    if setup.get("mom_update_anchor") is False and setup.get("mom_anchor_idx") is not None:
+    state = int(c["state_size"])
+    # MeMix caps its patch count at the state size and its k at the eligible patches (all but
+    # an excluded anchor); every k ≤ 0 writes nothing
+    patches = min(int(c.get("num_patches") or state), state)
+    anchored = setup.get("mom_update_anchor") is False and setup.get("mom_anchor_idx") is not None
+    if patches != state:
+        over["partition.params.num_patches"] = patches
+    if c.get("topk") is not None:
+        over["selector.params.k"] = min(max(int(c["topk"]), 0), patches - int(anchored))
+        over["first_frame"] = "masked" if c.get("first_frame_masked") else "full"
+    if anchored:
         over["selector.params.anchor"] = int(setup["mom_anchor_idx"])
     if setup.get("mom_pose_sparse_read"):
         over["prefix_read"] = "selected"
