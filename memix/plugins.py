@@ -355,10 +355,11 @@ def get_plugin_manager() -> MemixPluginManager:
 
 
 def reset_plugin_manager() -> None:
-    """Forget the process-wide plugin manager and registries (tests, after env changes)."""
+    """Forget the process-wide plugin manager (tests, after env changes).
+
+    The process-wide registries follow: :func:`memix.registry.get_registries` rebuilds them
+    for the new manager on its next call (this module does not import the registry, which
+    sits above it)."""
     global _plugin_manager
     with _lock:
         _plugin_manager = None
-    from memix import registry  # local: registry imports this module
-
-    registry.reset_registries()

@@ -24,7 +24,7 @@ import importlib
 import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 from memix.errors import (
     ComponentImportError,
@@ -32,9 +32,8 @@ from memix.errors import (
     PluginLoadError,
     UnknownComponentError,
 )
-
-if TYPE_CHECKING:
-    from memix.plugins import MemixPluginManager
+from memix.plugins import MemixPluginManager
+from memix.plugins import get_plugin_manager as _get_plugin_manager
 
 T = TypeVar("T")
 
@@ -319,21 +318,25 @@ class Registries:
 
 _lock = threading.Lock()
 _registries: Registries | None = None
+_registries_pm: MemixPluginManager | None = None
 
 
 def get_registries() -> Registries:
-    """The process-wide registries, built from :func:`memix.plugins.get_plugin_manager`."""
-    global _registries
-    with _lock:
-        if _registries is None:
-            from memix.plugins import get_plugin_manager
+    """The process-wide registries, built from :func:`memix.plugins.get_plugin_manager`.
 
-            _registries = Registries.from_plugin_manager(get_plugin_manager())
+    Rebuilt when that manager is replaced (:func:`memix.plugins.reset_plugin_manager`)."""
+    global _registries, _registries_pm
+    pm = _get_plugin_manager()
+    with _lock:
+        if _registries is None or _registries_pm is not pm:
+            _registries = Registries.from_plugin_manager(pm)
+            _registries_pm = pm
         return _registries
 
 
 def reset_registries() -> None:
     """Forget the process-wide registries (they are rebuilt on the next access)."""
-    global _registries
+    global _registries, _registries_pm
     with _lock:
         _registries = None
+        _registries_pm = None

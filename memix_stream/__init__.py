@@ -2,8 +2,9 @@
 
 ``memix_stream.open(path)`` reads a stream (memix profile, Foxglove schemas or ROS 2 bags),
 ``memix_stream.Recorder(path)`` writes one, ``memix_stream.synth.generate(...)`` renders a
-procedural scene. Importing this package registers the Gymnasium environments
-``memix/StreamReplay-v0`` and ``memix/Reconstruction-v0``.
+procedural scene. Importing this package registers the Gymnasium environment
+``memix/StreamReplay-v0`` (``memix/Reconstruction-v0``, a backbone over a stream, is memix's:
+:mod:`memix.envs`). The package imports nothing of memix.
 """
 
 from memix_stream.errors import (

@@ -1,22 +1,21 @@
-"""Gymnasium environments (registered by ``import memix_stream``).
+"""Gymnasium environment of the stream library (registered by ``import memix_stream``).
 
 * ``memix/StreamReplay-v0`` → :class:`memix_stream.envs.replay.StreamReplayEnv`
-* ``memix/Reconstruction-v0`` → :class:`memix_stream.envs.reconstruction.ReconstructionEnv`
+
+``memix/Reconstruction-v0`` (a backbone with a policy over a stream) is memix's, not the
+stream library's: :mod:`memix.envs` registers it. ``memix_stream.envs.reconstruction`` stays
+as a compatibility import path for its class.
 """
 
 from __future__ import annotations
 
 REPLAY_ID = "memix/StreamReplay-v0"
-RECONSTRUCTION_ID = "memix/Reconstruction-v0"
+REPLAY_ENTRY_POINT = "memix_stream.envs.replay:StreamReplayEnv"
 
 
 def register() -> None:
-    """Register both ids with Gymnasium (idempotent)."""
+    """Register ``memix/StreamReplay-v0`` with Gymnasium (idempotent)."""
     import gymnasium
 
     if REPLAY_ID not in gymnasium.envs.registry:
-        gymnasium.register(id=REPLAY_ID, entry_point="memix_stream.envs.replay:StreamReplayEnv")
-    if RECONSTRUCTION_ID not in gymnasium.envs.registry:
-        gymnasium.register(
-            id=RECONSTRUCTION_ID, entry_point="memix_stream.envs.reconstruction:ReconstructionEnv"
-        )
+        gymnasium.register(id=REPLAY_ID, entry_point=REPLAY_ENTRY_POINT)

@@ -1,232 +1,26 @@
-"""``memix/Reconstruction-v0``: a backbone + update policy run on a stream, one frame per step.
+"""Compatibility import path: ``ReconstructionEnv`` moved to :mod:`memix.envs.reconstruction`.
 
-The backbone is built from the registry (``backbone``, ``config``, ``weights``), the policy is
-attached with :func:`memix.attach`, and frames go through the adapter's ``streamer()``.
-``reset()`` observes the episode's first frame without running it; each ``step(action)`` runs
-the currently observed frame with the action's write decision, scores it against ground
-truth, and observes the next frame (on the last frame it observes that frame again and sets
-``terminated``). An episode of N frames is N steps.
-
-Action (``action_mode``):
-
-* ``"dict"`` (default): ``Dict(mode=Discrete(3), mask=MultiBinary(S), k=Discrete(P + 1))``;
-  mode 0 = use the policy, 1 = write exactly the tokens where ``mask`` is 1, 2 = the policy's
-  k-selector with ``k`` patches (needs a k-selector policy).
-* ``"mask"``: ``MultiBinary(S)``, the write mask. ``"k"``: ``Discrete(P + 1)``.
-  ``"policy"``: ``Discrete(1)``, ignored.
-* In every mode ``None`` means "use the policy".
-
-Observation: ``image``, ``intrinsics``, ``timestamp`` as in StreamReplay-v0, plus ``scores``:
-Box(−1e6, 1e6, (S,), float32), the per-token scores the policy's score component computed at
-the previous step (``session.last_step.scores``; zeros before the first step or when the
-mask came from an override). Values are clipped into the box, NaN → 0.
-
-Reward: ``−AbsRel`` of the predicted depth after median scaling against the frame's
-ground-truth depth (resized to the prediction by nearest neighbour; valid = finite and > 0),
-when the frame has depth; else, when it has a pose, ``−(rotation error + translation
-direction error)`` in radians of the predicted pose against the ground-truth pose relative to
-the episode's first frame (none when that frame has no pose: the predictions are relative to
-it); else 0. ``info`` holds ``abs_rel`` / ``rot_err_rad`` /
-``trans_dir_err_rad``, ``reward_kind``, ``tokens_written`` and the replay info.
+``from memix_stream.envs.reconstruction import ReconstructionEnv`` keeps working (with a
+``DeprecationWarning``) when memix is installed. The class is resolved on attribute access,
+so importing this module imports nothing of memix: the stream library stays the lowest layer.
 """
 
 from __future__ import annotations
 
-import os
-from collections.abc import Mapping
 from typing import Any
 
-import numpy as np
-from gymnasium import spaces
-
-from memix_stream.envs.metrics import abs_rel_median, pose_errors
-from memix_stream.envs.replay import StreamReplayEnv, integer_value
-
-MODES = ("dict", "mask", "k", "policy")
+_MOVED = ("ReconstructionEnv", "MODES")
 
 
-class ReconstructionEnv(StreamReplayEnv):
-    """Run ``backbone`` with ``policy`` on the frames of ``path``.
+def __getattr__(name: str) -> Any:
+    if name in _MOVED:
+        import importlib
+        import warnings
 
-    Args:
-        path: the stream file.
-        backbone: a registered backbone name (``toy`` is memix.testing's toy model).
-        policy: a policy preset name, YAML path/text or ``UpdatePolicy``.
-        config, weights: passed to the adapter's ``build`` (with ``build_options``).
-        model: an already built model of that backbone (then nothing is built).
-        action_mode: ``dict`` | ``mask`` | ``k`` | ``policy``.
-        render_mode: None or ``rgb_array``.
-        stream_options: for :class:`memix_stream.Stream`.
-    """
-
-    def __init__(
-        self,
-        path: str | os.PathLike,
-        backbone: str = "toy",
-        policy: Any = "cut3r_memix",
-        config: str | None = None,
-        weights: str | None = None,
-        action_mode: str = "dict",
-        render_mode: str | None = None,
-        model: Any = None,
-        build_options: dict[str, Any] | None = None,
-        **stream_options: Any,
-    ):
-        if action_mode not in MODES:
-            raise ValueError(f"action_mode must be one of {MODES}, got {action_mode!r}")
-        super().__init__(path, render_mode=render_mode, **stream_options)
-        try:
-            self._build(backbone, policy, config, weights, action_mode, model, build_options)
-        except BaseException:  # a bad backbone, policy or mode leaves no file open and the
-            handle = getattr(self, "handle", None)  # caller's model without our policy
-            if handle is not None:
-                handle.detach()
-            self._stream.close()
-            raise
-
-    def _build(
-        self,
-        backbone: str,
-        policy: Any,
-        config: str | None,
-        weights: str | None,
-        action_mode: str,
-        model: Any,
-        build_options: dict[str, Any] | None,
-    ) -> None:
-        import torch
-
-        import memix
-        from memix.registry import get_registries
-
-        self._torch = torch
-        adapter = get_registries().backbones.get(backbone)()
-        if model is None:
-            model = adapter.build(config, weights, **(build_options or {}))
-        self.model = model
-        self.handle = memix.attach(self.model, policy, adapter=adapter)
-        self.session = self.handle.session
-        self.streamer = adapter.streamer(self.model)
-        self.num_tokens = int(self.session.spec.num_tokens)
-        self.num_patches = int(self.session.partition.num_patches)
-        self.supports_k = bool(getattr(self.session.selector, "supports_k", False))
-        if action_mode == "k" and not self.supports_k:
-            raise ValueError(f"action_mode 'k' needs a k-selector policy; {policy!r} has none")
-        self.action_mode = action_mode
-        s, p = self.num_tokens, self.num_patches
-        if action_mode == "dict":
-            self.action_space = spaces.Dict(
-                {
-                    "mode": spaces.Discrete(3 if self.supports_k else 2),
-                    "mask": spaces.MultiBinary(s),
-                    "k": spaces.Discrete(p + 1),
-                }
-            )
-        elif action_mode == "mask":
-            self.action_space = spaces.MultiBinary(s)
-        elif action_mode == "k":
-            self.action_space = spaces.Discrete(p + 1)
-        else:
-            self.action_space = spaces.Discrete(1)
-        obs = dict(self.observation_space.spaces)
-        obs["scores"] = spaces.Box(-1e6, 1e6, (s,), np.float32)
-        self.observation_space = spaces.Dict(obs)
-        self._scores = np.zeros(s, dtype=np.float32)
-        self._first_pose: np.ndarray | None = None  # GT pose of the episode's first frame
-        self._ran_first = False
-
-    def _obs(self, fr: Any, fresh: bool = True) -> dict[str, np.ndarray]:
-        obs = super()._obs(fr, fresh)
-        obs["scores"] = self._scores.copy()
-        return obs
-
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        self.streamer.reset()
-        self._scores = np.zeros(self.num_tokens, dtype=np.float32)
-        self._first_pose = None
-        self._ran_first = False
-        return super().reset(seed=seed, options=options)
-
-    def _apply(self, action: Any) -> None:
-        if action is None or self.action_mode == "policy":
-            return
-        if self.action_mode == "dict":
-            if not isinstance(action, Mapping) or "mode" not in action:
-                raise ValueError(
-                    "action must be None or a dict with 'mode' (0 policy, 1 mask, 2 k) and the "
-                    f"'mask' / 'k' it uses, got {action!r}"
-                )
-            mode = integer_value(action["mode"], "action mode")
-            if mode == 1:
-                if "mask" not in action:
-                    raise ValueError("action mode 1 (mask) needs a 'mask' entry")
-                self._mask(action["mask"])
-            elif mode == 2:
-                if "k" not in action:
-                    raise ValueError("action mode 2 (k) needs a 'k' entry")
-                self._k(action["k"])
-            elif mode != 0:
-                raise ValueError(f"action mode must be 0 (policy), 1 (mask) or 2 (k), got {mode}")
-        elif self.action_mode == "mask":
-            self._mask(action)
-        else:
-            self._k(action)
-
-    def _k(self, k: Any) -> None:
-        n = integer_value(k, "action k")
-        if not 0 <= n <= self.num_patches:
-            raise ValueError(f"action k must be in 0..{self.num_patches} (patches), got {n}")
-        self.session.override_next_frame(k=n)
-
-    def _mask(self, m: Any) -> None:
-        arr = np.asarray(m).reshape(-1)
-        if arr.shape != (self.num_tokens,):
-            raise ValueError(
-                f"write mask must have {self.num_tokens} entries, got shape {np.shape(m)}"
-            )
-        self.session.override_next_frame(mask=self._torch.from_numpy(arr.astype(bool)))
-
-    def step(self, action: Any):
-        if self._frame is None:
-            raise RuntimeError("ReconstructionEnv: call reset() before step()")
-        if self._done:
-            raise RuntimeError("ReconstructionEnv: the episode has terminated; call reset()")
-        fr = self._frame
-        self._apply(action)
-        with self._torch.no_grad():
-            pred = self.streamer.step(fr.image)
-        rec = self.session.last_step
-        extra: dict[str, Any] = {"reward_kind": "none", "tokens_written": None}
-        if rec is not None:
-            extra["tokens_written"] = int(rec.mask[0].sum())
-            if rec.scores is not None:
-                sc = rec.scores[0].detach().to(self._torch.float32).cpu().numpy()
-                self._scores = np.clip(np.nan_to_num(sc, nan=0.0), -1e6, 1e6).astype(np.float32)
-            else:
-                self._scores = np.zeros(self.num_tokens, dtype=np.float32)
-        reward = 0.0
-        if not self._ran_first:  # the model's poses are relative to the episode's first frame
-            self._ran_first, self._first_pose = True, fr.pose
-        if fr.depth is not None:
-            err = abs_rel_median(np.asarray(pred.depth), fr.depth)
-            if err is not None:
-                reward, extra["abs_rel"], extra["reward_kind"] = -err, err, "depth_abs_rel"
-        elif fr.pose is not None and self._first_pose is not None:
-            gt_rel = np.linalg.inv(self._first_pose) @ fr.pose
-            rot, tdir = pose_errors(np.asarray(pred.camera_pose, dtype=np.float64), gt_rel)
-            reward = -(rot + tdir)
-            extra.update(rot_err_rad=rot, trans_dir_err_rad=tdir, reward_kind="pose")
-        terminated = self._pos + 1 >= len(self._frames)  # the frame just run was the last
-        if not terminated:
-            self._pos += 1
-            self._frame = self._load(self._pos)
-        self._done = terminated
-        obs, info = self._emit(self._frame)
-        info.update(extra)
-        return obs, float(reward), terminated, False, info
-
-    def close(self) -> None:
-        handle = getattr(self, "handle", None)
-        if handle is not None:
-            handle.detach()
-        super().close()
+        warnings.warn(
+            f"memix_stream.envs.reconstruction.{name} moved to memix.envs.reconstruction",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return getattr(importlib.import_module("memix.envs.reconstruction"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

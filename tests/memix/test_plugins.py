@@ -202,7 +202,7 @@ def test_installed_entry_points_include_builtins():
         if ep.dist and ep.dist.name == "memix"
     }
     assert names["builtins"] == "memix.builtins"
-    assert names["stream"] == "memix_stream.plugin"
+    assert names["stream"] == "memix.stream_plugin"
     assert names["evaluation"] == "memix.evaluation.plugin"
 
 

@@ -9,13 +9,13 @@ import sys
 from pathlib import Path
 
 import memix_stream as ms
-from memix_stream import plugin
+from memix_stream import cli as stream_cli
 
 
 def _run(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="memix")
     sub = parser.add_subparsers(dest="command")
-    plugin.register_commands(sub)
+    stream_cli.add_commands(sub)
     args = parser.parse_args(argv)
     return args.func(args)
 
@@ -79,7 +79,7 @@ def test_info_on_a_file_without_images(capsys):
 def test_registration_does_not_import_torch():
     code = (
         "import argparse, sys\n"
-        "import memix_stream.plugin as p\n"
+        "import memix.stream_plugin as p\n"
         "p.register_commands(argparse.ArgumentParser().add_subparsers())\n"
         "assert 'torch' not in sys.modules, 'torch imported'\n"
     )

@@ -13,13 +13,14 @@ import pytest
 from PIL import Image
 
 import memix_stream as ms
-from memix_stream import plugin, synth
+from memix_stream import cli as stream_cli
+from memix_stream import synth
 from memix_stream.convert import ConvertError, convert
 
 
 def _run(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="memix")
-    plugin.register_commands(parser.add_subparsers(dest="command"))
+    stream_cli.add_commands(parser.add_subparsers(dest="command"))
     args = parser.parse_args(argv)
     return args.func(args)
 
@@ -53,30 +54,6 @@ def test_replay_after_close_says_closed(synth_file):
     with pytest.raises(ms.StreamError, match="the stream is closed") as ei:
         env.reset()
     assert "cannot decode" not in str(ei.value)
-
-
-def test_reconstruction_rejects_malformed_actions(synth_file):
-    env = gym.make(
-        "memix/Reconstruction-v0", path=synth_file, policy="ttt3r_memix_topk", max_frames=3
-    ).unwrapped
-    p = env.num_patches
-    env.reset(seed=0)
-    bad = [
-        (7, "action must be None or a dict with 'mode'"),
-        ({"mask": np.ones(env.num_tokens)}, "action must be None or a dict with 'mode'"),
-        ({"mode": 1}, "action mode 1 \\(mask\\) needs a 'mask' entry"),
-        ({"mode": 2, "k": p + 1}, f"action k must be in 0..{p} \\(patches\\), got {p + 1}"),
-        ({"mode": 2, "k": -1}, f"action k must be in 0..{p}"),
-        ({"mode": 2, "k": 1.5}, "action k must be an integer, got 1.5"),
-        ({"mode": 1.0, "mask": 0}, "action mode must be an integer"),
-    ]
-    for action, error in bad:
-        with pytest.raises(ValueError, match=error):
-            env.step(action)
-    _, _, _, _, info = env.step({"mode": 2, "mask": 0, "k": np.int64(p)})  # still usable
-    assert info["frame_index"] == 1  # frame 0 ran now: the refused actions ran no frame
-    assert info["tokens_written"] == env.num_tokens  # k = P patches: every token written
-    env.close()
 
 
 @pytest.mark.parametrize(
@@ -303,31 +280,6 @@ def test_kitti_text_errors_name_the_file(tmp_path, timestamps, calib, error):
     with pytest.raises(ConvertError, match=error) as ei:
         convert("kitti", drive, tmp_path / "o.mcap")
     assert str(drive) in str(ei.value)
-
-
-def test_failed_reconstruction_env_releases_the_model_and_the_file(synth_file, monkeypatch):
-    """A refused action_mode used to leave the caller's model with the env's policy attached
-    (so it could not be attached again) and the stream file open."""
-    import memix
-    from memix.testing import ToyAdapter
-    from memix_stream.envs import replay
-
-    opened = []
-
-    class Recording(replay.Stream):
-        def __init__(self, *a, **kw):
-            super().__init__(*a, **kw)
-            opened.append(self)
-
-    monkeypatch.setattr(replay, "Stream", Recording)
-    model = ToyAdapter().build("toy-small")
-    with pytest.raises(ValueError, match="action_mode 'k' needs a k-selector policy"):
-        gym.make("memix/Reconstruction-v0", path=synth_file, model=model, policy="cut3r",
-                 action_mode="k")  # fmt: skip
-    assert len(opened) == 1 and opened[0]._mf._f.closed
-    handle = memix.attach(model, "cut3r_memix", adapter=ToyAdapter())
-    assert handle.attached
-    handle.detach()
 
 
 def test_recorded_file_follows_the_umask(tmp_path):

@@ -39,7 +39,8 @@ class Cut3rStreamer:
         policy: None → the model as is; else a memix policy (preset name, path, YAML, or
             ``UpdatePolicy``), attached through ``adapter`` for the streamer's lifetime
             (:meth:`close` detaches it).
-        adapter: the :class:`~memix_cut3r.adapter.Cut3rAdapter` to attach with.
+        adapter: the :class:`~memix_cut3r.adapter.Cut3rAdapter` to attach with (default: the
+            backbone registered as ``cut3r``).
         size: preprocessing size (224 or 512 rule; default from the model's head).
         crop: centre-crop (True, official demo / pose eval) or resize (False, depth eval).
         world_points: ``"cross"`` → ``pts3d_world`` is the cross head's
@@ -82,11 +83,9 @@ class Cut3rStreamer:
         if policy is not None:
             import memix
 
-            from .adapter import Cut3rAdapter
-
-            self.handle = memix.attach(
-                model, policy, adapter=adapter or Cut3rAdapter(), record=record
-            )
+            # the hook file is found by its registered name: the streamer sits below the
+            # adapter (which imports it) and never imports it back
+            self.handle = memix.attach(model, policy, adapter=adapter or "cut3r", record=record)
         self._rs: Cut3rState | None = None
 
     # ------------------------------------------------------------------ StreamingBackbone
@@ -101,11 +100,16 @@ class Cut3rStreamer:
         return 0 if self._rs is None else self._rs.frames
 
     def reset(self) -> None:
-        """Forget the stream: the next frame is a first frame (state and policy memory reset)."""
-        self._rs = None
+        """Forget the stream: the next frame is a first frame.
+
+        The state and the policy's per-stream memory are reset before this returns (not at the
+        next frame), so an override queued now (``session.override_next_frame``, what an RL
+        environment's first action does) applies to the stream's first frame."""
+        self._start()
 
     def _start(self) -> None:
-        self._rs = self.model.initial_state(1, self.device)  # resets the session via the seam
+        with torch.no_grad():
+            self._rs = self.model.initial_state(1, self.device)  # resets the session (seam)
 
     def step(
         self, image: Any, *, update: bool = True, reset_after: bool = False

@@ -1,21 +1,15 @@
-"""memix plugin ``stream``: the ``memix stream {convert,info,synth}`` commands.
+"""The ``stream {convert,info,synth}`` commands: :func:`add_commands` adds them to a parser.
 
-Registration imports only argparse; each command imports what it needs when it runs (never
-torch).
+memix registers them as ``memix stream …`` from its thin plugin module
+:mod:`memix.stream_plugin`; this module imports nothing of memix (the stream library is the
+lowest layer). Adding the commands imports only argparse; each command imports what it needs
+when it runs (never torch).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-
-import memix
-
-hookimpl = getattr(memix, "hookimpl", None)
-if hookimpl is None:  # pragma: no cover - memix always exports it
-    import pluggy
-
-    hookimpl = pluggy.HookimplMarker("memix")
 
 DATASETS = ("tum", "7scenes", "kitti", "scannet", "images")
 TOPIC_ROLES = ("image", "depth", "calibration", "pose")
@@ -127,8 +121,3 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     )
     s.add_argument("--image-format", choices=("raw", "png", "jpeg"), default="raw")
     s.set_defaults(func=_synth)
-
-
-@hookimpl
-def register_commands(subparsers: argparse._SubParsersAction) -> None:
-    add_commands(subparsers)

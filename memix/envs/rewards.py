@@ -1,8 +1,15 @@
-"""Per-frame errors used as rewards by ``memix/Reconstruction-v0``."""
+"""Per-frame errors used as rewards by ``memix/Reconstruction-v0``.
+
+Abs Rel is :mod:`memix.metrics.depth`'s (median alignment, then ``depth_metrics``); this module
+only adds what a single-frame reward needs around it: resizing the ground truth to the
+prediction and the valid-pixel rule for a prediction that may be non-finite.
+"""
 
 from __future__ import annotations
 
 import numpy as np
+
+from memix.metrics.depth import align_depth, depth_metrics, valid_depth_mask
 
 
 def resize_nearest(a: np.ndarray, h: int, w: int) -> np.ndarray:
@@ -19,12 +26,12 @@ def abs_rel_median(pred: np.ndarray, gt: np.ndarray) -> float | None:
     """
     p = np.asarray(pred, dtype=np.float64)
     g = resize_nearest(np.asarray(gt, dtype=np.float64), *p.shape)
-    valid = np.isfinite(g) & (g > 0) & np.isfinite(p) & (p > 0)
+    valid = valid_depth_mask(g) & np.isfinite(p) & (p > 0)
     if not valid.any():
         return None
     pv, gv = p[valid], g[valid]
-    s = np.median(gv) / np.median(pv)
-    return float(np.mean(np.abs(s * pv - gv) / gv))
+    scale, _ = align_depth(pv, gv, "median")
+    return depth_metrics(scale * pv, gv).abs_rel
 
 
 def pose_errors(pred: np.ndarray, gt: np.ndarray) -> tuple[float, float]:
