@@ -1,8 +1,10 @@
 """The ``memix`` command line.
 
 Subcommands come from the ``register_commands`` hook: memix's own (``plugins``, ``policy``,
-``demo``) from :mod:`memix.builtins.commands`, others from installed plugins. A plugin whose
-``register_commands`` raises, or that takes a name already in use, is reported and skipped.
+``demo``) from :mod:`memix.builtins.commands`, others from installed plugins. memix's own
+plugins add their commands first, so a plugin that takes a core command's name (``run``) is
+reported and skipped, never the core command; so is a plugin whose ``register_commands``
+raises (``SystemExit`` included).
 
 Errors a user can cause (:class:`memix.errors.MemixError`: bad policy, unknown component,
 strict-mode plugin failure, ...) are printed as one message without a traceback; the exit
@@ -59,7 +61,7 @@ class _GuardedSubparsers:
 
 def build_parser(pm: Any | None = None) -> argparse.ArgumentParser:
     """The top-level parser with every plugin's subcommands."""
-    from memix.plugins import get_plugin_manager
+    from memix.plugins import get_plugin_manager, is_interrupt
 
     pm = pm or get_plugin_manager()
     parser = argparse.ArgumentParser(
@@ -70,11 +72,14 @@ def build_parser(pm: Any | None = None) -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"memix {memix.__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     _command_origins.clear()
-    for impl in pm.hook.register_commands.get_hookimpls():
+    # memix's own commands first: a plugin adding `run` meets it taken and fails, not the core
+    for impl in pm.core_first(pm.hook.register_commands.get_hookimpls()):
         guarded = _GuardedSubparsers(subparsers, impl.plugin_name)
         try:
             impl.function(**({"subparsers": guarded} if "subparsers" in impl.argnames else {}))
-        except Exception as exc:
+        except BaseException as exc:  # sys.exit() in a plugin's hook must not end memix
+            if is_interrupt(exc):
+                raise
             pm.record_failure(impl.plugin_name, "hook register_commands", exc)
     return parser
 

@@ -47,12 +47,26 @@ class DuplicateComponentError(MemixError, ValueError):
         super().__init__(
             f"{kind} {name!r} is registered by two plugins: {first_plugin!r} and "
             f"{second_plugin!r}. Uninstall or disable one of them "
-            f"(MEMIX_DISABLE_PLUGINS={second_plugin}), or have one register a namespaced "
-            f"name such as '{second_plugin}/{name}'."
+            f"(MEMIX_DISABLE_PLUGINS={second_plugin}); meanwhile each plugin's {kind} is "
+            f"reachable under its namespaced name, e.g. '{second_plugin}:{name}'"
         )
 
     def __reduce__(self):
         return (type(self), (self.kind, self.name, self.first_plugin, self.second_plugin))
+
+
+class ReservedComponentError(DuplicateComponentError):
+    """A plugin registered a name one of memix's own plugins already has: the core's wins."""
+
+    def __init__(self, kind: str, name: str, first_plugin: str, second_plugin: str):
+        super().__init__(kind, name, first_plugin, second_plugin)
+        MemixError.__init__(
+            self,
+            f"{kind} {name!r} is registered by two plugins: {first_plugin!r} and "
+            f"{second_plugin!r}. {name!r} is memix's own and stays memix's; the {kind} of "
+            f"plugin {second_plugin!r} is reachable as '{second_plugin}:{name}' (give it "
+            "another name in that plugin)",
+        )
 
 
 class ComponentImportError(MemixError, ImportError):

@@ -110,6 +110,14 @@ def _format_exc(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}"
 
 
+def is_interrupt(exc: BaseException) -> bool:
+    """True for what must never be swallowed as a plugin failure: Ctrl-C (``KeyboardInterrupt``)
+    and strict mode's own :class:`PluginLoadError`. Everything else a plugin raises while it is
+    imported or its hooks run — ``SystemExit`` from a ``sys.exit()`` included — is recorded as
+    that plugin's failure."""
+    return isinstance(exc, (KeyboardInterrupt, PluginLoadError))
+
+
 class MemixPluginManager(pluggy.PluginManager):
     """A :class:`pluggy.PluginManager` for project ``"memix"`` that records what happened.
 
@@ -158,6 +166,29 @@ class MemixPluginManager(pluggy.PluginManager):
         )
         return failure
 
+    # ---- core plugins -----------------------------------------------------------------
+
+    def is_core(self, name: str) -> bool:
+        """True for memix's own plugins: ``builtins`` and the entry points of the distribution
+        that provides it (``stream``, ``evaluation``, ``conformance``, ``scaffold``). Their
+        component names and commands win over any other plugin's."""
+        if name == BUILTINS_NAME:
+            return True
+        core = self.records.get(BUILTINS_NAME)
+        record = self.records.get(name)
+        return (
+            core is not None
+            and record is not None
+            and core.distribution is not None
+            and record.distribution == core.distribution
+        )
+
+    def core_first(self, impls: Iterable[Any]) -> list[Any]:
+        """Hook implementations with the core plugins' first (otherwise in pluggy's order), so
+        a third-party plugin meets the core's names already taken, never the reverse."""
+        impls = list(impls)
+        return sorted(impls, key=lambda impl: not self.is_core(impl.plugin_name))
+
     # ---- registration ---------------------------------------------------------------
 
     def block(self, names: Iterable[str]) -> None:
@@ -196,12 +227,16 @@ class MemixPluginManager(pluggy.PluginManager):
             return False
         try:
             self.register(plugin, name=name)
-        except Exception as exc:
+        except BaseException as exc:
+            if is_interrupt(exc):
+                raise
             self.record_failure(name, "register", exc, distribution=distribution, version=version)
             return False
         try:
             self.check_pending()
-        except Exception as exc:
+        except BaseException as exc:
+            if is_interrupt(exc):
+                raise
             self.unregister(name=name)
             self.record_failure(name, "register", exc, distribution=distribution, version=version)
             return False
@@ -270,7 +305,9 @@ class MemixPluginManager(pluggy.PluginManager):
                 continue
             try:
                 plugin = ep.load()
-            except Exception as exc:
+            except BaseException as exc:  # sys.exit() in a plugin must not end memix
+                if is_interrupt(exc):
+                    raise
                 self.record_failure(
                     ep.name, "import", exc, distribution=distribution, version=version
                 )
@@ -302,7 +339,9 @@ class MemixPluginManager(pluggy.PluginManager):
                 plugin: Any = importlib.import_module(module_name)
                 for part in filter(None, attr.split(".")):
                     plugin = getattr(plugin, part)
-            except Exception as exc:
+            except BaseException as exc:
+                if is_interrupt(exc):
+                    raise
                 self.record_failure(name, "import", exc)
                 continue
             if self.add_plugin(plugin, name, module=target):

@@ -56,9 +56,26 @@ __all__ = [
 _MODEL_CONFIG = ConfigDict(extra="forbid", frozen=True, strict=True, use_attribute_docstrings=True)
 
 
+def unicode_text(value: str, where: str = "") -> str:
+    """``value`` if it is valid Unicode text; a ``ValueError`` naming the first lone surrogate
+    (U+D800..U+DFFF, e.g. from a YAML ``"\\udc80"`` escape or undecodable bytes), which no
+    file, terminal or report can encode."""
+    for i, char in enumerate(value):
+        if "\ud800" <= char <= "\udfff":
+            prefix = f"{where}: " if where else ""
+            raise ValueError(
+                f"{prefix}character {i} is a lone surrogate U+{ord(char):04X}, not a Unicode "
+                "character (write the character itself, or a pair that encodes one)"
+            )
+    return value
+
+
 def _jsonish(value: Any, where: str) -> Any:
-    """Normalise a parameter value to YAML/JSON data (tuples become lists)."""
-    if value is None or isinstance(value, bool | int | float | str):
+    """Normalise a parameter value to YAML/JSON data (tuples become lists); text must be
+    valid Unicode."""
+    if isinstance(value, str):
+        return unicode_text(value, where)
+    if value is None or isinstance(value, bool | int | float):
         return value
     if isinstance(value, list | tuple):
         return [_jsonish(v, where) for v in value]
@@ -67,7 +84,7 @@ def _jsonish(value: Any, where: str) -> Any:
         for k, v in value.items():
             if not isinstance(k, str):
                 raise ValueError(f"{where}: mapping keys must be strings, got {k!r}")
-            out[k] = _jsonish(v, where)
+            out[unicode_text(k, where)] = _jsonish(v, where)
         return out
     raise ValueError(
         f"{where}: values must be numbers, strings, booleans, null, lists or mappings; "
@@ -97,6 +114,11 @@ class ComponentRef(BaseModel):
     @classmethod
     def _normalise(cls, value: dict[str, Any]) -> dict[str, Any]:
         return _jsonish(value, "params")
+
+    @field_validator("name")
+    @classmethod
+    def _text_name(cls, value: str) -> str:
+        return unicode_text(value, "")
 
 
 def _ref(name: str) -> Any:
@@ -132,6 +154,11 @@ class UpdatePolicy(BaseModel):
     seed: int = Field(default=0, ge=0, le=2**64 - 1)
     """Seed of the generator given to selectors (``random_k``); reseeded on reset. 0 ≤ seed <
     2^64 (what ``torch.Generator.manual_seed`` accepts)."""
+
+    @field_validator("name", "description")
+    @classmethod
+    def _text(cls, value: str | None) -> str | None:
+        return value if value is None else unicode_text(value, "")
 
     @field_validator("version", mode="before")
     @classmethod

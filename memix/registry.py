@@ -29,10 +29,10 @@ from typing import Any, Generic, TypeVar
 from memix.errors import (
     ComponentImportError,
     DuplicateComponentError,
-    PluginLoadError,
+    ReservedComponentError,
     UnknownComponentError,
 )
-from memix.plugins import MemixPluginManager
+from memix.plugins import MemixPluginManager, is_interrupt
 from memix.plugins import get_plugin_manager as _get_plugin_manager
 
 T = TypeVar("T")
@@ -191,6 +191,10 @@ class Registry(Generic[T]):
         """Registered names, sorted (conflicted names excluded)."""
         return sorted(self._entries)
 
+    def conflicts_by_name(self) -> dict[str, DuplicateComponentError]:
+        """{name: error} of the names two plugins registered."""
+        return dict(self._conflicts)
+
     def conflicts(self) -> list[DuplicateComponentError]:
         """Names two plugins registered, as their errors."""
         return list(self._conflicts.values())
@@ -278,14 +282,18 @@ class Registries:
         Each plugin's implementation is called separately with a ``register`` callback bound
         to that plugin's name, so every entry knows its origin. An exception inside one
         implementation is recorded (``pm.record_failure``; fatal in strict mode) and the
-        other plugins still register. A name registered by two plugins is a conflict that
-        neither wins: it is recorded and :meth:`Registry.get` raises
-        :class:`DuplicateComponentError` naming both plugins.
+        other plugins still register. The core plugins register first
+        (:meth:`~memix.plugins.MemixPluginManager.core_first`). A name clash is recorded as the
+        failure of the plugin that came second, and its component stays reachable under the
+        namespaced name ``"<plugin>:<name>"``. A core name always wins (a plugin registering
+        ``dot`` or ``toy`` cannot break the presets); between two other plugins neither wins:
+        :meth:`Registry.get` of the plain name raises :class:`DuplicateComponentError` naming
+        both, and both are reachable namespaced.
         """
         regs = cls()
         for attr, (_, hook_name) in KINDS.items():
             registry: Registry[Any] = getattr(regs, attr)
-            for impl in getattr(pm.hook, hook_name).get_hookimpls():
+            for impl in pm.core_first(getattr(pm.hook, hook_name).get_hookimpls()):
                 plugin = impl.plugin_name
 
                 def register(
@@ -301,19 +309,46 @@ class Registries:
                     except DuplicateComponentError as exc:
                         if exc.first_plugin == exc.second_plugin:
                             raise  # a plugin's own double registration: its bug, its failure
-                        _reg.mark_conflict(exc)
-                        regs.errors.append(RegistrationError(_plugin, _hook, exc))
-                        pm.record_failure(_plugin, f"hook {_hook}", exc)
+                        error = _resolve_clash(pm, _reg, exc, name, target, _plugin)
+                        regs.errors.append(RegistrationError(_plugin, _hook, error))
+                        pm.record_failure(_plugin, f"hook {_hook}", error)
 
                 kwargs: dict[str, Callable[..., None]] = {"register": register}
                 try:
                     impl.function(**{a: kwargs[a] for a in impl.argnames if a in kwargs})
-                except PluginLoadError:
-                    raise  # strict mode: already recorded
-                except Exception as exc:
+                except BaseException as exc:  # sys.exit() in a hook is that plugin's failure
+                    if is_interrupt(exc):
+                        raise  # Ctrl-C, or strict mode: already recorded
                     regs.errors.append(RegistrationError(plugin, hook_name, exc))
                     pm.record_failure(plugin, f"hook {hook_name}", exc)
         return regs
+
+
+def namespaced(plugin: str, name: str) -> str:
+    """The name a clashing plugin's component stays reachable under: ``"<plugin>:<name>"``."""
+    return f"{plugin}:{name}"
+
+
+def _resolve_clash(
+    pm: MemixPluginManager,
+    registry: Registry[Any],
+    exc: DuplicateComponentError,
+    name: str,
+    target: Any,
+    plugin: str,
+) -> DuplicateComponentError:
+    """Settle ``plugin``'s clash on ``name`` (see :meth:`Registries.from_plugin_manager`);
+    returns the error to record as ``plugin``'s failure."""
+    first = exc.first_plugin
+    if pm.is_core(first):
+        registry.register(namespaced(plugin, name), target, plugin=plugin)
+        return ReservedComponentError(registry.kind, name, first, plugin)
+    if name not in registry.conflicts_by_name():  # the first clash: the first owner namespaced
+        owner = registry.entry(name)
+        registry.register(namespaced(first, name), owner.target, plugin=first)
+        registry.mark_conflict(exc)
+    registry.register(namespaced(plugin, name), target, plugin=plugin)
+    return exc
 
 
 _lock = threading.Lock()

@@ -103,3 +103,23 @@ def test_a_bad_streamer_opt_value_is_one_line_naming_the_item() -> None:
         "--streamer-opt 'size=[1': the value is not valid YAML (column 3: expected ',' or ']', "
         "but got '<stream end>', while parsing a flow sequence)"
     )
+
+
+@pytest.mark.parametrize(
+    "text, field",
+    [
+        ('version: 1\nname: "bad\\udc80name"\n', "name"),
+        ('description: "\\ud800"\n', "description"),
+        ('score: {name: "dot\\udc80"}\n', "score.name"),
+        ('score: {name: dot, params: {state: "c\\udfff"}}\n', "score.params"),
+    ],
+)
+def test_a_lone_surrogate_is_a_clear_policy_error(tmp_path, text, field):
+    """A YAML escape like "\\udc80" gives a string no file or terminal can encode: it used to
+    pass validation and fail later with UnicodeEncodeError (reports, run folders)."""
+    path = tmp_path / "p.yaml"
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(PolicyError, match=f"{field}: .*lone surrogate U\\+D[89A-F][0-9A-F]{{2}}"):
+        memix.load_policy(path)
+    with pytest.raises(PolicyError, match="lone surrogate"):
+        memix.load_policy({"name": "x\udc80"})
