@@ -14,6 +14,7 @@ status is then 2.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import warnings
 from collections.abc import Sequence
@@ -87,7 +88,7 @@ def build_parser(pm: Any | None = None) -> argparse.ArgumentParser:
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
     from memix.plugins import MemixPluginWarning
 
-    if issubclass(category, MemixPluginWarning):
+    if issubclass(category, MemixPluginWarning) or category.__name__ == "StreamWarning":
         text = str(message).removeprefix("memix: ")
         print(f"memix: warning: {text}", file=sys.stderr)
     else:
@@ -108,13 +109,33 @@ def main(argv: Sequence[str] | None = None) -> int:
             if func is None:
                 parser.print_help()
                 return 0
-            return int(func(args) or 0)
+            status = int(func(args) or 0)
+            sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit
+            return status
         except MemixError as exc:
             print(f"memix: error: {exc}", file=sys.stderr)
             return EXIT_USAGE
         except KeyboardInterrupt:
             print("memix: interrupted", file=sys.stderr)
             return 130
+        except BrokenPipeError:
+            return _broken_pipe()
+
+
+EXIT_BROKEN_PIPE = 141
+"""128 + SIGPIPE: what a Unix tool killed by a closed pipe (``memix … | head``) exits with."""
+
+
+def _broken_pipe() -> int:
+    """The reader of stdout went away: stop quietly, as Unix tools do. stdout is pointed at
+    /dev/null so the interpreter's final flush does not fail a second time."""
+    import os
+
+    with contextlib.suppress(OSError, ValueError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    return EXIT_BROKEN_PIPE
 
 
 if __name__ == "__main__":  # pragma: no cover

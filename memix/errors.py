@@ -100,6 +100,12 @@ class InputError(MemixError, ValueError):
     frame and what would be valid."""
 
 
+class FrameSizeError(InputError):
+    """A frame a backbone cannot take as it is: smaller than one of its patches, or so
+    elongated that its preprocessing leaves less than a patch (see
+    :func:`memix.frame_checks.check_frame_size`)."""
+
+
 class InputFileNotFoundError(MemixError, FileNotFoundError):
     """An input file that does not exist (or is a folder where a file is needed)."""
 

@@ -12,6 +12,7 @@ from memix_stream.errors import (
     StreamCorruptError,
     StreamError,
     StreamFormatError,
+    StreamWarning,
     TopicNotFoundError,
     UnsupportedEncodingError,
 )
@@ -27,6 +28,7 @@ __all__ = [
     "StreamError",
     "StreamFormatError",
     "StreamTopics",
+    "StreamWarning",
     "TopicNotFoundError",
     "UnsupportedEncodingError",
     "open",

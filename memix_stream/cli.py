@@ -44,12 +44,14 @@ def _info(args: argparse.Namespace) -> int:
 
     topics = {f"{role}_topic": getattr(args, f"{role}_topic") for role in TOPIC_ROLES}
     try:
-        d = describe(args.file, **topics)
+        d = describe(args.file, check=args.check, **topics)
     except StreamError as exc:
         print(f"memix stream info: {exc}", file=sys.stderr)
         return 1
     print(json.dumps(d, indent=2) if args.json else format_text(d))
-    return 0 if d.get("stream") is not None else 2
+    if d.get("stream") is None:
+        return 2
+    return 1 if d["check"] is not None and not d["check"]["ok"] else 0
 
 
 def _synth(args: argparse.Namespace) -> int:
@@ -101,6 +103,13 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     )
     i.add_argument("file")
     i.add_argument("--json", action="store_true", help="print JSON")
+    i.add_argument(
+        "--no-check",
+        dest="check",
+        action="store_false",
+        help="read only the index; skip decompressing every chunk to verify its CRC (by default "
+        "damaged chunks are reported and the exit status is 1)",
+    )
     for role in TOPIC_ROLES:
         i.add_argument(
             f"--{role}-topic",

@@ -37,3 +37,8 @@ class UnsupportedEncodingError(StreamError):
 
 class DecodeError(StreamError):
     """A message could not be decoded (malformed CDR/protobuf, bad image bytes)."""
+
+
+class StreamWarning(UserWarning):
+    """Something in a stream was read by a documented rule rather than as written (for
+    example duplicate image timestamps, of which the first is kept)."""

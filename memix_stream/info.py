@@ -5,14 +5,21 @@ from __future__ import annotations
 import os
 from typing import Any
 
+import numpy as np
+
 from memix_stream.codec import schema_name
 from memix_stream.errors import StreamError
 from memix_stream.mcap_io import McapFile
 
 
-def describe(path: str | os.PathLike, **topics: str | None) -> dict[str, Any]:
+def describe(
+    path: str | os.PathLike, *, check: bool = True, **topics: str | None
+) -> dict[str, Any]:
     """A JSON-ready summary of ``path``; frame fields are None when no image topic is usable.
 
+    ``check``: decompress every chunk and verify its CRC (``"check"`` in the result: chunks
+    checked, damaged chunks with byte and reason, and the image messages inside them); False
+    reads only the index (``"check": None``), fast on large files but blind to flipped bytes.
     ``topics``: ``image_topic``, ``depth_topic``, ``calibration_topic``, ``pose_topic``
     overrides for :class:`memix_stream.Stream` (None = auto-detect).
     """
@@ -20,6 +27,7 @@ def describe(path: str | os.PathLike, **topics: str | None) -> dict[str, Any]:
 
     with McapFile(path) as mf:
         idx = mf.index
+        damaged = mf.check_chunks() if check else None
         channels = []
         for ch in sorted(idx.channels.values(), key=lambda c: c.topic):
             refs = idx.messages.get(ch.id)
@@ -46,6 +54,7 @@ def describe(path: str | os.PathLike, **topics: str | None) -> dict[str, Any]:
             else {"byte": idx.damage.position, "reason": idx.damage.reason},
             "channels": channels,
             "metadata": {name: data for name, data in idx.metadata},
+            "check": None if damaged is None else _check_report(idx, damaged),
         }
     try:
         with Stream(path, on_damage="stop", **topics) as s:  # type: ignore[arg-type]
@@ -61,6 +70,7 @@ def describe(path: str | os.PathLike, **topics: str | None) -> dict[str, Any]:
                 },
                 "notes": list(s.topics.notes),
                 "frames": len(s),
+                "duplicate_timestamps_dropped": s.duplicates_dropped,
                 "duration_s": float((t[-1] - t[0]) / 1e9) if len(t) > 1 else 0.0,
                 "fps": float((len(t) - 1) / ((t[-1] - t[0]) / 1e9))
                 if len(t) > 1 and t[-1] > t[0]
@@ -81,6 +91,25 @@ def describe(path: str | os.PathLike, **topics: str | None) -> dict[str, Any]:
     return out
 
 
+def _check_report(idx: Any, damaged: list[tuple[int, StreamError]]) -> dict[str, Any]:
+    bad_chunks = [i for i, _ in damaged]
+    per_topic = {}
+    for ch in idx.channels.values():
+        refs = idx.messages.get(ch.id)
+        if refs is not None and bad_chunks:
+            n = int(np.isin(refs.chunk, bad_chunks).sum())
+            if n:
+                per_topic[ch.topic] = n
+    return {
+        "chunks_checked": len(idx.chunks),
+        "ok": not damaged,
+        "damaged_chunks": [
+            {"chunk": i, "byte": exc.position, "reason": str(exc)} for i, exc in damaged
+        ],
+        "messages_in_damaged_chunks": per_topic,
+    }
+
+
 def format_text(d: dict[str, Any]) -> str:
     """Human-readable form of :func:`describe`'s result."""
     lines = [
@@ -90,6 +119,21 @@ def format_text(d: dict[str, Any]) -> str:
     ]
     if d["damage"]:
         lines.append(f"DAMAGED at byte {d['damage']['byte']}: {d['damage']['reason']}")
+    check = d.get("check")
+    if check is None:
+        lines.append("chunks: not checked (--no-check)")
+    elif check["ok"]:
+        lines.append(f"chunks: {check['chunks_checked']} checked, all CRCs ok")
+    else:
+        lines.append(
+            f"DAMAGED CHUNKS: {len(check['damaged_chunks'])} of {check['chunks_checked']} fail "
+            "their check; their messages cannot be read:"
+        )
+        lines += [f"  {c['reason']}" for c in check["damaged_chunks"]]
+        lines += [
+            f"  {topic}: {n} messages in damaged chunks"
+            for topic, n in check["messages_in_damaged_chunks"].items()
+        ]
     lines.append("topics:")
     for c in d["channels"]:
         lines.append(f"  {c['topic']}  [{c['schema']}, {c['encoding']}]  {c['messages']} messages")
@@ -100,8 +144,10 @@ def format_text(d: dict[str, Any]) -> str:
         tp = s["topics"]
         res = "x".join(map(str, s["resolution"])) if s["resolution"] else "-"
         fps = f"{s['fps']:.3f}" if s["fps"] else "-"
+        dups = s.get("duplicate_timestamps_dropped") or 0
         lines += [
-            f"frames: {s['frames']} ({s['duration_s']:.3f} s, {fps} fps), resolution {res}",
+            f"frames: {s['frames']} ({s['duration_s']:.3f} s, {fps} fps), resolution {res}"
+            + (f"; {dups} image messages with a repeated timestamp dropped" if dups else ""),
             f"image: {tp['image']}",
             f"depth: {tp['depth'] or '-'}  ({s['ground_truth']['depth_frames']} frames with depth)",
             f"intrinsics: {tp['calibration'] or '-'}",

@@ -160,6 +160,23 @@ class McapFile:
             raise self._err(f"chunk {i} fails its CRC check (flipped or damaged bytes)", c.offset)
         return data
 
+    def check_chunks(self) -> list[tuple[int, StreamCorruptError]]:
+        """Decompress every chunk and verify its size and CRC (whatever ``validate_crcs``
+        says); returns ``(chunk index, error)`` per damaged chunk (the message names the chunk,
+        the problem and the byte), in file order. Nothing is cached: memory stays at one
+        chunk."""
+        problems = []
+        validate, self.validate_crcs = self.validate_crcs, True
+        try:
+            for i in range(len(self.index.chunks)):
+                try:
+                    self._load_chunk(i)
+                except StreamCorruptError as exc:
+                    problems.append((i, exc))
+        finally:
+            self.validate_crcs = validate
+        return problems
+
     def _schedule(self, j: int) -> None:
         """Read-ahead: load chunk ``j`` in a worker thread (decompression and CRC release
         the GIL), so a sequential replay overlaps I/O with decoding."""

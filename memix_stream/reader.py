@@ -9,6 +9,7 @@ are fresh copies. Frame timestamps are MCAP log times (the profile writes
 from __future__ import annotations
 
 import os
+import warnings
 from collections import OrderedDict
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -23,6 +24,7 @@ from memix_stream.errors import (
     DecodeError,
     StreamCorruptError,
     StreamError,
+    StreamWarning,
     UnsupportedEncodingError,
 )
 from memix_stream.imaging import color_array, depth_array
@@ -88,6 +90,12 @@ class Stream:
             decoded (one extra chunk in memory).
         on_damage: ``"raise"``: iterating past the last readable frame of a damaged file raises
             :class:`StreamCorruptError`; ``"stop"``: iteration just ends there.
+
+    Duplicate timestamps: image messages with the same log time are one frame, the first in
+    file order; the others are dropped (``duplicates_dropped`` counts them) with a
+    :class:`StreamWarning` naming the file, the count and the first repeated time, so a
+    trajectory never carries a repeated stamp. The rule applies before the time window,
+    ``stride`` and ``max_frames``.
     """
 
     def __init__(
@@ -180,7 +188,7 @@ class Stream:
         self._ch: dict[str, Channel] = ch
         self._dec = {role: make_decoder(idx, c) for role, c in ch.items()}
         rgb_t = idx.messages[ch["image"].id].log_time
-        keep = np.ones(len(rgb_t), dtype=bool)
+        keep = self._first_of_each_time(rgb_t)
         if start_ns is not None:
             keep &= rgb_t >= start_ns
         if end_ns is not None:
@@ -227,6 +235,22 @@ class Stream:
         for name, data in idx.metadata:
             if name == profile.METADATA_NAME:
                 self.metadata.update(data)
+
+    def _first_of_each_time(self, rgb_t: np.ndarray) -> np.ndarray:
+        """[N] bool: True for the first image message at each log time (the index is sorted by
+        log time, then file order); warns once when any is dropped."""
+        keep = np.ones(len(rgb_t), dtype=bool)
+        keep[1:] = rgb_t[1:] != rgb_t[:-1]
+        self.duplicates_dropped = int(len(keep) - keep.sum())
+        if self.duplicates_dropped:
+            first = int(rgb_t[1:][~keep[1:]][0])
+            warnings.warn(
+                f"{self.path}: {self.duplicates_dropped} image message(s) repeat the timestamp of "
+                f"the one before (first at {first} ns); kept the first message of each timestamp",
+                StreamWarning,
+                stacklevel=4,
+            )
+        return keep
 
     def _first_children(self) -> frozenset[str]:
         """Child frames of the pose topic's first messages: those in the chunk of its first

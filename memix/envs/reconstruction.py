@@ -53,6 +53,8 @@ from gymnasium import spaces
 
 from memix.envs.actions import binary_mask, discrete_value
 from memix.envs.rewards import abs_rel_median, pose_errors
+from memix.errors import FrameSizeError
+from memix.frame_checks import at_frame
 from memix_stream.envs.replay import StreamReplayEnv
 
 MODES = ("dict", "mask", "k", "policy")
@@ -222,8 +224,11 @@ class ReconstructionEnv(StreamReplayEnv):
             raise RuntimeError("ReconstructionEnv: the episode has terminated; call reset()")
         fr = self._frame
         queued = self._apply(action)
-        with self._torch.no_grad():
-            pred = self.streamer.step(fr.image)
+        try:
+            with self._torch.no_grad():
+                pred = self.streamer.step(fr.image)
+        except FrameSizeError as exc:
+            raise at_frame(exc, fr.index) from None
         rec = self.session.last_step
         if queued is not None and (
             rec is None or not np.array_equal(rec.mask[0].cpu().numpy(), queued)

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from memix.atomic import atomic_path, write_json
-from memix.errors import InputError
+from memix.errors import FrameSizeError, InputError
 from memix.evaluation.jobs import file_fingerprint, json_fingerprint, weights_fingerprint
 from memix.evaluation.run_outputs import Segment, assemble, k_at_prediction, select_points
 from memix.evaluation.runner import (
@@ -44,6 +44,7 @@ from memix.evaluation.runner import (
     check_stride_frames,
     random_weights_note,
 )
+from memix.frame_checks import at_frame
 from memix.output_paths import check_given
 
 __all__ = ["add_run_parser", "run_main", "run_stream"]
@@ -276,7 +277,10 @@ def run_stream(
         last = start
         try:
             for fr in iter_stream(stream, stride=stride, max_frames=frames, start=start):
-                pred = run.step(fr.image)
+                try:
+                    pred = run.step(fr.image)
+                except FrameSizeError as exc:
+                    raise at_frame(exc, fr.index) from None
                 if preprocessing is None:
                     preprocessing = detect_preprocessing(fr.image, np.asarray(pred.rgb))
                 pts, cols = select_points(

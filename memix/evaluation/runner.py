@@ -226,7 +226,10 @@ class PolicyRun:
         self.session.reset()
 
     def step(self, image: np.ndarray) -> Any:
-        """Run one frame; returns the adapter's :class:`~memix.adapter.FramePrediction`."""
+        """Run one frame; returns the adapter's :class:`~memix.adapter.FramePrediction`.
+
+        A frame the backbone cannot take raises :class:`~memix.errors.FrameSizeError`; callers
+        name the frame with :func:`memix.frame_checks.at_frame`."""
         import torch
 
         with torch.inference_mode():

@@ -16,8 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from memix.errors import ExecutorError, InputError
+from memix.errors import ExecutorError, FrameSizeError, InputError
 from memix.evaluation.jobs import Task
+from memix.frame_checks import at_frame
 
 __all__ = ["execute", "run_task"]
 
@@ -58,7 +59,10 @@ def run_task(task: Task, frames: tuple[int, ...] | None = None) -> list[dict[str
         preprocessing = None
         t0 = time.perf_counter()
         for fr in iter_stream(task.stream, stride=s.stride, max_frames=n_max):
-            pred = run.step(fr.image)
+            try:
+                pred = run.step(fr.image)
+            except FrameSizeError as exc:
+                raise at_frame(exc, fr.index) from None
             if fr.index == 0:
                 preprocessing = detect_preprocessing(fr.image, np.asarray(pred.rgb))
             poses.append(np.asarray(pred.camera_pose, dtype=np.float64))

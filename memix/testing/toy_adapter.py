@@ -31,6 +31,7 @@ from memix.adapter import (
     UpdateEngine,
 )
 from memix.errors import InputError
+from memix.frame_checks import check_frame_size
 from memix.patching import add_forward_hook, add_forward_pre_hook, capture_sdpa, patch_method
 from memix.snapshots import count_problem, float_problem
 from memix.testing.toy import CONFIGS, ToyRecurrentModel, ToyStreamState
@@ -206,6 +207,8 @@ class ToyStreamer:
             raise ValueError(
                 f"toy streamer: expected uint8 [H, W, 3] with H, W ≥ 1, got {arr.dtype} {arr.shape}"
             )
+        patch = self.model.config.patch  # below one patch there is only upsampling
+        check_frame_size(arr.shape[0], arr.shape[1], patch, patch, "toy")
         x = torch.from_numpy(arr.copy()).permute(2, 0, 1)[None].to(torch.float32)
         h, w = self.model.config.img_size
         if tuple(x.shape[-2:]) != (h, w):

@@ -246,3 +246,64 @@ def test_a_file_that_is_not_a_pth_is_named_before_torch_load(tmp_path, capsys) -
     assert cli.main(["cut3r", "info", str(empty)]) == 2  # an IndexError traceback before
     err = capsys.readouterr().err
     assert "Traceback" not in err and err.startswith(f"memix: error: {empty}: is empty")
+
+
+@pytest.mark.parametrize("dtype", [torch.int8, torch.int32, torch.bool])
+def test_info_flags_what_loading_refuses(tmp_path, state, tiny_linear, capsys, dtype) -> None:
+    """`memix cut3r info` said nothing of an int8 weight that `memix run` then refused: both
+    now go through one validation (memix_cut3r.safetensors_io.weight_problems)."""
+    from memix_cut3r.checkpoint import info
+
+    path = tmp_path / "int8.safetensors"
+    name = "decoder_embed.weight"
+    save_file(dict(state, **{name: state[name].to(dtype)}), str(path), _meta(tiny_linear))
+    with pytest.raises(CheckpointError) as refused:
+        build_model(weights=str(path))
+    problems = info(path)["problems"]
+    assert problems and str(refused.value) == f"{path}: " + problems[0]
+    assert f"{name}: file {dtype} vs model torch.float32" in problems[0]
+    assert cli.main(["cut3r", "info", str(path)]) == 1
+    assert "wrong kind of dtype" in capsys.readouterr().out
+
+
+def test_info_problems_are_exactly_what_loading_refuses(tmp_path, state, tiny_linear) -> None:
+    from memix_cut3r.checkpoint import info
+
+    ok = tmp_path / "ok.safetensors"
+    save_file(state, str(ok), _meta(tiny_linear))
+    assert info(ok)["problems"] == []
+    build_model(weights=str(ok))  # and it loads
+
+
+def test_a_pth_with_integer_weights_is_not_converted(tmp_path, state) -> None:
+    from memix_cut3r.checkpoint import convert
+
+    name = "decoder_embed.weight"
+    pth = tmp_path / "int.pth"
+    torch.save({"model": dict(state, **{name: state[name].to(torch.int8)}), "args": None}, pth)
+    out = tmp_path / "int.safetensors"
+    with pytest.raises(CheckpointError, match="wrong kind of dtype"):
+        convert(pth, out, config=CONFIG)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o027, 0o002])
+def test_converted_files_and_stream_states_get_the_umask_mode(tmp_path, state, tiny_linear, umask):
+    """safetensors writes its files 0600; memix's outputs get what open() gives (0666 & ~umask),
+    as documented in memix.filemode."""
+    import os
+    import stat
+
+    pth = tmp_path / "m.pth"
+    torch.save({"model": state, "args": None}, pth)
+    old = os.umask(umask)
+    try:
+        out = tmp_path / "m.safetensors"
+        convert(pth, out, config=CONFIG)
+        assert stat.S_IMODE(out.stat().st_mode) == 0o666 & ~umask
+        with Cut3rStreamer(tiny_linear, size=64) as s:
+            s.step(make_frames(1, 48, 64)[0])
+            s.save_state(tmp_path / "state.safetensors")
+        assert stat.S_IMODE((tmp_path / "state.safetensors").stat().st_mode) == 0o666 & ~umask
+    finally:
+        os.umask(old)

@@ -66,3 +66,23 @@ def test_default_preprocessing_size_follows_the_official_rule_and_small_models()
     assert preprocess_size_for(get_config("cut3r-512-dpt")) == 512
     small = get_config("cut3r-224-linear").with_options(img_size=(48, 64))
     assert preprocess_size_for(small) == 64  # never upsample past what the model was built for
+
+
+@pytest.mark.parametrize("hw", [(1, 1), (17, 15), (15, 17), (15, 15)])
+def test_frames_below_one_patch_are_refused_not_upsampled(hw):
+    from memix.errors import FrameSizeError
+
+    for size in (224, 512):
+        with pytest.raises(FrameSizeError, match=f"a {hw[1]}x{hw[0]} \\(WxH\\) frame is too small"):
+            preprocess(np.zeros((*hw, 3), np.uint8), size=size)
+    preprocess(np.zeros((16, 16, 3), np.uint8), size=512)  # one patch is the minimum
+
+
+@pytest.mark.parametrize("hw", [(10, 4000), (4000, 10), (20, 4000), (4000, 20)])
+def test_extreme_aspect_ratios_are_a_clear_error(hw):
+    """4000x20 used to end in a traceback deep in the crop; 4000x10 is below one patch."""
+    from memix.errors import FrameSizeError
+
+    match = "too small" if min(hw) < 16 else "aspect ratio must stay within 512:16"
+    with pytest.raises(FrameSizeError, match=match):
+        preprocess(np.zeros((*hw, 3), np.uint8), size=512)

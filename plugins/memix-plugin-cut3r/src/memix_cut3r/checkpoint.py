@@ -17,10 +17,18 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from memix.filemode import match_umask
 
 from .errors import CheckpointError, existing_file, non_finite_tensors, not_safetensors
 from .model.config import NAMED_CONFIGS, Cut3rConfig
-from .safetensors_io import check_state_dict, float32_state, load_safetensors, mmap_safetensors
+from .safetensors_io import (
+    check_state_dict,
+    dtype_kind_problems,
+    float32_state,
+    load_safetensors,
+    mmap_safetensors,
+    weight_problems,
+)
 
 __all__ = [
     "CheckpointError",
@@ -213,13 +221,18 @@ def config_name_of(cfg: Cut3rConfig) -> str | None:
 
 
 # ---------------------------------------------------------------- checks
-def expected_manifest(cfg: Cut3rConfig) -> dict[str, tuple[int, ...]]:
-    """Names and shapes of the state dict of ``cfg`` (built on the meta device)."""
+def expected_state(cfg: Cut3rConfig) -> dict[str, torch.Tensor]:
+    """The state dict of a model of ``cfg`` on the meta device (names, shapes, dtypes)."""
     from .model import Cut3rModel
 
     with torch.device("meta"):
         m = Cut3rModel(cfg)
-    return {k: tuple(v.shape) for k, v in m.state_dict().items()}
+    return m.state_dict()
+
+
+def expected_manifest(cfg: Cut3rConfig) -> dict[str, tuple[int, ...]]:
+    """Names and shapes of the state dict of ``cfg`` (built on the meta device)."""
+    return {k: tuple(v.shape) for k, v in expected_state(cfg).items()}
 
 
 # ---------------------------------------------------------------- conversion
@@ -241,7 +254,11 @@ def convert(
         raise CheckpointError(f"{dst}: the folder {dst.parent} does not exist")
     sd, args = read_official(src)
     cfg = infer_config(sd, args, config)
-    check_state_dict(sd, expected_manifest(cfg), str(src))
+    model_sd = expected_state(cfg)
+    check_state_dict(sd, {k: tuple(v.shape) for k, v in model_sd.items()}, str(src))
+    kinds = dtype_kind_problems(sd, model_sd)  # what loading would refuse: never write it
+    if kinds:
+        raise CheckpointError(f"{src}: " + kinds[0])
     flat: dict[str, torch.Tensor] = {}
     seen: set[int] = set()
     for k, v in sd.items():
@@ -261,6 +278,7 @@ def convert(
     tmp = dst.with_name(f".{dst.name}.tmp")
     try:
         save_file(flat, str(tmp), metadata=meta)
+        match_umask(tmp)  # safetensors writes 0600; results get what open() would give
         os.replace(tmp, dst)
     except BaseException as e:
         tmp.unlink(missing_ok=True)
@@ -322,16 +340,8 @@ def info(path: str | os.PathLike) -> dict[str, Any]:
         fmt = "official CUT3R checkpoint (pickle, read with weights_only=True)"
     shapes = {k: tuple(v.shape) for k, v in sd.items()}
     dtypes = sorted({str(v.dtype) for v in sd.values()})
-    problems: list[str] = []
-    try:
-        check_state_dict(
-            {k: torch.empty(s, device="meta") for k, s in shapes.items()},
-            expected_manifest(cfg),
-            str(path),
-        )
-    except CheckpointError as e:
-        problems = str(e).splitlines()[1:]
-    problems += float32_state(sd)[1]  # values loading would refuse (reads every tensor once)
+    # the checks loading runs (reads every tensor once for its values)
+    problems = weight_problems(sd, expected_state(cfg), str(path))
     n_el = 0
     for s in shapes.values():
         k = 1

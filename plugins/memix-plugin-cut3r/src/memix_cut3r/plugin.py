@@ -10,7 +10,8 @@ held-out synthetic stream) and the CLI commands::
 
 A bad file or argument raises a :class:`memix.errors.MemixError` (``CheckpointError`` is one),
 which ``memix.cli.main`` prints as ``memix: error: …`` on stderr with exit status 2, so stdout
-(``info --json``) only ever holds results. ``parity`` exits 1 when a fixture fails.
+(``info --json``) only ever holds results. ``parity`` exits 1 when a fixture fails, ``info``
+when the file has problems (what loading would refuse).
 """
 
 from __future__ import annotations
@@ -80,9 +81,10 @@ def _cmd_info(args: argparse.Namespace) -> int:
     from .checkpoint import info
 
     d = info(args.file)
+    failed = 1 if d.get("problems") else 0  # what loading (memix run) would refuse
     if args.json:
         print(json.dumps(d, indent=1))
-        return 0
+        return failed
     print(f"file: {d['file']}")
     print(f"format: {d['format']}")
     print(f"configuration: {d.get('config_name') or '(custom)'}")
@@ -93,7 +95,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
         print("problems:")
         for p in d["problems"]:
             print(f"  {p}")
-    return 0
+    return failed
 
 
 def _cmd_parity(args: argparse.Namespace) -> int:

@@ -7,6 +7,10 @@ centre-crop (or resize) to the largest multiples of 16 around the centre; a squa
 becomes 4:3 (e.g. 512×384) unless ``square_ok``. Resampling: LANCZOS when shrinking,
 BICUBIC when enlarging (the second resize of ``crop=False`` is LANCZOS). Pixels are then
 mapped to [−1, 1]: ``(x / 255 − 0.5) / 0.5``.
+
+A frame below 16×16 pixels (one patch) is refused with :class:`memix.errors.FrameSizeError`
+instead of being upsampled, and so is one so elongated that the resize leaves less than a
+patch on its short side (4000×10 at size 512).
 """
 
 from __future__ import annotations
@@ -15,7 +19,13 @@ from typing import Any
 
 import numpy as np
 import torch
+from memix.errors import FrameSizeError
+from memix.frame_checks import check_frame_size
 from PIL import Image
+
+MIN_SIDE = 16
+"""The smallest frame side CUT3R takes, in pixels: one 16×16 patch (smaller is refused rather
+than upsampled)."""
 
 
 def _resize_long_edge(img: Image.Image, long_edge: int) -> Image.Image:
@@ -46,6 +56,7 @@ def preprocess_pil(
         raise ValueError(f"preprocessing size must be at least 16, got {size}")
     img = _as_pil(image)
     w1, h1 = img.size
+    check_frame_size(h1, w1, MIN_SIDE, MIN_SIDE, "cut3r")
     if size == 224:
         img = _resize_long_edge(img, round(size * max(w1 / h1, h1 / w1)))
     else:
@@ -60,9 +71,10 @@ def preprocess_pil(
         if not square_ok and w == h:
             halfh = 3 * halfw / 4
     if halfw < 8 or halfh < 8:
-        raise ValueError(
-            f"image of {h1}x{w1} (HxW) becomes {h}x{w} at size {size}: too small to give at "
-            "least one 16x16 patch per side; use a larger image or size"
+        raise FrameSizeError(
+            f"a {w1}x{h1} (WxH) frame becomes {w}x{h} at size {size}: too small to give at "
+            f"least one 16x16 patch per side (the aspect ratio must stay within {size}:16); "
+            "use a larger or less elongated image, or another size"
         )
     if crop:
         img = img.crop((cx - halfw, cy - halfh, cx + halfw, cy + halfh))

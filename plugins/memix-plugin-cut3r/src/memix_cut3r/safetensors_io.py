@@ -20,9 +20,11 @@ from .safetensors_header import read_header
 __all__ = [
     "TENSOR_ALIGNMENT",
     "check_state_dict",
+    "dtype_kind_problems",
     "float32_state",
     "load_safetensors",
     "mmap_safetensors",
+    "weight_problems",
 ]
 
 
@@ -140,19 +142,48 @@ def load_safetensors(
     model_sd = model.state_dict()
     expected = {k: tuple(v.shape) for k, v in model_sd.items()}
     check_state_dict(sd, expected, str(path))
-    kinds = [
-        f"{k}: file {sd[k].dtype} vs model {v.dtype}"
-        for k, v in model_sd.items()
-        if sd[k].is_floating_point() != v.is_floating_point()
-        or (sd[k].dtype == torch.bool) != (v.dtype == torch.bool)
-    ]
+    kinds = dtype_kind_problems(sd, model_sd)
     if kinds:
-        more = f"; ... and {len(kinds) - 10} more" if len(kinds) > 10 else ""
-        raise CheckpointError(
-            f"{path}: {len(kinds)} tensor(s) have the wrong kind of dtype (floating-point weights "
-            f"need F16, BF16, F32 or F64): " + "; ".join(kinds[:10]) + more
-        )
+        raise CheckpointError(f"{path}: " + kinds[0])
     sd, problems = float32_state(sd)  # the model is float32 (assign would adopt file dtypes)
     if problems:
         raise CheckpointError(f"{path}: " + "; ".join(problems))
     model.load_state_dict(sd, strict=True, assign=assign)
+
+
+def dtype_kind_problems(sd: dict[str, torch.Tensor], model_sd: dict[str, Any]) -> list[str]:
+    """One line (or none) naming the tensors of ``sd`` whose dtype is of another kind than the
+    model's (an integer where a float weight belongs, a float where a bool flag belongs)."""
+    kinds = [
+        f"{k}: file {sd[k].dtype} vs model {v.dtype}"
+        for k, v in model_sd.items()
+        if k in sd
+        and (
+            sd[k].is_floating_point() != v.is_floating_point()
+            or (sd[k].dtype == torch.bool) != (v.dtype == torch.bool)
+        )
+    ]
+    if not kinds:
+        return []
+    more = f"; ... and {len(kinds) - 10} more" if len(kinds) > 10 else ""
+    return [
+        f"{len(kinds)} tensor(s) have the wrong kind of dtype (floating-point weights need F16, "
+        "BF16, F32 or F64): " + "; ".join(kinds[:10]) + more
+    ]
+
+
+def weight_problems(
+    sd: dict[str, torch.Tensor], model_sd: dict[str, Any], source: str
+) -> list[str]:
+    """Everything :func:`load_safetensors` would refuse in ``sd`` for a model whose state dict
+    is ``model_sd`` (meta tensors are enough), as lines, in the order loading checks them:
+    names and shapes, dtype kinds, values (NaN / inf, float64 beyond float32). ``memix cut3r
+    info`` reports these, so it flags exactly what loading refuses."""
+    problems: list[str] = []
+    try:
+        check_state_dict(sd, {k: tuple(v.shape) for k, v in model_sd.items()}, source)
+    except CheckpointError as exc:
+        problems += [line.strip() for line in str(exc).splitlines()[1:]]
+    problems += dtype_kind_problems(sd, model_sd)
+    problems += float32_state(sd)[1]
+    return problems

@@ -23,6 +23,7 @@ from typing import Any, Literal
 import numpy as np
 import torch
 from memix.adapter import FramePrediction
+from memix.filemode import match_umask
 
 from .errors import CheckpointError, CheckpointNotFoundError
 from .model import Cut3rModel, Cut3rState
@@ -217,6 +218,7 @@ class Cut3rStreamer:
         tmp = path.with_name(f".{path.name}.tmp")
         try:
             save_file(self.state_tensors(), str(tmp), metadata=meta)
+            match_umask(tmp)  # safetensors writes 0600; the usual 0666 & ~umask instead
             os.replace(tmp, path)
         except BaseException:
             tmp.unlink(missing_ok=True)

@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 import torch
 from memix.adapter import FramePrediction
+from memix.frame_checks import check_frame_size
 from memix.weights_io import read_state_dict
 from torch import nn
 
@@ -79,6 +80,9 @@ class LatentMemStreamer:
 
         cfg = self.model.config
         param = next(self.model.parameters())
+        shape = np.shape(image)
+        if len(shape) >= 2:  # below one patch there is nothing to encode, only to upsample
+            check_frame_size(shape[0], shape[1], cfg.patch_size, cfg.patch_size, "latentmem")
         x, rgb = preprocess(image, cfg)
         out, memory = self.model(x.to(device=param.device, dtype=param.dtype), self.memory)
         self.memory = memory.detach()
