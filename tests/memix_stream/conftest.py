@@ -8,7 +8,8 @@ from PIL import Image
 from scipy.spatial.transform import Rotation
 
 import memix_stream as ms
-from memix_stream import plugin, synth
+from memix_stream import cli as stream_cli
+from memix_stream import synth
 
 
 @pytest.fixture(scope="session")
@@ -82,7 +83,7 @@ def rigid_pose(angle_deg=30.0, t=(1.0, -2.0, 0.5)):
 def run_cli(argv: list[str]) -> int:
     """``memix <argv>`` through the stream plugin's commands; the exit code."""
     parser = argparse.ArgumentParser(prog="memix")
-    plugin.register_commands(parser.add_subparsers(dest="command"))
+    stream_cli.add_commands(parser.add_subparsers(dest="command"))
     args = parser.parse_args(argv)
     return args.func(args)
 
