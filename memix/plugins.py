@@ -4,7 +4,10 @@ memix owns the entry-point loop instead of calling pluggy's ``load_setuptools_en
 that function aborts the whole load on the first plugin that fails to import and silently
 drops duplicate entry-point names. Here each entry point is loaded on its own; a failure is
 recorded (:class:`PluginFailure`: plugin name, distribution, exception), reported as a
-:class:`MemixPluginWarning`, and skipped.
+:class:`MemixPluginWarning`, and skipped. Anything plugin code raises counts, ``SystemExit``
+included (only ``KeyboardInterrupt`` gets through). memix's own plugins (``builtins`` and the
+other entry points of its distribution, :meth:`MemixPluginManager.is_core`) register their
+components and commands first, so their names win over any third-party plugin's.
 
 Environment variables:
 
