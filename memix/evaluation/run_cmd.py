@@ -11,13 +11,22 @@ Outputs in ``--out DIR`` (each written atomically: temp file + ``os.replace``):
 * ``trajectory.tum``: predicted camera-to-world poses, TUM format (stream timestamps in s).
 * ``run.json``: settings, frame count, fps, final per-token write counts.
 
-Resume: every ``--snapshot-every`` frames the run stores, under ``DIR/.work``, the frames since the
-last snapshot (a segment ``seg_<first frame>.npz``), then the recurrent state
-(``snapshot.safetensors``: the streamer's and the update session's tensors) and ``progress.json``.
-``--resume`` continues after the last snapshot and produces the same outputs as an uninterrupted
-run; the final files are assembled from the segments once the stream is done. A run without
-``--resume`` into a folder holding a resumable partial run is refused (it would throw that work
-away); ``--restart`` discards it and starts over.
+``DIR`` is a memix run folder (:mod:`memix.run_folder`): the manifest ``.memix-run.json``
+marks it, the run holds an exclusive lock on it until it ends (a second run into it is
+refused, naming the pid), a folder memix did not make is never written into if it holds one
+of these names, and an output folder that is or contains an input is refused. A finished run
+is replaced only with ``--restart``.
+
+Resume: every ``--snapshot-every`` frames the run commits, under ``DIR/.work``, the frames since
+the last commit (a segment ``seg_<first frame>.npz``), the recurrent state
+(``snapshot_<frames done>.safetensors``) and the manifest ``progress.json`` naming both with
+their checksums; replacing that one file is the commit (:mod:`memix.evaluation.resume_state`).
+``--resume`` checks that manifest, segments and snapshot agree, continues after the last
+commit and produces the same outputs as an uninterrupted run; the final files are assembled
+from the segments once the stream is done. A run without ``--resume`` into a folder holding a
+resumable partial run is refused (it would throw that work away); ``--restart`` discards it
+and starts over. A full disk or a read-only folder stops the run with a message saying what
+is kept and how to continue.
 """
 
 from __future__ import annotations
@@ -34,9 +43,10 @@ from typing import Any
 
 import numpy as np
 
-from memix.atomic import atomic_path, write_json
+from memix.atomic import write_json
 from memix.errors import InputError
 from memix.evaluation.jobs import file_fingerprint, json_fingerprint, weights_fingerprint
+from memix.evaluation.resume_state import PROGRESS, ResumeState
 from memix.evaluation.run_outputs import Segment, assemble, k_at_prediction, select_points
 from memix.evaluation.runner import (
     check_out_dir,
@@ -45,6 +55,8 @@ from memix.evaluation.runner import (
     random_weights_note,
 )
 from memix.output_paths import check_given
+from memix.run_folder import RunFolder
+from memix.snapshots import restore_snapshot
 
 __all__ = ["add_run_parser", "run_main", "run_stream"]
 
@@ -68,7 +80,8 @@ def add_run_parser(subparsers: Any) -> None:
     p.add_argument(
         "--restart",
         action="store_true",
-        help="discard a partial run in --out and start over (without it, such a run is refused)",
+        help="discard a partial or finished run in --out and start over (without it, such a "
+        "run is refused)",
     )
     p.add_argument("--snapshot-every", type=int, default=50, help="frames between snapshots")
     p.add_argument("--device", default="cpu", help="torch device")
@@ -89,15 +102,28 @@ def add_run_parser(subparsers: Any) -> None:
     p.set_defaults(func=run_main)
 
 
-def _read_json(path: Path, run: Any, instead: str) -> dict[str, Any]:
-    """A JSON object written by an earlier run, or :class:`InputError` (the run is closed)
-    saying what to rerun ``instead``."""
+RUN_OUTPUTS = (
+    "predictions.mcap",
+    "points.ply",
+    "trajectory.tum",
+    "run.json",
+    ".work",
+)
+
+
+class RunWriteError(InputError):
+    """Writing the run's files failed (disk full, read-only folder); the message says what
+    was kept and how to continue."""
+
+
+def _read_json(path: Path, instead: str) -> dict[str, Any]:
+    """A JSON object written by an earlier run, or :class:`InputError` saying what to rerun
+    ``instead``."""
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
         if not isinstance(data, dict):
             raise ValueError(f"expected a JSON object, got {type(data).__name__}")
     except (OSError, ValueError) as exc:
-        run.close()
         raise InputError(
             f"{path}: unreadable ({exc}); {instead} (discards the earlier run) or use another --out"
         ) from exc
@@ -111,6 +137,84 @@ def _frames_done(prog_path: Path) -> str:
     except (OSError, ValueError, KeyError, TypeError):
         return ""
     return f" ({done} frames done)"
+
+
+def _inputs(stream: str, weights: str | None, policy: str) -> dict[str, str | None]:
+    """The input files of a run, by flag (a policy preset name is not a file)."""
+    return {
+        "--stream": stream,
+        "--weights": weights,
+        "--policy": policy if Path(policy).is_file() else None,
+    }
+
+
+def _kept(work: Path) -> str:
+    """What a failed run leaves to resume, in words."""
+    done = _frames_done(work / PROGRESS)
+    if not done:
+        return "no frames were committed yet; rerun the same command once the cause is fixed"
+    return (
+        f"the frames committed so far{done} are safe in {work}; fix the cause (free disk "
+        "space, make the folder writable) and rerun the same command with --resume"
+    )
+
+
+def _open_partial(
+    run: Any, out: Path, fp: str, total: int, *, resume: bool, restart: bool
+) -> tuple[ResumeState, dict[str, Any] | None]:
+    """Decide, under the folder's lock, what this run starts from; returns the resume state
+    (``frames_done`` 0 for a fresh start; else ``run`` is restored to it) and, for a resumed
+    finished run, its summary."""
+    work = out / ".work"
+    prog_path = work / PROGRESS
+    done_path = out / "run.json"
+    if done_path.exists() and not prog_path.exists():
+        if resume:
+            prev = _read_json(done_path, "rerun with --restart instead of --resume")
+            if prev.get("fingerprint") == fp:
+                return ResumeState(work, fp), prev
+            raise InputError(
+                f"{done_path}: the finished run in {out} used other settings; rerun with "
+                "--restart instead of --resume (replaces its outputs) or use another --out"
+            )
+        if not restart:
+            raise InputError(
+                f"{out}: holds a finished run; pass --restart to replace its outputs, or use "
+                "another --out to keep both"
+            )
+        print(
+            f"{out}: replacing a finished run (--restart; its outputs are kept until this run "
+            "completes)",
+            file=sys.stderr,
+        )
+    if resume and prog_path.exists():
+        prog = _read_json(prog_path, "rerun with --restart instead of --resume")
+        if prog.get("fingerprint") != fp:
+            raise InputError(
+                f"{prog_path}: the partial run in {out} used other settings; "
+                "rerun with --restart instead of --resume (discards it) or use another --out"
+            )
+        try:
+            state = ResumeState.load(work, fp, total)
+            run.reset()
+            restore_snapshot(run, state.read_snapshot(), work / str(state.snapshot))
+        except Exception as exc:
+            raise InputError(
+                f"{work}: the partial run cannot be resumed ({type(exc).__name__}: {exc}); "
+                "rerun with --restart instead of --resume (discards it) or use another --out"
+            ) from exc
+        state.remove_debris()
+        return state, None
+    if work.exists():
+        if prog_path.exists() and not restart:  # never throw resumable work away unasked
+            raise InputError(
+                f"{out}: holds a partial run{_frames_done(prog_path)}; pass --resume to "
+                "continue it, --restart to discard it and start over, or use another --out"
+            )
+        if prog_path.exists():
+            print(f"{work}: discarding a partial run (--restart)", file=sys.stderr)
+        shutil.rmtree(work)  # the folder's manifest says memix made it
+    return ResumeState(work, fp), None
 
 
 def run_stream(
@@ -140,11 +244,7 @@ def run_stream(
     ``stop_after`` (tests) stops after that many frames of *this call* as if interrupted, leaving
     the last snapshot in place. Returns the ``run.json`` summary (or a partial one if stopped).
     """
-    from safetensors.torch import load_file, save_file
-
-    from memix.evaluation.runner import PolicyRun, iter_stream, stream_length
-    from memix.evaluation.scoring import detect_preprocessing
-    from memix.snapshots import restore_snapshot
+    from memix.evaluation.runner import PolicyRun, stream_length
 
     check_given(out, "--out", "an output folder ('.' for the current one)")
     if resume and restart:
@@ -153,7 +253,6 @@ def run_stream(
             "--out, --restart discards it; give one of them"
         )
     out = Path(out)
-    work = out / ".work"
     check_stream_file(stream)
     check_stride_frames(stride, frames)
     if snapshot_every < 1:
@@ -163,7 +262,11 @@ def run_stream(
             raise InputError(f"{flag} must be ≥ 0, got {value}")
     if not 0.0 <= conf_quantile <= 1.0:  # also refuses NaN (it silently dropped every point)
         raise InputError(f"--conf-quantile must be in [0, 1], got {conf_quantile}")
+    folder = RunFolder(out, "run", outputs=RUN_OUTPUTS)
+    inputs = _inputs(stream, weights, policy)
+    folder.check_inputs(inputs)
     _precheck_out(out)
+    folder.check_owned()
     # Everything that can refuse the arguments (device, threads, policy, backbone, config,
     # weights, streamer options, the stream's content) runs before the folder is created.
     run = PolicyRun(
@@ -184,179 +287,163 @@ def run_stream(
     except BaseException:
         run.close()
         raise
-    note = random_weights_note(backbone, config, weights)
-    if progress and note:  # after every check, so a refusal stays one message
-        print(note, file=sys.stderr)
+    settings = {
+        "backbone": backbone,
+        "config": config,
+        "weights": weights,
+        "weights_content": weights_fingerprint(weights),
+        "policy": run.policy.to_yaml(),
+        "stream": str(Path(stream).resolve()),
+        "stream_content": file_fingerprint(stream),
+        "frames": frames,
+        "stride": stride,
+        "streamer_options": dict(streamer_options or {}),
+        "points_per_frame": points_per_frame,
+        "conf_quantile": conf_quantile,
+    }
+    fp = json_fingerprint(settings)
     try:
-        settings = {
-            "backbone": backbone,
-            "config": config,
-            "weights": weights,
-            "weights_content": weights_fingerprint(weights),
-            "policy": run.policy.to_yaml(),
-            "stream": str(Path(stream).resolve()),
-            "stream_content": file_fingerprint(stream),
-            "frames": frames,
-            "stride": stride,
-            "streamer_options": dict(streamer_options or {}),
-            "points_per_frame": points_per_frame,
-            "conf_quantile": conf_quantile,
-        }
-        fp = json_fingerprint(settings)
-        done_path = out / "run.json"
-        if resume and done_path.exists() and not (work / "progress.json").exists():
-            prev = _read_json(done_path, run, "rerun without --resume")
-            if prev.get("fingerprint") == fp:
-                run.close()
-                print(f"{out}: run already complete ({prev.get('frames')} frames)", file=sys.stderr)
-                return prev
-            run.close()
-            raise InputError(
-                f"{done_path}: the finished run in {out} used other settings; rerun without "
-                "--resume (replaces its outputs) or use another --out"
-            )
-        if not resume and done_path.exists() and progress:
-            print(
-                f"{out}: holds a finished run; this run replaces its outputs when it completes "
-                "(until then they are kept; use another --out to keep both)",
-                file=sys.stderr,
-            )
-        start = 0
-        segments: list[str] = []
-        run.reset()
-        prog_path = work / "progress.json"
-        if resume and prog_path.exists():
-            prog = _read_json(prog_path, run, "rerun with --restart instead of --resume")
-            if prog.get("fingerprint") != fp:
-                run.close()
-                raise InputError(
-                    f"{prog_path}: the partial run in {out} used other settings; "
-                    "rerun with --restart instead of --resume (discards it) or use another --out"
-                )
+        with folder.lock():
             try:
-                start = int(prog["frames_done"])
-                segments = [str(name) for name in prog["segments"]]
-                missing = [n for n in segments if not (work / n).is_file()]
-                if missing:
-                    raise ValueError(f"segment file(s) {', '.join(missing)} missing")
-                if not 0 < start <= total:
-                    raise ValueError(f"frames_done {start} is not in 1..{total}")
-                snapshot = load_file(str(work / "snapshot.safetensors"))
-                restore_snapshot(run, snapshot, work / "snapshot.safetensors")  # checks first
-            except Exception as exc:
+                folder.check_owned()  # again under the lock: another run may have just begun
+                state, finished = _open_partial(run, out, fp, total, resume=resume, restart=restart)
+                if finished is not None:
+                    run.close()
+                    print(f"{out}: run already complete ({finished.get('frames')} frames)",
+                          file=sys.stderr)  # fmt: skip
+                    return finished
+                if not state.frames_done:
+                    run.reset()
+                folder.claim({k: v for k, v in inputs.items() if v}, state="running")
+            except BaseException:
                 run.close()
-                raise InputError(
-                    f"{work}: the partial run cannot be resumed ({type(exc).__name__}: {exc}); "
-                    "rerun with --restart instead of --resume (discards it) or use another --out"
-                ) from exc
-        elif work.exists():
-            if prog_path.exists() and not restart:  # never throw resumable work away unasked
-                run.close()
-                raise InputError(
-                    f"{out}: holds a partial run{_frames_done(prog_path)}; pass --resume to "
-                    "continue it, --restart to discard it and start over, or use another --out"
-                )
-            if prog_path.exists():
-                print(f"{work}: discarding a partial run (--restart)", file=sys.stderr)
-            shutil.rmtree(work)
-        work.mkdir(parents=True, exist_ok=True)
-        if start:
-            print(f"resuming {out} at frame {start}/{total}", file=sys.stderr)
-
-        bar = None
-        if progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=total, initial=start, unit="frame", desc=run.label, dynamic_ncols=True)
-        seg = Segment(start)
-        preprocessing: str | None = None
-        t0 = time.perf_counter()
-        done_here = 0
-        stopped = False
-        last = start
-        try:
-            for fr in iter_stream(stream, stride=stride, max_frames=frames, start=start):
-                pred = run.step(fr.image)
-                if preprocessing is None:
-                    preprocessing = detect_preprocessing(fr.image, np.asarray(pred.rgb))
-                pts, cols = select_points(
-                    np.asarray(pred.pts3d_world),
-                    np.asarray(pred.conf),
-                    np.asarray(pred.rgb),
-                    conf_quantile,
-                    points_per_frame,
-                    seed=fr.index,
-                )
-                mask = run.last_mask()
-                seg.add(
-                    t=np.int64(fr.timestamp_ns if fr.timestamp_ns is not None else fr.index),
-                    rgb=np.asarray(pred.rgb, np.uint8),
-                    depth=np.asarray(pred.depth, np.float32),
-                    conf=np.asarray(pred.conf, np.float32),
-                    pose=np.asarray(pred.camera_pose, np.float64),
-                    gt_pose=np.full((4, 4), np.nan) if fr.pose is None else fr.pose,
-                    intrinsics=k_at_prediction(
-                        fr.intrinsics,
-                        fr.image.shape[:2],
-                        np.asarray(pred.depth).shape,
-                        preprocessing,
-                    ),
-                    counts=run.write_counts(),
-                    mask=np.zeros(0, bool) if mask is None else mask,
-                    points=pts,
-                    colors=cols,
-                    npoints=np.int64(pts.shape[0]),
-                )
-                last = fr.index + 1
-                done_here += 1
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix(fps=f"{done_here / max(time.perf_counter() - t0, 1e-9):.1f}")
-                if len(seg) >= snapshot_every or last == total:
-                    name = f"seg_{seg.first:08d}.npz"
-                    seg.save(work / name)
-                    if name not in segments:
-                        segments.append(name)
-                    with atomic_path(work / "snapshot.safetensors") as tmp:
-                        save_file(run.snapshot_tensors(), str(tmp))
-                    write_json(
-                        prog_path, {"fingerprint": fp, "frames_done": last, "segments": segments}
-                    )
-                    seg = Segment(last)
-                if stop_after is not None and done_here >= stop_after:
-                    stopped = True
-                    break
-        finally:
-            if bar is not None:
-                bar.close()
-            counts = run.write_counts()
-            run.close()
-        elapsed = time.perf_counter() - t0
-        summary: dict[str, Any] = {
-            "fingerprint": fp,
-            "settings": settings,
-            "policy": run.label,
-            "frames": last,
-            "total_frames": total,
-            "fps_this_session": done_here / max(elapsed, 1e-9),
-            "write_counts": counts.tolist(),
-        }
-        if stopped and last < total:
-            summary["interrupted"] = True
+                raise
+            note = random_weights_note(backbone, config, weights)
+            if progress and note:  # after every check, so a refusal stays one message
+                print(note, file=sys.stderr)
+            if state.frames_done:
+                print(f"resuming {out} at frame {state.frames_done}/{total}", file=sys.stderr)
+            summary = _stream(
+                run, state, stream, stride, frames, total, snapshot_every, progress,
+                stop_after, points_per_frame, conf_quantile,
+            )  # fmt: skip
+            summary = {"fingerprint": fp, "settings": settings, **summary}
+            if summary["frames"] < total:
+                summary["interrupted"] = True
+                folder.set_state("partial", frames_done=state.frames_done)
+                return summary
+            try:
+                assemble(out, state.segment_paths(), max_points)
+                write_json(out / "run.json", summary)
+            except OSError as exc:
+                raise RunWriteError(
+                    f"{out}: cannot write the outputs ({exc.strerror or exc}); every frame is "
+                    f"kept in {state.work}; fix the cause (free disk space, make the folder "
+                    "writable) and rerun the same command with --resume"
+                ) from None
+            shutil.rmtree(state.work)
+            folder.set_state("complete", frames=summary["frames"])
             return summary
-        assemble(out, work, segments, max_points)
-        write_json(out / "run.json", summary)
-        shutil.rmtree(work)
-        return summary
     except BaseException as exc:
-        _remove_debris(out, created)
-        if isinstance(exc, KeyboardInterrupt) and (work / "progress.json").exists():
+        _remove_debris(out, created, folder)
+        if isinstance(exc, KeyboardInterrupt) and (out / ".work" / PROGRESS).exists():
             print(
-                f"{work}: the frames up to the last snapshot are kept; rerun the same command "
-                "with --resume to continue",
+                f"{out / '.work'}: the frames up to the last snapshot are kept; rerun the same "
+                "command with --resume to continue",
                 file=sys.stderr,
             )
         raise
+
+
+def _stream(
+    run: Any,
+    state: ResumeState,
+    stream: str,
+    stride: int,
+    frames: int | None,
+    total: int,
+    snapshot_every: int,
+    progress: bool,
+    stop_after: int | None,
+    points_per_frame: int,
+    conf_quantile: float,
+) -> dict[str, Any]:
+    """Step ``run`` over the frames after ``state.frames_done``, committing every
+    ``snapshot_every`` frames and at the end; closes ``run``. Returns the summary's frame
+    counts, fps and write counts."""
+    from memix.evaluation.runner import iter_stream
+    from memix.evaluation.scoring import detect_preprocessing
+
+    start = state.frames_done
+    state.work.mkdir(parents=True, exist_ok=True)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, initial=start, unit="frame", desc=run.label, dynamic_ncols=True)
+    seg = Segment(start)
+    preprocessing: str | None = None
+    t0 = time.perf_counter()
+    done_here = 0
+    last = start
+    try:
+        for fr in iter_stream(stream, stride=stride, max_frames=frames, start=start):
+            pred = run.step(fr.image)
+            if preprocessing is None:
+                preprocessing = detect_preprocessing(fr.image, np.asarray(pred.rgb))
+            pts, cols = select_points(
+                np.asarray(pred.pts3d_world),
+                np.asarray(pred.conf),
+                np.asarray(pred.rgb),
+                conf_quantile,
+                points_per_frame,
+                seed=fr.index,
+            )
+            mask = run.last_mask()
+            seg.add(
+                t=np.int64(fr.timestamp_ns if fr.timestamp_ns is not None else fr.index),
+                rgb=np.asarray(pred.rgb, np.uint8),
+                depth=np.asarray(pred.depth, np.float32),
+                conf=np.asarray(pred.conf, np.float32),
+                pose=np.asarray(pred.camera_pose, np.float64),
+                gt_pose=np.full((4, 4), np.nan) if fr.pose is None else fr.pose,
+                intrinsics=k_at_prediction(
+                    fr.intrinsics, fr.image.shape[:2], np.asarray(pred.depth).shape, preprocessing
+                ),
+                counts=run.write_counts(),
+                mask=np.zeros(0, bool) if mask is None else mask,
+                points=pts,
+                colors=cols,
+            )
+            last = fr.index + 1
+            done_here += 1
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(fps=f"{done_here / max(time.perf_counter() - t0, 1e-9):.1f}")
+            if len(seg) >= snapshot_every or last == total:
+                try:
+                    state.commit(seg, run.snapshot_tensors())
+                except OSError as exc:
+                    raise RunWriteError(
+                        f"{state.work}: cannot store the resume state at frame {last} "
+                        f"({exc.strerror or exc}); {_kept(state.work)}"
+                    ) from None
+                seg = Segment(last)
+            if stop_after is not None and done_here >= stop_after:
+                break
+    finally:
+        if bar is not None:
+            bar.close()
+        counts = run.write_counts()
+        run.close()
+    elapsed = time.perf_counter() - t0
+    return {
+        "policy": run.label,
+        "frames": state.frames_done if last < total else last,
+        "total_frames": total,
+        "fps_this_session": done_here / max(elapsed, 1e-9),
+        "write_counts": counts.tolist(),
+    }
 
 
 def _precheck_out(out: Path) -> None:
@@ -374,13 +461,14 @@ def _precheck_out(out: Path) -> None:
         raise InputError(f"--out {out}: {what} is not writable")
 
 
-def _remove_debris(out: Path, created: bool) -> None:
+def _remove_debris(out: Path, created: bool, folder: RunFolder) -> None:
     """After a failed run: drop a ``.work`` that cannot be resumed (no ``progress.json``), and
     ``out`` itself if this run created it and it is left empty. A resumable snapshot stays."""
     work = out / ".work"
-    if work.is_dir() and not (work / "progress.json").exists():
+    if work.is_dir() and not (work / PROGRESS).exists():
         shutil.rmtree(work, ignore_errors=True)
     if created:
+        folder.remove_if_only_manifest()
         with contextlib.suppress(OSError):
             out.rmdir()  # only succeeds when empty
 

@@ -1,7 +1,8 @@
 """The files of ``memix run``: per-frame outputs kept in resumable segments, then assembled.
 
 While streaming, :class:`Segment` holds the outputs of the frames since the last snapshot and is
-saved as ``DIR/.work/seg_<first frame>.npz``; :func:`assemble` turns the stored segments into
+saved as ``DIR/.work/seg_<first frame>.npz`` (one set of arrays per frame, so frames may differ in
+size); :func:`assemble` turns the stored segments into
 ``predictions.mcap``, ``points.ply`` and ``trajectory.tum`` (each written atomically) once the
 stream is done. :func:`select_points` picks a frame's points for the PLY / MCAP and
 :func:`k_at_prediction` gives the intrinsics of the prediction grid.
@@ -44,28 +45,27 @@ def select_points(
     return p[idx].astype(np.float32), col[idx]
 
 
+FIELDS = (
+    "t",
+    "rgb",
+    "depth",
+    "conf",
+    "pose",
+    "gt_pose",
+    "intrinsics",
+    "counts",
+    "mask",
+    "points",
+    "colors",
+)
+
+
 class Segment:
     """Per-frame outputs since the last snapshot (kept in memory, saved as one npz)."""
 
     def __init__(self, first: int) -> None:
         self.first = first
-        self.items: dict[str, list[np.ndarray]] = {
-            k: []
-            for k in (
-                "t",
-                "rgb",
-                "depth",
-                "conf",
-                "pose",
-                "gt_pose",
-                "intrinsics",
-                "counts",
-                "mask",
-                "points",
-                "colors",
-                "npoints",
-            )
-        }
+        self.items: dict[str, list[np.ndarray]] = {k: [] for k in FIELDS}
 
     def add(self, **kw: np.ndarray) -> None:
         for k, v in kw.items():
@@ -75,16 +75,31 @@ class Segment:
         return len(self.items["t"])
 
     def save(self, path: Path) -> None:
-        """Write the segment atomically as one ``.npz`` (per-frame arrays stacked; points and
-        colours concatenated, ``npoints`` giving each frame's count)."""
-        arrays = {}
+        """Write the segment atomically as one ``.npz``: array ``<name>.<i>`` is frame ``i``'s
+        ``<name>`` (frames may differ in size), ``count`` the number of frames."""
+        arrays: dict[str, np.ndarray] = {"count": np.int64(len(self))}
         for k, v in self.items.items():
-            if k in ("points", "colors"):
-                arrays[k] = np.concatenate(v) if v else np.zeros((0, 3))
-            else:
-                arrays[k] = np.stack(v)
+            for i, a in enumerate(v):
+                arrays[f"{k}.{i}"] = np.asarray(a)
         with atomic_path(path) as tmp, open(tmp, "wb") as f:
             np.savez(f, **arrays)
+
+
+def load_segment(path: Path) -> list[dict[str, np.ndarray]]:
+    """The frames of a segment written by :meth:`Segment.save`, in order. A file that is not
+    such a segment is a :class:`~memix.errors.InputError` naming it."""
+    import zipfile
+
+    from memix.errors import InputError
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            n = int(z["count"])
+            return [{k: z[f"{k}.{i}"] for k in FIELDS} for i in range(n)]
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
+        raise InputError(
+            f"{path}: not a readable run segment ({type(exc).__name__}: {exc})"
+        ) from exc
 
 
 def k_at_prediction(
@@ -110,8 +125,8 @@ def k_at_prediction(
     return k
 
 
-def assemble(out: Path, work: Path, segments: list[str], max_points: int) -> None:
-    """Build predictions.mcap, points.ply and trajectory.tum from the stored segments."""
+def assemble(out: Path, segments: list[Path], max_points: int) -> None:
+    """Build predictions.mcap, points.ply and trajectory.tum from ``segments`` (frame order)."""
     from memix.evaluation.ply import subsample_points, write_ply
     from memix.evaluation.prediction_mcap import PredictionWriter
     from memix.metrics.trajectory_io import write_tum
@@ -121,34 +136,29 @@ def assemble(out: Path, work: Path, segments: list[str], max_points: int) -> Non
     (out / "run.json").unlink(missing_ok=True)
     poses, stamps, all_pts, all_cols = [], [], [], []
     with atomic_path(out / "predictions.mcap") as tmp, PredictionWriter(tmp) as writer:
-        for name in sorted(segments):
-            with np.load(work / name) as z:
-                seg = {k: z[k] for k in z.files}
-            offs = np.concatenate([[0], np.cumsum(seg["npoints"])])
-            for i in range(seg["t"].shape[0]):
-                sl = slice(int(offs[i]), int(offs[i + 1]))
-                gt = seg["gt_pose"][i]
-                k = seg["intrinsics"][i]
+        for path in segments:
+            for fr in load_segment(path):
+                gt, k = fr["gt_pose"], fr["intrinsics"]
                 writer.add(
-                    int(seg["t"][i]),
-                    rgb=seg["rgb"][i],
-                    depth=seg["depth"][i],
-                    conf=seg["conf"][i],
-                    pose=seg["pose"][i],
-                    points=seg["points"][sl],
-                    colors=seg["colors"][sl],
-                    write_counts=seg["counts"][i],
-                    write_mask=seg["mask"][i] if seg["mask"].shape[-1] else None,
+                    int(fr["t"]),
+                    rgb=fr["rgb"],
+                    depth=fr["depth"],
+                    conf=fr["conf"],
+                    pose=fr["pose"],
+                    points=fr["points"],
+                    colors=fr["colors"],
+                    write_counts=fr["counts"],
+                    write_mask=fr["mask"] if fr["mask"].shape[-1] else None,
                     intrinsics=None if np.isnan(k).any() else k,
                     gt_pose=None if np.isnan(gt).any() else gt,
                 )
-            poses.append(seg["pose"])
-            stamps.append(seg["t"])
-            all_pts.append(seg["points"])
-            all_cols.append(seg["colors"])
+                poses.append(fr["pose"])
+                stamps.append(fr["t"])
+                all_pts.append(fr["points"])
+                all_cols.append(fr["colors"])
     pts = np.concatenate(all_pts)
     cols = np.concatenate(all_cols).astype(np.uint8)
     idx = subsample_points(pts.shape[0], max_points, seed=0)
     write_ply(out / "points.ply", pts[idx], cols[idx])
-    ts = np.concatenate(stamps).astype(np.float64) / 1e9
-    write_tum(out / "trajectory.tum", np.concatenate(poses), ts)
+    ts = np.asarray(stamps).astype(np.float64) / 1e9
+    write_tum(out / "trajectory.tum", np.stack(poses), ts)

@@ -5,6 +5,7 @@ never a resumed run that silently continues from broken state."""
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from pathlib import Path
 
@@ -14,6 +15,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from memix.errors import InputError
+from memix.evaluation.resume_state import sha256_of
 from memix.snapshots import bool_problem, count_problem, float_problem, non_finite_keys
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -102,10 +104,15 @@ def test_resume_refuses_a_damaged_snapshot_naming_file_and_tensor(
     kw = dict(backbone="toy", policy="ttt3r_memix", stream=str(stream), out=tmp_path / "run")
     kw.update(frames=6, snapshot_every=2, threads=1, progress=False, points_per_frame=10)
     run_stream(stop_after=3, **kw)
-    snap = tmp_path / "run" / ".work" / "snapshot.safetensors"
+    work = tmp_path / "run" / ".work"
+    snap = work / "snapshot_00000002.safetensors"
     sd = load_file(str(snap))
     tamper(sd)
     save_file(sd, str(snap))
+    # committed as if a faulty writer had produced it (else the checksum refuses it first)
+    prog = json.loads((work / "progress.json").read_text())
+    prog["snapshot_sha256"] = sha256_of(snap)
+    (work / "progress.json").write_text(json.dumps(prog))
     with pytest.raises(InputError) as exc:
         run_stream(resume=True, **kw)
     text = str(exc.value)

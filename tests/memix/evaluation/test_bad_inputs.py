@@ -137,12 +137,8 @@ def _partial(stream: Path, out: Path, **kw) -> dict:
     ("damage", "fragment"),
     [
         ("progress", "progress.json: unreadable (Expecting"),
-        ("snapshot", ".work: the partial run cannot be resumed (SafetensorError"),
-        (
-            "segment",
-            ".work: the partial run cannot be resumed (ValueError: segment file(s) "
-            "seg_00000000.npz missing)",
-        ),
+        ("snapshot", "snapshot_00000003.safetensors: snapshot file changed since it was committed"),
+        ("segment", "seg_00000000.npz: segment file missing"),
     ],
 )
 def test_resume_refuses_a_damaged_partial_run(damage, fragment, streams, tmp_path) -> None:
@@ -151,7 +147,7 @@ def test_resume_refuses_a_damaged_partial_run(damage, fragment, streams, tmp_pat
     if damage == "progress":
         (work / "progress.json").write_text("{half")
     elif damage == "snapshot":
-        (work / "snapshot.safetensors").write_bytes(b"\x08" + bytes(20))
+        (work / "snapshot_00000003.safetensors").write_bytes(b"\x08" + bytes(20))
     else:
         (work / "seg_00000000.npz").unlink()
     with pytest.raises(InputError, match="rerun with --restart instead of --resume") as exc:
@@ -188,7 +184,7 @@ def test_interrupt_while_writing_outputs_leaves_no_partial_file(
 
     monkeypatch.setattr(ply, "write_ply", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        _partial(streams[0], out)
+        _partial(streams[0], out, restart=True)
     monkeypatch.setattr(ply, "write_ply", real)
     assert not (out / "run.json").exists()
     assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
@@ -221,7 +217,7 @@ def test_a_run_failing_mid_stream_leaves_no_empty_folder(
     if fail_at == 1:
         assert not out.exists()
     else:  # frames 0..2 were snapshotted: --resume can continue
-        assert sorted(p.name for p in out.iterdir()) == [".work"]
+        assert sorted(p.name for p in out.iterdir()) == [".memix-run.json", ".work"]
         assert (out / ".work" / "progress.json").exists()
 
 

@@ -204,15 +204,21 @@ def test_an_interrupted_run_says_how_to_resume_and_a_fresh_one_what_it_drops(
     assert capsys.readouterr().err == f"{work}: discarding a partial run (--restart)\n"
 
 
-def test_a_fresh_run_into_a_finished_one_says_it_replaces_it(
-    full_run: Path, streams, tmp_path: Path, capsys
+@pytest.mark.parametrize("progress", [True, False])
+def test_a_finished_run_is_replaced_only_with_restart_and_says_so(
+    full_run: Path, streams, tmp_path: Path, capsys, progress: bool
 ) -> None:
+    """A finished run was silently replaced under --no-progress; now it is refused without
+    --restart, and replacing it is said on stderr whether progress is shown or not."""
     import shutil
 
     shutil.copytree(full_run, tmp_path / "r")
-    _run(streams[0], tmp_path / "r", progress=True, frames=6)
-    err = capsys.readouterr().err
-    assert "holds a finished run; this run replaces its outputs when it completes" in err
+    before = (tmp_path / "r" / "points.ply").read_bytes()
+    with pytest.raises(InputError, match="holds a finished run; pass --restart to replace"):
+        _run(streams[0], tmp_path / "r", progress=progress, frames=6)
+    assert (tmp_path / "r" / "points.ply").read_bytes() == before
+    _run(streams[0], tmp_path / "r", progress=progress, frames=6, restart=True)
+    assert "replacing a finished run (--restart" in capsys.readouterr().err
     assert json.loads((tmp_path / "r" / "run.json").read_text())["frames"] == 6
-    _run(streams[0], tmp_path / "new", progress=True)
-    assert "holds a finished run" not in capsys.readouterr().err
+    _run(streams[0], tmp_path / "new", progress=progress)
+    assert "finished run" not in capsys.readouterr().err
