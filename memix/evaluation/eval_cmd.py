@@ -6,6 +6,10 @@ jobs already stored under ``<out>/jobs`` with the same settings fingerprint, run
 result atomically as it arrives, then write ``report.md``, ``table.csv``, ``table.json`` and the
 plots from every stored result. An interrupted eval therefore resumes without recomputing
 finished jobs. Each ``--policy`` and ``--stream`` is given once.
+
+``--out`` is a memix run folder (:mod:`memix.run_folder`): marked by ``.memix-run.json``,
+locked for the whole eval (a second eval into it is refused, naming the pid), refused if it
+is, or contains, an input, or if memix did not make it and it holds one of these outputs.
 """
 
 from __future__ import annotations
@@ -25,10 +29,24 @@ from memix.evaluation.jobs import (
     safe_name,
     weights_fingerprint,
 )
+from memix.run_folder import RunFolder
 
 __all__ = ["add_eval_parser", "eval_main", "run_eval"]
 
 TASKS = ("pose", "depth", "recon")
+
+
+EVAL_OUTPUTS = (
+    "settings.json",
+    "jobs",
+    "report.md",
+    "table.csv",
+    "table.json",
+    "ate_vs_frames.png",
+    "trajectories.png",
+    "depth_vs_horizon.png",
+    "write_counts.png",
+)
 
 
 def _frames(text: str) -> tuple[int, ...]:
@@ -186,9 +204,7 @@ def run_eval(
 ) -> dict[str, Any]:
     """Python entry point of ``memix eval`` (see module docstring); returns the table."""
     import memix
-    from memix.evaluation.report import write_report
     from memix.evaluation.scoring import ScoringSettings
-    from memix.evaluation.worker import execute
 
     say = log or (lambda msg: print(msg, file=sys.stderr))
     from memix.evaluation.runner import (
@@ -196,7 +212,6 @@ def run_eval(
         check_out_dir,
         check_stream_file,
         check_stride_frames,
-        random_weights_note,
         stream_length,
     )
 
@@ -222,8 +237,53 @@ def run_eval(
             )
     labels = _policy_labels(policies)
     policy_fps = [policy_fingerprint(memix.load_policy(p)) for p in policies]
+    folder = RunFolder(out, "eval", outputs=EVAL_OUTPUTS)
+    inputs = {f"--stream {s}": s for s in streams}
+    inputs.update({f"--policy {p}": p for p in policies if Path(p).is_file()})
+    inputs["--weights"] = weights
+    folder.check_inputs(inputs)
+    folder.check_owned()
     _check_backbone(backbone, policies, config, weights, device, threads, streamer_options)
     check_out_dir(out)
+    with folder.lock():
+        folder.claim(inputs)
+        table = _evaluate(
+            out, folder, tasks, policies, streams, frames, labels, policy_fps, backbone, config,
+            weights, stride, workers, ray_address, score, title, plots, device, threads,
+            streamer_options, say,
+        )  # fmt: skip
+        folder.set_state("complete")
+    return table
+
+
+def _evaluate(
+    out: str | Path,
+    folder: RunFolder,
+    tasks: tuple[str, ...],
+    policies: list[str],
+    streams: list[str],
+    frames: tuple[int, ...],
+    labels: list[str],
+    policy_fps: list[str],
+    backbone: str,
+    config: str | None,
+    weights: str | None,
+    stride: int,
+    workers: int,
+    ray_address: str | None,
+    score: dict[str, Any],
+    title: str,
+    plots: bool,
+    device: str,
+    threads: int | None,
+    streamer_options: dict[str, Any] | None,
+    say: Any,
+) -> dict[str, Any]:
+    """The jobs, report and plots of :func:`run_eval`, run while ``folder`` is locked."""
+    from memix.evaluation.report import write_report
+    from memix.evaluation.runner import random_weights_note
+    from memix.evaluation.worker import execute
+
     stream_labels = _unique([safe_name(s) for s in streams], "stream")
     settings = EvalSettings(
         backbone,

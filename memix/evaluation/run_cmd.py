@@ -56,7 +56,6 @@ from memix.evaluation.runner import (
 )
 from memix.output_paths import check_given
 from memix.run_folder import RunFolder
-from memix.snapshots import restore_snapshot
 
 __all__ = ["add_run_parser", "run_main", "run_stream"]
 
@@ -165,6 +164,8 @@ def _open_partial(
     """Decide, under the folder's lock, what this run starts from; returns the resume state
     (``frames_done`` 0 for a fresh start; else ``run`` is restored to it) and, for a resumed
     finished run, its summary."""
+    from memix.snapshots import restore_snapshot  # imports torch
+
     work = out / ".work"
     prog_path = work / PROGRESS
     done_path = out / "run.json"

@@ -312,8 +312,10 @@ def test_ground_truth_poses_must_be_rigid_and_non_finite_ones_count_as_missing()
 
 
 def test_eval_refuses_damaged_output_folder(streams, tmp_path, capsys) -> None:
+    from memix.run_folder import RunFolder
+
     out = tmp_path / "out"
-    out.mkdir()
+    RunFolder(out, "eval", outputs=()).claim()  # an eval folder whose settings got damaged
     (out / "settings.json").write_text("{")
     argv = ["eval", "pose", "--policy", "cut3r", "--stream", str(streams[0]), "--frames", "4",
             "--out", str(out), "--no-plots"]  # fmt: skip
