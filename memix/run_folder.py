@@ -45,6 +45,13 @@ class FolderInUseError(InputError):
     """Another process holds the folder's lock."""
 
 
+def glob_escape(name: str) -> str:
+    """``name`` with glob metacharacters quoted."""
+    import glob
+
+    return glob.escape(name)
+
+
 def _resolved(path: str | os.PathLike[str]) -> Path:
     return Path(os.path.abspath(os.path.realpath(os.fspath(path))))
 
@@ -232,8 +239,17 @@ class RunFolder:
         """Check ownership (:meth:`check_owned`) and write the manifest naming this process;
         call it while holding :meth:`lock`."""
         self.check_owned()
+        self._remove_stale_temps(own=self.manifest_path.exists())
         self._inputs = {k: str(v) for k, v in (inputs or {}).items() if v is not None}
         self.set_state(state)
+
+    def _remove_stale_temps(self, own: bool) -> None:
+        """Remove the temporary files (``.<name>.<random>.tmp``, :mod:`memix.atomic`) that a
+        killed process left for the manifest and, in a folder that is ``own``, the outputs."""
+        for name in (*(self.outputs if own else ()), MANIFEST):
+            for p in self.path.glob(f".{glob_escape(name)}.*.tmp"):
+                with contextlib.suppress(OSError):
+                    p.unlink()
 
     def set_state(self, state: str, **extra: Any) -> None:
         """Rewrite the manifest (atomically) with ``state`` (``running``, ``partial``,

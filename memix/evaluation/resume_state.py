@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from memix.atomic import atomic_path, write_json
+from memix.atomic import atomic_write, write_json
 from memix.errors import MemixError
 
 __all__ = ["FORMAT", "PROGRESS", "ResumeError", "ResumeState", "SegmentEntry", "sha256_of"]
@@ -83,7 +83,7 @@ class ResumeState:
         :attr:`frames_done`) and ``snapshot`` (the tensors after its last frame) and commit
         them with one ``os.replace`` of ``progress.json``."""
         import torch
-        from safetensors.torch import save_file
+        from safetensors.torch import save
 
         if segment.first != self.frames_done:
             raise ValueError(f"segment starts at {segment.first}, expected {self.frames_done}")
@@ -93,8 +93,9 @@ class ResumeState:
         segment.save(seg_path)
         snap_name = f"snapshot_{done:08d}.safetensors"
         tensors = {**snapshot, FRAMES_DONE_KEY: torch.tensor(done, dtype=torch.int64)}
-        with atomic_path(self.work / snap_name) as tmp:
-            save_file(tensors, str(tmp), metadata={"format": str(FORMAT)})
+        data = save(tensors, metadata={"format": str(FORMAT)})  # I/O below: plain OSErrors
+        with atomic_write(self.work / snap_name, "wb") as f:
+            f.write(data)
         entry = SegmentEntry(seg_name, segment.first, len(segment), sha256_of(seg_path))
         new = ResumeState(
             self.work,

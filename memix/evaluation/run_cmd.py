@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from memix.atomic import write_json
-from memix.errors import InputError
+from memix.errors import InputError, InputFileNotFoundError
 from memix.evaluation.jobs import file_fingerprint, json_fingerprint, weights_fingerprint
 from memix.evaluation.resume_state import PROGRESS, ResumeState
 from memix.evaluation.run_outputs import Segment, assemble, k_at_prediction, select_points
@@ -173,6 +173,8 @@ def _open_partial(
         if resume:
             prev = _read_json(done_path, "rerun with --restart instead of --resume")
             if prev.get("fingerprint") == fp:
+                if work.exists():  # left by a crash after run.json was written: not resumable
+                    shutil.rmtree(work)
                 return ResumeState(work, fp), prev
             raise InputError(
                 f"{done_path}: the finished run in {out} used other settings; rerun with "
@@ -310,6 +312,7 @@ def run_stream(
                 state, finished = _open_partial(run, out, fp, total, resume=resume, restart=restart)
                 if finished is not None:
                     run.close()
+                    folder.claim({k: v for k, v in inputs.items() if v}, state="complete")
                     print(f"{out}: run already complete ({finished.get('frames')} frames)",
                           file=sys.stderr)  # fmt: skip
                     return finished
@@ -342,11 +345,16 @@ def run_stream(
                     f"kept in {state.work}; fix the cause (free disk space, make the folder "
                     "writable) and rerun the same command with --resume"
                 ) from None
+            (state.work / PROGRESS).unlink()  # first: a .work without it is debris
             shutil.rmtree(state.work)
             folder.set_state("complete", frames=summary["frames"])
             return summary
     except BaseException as exc:
         _remove_debris(out, created, folder)
+        if isinstance(exc, OSError) and not isinstance(exc, InputError | InputFileNotFoundError):
+            raise RunWriteError(
+                f"{out}: cannot write ({exc.strerror or exc}); {_kept(out / '.work')}"
+            ) from None
         if isinstance(exc, KeyboardInterrupt) and (out / ".work" / PROGRESS).exists():
             print(
                 f"{out / '.work'}: the frames up to the last snapshot are kept; rerun the same "
