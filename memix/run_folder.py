@@ -23,7 +23,7 @@ import datetime
 import errno
 import json
 import os
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +36,8 @@ __all__ = [
     "check_file_not_input",
     "check_folder_not_input",
     "check_replaceable_file",
+    "is_mcap",
+    "is_safetensors",
 ]
 
 MANIFEST = ".memix-run.json"
@@ -95,29 +97,44 @@ def check_file_not_input(
             )
 
 
+MCAP_MAGIC = b"\x89MCAP"
+
+
+def is_mcap(head: bytes) -> bool:
+    """Whether a file starting with ``head`` is an MCAP file."""
+    return head.startswith(MCAP_MAGIC)
+
+
+def is_safetensors(head: bytes) -> bool:
+    """Whether a file starting with ``head`` (≥ 9 bytes) is a safetensors file: an 8-byte
+    little-endian header length, then the JSON header's ``{``."""
+    size = int.from_bytes(head[:8], "little") if len(head) >= 9 else 0
+    return 2 <= size < 1 << 30 and head[8:9] == b"{"
+
+
 def check_replaceable_file(
     out: str | os.PathLike[str],
     flag: str,
     *,
-    magic: tuple[bytes, ...],
+    is_kind: Callable[[bytes], bool],
     kind: str,
     inputs: Mapping[str, str | os.PathLike[str] | None] | None = None,
 ) -> None:
-    """Refuse an output file that would destroy something that is not this command's kind of
-    output: a folder, one of ``inputs``, or an existing file that does not start with one of
-    ``magic`` (``kind`` names it in the message, e.g. "an MCAP file")."""
+    """Refuse an output file whose writing would destroy something that is not this command's
+    kind of output: a folder, one of ``inputs``, or an existing non-empty file whose first
+    bytes fail ``is_kind`` (``kind`` names it in the message, e.g. "an MCAP file")."""
     p = Path(out)
     if p.is_dir():
         raise InputError(f"{flag} {out}: is a folder; give a file name")
     check_file_not_input(p, inputs or {}, flag)
-    if not p.exists():
+    if not p.exists() or p.stat().st_size == 0:
         return
     try:
         with open(p, "rb") as f:
-            head = f.read(max(len(m) for m in magic))
+            head = f.read(16)
     except OSError as exc:
         raise InputError(f"{flag} {out}: exists and cannot be read ({exc})") from exc
-    if not any(head.startswith(m) for m in magic):
+    if not is_kind(head):
         raise InputError(
             f"{flag} {out}: exists and is not {kind}; memix replaces only its own kind of "
             "file; remove it or give another name"

@@ -21,6 +21,14 @@ DATASETS = ("tum", "7scenes", "kitti", "scannet", "images")
 TOPIC_ROLES = ("image", "depth", "calibration", "pose")
 
 
+def _check_out(out: str, inputs: dict[str, str]) -> None:
+    """Refuse an output that is an input, a folder, or an existing file that is not an MCAP
+    file (:mod:`memix.run_folder`); the CLI prints the error in one line."""
+    from memix.run_folder import check_replaceable_file, is_mcap
+
+    check_replaceable_file(out, "OUT", is_kind=is_mcap, kind="an MCAP file", inputs=inputs)
+
+
 def _convert(args: argparse.Namespace) -> int:
     from memix_stream.convert import convert
     from memix_stream.errors import StreamError
@@ -33,6 +41,7 @@ def _convert(args: argparse.Namespace) -> int:
     }
     if args.fps is not None:
         opts["fps"] = args.fps
+    _check_out(args.out, {"SRC": args.src})
     try:
         n = convert(args.dataset, args.src, args.out, **opts)
     except (StreamError, ValueError, OSError) as exc:
@@ -63,6 +72,7 @@ def _synth(args: argparse.Namespace) -> int:
 
     from memix_stream import synth
 
+    _check_out(args.out, {})
     t0 = time.perf_counter()
     try:
         n = synth.write(

@@ -90,9 +90,14 @@ def generate_plugin(name: str, directory: str | os.PathLike[str] = ".") -> Path:
     values = _placeholders(validate_name(name))
     parent = Path(directory).resolve()
     target = parent / values["__DIST__"]
-    if target.exists():
+    if os.path.lexists(target):  # a dangling link too: the rename would replace it
         raise ScaffoldError(f"{target} already exists; choose another --dir or remove it")
-    parent.mkdir(parents=True, exist_ok=True)
+    if parent.exists() and not parent.is_dir():
+        raise ScaffoldError(f"--dir {directory}: is not a folder; give a folder to write into")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ScaffoldError(f"--dir {directory}: cannot create the folder ({exc})") from None
     templates = resources.files("memix.scaffold") / "template"
     tmp = Path(tempfile.mkdtemp(prefix=f".{values['__DIST__']}-", dir=parent))
     try:
@@ -101,8 +106,12 @@ def generate_plugin(name: str, directory: str | os.PathLike[str] = ".") -> Path:
             path.parent.mkdir(parents=True, exist_ok=True)
             text = "" if template is None else (templates / template).read_text("utf-8")
             path.write_text(_render(text, values), encoding="utf-8")
+        if os.path.lexists(target):  # appeared meanwhile: rename would replace an empty one
+            raise ScaffoldError(f"{target} already exists; choose another --dir or remove it")
         tmp.rename(target)
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(exc, OSError):
+            raise ScaffoldError(f"{target}: cannot write the plugin ({exc})") from None
         raise
     return target

@@ -195,3 +195,33 @@ def test_weights_are_memory_mapped_copy_on_write(official_ckpt, tmp_path, tiny_l
         m.decoder_embed.weight.add_(1.0)  # in-place change of an adopted, mapped tensor
     again = load_file(str(out))["decoder_embed.weight"]
     assert torch.equal(again, tiny_linear.decoder_embed.weight)  # the file is untouched
+
+
+def test_convert_never_replaces_its_source_or_a_foreign_file(official_ckpt, tmp_path, capsys):
+    """``memix cut3r convert x.pth x.pth`` replaced the source with its conversion."""
+    from memix.cli import main
+
+    src = tmp_path / "x.pth"
+    src.write_bytes(official_ckpt.read_bytes())
+    before = src.read_bytes()
+    link = tmp_path / "link.safetensors"
+    link.symlink_to(src)
+    for out in (src, link):
+        assert main(["cut3r", "convert", str(src), str(out)]) == 2
+        assert "is the input IN" in capsys.readouterr().err
+    assert src.read_bytes() == before
+    notes = tmp_path / "notes.safetensors"
+    notes.write_text("my notes")
+    with pytest.raises(CheckpointError, match="exists and is not a safetensors file"):
+        convert(src, notes)
+    assert notes.read_text() == "my notes"
+    out = tmp_path / "w.safetensors"
+    convert(src, out)
+    convert(src, out)  # an earlier conversion is replaced
+    assert (out.stat().st_mode & 0o777) == 0o666 & ~_umask()
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask

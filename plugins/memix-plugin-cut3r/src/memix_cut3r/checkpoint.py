@@ -232,6 +232,9 @@ def convert(
     (the DPT head's ``scratch.layer_rn.*``) are stored as separate copies. The output is
     written atomically. Returns ``(config, number of tensors)``.
     """
+    from memix.atomic import atomic_path
+    from memix.errors import InputError
+    from memix.run_folder import check_replaceable_file, is_safetensors
     from safetensors.torch import save_file
 
     dst = Path(dst)
@@ -239,6 +242,12 @@ def convert(
         raise CheckpointError(f"{dst}: is a folder; give the output .safetensors file name")
     if not dst.parent.is_dir():
         raise CheckpointError(f"{dst}: the folder {dst.parent} does not exist")
+    try:  # never replace the source, nor a file that is not a safetensors file
+        check_replaceable_file(
+            dst, "OUT", is_kind=is_safetensors, kind="a safetensors file", inputs={"IN": src}
+        )
+    except InputError as exc:
+        raise CheckpointError(str(exc)) from None
     sd, args = read_official(src)
     cfg = infer_config(sd, args, config)
     check_state_dict(sd, expected_manifest(cfg), str(src))
@@ -258,15 +267,11 @@ def convert(
     _, problems = float32_state(flat)  # what loading would refuse: NaN / inf, float32 overflow
     if problems:
         raise CheckpointError(f"{src}: " + "; ".join(problems))
-    tmp = dst.with_name(f".{dst.name}.tmp")
-    try:
-        save_file(flat, str(tmp), metadata=meta)
-        os.replace(tmp, dst)
-    except BaseException as e:
-        tmp.unlink(missing_ok=True)
-        if isinstance(e, Exception):
-            raise CheckpointError(f"{dst}: cannot write: {e}") from e
-        raise
+    try:  # temp file + os.replace, with the usual file mode (memix.atomic)
+        with atomic_path(dst) as tmp:
+            save_file(flat, str(tmp), metadata=meta)
+    except Exception as e:
+        raise CheckpointError(f"{dst}: cannot write: {e}") from e
     return cfg, len(flat)
 
 
