@@ -2,9 +2,10 @@
 
 A reader (or a resumed run) therefore sees either the previous complete file or the new complete
 file, never a partial one. Temporary files are named ``.<name>.<random>.tmp`` and removed on error;
-the result gets the permissions ``open()`` would give it (:func:`memix.filemode.match_umask`).
-Used by the evaluation outputs, :func:`memix.metrics.trajectory_io.write_tum` and
-:mod:`memix.diagnostics_io`.
+the result gets the permissions ``open()`` would give it (:func:`match_umask`). The one
+implementation of atomic output in memix: the evaluation outputs, the resume state, converted
+checkpoints, stream snapshots, :func:`memix.metrics.trajectory_io.write_tum` and
+:mod:`memix.diagnostics_io` use it (``memix_stream``, a lower layer, has its own in the recorder).
 """
 
 from __future__ import annotations
@@ -17,9 +18,17 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
-from memix.filemode import match_umask
+__all__ = ["atomic_path", "atomic_write", "match_umask", "write_bytes", "write_json", "write_text"]
 
-__all__ = ["atomic_path", "atomic_write", "write_json", "write_text"]
+
+def match_umask(path: str | os.PathLike[str]) -> None:
+    """Give ``path`` the mode ``open()`` would have created it with (``0o666 & ~umask``).
+
+    ``tempfile.mkstemp`` creates its file with mode 0600 whatever the umask, so a result
+    written through a temp file would otherwise be readable by its owner only."""
+    mask = os.umask(0o022)  # the umask can only be read by setting it
+    os.umask(mask)
+    os.chmod(path, 0o666 & ~mask)
 
 
 @contextlib.contextmanager
@@ -51,6 +60,12 @@ def atomic_write(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[A
         yield f
         f.flush()
         os.fsync(f.fileno())
+
+
+def write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically."""
+    with atomic_write(path, "wb") as f:
+        f.write(data)
 
 
 def write_text(path: str | os.PathLike[str], text: str) -> None:

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from memix.atomic import atomic_write, write_json
+from memix.atomic import write_bytes, write_json
 from memix.errors import MemixError
 
 __all__ = ["FORMAT", "PROGRESS", "ResumeError", "ResumeState", "SegmentEntry", "sha256_of"]
@@ -94,8 +94,7 @@ class ResumeState:
         snap_name = f"snapshot_{done:08d}.safetensors"
         tensors = {**snapshot, FRAMES_DONE_KEY: torch.tensor(done, dtype=torch.int64)}
         data = save(tensors, metadata={"format": str(FORMAT)})  # I/O below: plain OSErrors
-        with atomic_write(self.work / snap_name, "wb") as f:
-            f.write(data)
+        write_bytes(self.work / snap_name, data)
         entry = SegmentEntry(seg_name, segment.first, len(segment), sha256_of(seg_path))
         new = ResumeState(
             self.work,

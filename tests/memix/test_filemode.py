@@ -8,8 +8,8 @@ import stat
 import numpy as np
 import pytest
 
+from memix.atomic import write_text
 from memix.diagnostics_io import atomic_write_bytes
-from memix.evaluation.atomic import write_text
 from memix.metrics.trajectory_io import write_tum
 
 

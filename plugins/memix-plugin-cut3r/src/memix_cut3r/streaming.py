@@ -200,6 +200,7 @@ class Cut3rStreamer:
 
     def save_state(self, path: str | os.PathLike) -> None:
         """Write :meth:`state_tensors` to a safetensors file (atomically)."""
+        from memix.atomic import atomic_path
         from safetensors.torch import save_file
 
         path = Path(path)
@@ -210,13 +211,8 @@ class Cut3rStreamer:
             if self.handle is None
             else str(getattr(self.handle.policy, "name", "") or ""),
         }
-        tmp = path.with_name(f".{path.name}.tmp")
-        try:
+        with atomic_path(path) as tmp:  # temp file + os.replace, the usual file mode
             save_file(self.state_tensors(), str(tmp), metadata=meta)
-            os.replace(tmp, path)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
 
     def load_state(self, path: str | os.PathLike) -> None:
         """Restore a snapshot written by :meth:`save_state`.
