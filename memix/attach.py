@@ -73,6 +73,33 @@ class AttachHandle:
         """Shortcut for ``session.last_step``."""
         return self.session.last_step
 
+    def snapshot_state(self) -> dict[str, dict[str, Any]]:
+        """The attachment's per-stream state by snapshot namespace (:mod:`memix.snapshots`):
+        ``session`` (the update session) and ``adapter`` (what the adapter's seams keep, e.g.
+        a stream clock: every seam that implements ``snapshot_state()``)."""
+        adapter: dict[str, Any] = {}
+        for seam in self._stateful_seams():
+            for k, v in seam.snapshot_state().items():
+                if k in adapter:
+                    raise AttachError(f"two seams of {self.adapter.name!r} snapshot {k!r}")
+                adapter[k] = v
+        return {"session": self.session.state_tensors(), "adapter": adapter}
+
+    def restore_state(self, parts: dict[str, dict[str, Any]], device: Any = None) -> None:
+        """Restore :meth:`snapshot_state`: the namespaces present in ``parts`` (the session
+        checks its entries before it changes anything; each seam gets the ``adapter`` entries
+        it snapshotted)."""
+        if "session" in parts:
+            self.session.load_state_tensors(parts["session"], device=device)
+        adapter = parts.get("adapter", {})
+        for seam in self._stateful_seams():
+            mine = {k: adapter[k] for k in seam.snapshot_state() if k in adapter}
+            if mine:
+                seam.restore_state(mine)
+
+    def _stateful_seams(self) -> list[Any]:
+        return [r for r in self._removables if callable(getattr(r, "snapshot_state", None))]
+
     def detach(self) -> None:
         """Remove every seam (reverse install order); idempotent."""
         if not self.attached:

@@ -22,13 +22,90 @@ from torch import Tensor
 from memix.errors import InputError
 
 __all__ = [
+    "NAMESPACES",
+    "SNAPSHOT_VERSION",
+    "VERSION_KEY",
+    "Snapshottable",
     "bool_problem",
+    "check_version",
+    "compose",
     "count_problem",
     "float_problem",
     "non_finite_keys",
     "restore_snapshot",
     "session_snapshot_problems",
+    "split",
 ]
+
+SNAPSHOT_VERSION = 1
+"""The snapshot format version; a snapshot of another version is refused (:func:`check_version`)."""
+
+VERSION_KEY = "format.version"
+"""The entry holding :data:`SNAPSHOT_VERSION` (an int64 scalar) in a composed snapshot."""
+
+NAMESPACES = ("format", "model", "adapter", "session", "run")
+"""The one key layout: ``<namespace>.<key>``. ``model``: the backbone's recurrent stream state
+(the streamer's); ``adapter``: the hook file's per-stream bookkeeping (e.g. CUT3R's stream
+clock, owned by its seam); ``session``: the update session (frame index, RNG, write counts,
+``session.gate.*`` gate memory); ``run``: the driver's own (``run.frames_done``)."""
+
+
+class Snapshottable(Protocol):
+    """A stateful piece of a stream: what it returns restores it bit-identically.
+
+    ``snapshot_state()`` returns CPU tensors keyed *within* the piece's namespace;
+    ``restore_state(tensors)`` checks every entry first and raises (``KeyError`` /
+    ``ValueError``) without changing anything if one does not fit."""
+
+    def snapshot_state(self) -> dict[str, Tensor]: ...
+
+    def restore_state(self, tensors: dict[str, Tensor]) -> None: ...
+
+
+def compose(parts: Mapping[str, Mapping[str, Tensor]]) -> dict[str, Tensor]:
+    """One snapshot from the pieces' tensors by namespace (:data:`NAMESPACES`), with
+    :data:`VERSION_KEY` added; every tensor contiguous on the CPU."""
+    out: dict[str, Tensor] = {VERSION_KEY: torch.tensor(SNAPSHOT_VERSION, dtype=torch.int64)}
+    for ns, tensors in parts.items():
+        if ns not in NAMESPACES or ns == "format":
+            raise ValueError(f"snapshot namespace {ns!r} is not one of {NAMESPACES[1:]}")
+        for k, v in tensors.items():
+            out[f"{ns}.{k}"] = v.detach().cpu().contiguous()
+    return out
+
+
+def split(tensors: Mapping[str, Tensor], source: str | os.PathLike[str]) -> dict[str, dict]:
+    """The inverse of :func:`compose` after :func:`check_version`: ``{namespace: {key: t}}``
+    (every namespace present, maybe empty). An entry outside the layout is an
+    :class:`InputError` naming ``source``."""
+    check_version(tensors, source)
+    out: dict[str, dict] = {ns: {} for ns in NAMESPACES if ns != "format"}
+    for key, v in tensors.items():
+        ns, dot, rest = key.partition(".")
+        if key == VERSION_KEY:
+            continue
+        if not dot or ns not in out:
+            raise InputError(
+                f"{source}: entry {key!r} is outside the snapshot layout "
+                f"(<namespace>.<key>, namespaces {', '.join(NAMESPACES)})"
+            )
+        out[ns][rest] = v
+    return out
+
+
+def check_version(tensors: Mapping[str, Any], source: str | os.PathLike[str]) -> None:
+    """Refuse a snapshot without :data:`VERSION_KEY` or of another version, naming
+    ``source`` and both versions."""
+    v = tensors.get(VERSION_KEY)
+    found = None
+    if isinstance(v, Tensor) and v.dim() == 0 and not v.is_floating_point():
+        found = int(v)
+    if found != SNAPSHOT_VERSION:
+        what = "has no format version" if v is None else f"has format version {found or v!r}"
+        raise InputError(
+            f"{source}: the snapshot {what}; this memix reads snapshot format "
+            f"{SNAPSHOT_VERSION} (written by another memix version: rerun with --restart)"
+        )
 
 
 def _name(dtype: torch.dtype) -> str:
@@ -114,7 +191,7 @@ def session_snapshot_problems(
 
 
 class _Restorable(Protocol):
-    def load_snapshot_tensors(self, tensors: dict[str, Any]) -> None: ...
+    def load_snapshot_tensors(self, tensors: dict[str, Any], source: Any = ...) -> None: ...
 
 
 def restore_snapshot(
@@ -127,6 +204,7 @@ def restore_snapshot(
     entry, a wrong shape or dtype, a fractional count, a negative frame index) — they check
     before they change any state.
     """
+    check_version(tensors, source)
     bad = non_finite_keys(tensors)
     if bad:
         more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
@@ -135,7 +213,7 @@ def restore_snapshot(
             "diverged or the snapshot is damaged"
         )
     try:
-        run.load_snapshot_tensors(tensors)
+        run.load_snapshot_tensors(tensors, source)
     except (KeyError, ValueError) as e:  # MemixErrors of the loaders are ValueErrors
         text = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
         raise InputError(f"{source}: {text}") from None

@@ -244,39 +244,24 @@ class PolicyRun:
         return rec.mask.detach().cpu().numpy().reshape(-1, rec.mask.shape[-1])[0].astype(bool)
 
     def snapshot_tensors(self) -> dict[str, Any]:
-        """Everything needed to continue this stream bit-identically (see module docstring).
+        """Everything needed to continue this stream bit-identically, in the one snapshot
+        layout of :mod:`memix.snapshots`: the streamer's state under ``model.``, the
+        attachment's (update session, adapter seams such as CUT3R's stream clock) under
+        ``session.`` and ``adapter.``, and the format version."""
+        from memix.snapshots import compose
 
-        Adapters that keep per-stream bookkeeping of their own (e.g. CUT3R's frame clock) may
-        expose ``stream_state_tensors(model)`` / ``load_stream_state_tensors(model, tensors)``;
-        it is saved under ``adapter.``.
-        """
-        out = {
-            f"model.{k}": v.detach().cpu().contiguous()
-            for k, v in self.streamer.state_tensors().items()
-        }
-        out.update(
-            {f"session.{k}": v.contiguous() for k, v in self.session.state_tensors().items()}
-        )
-        extra = getattr(self.adapter, "stream_state_tensors", None)
-        if callable(extra):
-            out.update(
-                {
-                    f"adapter.{k}": v.detach().cpu().contiguous()
-                    for k, v in extra(self.model).items()
-                }
-            )
-        return out
+        return compose({"model": self.streamer.state_tensors(), **self.handle.snapshot_state()})
 
-    def load_snapshot_tensors(self, tensors: dict[str, Any]) -> None:
-        """Restore :meth:`snapshot_tensors`."""
-        model = {k[6:]: v for k, v in tensors.items() if k.startswith("model.")}
-        session = {k[8:]: v for k, v in tensors.items() if k.startswith("session.")}
-        adapter = {k[8:]: v for k, v in tensors.items() if k.startswith("adapter.")}
-        self.streamer.load_state_tensors(model)
-        self.session.load_state_tensors(session)
-        load_extra = getattr(self.adapter, "load_stream_state_tensors", None)
-        if adapter and callable(load_extra):
-            load_extra(self.model, adapter)
+    def load_snapshot_tensors(
+        self, tensors: dict[str, Any], source: str | os.PathLike[str] = "snapshot"
+    ) -> None:
+        """Restore :meth:`snapshot_tensors`; another format version or an entry outside the
+        layout is an :class:`InputError` naming ``source``."""
+        from memix.snapshots import split
+
+        parts = split(tensors, source)
+        self.streamer.load_state_tensors(parts["model"])
+        self.handle.restore_state(parts)
 
     def close(self) -> None:
         """Detach the policy (the model is left as it was)."""

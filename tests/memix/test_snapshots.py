@@ -120,3 +120,56 @@ def test_resume_refuses_a_damaged_snapshot_naming_file_and_tensor(
     assert "rerun with --restart instead of --resume" in text
     run_stream(restart=True, **kw)  # what the message says works
     assert (tmp_path / "run" / "run.json").is_file()
+
+
+def test_one_namespaced_layout_with_a_format_version() -> None:
+    from memix.snapshots import SNAPSHOT_VERSION, VERSION_KEY, compose, split
+
+    snap = compose({"model": {"state": torch.ones(2)}, "session": {"frame_index": torch.tensor(3)}})
+    assert set(snap) == {VERSION_KEY, "model.state", "session.frame_index"}
+    assert int(snap[VERSION_KEY]) == SNAPSHOT_VERSION
+    parts = split(snap, "s.safetensors")
+    assert parts["model"]["state"].tolist() == [1.0, 1.0] and parts["adapter"] == {}
+    with pytest.raises(ValueError, match="namespace 'gates' is not one of"):
+        compose({"gates": {}})
+    with pytest.raises(InputError, match=r"s\.safetensors: entry 'policy\.x' is outside"):
+        split({**snap, "policy.x": torch.ones(1)}, "s.safetensors")
+
+
+@pytest.mark.parametrize(
+    ("version", "said"), [(None, "has no format version"), (7, "has format version 7")]
+)
+def test_a_snapshot_of_another_format_version_is_refused(version, said) -> None:
+    from memix.snapshots import VERSION_KEY, check_version, compose
+
+    snap = compose({"model": {"state": torch.ones(2)}})
+    if version is None:
+        del snap[VERSION_KEY]
+    else:
+        snap[VERSION_KEY] = torch.tensor(version)
+    with pytest.raises(InputError, match=rf"old\.safetensors: the snapshot {said}.*reads snapshot"):
+        check_version(snap, "old.safetensors")
+
+
+def test_the_cut3r_stream_clock_belongs_to_the_attachment() -> None:
+    """The clock was kept by the adapter in a dict keyed by id(model): two attachments of the
+    same adapter object to models that reuse an id shared it."""
+    import memix
+
+    if "cut3r" not in memix.get_registries().backbones.names():
+        pytest.skip("memix-plugin-cut3r not installed")
+    adapter_cls = memix.get_registries().backbones.get("cut3r")
+    adapter = adapter_cls()
+    assert not hasattr(adapter, "_clocks")
+    model = adapter.build("cut3r-mini", None)
+    handle = memix.attach(model, "cut3r", adapter=adapter)
+    try:
+        clock = handle.snapshot_state()["adapter"]
+        assert set(clock) == {"pending_first", "prev_reset"} and bool(clock["pending_first"])
+        flags = {"pending_first": torch.tensor(False), "prev_reset": torch.tensor(True)}
+        handle.restore_state({"adapter": flags})
+        assert not bool(handle.snapshot_state()["adapter"]["pending_first"])
+        assert adapter.stream_state_tensors(model)["pending_first"].item() is False
+    finally:
+        handle.detach()
+    assert adapter.stream_state_tensors(model) == {}

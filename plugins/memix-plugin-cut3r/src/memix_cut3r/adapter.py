@@ -66,14 +66,20 @@ class _Hook:
 
 
 class _ClockSeam:
-    """Holds the clock while attached; removing it detaches the clock from the model."""
+    """Owns the stream clock of one attachment; its snapshot travels with the attachment
+    (:meth:`memix.attach.AttachHandle.snapshot_state`, namespace ``adapter``)."""
 
-    def __init__(self, adapter: Cut3rAdapter, model: nn.Module, clock: _StreamClock) -> None:
-        self.adapter, self.model, self.clock = adapter, model, clock
-        adapter._clocks[id(model)] = clock
+    def __init__(self, clock: _StreamClock) -> None:
+        self.clock = clock
+
+    def snapshot_state(self) -> dict[str, torch.Tensor]:
+        return self.clock.state_tensors()
+
+    def restore_state(self, tensors: dict[str, torch.Tensor]) -> None:
+        self.clock.load_state_tensors(tensors)
 
     def remove(self) -> None:
-        self.adapter._clocks.pop(id(self.model), None)
+        pass  # the clock lives in the seam closures; nothing global to undo
 
 
 def _state_layout(model: nn.Module) -> tuple[int, str]:
@@ -97,7 +103,6 @@ class Cut3rAdapter(BackboneAdapter):
 
     def __init__(self, reset_starts_stream: bool = True) -> None:
         self.reset_starts_stream = bool(reset_starts_stream)
-        self._clocks: dict[int, _StreamClock] = {}
 
     # ------------------------------------------------------------------ identification
     def matches(self, model: nn.Module) -> bool:
@@ -133,7 +138,7 @@ class Cut3rAdapter(BackboneAdapter):
         prefix = spec.num_prefix_keys
         clock = _StreamClock()
         reset_starts = self.reset_starts_stream
-        removables: list[Removable] = [_ClockSeam(self, model, clock)]
+        removables: list[Removable] = [_ClockSeam(clock)]
 
         def init_state_seam(original: Any, *args: Any, **kwargs: Any) -> Any:
             clock.pending_first = True
@@ -232,14 +237,21 @@ class Cut3rAdapter(BackboneAdapter):
 
     # ------------------------------------------------------------------ snapshots
     def stream_state_tensors(self, model: nn.Module) -> dict[str, torch.Tensor]:
-        """The adapter's per-stream bookkeeping for ``model`` (empty if not attached)."""
-        clock = self._clocks.get(id(model))
-        return {} if clock is None else clock.state_tensors()
+        """The stream clock of ``model``'s live attachment (empty if not attached); the
+        clock is owned by the attachment (``AttachHandle.snapshot_state()["adapter"]``)."""
+        from memix.attach import get_handle
+
+        handle = get_handle(model)
+        return {} if handle is None else handle.snapshot_state()["adapter"]
 
     def load_stream_state_tensors(self, model: nn.Module, tensors: dict[str, torch.Tensor]) -> None:
-        clock = self._clocks.get(id(model))
-        if clock is not None and tensors:
-            clock.load_state_tensors(tensors)
+        """Restore :meth:`stream_state_tensors` into ``model``'s live attachment."""
+        from memix.attach import get_handle
+
+        handle = get_handle(model)
+        if handle is not None and tensors:
+            for seam in handle._stateful_seams():
+                seam.restore_state(tensors)
 
     # ------------------------------------------------------------------ construction
     def configs(self) -> Sequence[str]:

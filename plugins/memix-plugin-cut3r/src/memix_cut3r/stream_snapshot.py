@@ -94,8 +94,9 @@ def check_stream_snapshot(
     """Raise :class:`CheckpointError` unless ``tensors`` is a stream snapshot ``model`` (with
     a policy attached iff ``has_policy``) can continue; returns whether the stream had started.
 
-    ``clock`` is the live adapter's stream bookkeeping (``stream_state_tensors``, bool flags):
-    the snapshot must hold each as a bool scalar ``adapter.<name>``. The policy entries
+    ``clock`` is the live attachment's stream clock (bool flags, from
+    ``AttachHandle.snapshot_state()["adapter"]``): the snapshot must hold each as a bool scalar
+    ``adapter.<name>``. The policy entries
     (``policy.*``) are checked by the update session when restored."""
     if "stream.started" not in tensors:
         found = ", ".join(sorted(tensors)[:8]) or "no entries"

@@ -162,7 +162,7 @@ class Cut3rStreamer:
                 out[f"model.{f}"] = getattr(self._rs, f).detach().cpu().contiguous().clone()
             out["model.frames"] = torch.tensor(self._rs.frames, dtype=torch.int64)
         if self.handle is not None:
-            for k, v in self.handle.adapter.stream_state_tensors(self.model).items():
+            for k, v in self.handle.snapshot_state()["adapter"].items():
                 out[f"adapter.{k}"] = v
             for k, v in self.handle.session.state_tensors().items():
                 out[f"policy.{k}"] = v.contiguous()
@@ -176,7 +176,7 @@ class Cut3rStreamer:
         a state tensor of another shape or dtype, NaN / inf, a bad frame counter, unfit policy
         state — before anything is restored: a refused snapshot leaves the streamer as it was.
         """
-        clock = {} if self.handle is None else self.handle.adapter.stream_state_tensors(self.model)
+        clock = {} if self.handle is None else self.handle.snapshot_state()["adapter"]
         started = check_stream_snapshot(
             self.model, tensors, has_policy=self.handle is not None, clock=clock
         )
@@ -193,9 +193,9 @@ class Cut3rStreamer:
             except (KeyError, ValueError) as e:  # the session checks before it changes
                 text = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
                 raise CheckpointError(f"the snapshot's policy state does not fit: {text}") from None
-            self.handle.adapter.load_stream_state_tensors(
-                self.model, {k[8:]: v for k, v in tensors.items() if k.startswith("adapter.")}
-            )
+            adapter = {k[8:]: v for k, v in tensors.items() if k.startswith("adapter.")}
+            for seam in self.handle._stateful_seams():
+                seam.restore_state(adapter)
         self._rs = rs
 
     def save_state(self, path: str | os.PathLike) -> None:
