@@ -12,21 +12,34 @@ are untouched, after it the new ones are complete. Files no manifest names (left
 between two steps) are removed after the commit and before a resume. :meth:`ResumeState.load`
 verifies that the manifest, every segment's checksum and frame range, and the snapshot's own
 frame count (``run.frames_done``) agree before anything continues; a mismatch is a
-:class:`ResumeError` naming the file.
+:class:`ResumeError` naming the file. :func:`open_partial` decides, for ``memix run`` under its
+folder lock, whether a run starts fresh, resumes, or is refused.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import shutil
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from memix.atomic import write_bytes, write_json
-from memix.errors import MemixError
+from memix.errors import InputError, MemixError
 
-__all__ = ["FORMAT", "PROGRESS", "ResumeError", "ResumeState", "SegmentEntry", "sha256_of"]
+__all__ = [
+    "FORMAT",
+    "PROGRESS",
+    "ResumeError",
+    "ResumeState",
+    "RunWriteError",
+    "SegmentEntry",
+    "kept_text",
+    "open_partial",
+    "sha256_of",
+]
 
 PROGRESS = "progress.json"
 FORMAT = 1
@@ -213,3 +226,104 @@ class ResumeState:
     def segment_paths(self) -> list[Path]:
         """The committed segment files in frame order."""
         return [self.work / s.name for s in self.segments]
+
+
+class RunWriteError(InputError):
+    """Writing the run's files failed (disk full, read-only folder); the message says what
+    was kept and how to continue."""
+
+
+def _read_json(path: Path, instead: str) -> dict[str, Any]:
+    """A JSON object written by an earlier run, or :class:`InputError` saying what to rerun
+    ``instead``."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(data, dict):
+            raise ValueError(f"expected a JSON object, got {type(data).__name__}")
+    except (OSError, ValueError) as exc:
+        raise InputError(
+            f"{path}: unreadable ({exc}); {instead} (discards the earlier run) or use another --out"
+        ) from exc
+    return data
+
+
+def _frames_done(prog_path: Path) -> str:
+    """`` (N frames done)`` from a partial run's ``progress.json``, or "" if unreadable."""
+    try:
+        done = int(json.loads(prog_path.read_text(encoding="utf-8"))["frames_done"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return ""
+    return f" ({done} frames done)"
+
+
+def kept_text(work: Path) -> str:
+    """What a failed run leaves to resume, in words."""
+    done = _frames_done(work / PROGRESS)
+    if not done:
+        return "no frames were committed yet; rerun the same command once the cause is fixed"
+    return (
+        f"the frames committed so far{done} are safe in {work}; fix the cause (free disk "
+        "space, make the folder writable) and rerun the same command with --resume"
+    )
+
+
+def open_partial(
+    run: Any, out: Path, fp: str, total: int, *, resume: bool, restart: bool
+) -> tuple[ResumeState, dict[str, Any] | None]:
+    """Decide, under the folder's lock, what this run starts from; returns the resume state
+    (``frames_done`` 0 for a fresh start; else ``run`` is restored to it) and, for a resumed
+    finished run, its summary."""
+    from memix.snapshots import restore_snapshot  # imports torch
+
+    work = out / ".work"
+    prog_path = work / PROGRESS
+    done_path = out / "run.json"
+    if done_path.exists() and not prog_path.exists():
+        if resume:
+            prev = _read_json(done_path, "rerun with --restart instead of --resume")
+            if prev.get("fingerprint") == fp:
+                if work.exists():  # left by a crash after run.json was written: not resumable
+                    shutil.rmtree(work)
+                return ResumeState(work, fp), prev
+            raise InputError(
+                f"{done_path}: the finished run in {out} used other settings; rerun with "
+                "--restart instead of --resume (replaces its outputs) or use another --out"
+            )
+        if not restart:
+            raise InputError(
+                f"{out}: holds a finished run; pass --restart to replace its outputs, or use "
+                "another --out to keep both"
+            )
+        print(
+            f"{out}: replacing a finished run (--restart; its outputs are kept until this run "
+            "completes)",
+            file=sys.stderr,
+        )
+    if resume and prog_path.exists():
+        prog = _read_json(prog_path, "rerun with --restart instead of --resume")
+        if prog.get("fingerprint") != fp:
+            raise InputError(
+                f"{prog_path}: the partial run in {out} used other settings; "
+                "rerun with --restart instead of --resume (discards it) or use another --out"
+            )
+        try:
+            state = ResumeState.load(work, fp, total)
+            run.reset()
+            restore_snapshot(run, state.read_snapshot(), work / str(state.snapshot))
+        except Exception as exc:
+            raise InputError(
+                f"{work}: the partial run cannot be resumed ({type(exc).__name__}: {exc}); "
+                "rerun with --restart instead of --resume (discards it) or use another --out"
+            ) from exc
+        state.remove_debris()
+        return state, None
+    if work.exists():
+        if prog_path.exists() and not restart:  # never throw resumable work away unasked
+            raise InputError(
+                f"{out}: holds a partial run{_frames_done(prog_path)}; pass --resume to "
+                "continue it, --restart to discard it and start over, or use another --out"
+            )
+        if prog_path.exists():
+            print(f"{work}: discarding a partial run (--restart)", file=sys.stderr)
+        shutil.rmtree(work)  # the folder's manifest says memix made it
+    return ResumeState(work, fp), None

@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import os
 import shutil
 import sys
@@ -46,7 +45,13 @@ import numpy as np
 from memix.atomic import write_json
 from memix.errors import InputError, InputFileNotFoundError
 from memix.evaluation.jobs import file_fingerprint, json_fingerprint, weights_fingerprint
-from memix.evaluation.resume_state import PROGRESS, ResumeState
+from memix.evaluation.resume_state import (
+    PROGRESS,
+    ResumeState,
+    RunWriteError,
+    kept_text,
+    open_partial,
+)
 from memix.evaluation.run_outputs import Segment, assemble, k_at_prediction, select_points
 from memix.evaluation.runner import (
     check_out_dir,
@@ -110,34 +115,6 @@ RUN_OUTPUTS = (
 )
 
 
-class RunWriteError(InputError):
-    """Writing the run's files failed (disk full, read-only folder); the message says what
-    was kept and how to continue."""
-
-
-def _read_json(path: Path, instead: str) -> dict[str, Any]:
-    """A JSON object written by an earlier run, or :class:`InputError` saying what to rerun
-    ``instead``."""
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-        if not isinstance(data, dict):
-            raise ValueError(f"expected a JSON object, got {type(data).__name__}")
-    except (OSError, ValueError) as exc:
-        raise InputError(
-            f"{path}: unreadable ({exc}); {instead} (discards the earlier run) or use another --out"
-        ) from exc
-    return data
-
-
-def _frames_done(prog_path: Path) -> str:
-    """`` (N frames done)`` from a partial run's ``progress.json``, or "" if unreadable."""
-    try:
-        done = int(json.loads(prog_path.read_text(encoding="utf-8"))["frames_done"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return ""
-    return f" ({done} frames done)"
-
-
 def _inputs(stream: str, weights: str | None, policy: str) -> dict[str, str | None]:
     """The input files of a run, by flag (a policy preset name is not a file)."""
     return {
@@ -145,79 +122,6 @@ def _inputs(stream: str, weights: str | None, policy: str) -> dict[str, str | No
         "--weights": weights,
         "--policy": policy if Path(policy).is_file() else None,
     }
-
-
-def _kept(work: Path) -> str:
-    """What a failed run leaves to resume, in words."""
-    done = _frames_done(work / PROGRESS)
-    if not done:
-        return "no frames were committed yet; rerun the same command once the cause is fixed"
-    return (
-        f"the frames committed so far{done} are safe in {work}; fix the cause (free disk "
-        "space, make the folder writable) and rerun the same command with --resume"
-    )
-
-
-def _open_partial(
-    run: Any, out: Path, fp: str, total: int, *, resume: bool, restart: bool
-) -> tuple[ResumeState, dict[str, Any] | None]:
-    """Decide, under the folder's lock, what this run starts from; returns the resume state
-    (``frames_done`` 0 for a fresh start; else ``run`` is restored to it) and, for a resumed
-    finished run, its summary."""
-    from memix.snapshots import restore_snapshot  # imports torch
-
-    work = out / ".work"
-    prog_path = work / PROGRESS
-    done_path = out / "run.json"
-    if done_path.exists() and not prog_path.exists():
-        if resume:
-            prev = _read_json(done_path, "rerun with --restart instead of --resume")
-            if prev.get("fingerprint") == fp:
-                if work.exists():  # left by a crash after run.json was written: not resumable
-                    shutil.rmtree(work)
-                return ResumeState(work, fp), prev
-            raise InputError(
-                f"{done_path}: the finished run in {out} used other settings; rerun with "
-                "--restart instead of --resume (replaces its outputs) or use another --out"
-            )
-        if not restart:
-            raise InputError(
-                f"{out}: holds a finished run; pass --restart to replace its outputs, or use "
-                "another --out to keep both"
-            )
-        print(
-            f"{out}: replacing a finished run (--restart; its outputs are kept until this run "
-            "completes)",
-            file=sys.stderr,
-        )
-    if resume and prog_path.exists():
-        prog = _read_json(prog_path, "rerun with --restart instead of --resume")
-        if prog.get("fingerprint") != fp:
-            raise InputError(
-                f"{prog_path}: the partial run in {out} used other settings; "
-                "rerun with --restart instead of --resume (discards it) or use another --out"
-            )
-        try:
-            state = ResumeState.load(work, fp, total)
-            run.reset()
-            restore_snapshot(run, state.read_snapshot(), work / str(state.snapshot))
-        except Exception as exc:
-            raise InputError(
-                f"{work}: the partial run cannot be resumed ({type(exc).__name__}: {exc}); "
-                "rerun with --restart instead of --resume (discards it) or use another --out"
-            ) from exc
-        state.remove_debris()
-        return state, None
-    if work.exists():
-        if prog_path.exists() and not restart:  # never throw resumable work away unasked
-            raise InputError(
-                f"{out}: holds a partial run{_frames_done(prog_path)}; pass --resume to "
-                "continue it, --restart to discard it and start over, or use another --out"
-            )
-        if prog_path.exists():
-            print(f"{work}: discarding a partial run (--restart)", file=sys.stderr)
-        shutil.rmtree(work)  # the folder's manifest says memix made it
-    return ResumeState(work, fp), None
 
 
 def run_stream(
@@ -309,7 +213,7 @@ def run_stream(
         with folder.lock():
             try:
                 folder.check_owned()  # again under the lock: another run may have just begun
-                state, finished = _open_partial(run, out, fp, total, resume=resume, restart=restart)
+                state, finished = open_partial(run, out, fp, total, resume=resume, restart=restart)
                 if finished is not None:
                     run.close()
                     folder.claim({k: v for k, v in inputs.items() if v}, state="complete")
@@ -353,7 +257,7 @@ def run_stream(
         _remove_debris(out, created, folder)
         if isinstance(exc, OSError) and not isinstance(exc, InputError | InputFileNotFoundError):
             raise RunWriteError(
-                f"{out}: cannot write ({exc.strerror or exc}); {_kept(out / '.work')}"
+                f"{out}: cannot write ({exc.strerror or exc}); {kept_text(out / '.work')}"
             ) from None
         if isinstance(exc, KeyboardInterrupt) and (out / ".work" / PROGRESS).exists():
             print(
@@ -435,7 +339,7 @@ def _stream(
                 except OSError as exc:
                     raise RunWriteError(
                         f"{state.work}: cannot store the resume state at frame {last} "
-                        f"({exc.strerror or exc}); {_kept(state.work)}"
+                        f"({exc.strerror or exc}); {kept_text(state.work)}"
                     ) from None
                 seg = Segment(last)
             if stop_after is not None and done_here >= stop_after:
