@@ -15,11 +15,13 @@ is, or contains, an input, or if memix did not make it and it holds one of these
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from memix.errors import InputError
+from memix.errors import InputError, MemixError
 from memix.evaluation.jobs import (
     EvalSettings,
     JobStore,
@@ -245,7 +247,7 @@ def run_eval(
     folder.check_owned()
     _check_backbone(backbone, policies, config, weights, device, threads, streamer_options)
     check_out_dir(out)
-    with folder.lock():
+    with folder.lock(), _write_errors_said(out):
         folder.claim(inputs)
         table = _evaluate(
             out, folder, tasks, policies, streams, frames, labels, policy_fps, backbone, config,
@@ -254,6 +256,22 @@ def run_eval(
         )  # fmt: skip
         folder.set_state("complete")
     return table
+
+
+@contextlib.contextmanager
+def _write_errors_said(out: str | Path) -> Iterator[None]:
+    """Turn an ``OSError`` while writing (full disk, read-only folder) into one message: the
+    job results stored so far are kept and the same command continues from them."""
+    try:
+        yield
+    except OSError as exc:
+        if isinstance(exc, MemixError):
+            raise
+        raise InputError(
+            f"--out {out}: cannot write ({exc.strerror or exc}); the job results stored so far "
+            f"are kept in {Path(out) / 'jobs'}; fix the cause (free disk space, make the folder "
+            "writable) and rerun the same command to continue"
+        ) from None
 
 
 def _evaluate(

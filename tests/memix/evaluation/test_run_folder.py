@@ -368,3 +368,19 @@ def test_a_read_only_folder_mid_run_is_one_message_and_resumes(
         subprocess.run(["mount", "-o", "remount,rw", str(fs)], check=True)
         _run(streams[0], out, resume=True)
         _same_outputs(out, reference)
+
+
+def test_eval_that_cannot_write_says_what_is_kept(streams, tmp_path, monkeypatch) -> None:
+    import errno
+
+    import memix.evaluation.report as report
+
+    def full(*_a, **_kw):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(report, "write_report", full)
+    kw = dict(tasks=("pose",), policies=["cut3r"], frames=(4,), plots=False, log=lambda m: None)
+    with pytest.raises(InputError) as exc:
+        run_eval(streams=[str(streams[0])], out=tmp_path, **kw)
+    assert "cannot write (No space left on device); the job results stored so far" in str(exc.value)
+    assert list((tmp_path / "jobs").rglob("n4.json"))
