@@ -3,21 +3,26 @@
 Two parts, each policy measured in a **fresh child process** (so one measurement's allocations
 cannot leak into the next):
 
-1. **Speed and memory** (paper Table 5 layout): for each base rule (``cut3r``, ``ttt3r``,
-   ``ttsa3r``) and its MeMix variant (``<base>_memix``), frames per second over ``--fps-frames``
-   frames after ``--warmup`` frames (median of ``--repeats`` runs, base and variant
-   interleaved so that load changes on a shared machine hit both), and the peak memory of the
-   streaming loop.
+1. **Speed and memory** (paper Table 5 layout): for each base rule (``--bases``, default
+   ``cut3r,ttt3r``; also ``ttsa3r``) and its MeMix variant (``<base>_memix``), frames per
+   second over ``--fps-frames`` frames after ``--warmup`` frames (median of ``--repeats``
+   runs, base and variant interleaved so that load changes on a shared machine hit both), and
+   the peak memory of the streaming loop.
 2. **Memory against stream length**: one policy (``--growth-policy``, default ``ttt3r_memix``)
-   streams ``--frames`` frames (≥ 2000 by default); peak memory is read at frames 100, 200, 500,
-   1000, 2000, … The last line printed is ``memory_growth: <peak at the last frame / peak at 100>``.
+   streams ``--frames`` frames (default 200; 2000 for the paper's check); peak memory is read
+   at frames 100, 200, 500, 1000, 2000, … The last line printed is
+   ``memory_growth: <peak at the last frame / peak at 100>``.
 
 Peak memory: on CUDA ``torch.cuda.max_memory_allocated`` (reset after warm-up); on CPU the
 process's peak resident set (``VmHWM`` from ``/proc/self/status``, reset after warm-up by writing
 5 to ``/proc/self/clear_refs``), which includes the interpreter and libraries, so the growth ratio
 catches per-frame retention (e.g. keeping every frame's state) rather than measuring small
 constant working sets. Predictions are discarded as they come; frames are synthetic RGB at
-``--size`` (default 64x48) unless ``--stream`` is given.
+``--size`` (default 64x48, WIDTHxHEIGHT) unless ``--stream`` is given.
+
+Defaults: ``--backbone cut3r`` with its shipped trained weights (``cut3r-synth-tiny``), one torch
+thread per child (``--threads``), 30 timed frames after 3 warm-up frames, 3 repeats: a few
+minutes on a laptop CPU. A progress bar counts the child runs (off under ``--no-progress``).
 """
 
 from __future__ import annotations
@@ -31,47 +36,72 @@ import time
 from pathlib import Path
 from typing import Any
 
+from memix.cli_text import plain_doc
 from memix.errors import InputError
 from memix.evaluation.procmem import peak_rss_bytes, reset_peak_rss
 
 __all__ = ["add_bench_parser", "bench_main", "measure"]
 
 BASES = ("cut3r", "ttt3r", "ttsa3r")
+DEFAULT_BASES = ("cut3r", "ttt3r")
+DEFAULT_FRAMES = 200
 CHECKPOINTS = (100, 200, 500, 1000, 2000, 5000, 10000)
 
 
 def add_bench_parser(subparsers: Any) -> None:
+    from memix.evaluation.runner import add_backbone_arguments
+
     p = subparsers.add_parser(
         "bench",
         help="fps and peak memory per policy, and memory vs stream length",
-        description=__doc__,
+        description=plain_doc(__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--backbone", default="toy", help="registered backbone name (default: toy)")
-    p.add_argument("--config", default=None, help="backbone configuration name")
-    p.add_argument("--weights", default=None, help="weights file")
+    add_backbone_arguments(p)
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
-    p.add_argument("--threads", type=int, default=None, help="torch threads")
     p.add_argument(
         "--streamer-opt", action="append", default=[], metavar="KEY=VALUE", help="streamer option"
     )
-    p.add_argument("--frames", type=int, default=2000, help="stream length of the memory run")
-    p.add_argument("--fps-frames", type=int, default=100, help="timed frames per policy")
-    p.add_argument("--warmup", type=int, default=5, help="untimed frames first")
+    p.add_argument(
+        "--frames",
+        type=int,
+        default=DEFAULT_FRAMES,
+        help=f"stream length of the memory run (default {DEFAULT_FRAMES}; ≥ 100; the paper's "
+        "growth check uses 2000)",
+    )
+    p.add_argument(
+        "--fps-frames", type=int, default=30, help="timed frames per policy (default 30)"
+    )
+    p.add_argument("--warmup", type=int, default=3, help="untimed frames first (default 3)")
     p.add_argument(
         "--repeats",
         type=int,
         default=3,
-        help="fresh-process measurements per policy, base and MeMix interleaved (median fps)",
+        help="fresh-process measurements per policy, base and MeMix interleaved (median fps; "
+        "default 3)",
     )
-    p.add_argument("--size", default="64x48", help="synthetic frame size WxH")
+    p.add_argument(
+        "--size",
+        default="64x48",
+        help="synthetic frame size WIDTHxHEIGHT in pixels (default 64x48)",
+    )
     p.add_argument(
         "--stream", default=None, help="stream .mcap to replay instead of synthetic frames"
     )
-    p.add_argument("--bases", default=",".join(BASES), help="comma-separated base rules")
+    p.add_argument(
+        "--bases",
+        default=",".join(DEFAULT_BASES),
+        help=f"comma-separated base rules, each timed with its _memix variant (default "
+        f"{','.join(DEFAULT_BASES)}; also ttsa3r)",
+    )
     p.add_argument("--growth-policy", default="ttt3r_memix", help="policy of the memory run")
     p.add_argument("--skip-table", action="store_true", help="only the memory-vs-length run")
     p.add_argument("--json", default=None, help="also write the results to this JSON file")
+    p.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no progress bar (it is also off when stderr is not a terminal)",
+    )
     p.add_argument("--child", default=None, help=argparse.SUPPRESS)
     p.set_defaults(func=bench_main)
 
@@ -101,14 +131,9 @@ def _frames(size: str, stream: str | None, n: int) -> Any:
 
 def _size(text: str) -> tuple[int, int]:
     """``"64x48"`` → (64, 48); :class:`InputError` for anything else."""
-    parts = text.lower().split("x")
-    try:
-        w, h = (int(v) for v in parts)
-    except ValueError:
-        w = h = 0
-    if w < 1 or h < 1:
-        raise InputError(f"--size {text!r}: expected WIDTHxHEIGHT in pixels, e.g. 64x48")
-    return w, h
+    from memix.sizes import parse_wxh
+
+    return parse_wxh(text, "--size")
 
 
 def _check_args(args: argparse.Namespace) -> None:
@@ -253,6 +278,17 @@ def _median_run(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _model_words(config: str | None, given: str | None, weights: str | None) -> str:
+    """The header's model description: ``config X, weights Y`` without a ``None``."""
+    cfg = (
+        f"config {config}"
+        if config
+        else ("config from the weights" if weights else "default config")
+    )
+    w = f"weights {given or Path(weights).stem}" if weights else "seeded random weights"
+    return f"{cfg}, {w}"
+
+
 def _mb(b: int) -> str:
     return f"{b / 2**20:.1f}"
 
@@ -264,26 +300,64 @@ def bench_main(args: argparse.Namespace) -> int:
         res = measure(spec.pop("backbone"), spec.pop("policy"), **spec)
         print(json.dumps(res))
         return 0
+    from memix.evaluation.runner import resolve_backbone_weights
+
     _check_args(args)
+    given = args.weights
+    args.weights, note = resolve_backbone_weights(args.backbone, args.config, args.weights)
+    if note:
+        print(note, file=sys.stderr)
     results: dict[str, Any] = {
         "backbone": args.backbone,
         "config": args.config,
+        "weights": args.weights,
         "device": args.device,
+        "threads": args.threads,
     }
+    model = _model_words(args.config, given, args.weights)
+    from memix.progress import progress_bar
+
+    bases = [] if args.skip_table else [b for b in args.bases.split(",") if b]
+    bar = progress_bar(
+        len(bases) * 2 * max(1, args.repeats) + 1,
+        desc="bench",
+        unit="run",
+        enabled=not args.no_progress,
+    )
+    try:
+        return _bench(args, results, model, bases, bar)
+    finally:
+        bar.close()
+
+
+def _bench(
+    args: argparse.Namespace, results: dict[str, Any], model: str, bases: list[str], bar: Any
+) -> int:
+    """The table and the memory run (``bar`` advances once per child process)."""
+
+    def child(policy: str, frames: int, checkpoints: tuple[int, ...]) -> dict[str, Any]:
+        bar.set_postfix_str(policy)
+        out = _child(args, policy, frames, checkpoints)
+        bar.update(1)
+        return out
+
     if not args.skip_table:
         rows = []
-        print(f"# memix bench: backbone {args.backbone} config {args.config} device {args.device}")
+        print(
+            f"# memix bench: backbone {args.backbone}, {model}, device {args.device}, "
+            f"{args.threads} thread{'s' if args.threads != 1 else ''}"
+        )
         print(
             f"# speed/memory over {args.fps_frames} frames after {args.warmup} warm-up frames; "
             f"median fps of {args.repeats} interleaved fresh-process runs"
         )
         print("| Method | FPS | Peak mem (MB) | +MeMix FPS | +MeMix peak (MB) | ΔFPS | Δmem |")
         print("|---|---|---|---|---|---|---|")
-        for base in [b for b in args.bases.split(",") if b]:
+        for base in bases:
             runs_a, runs_m = [], []
             for _ in range(max(1, args.repeats)):
-                runs_a.append(_child(args, base, args.fps_frames, ()))
-                runs_m.append(_child(args, f"{base}_memix", args.fps_frames, ()))
+                runs_a.append(child(base, args.fps_frames, ()))
+                runs_m.append(child(f"{base}_memix", args.fps_frames, ()))
             a, m = _median_run(runs_a), _median_run(runs_m)
             d_fps = (m["fps"] - a["fps"]) / a["fps"] * 100
             d_mem = (m["peak_bytes"] - a["peak_bytes"]) / a["peak_bytes"] * 100
@@ -297,7 +371,7 @@ def bench_main(args: argparse.Namespace) -> int:
     checks = tuple(c for c in CHECKPOINTS if c <= args.frames)
     if args.frames not in checks:
         checks = (*checks, args.frames)
-    g = _child(args, args.growth_policy, args.frames, checks)
+    g = child(args.growth_policy, args.frames, checks)
     results["growth"] = g
     print(f"# memory vs stream length ({args.growth_policy}, {g['memory_kind']}):")
     for k, v in g["checkpoints"].items():

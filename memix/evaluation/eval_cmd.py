@@ -21,6 +21,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from memix.cli_text import plain_doc
 from memix.errors import InputError, MemixError
 from memix.evaluation.jobs import (
     EvalSettings,
@@ -92,16 +93,16 @@ def _recon_crop(text: str) -> int | None:
 
 
 def add_eval_parser(subparsers: Any) -> None:
+    from memix.evaluation.runner import add_backbone_arguments
+
     p = subparsers.add_parser(
         "eval",
         help="evaluate policies on streams (pose / depth / recon) and write a report",
-        description=__doc__,
+        description=plain_doc(__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("task", choices=[*TASKS, "all"], help="which protocol(s) to score")
-    p.add_argument("--backbone", default="toy", help="registered backbone name (default: toy)")
-    p.add_argument("--config", default=None, help="backbone configuration name")
-    p.add_argument("--weights", default=None, help="weights file for the backbone")
+    add_backbone_arguments(p)
     p.add_argument(
         "--policy",
         action="append",
@@ -114,7 +115,13 @@ def add_eval_parser(subparsers: Any) -> None:
         required=True,
         help="stream .mcap file (repeat for more; each once)",
     )
-    p.add_argument("--frames", type=_frames, default=(100,), help="horizons N, e.g. 100,300,500")
+    p.add_argument(
+        "--frames",
+        type=_frames,
+        default=None,
+        help="horizons N, e.g. 100,300,500: each task scores the first N frames of its stream "
+        "(default: the whole of the shortest stream)",
+    )
     p.add_argument("--stride", type=int, default=1, help="use every k-th frame (default 1)")
     p.add_argument("--out", required=True, help="output folder (jobs/, report, plots)")
     p.add_argument(
@@ -164,13 +171,6 @@ def add_eval_parser(subparsers: Any) -> None:
     )
     p.add_argument("--device", default="cpu", help="torch device for every job")
     p.add_argument(
-        "--threads",
-        type=int,
-        default=1,
-        help="torch threads per job (default 1: CPU numbers are then identical whatever "
-        "--workers / --ray, since float reductions depend on the thread count)",
-    )
-    p.add_argument(
         "--gt-crop",
         default="auto",
         choices=["auto", "center", "resize", "none"],
@@ -180,6 +180,11 @@ def add_eval_parser(subparsers: Any) -> None:
     )
     p.add_argument("--title", default="memix evaluation", help="report title")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no progress bars (they are also off when stderr is not a terminal)",
+    )
     p.set_defaults(func=eval_main)
 
 
@@ -188,7 +193,7 @@ def run_eval(
     tasks: tuple[str, ...],
     policies: list[str],
     streams: list[str],
-    frames: tuple[int, ...],
+    frames: tuple[int, ...] | None = None,
     out: str | Path,
     backbone: str = "toy",
     config: str | None = None,
@@ -203,6 +208,7 @@ def run_eval(
     threads: int | None = 1,
     streamer_options: dict[str, Any] | None = None,
     log: Any = None,
+    progress: bool = True,
 ) -> dict[str, Any]:
     """Python entry point of ``memix eval`` (see module docstring); returns the table."""
     import memix
@@ -214,6 +220,7 @@ def run_eval(
         check_out_dir,
         check_stream_file,
         check_stride_frames,
+        resolve_backbone_weights,
         stream_length,
     )
 
@@ -229,14 +236,24 @@ def run_eval(
     score = ScoringSettings(**(scoring or {})).to_dict()
     check_stride_frames(stride, None)
     check_device(device)
+    lengths = []
     for s in streams:
         check_stream_file(s)
-        have = stream_length(s, stride=stride)
+        lengths.append(stream_length(s, stride=stride))
+    if frames is None:  # the default horizon: the whole of the shortest stream
+        frames = (min(lengths),)
+        if frames[0] < 2:
+            raise InputError(
+                f"--stream {streams[lengths.index(frames[0])]}: {frames[0]} frame(s) at stride "
+                f"{stride}; pose scoring needs ≥ 2 (Sim(3) alignment)"
+            )
+    for s, have in zip(streams, lengths):
         if have < frames[-1]:
             raise InputError(
                 f"--stream {s}: {have} frames at stride {stride}, but --frames asks for "
                 f"{frames[-1]}; pass smaller --frames or a longer stream"
             )
+    weights, note = resolve_backbone_weights(backbone, config, weights)
     labels = _policy_labels(policies)
     policy_fps = [policy_fingerprint(memix.load_policy(p)) for p in policies]
     folder = RunFolder(out, "eval", outputs=EVAL_OUTPUTS)
@@ -250,9 +267,9 @@ def run_eval(
     with folder.lock(), _write_errors_said(out):
         folder.claim(inputs)
         table = _evaluate(
-            out, folder, tasks, policies, streams, frames, labels, policy_fps, backbone, config,
+            out, tasks, policies, streams, frames, labels, policy_fps, backbone, config,
             weights, stride, workers, ray_address, score, title, plots, device, threads,
-            streamer_options, say,
+            streamer_options, say, note, progress,
         )  # fmt: skip
         folder.set_state("complete")
     return table
@@ -276,7 +293,6 @@ def _write_errors_said(out: str | Path) -> Iterator[None]:
 
 def _evaluate(
     out: str | Path,
-    folder: RunFolder,
     tasks: tuple[str, ...],
     policies: list[str],
     streams: list[str],
@@ -296,10 +312,11 @@ def _evaluate(
     threads: int | None,
     streamer_options: dict[str, Any] | None,
     say: Any,
+    note: str | None,
+    progress: bool,
 ) -> dict[str, Any]:
-    """The jobs, report and plots of :func:`run_eval`, run while ``folder`` is locked."""
+    """The jobs, report and plots of :func:`run_eval`, run while ``--out`` is locked."""
     from memix.evaluation.report import write_report
-    from memix.evaluation.runner import random_weights_note
     from memix.evaluation.worker import execute
 
     stream_labels = _unique([safe_name(s) for s in streams], "stream")
@@ -315,7 +332,6 @@ def _evaluate(
     )
     store = JobStore(out, settings)
     store.bind()
-    note = random_weights_note(backbone, config, weights)
     if note:  # after every check, so a refusal stays one message
         say(note)
     task_list = [
@@ -340,6 +356,7 @@ def _evaluate(
         workers=workers,
         ray_address=ray_address,
         progress=say,
+        bars=progress,
     )
     say(f"{n_run} task(s) run, {len(task_list) - n_run} already complete")
     wanted = {
@@ -426,6 +443,9 @@ def _policy_labels(policies: list[str]) -> list[str]:
 
 
 def eval_main(args: argparse.Namespace) -> int:
+    from memix.extras import require
+
+    require("eval", "memix eval")
     from memix.evaluation.runner import parse_options
 
     tasks = TASKS if args.task == "all" else (args.task,)
@@ -457,5 +477,6 @@ def eval_main(args: argparse.Namespace) -> int:
         device=args.device,
         threads=args.threads,
         streamer_options=parse_options(args.streamer_opt),
+        progress=not args.no_progress,
     )
     return 0 if table else 1
