@@ -15,6 +15,14 @@ DATASETS = ("tum", "7scenes", "kitti", "scannet", "images")
 TOPIC_ROLES = ("image", "depth", "calibration", "pose")
 
 
+def _check_out(out: str, inputs: dict[str, str]) -> None:
+    """Refuse an output that is an input, a folder, or an existing file that is not an MCAP
+    file (:mod:`memix.run_folder`); the CLI prints the error in one line."""
+    from memix.run_folder import check_replaceable_file, is_mcap
+
+    check_replaceable_file(out, "OUT", is_kind=is_mcap, kind="an MCAP file", inputs=inputs)
+
+
 def _convert(args: argparse.Namespace) -> int:
     from memix_stream.convert import convert_dataset
     from memix_stream.errors import StreamError
@@ -26,6 +34,7 @@ def _convert(args: argparse.Namespace) -> int:
     }
     if args.fps is not None:
         opts["fps"] = args.fps
+    _check_out(args.out, {"SRC": args.src})
     from memix.progress import progress_bar
     from memix_stream.recorder import Recorder
 
@@ -72,6 +81,7 @@ def _synth(args: argparse.Namespace) -> int:
 
     from memix_stream import synth
 
+    _check_out(args.out, {})
     t0 = time.perf_counter()
     try:
         n = synth.write(

@@ -6,17 +6,23 @@ jobs already stored under ``<out>/jobs`` with the same settings fingerprint, run
 result atomically as it arrives, then write ``report.md``, ``table.csv``, ``table.json`` and the
 plots from every stored result. An interrupted eval therefore resumes without recomputing
 finished jobs. Each ``--policy`` and ``--stream`` is given once.
+
+``--out`` is a memix run folder (:mod:`memix.run_folder`): marked by ``.memix-run.json``,
+locked for the whole eval (a second eval into it is refused, naming the pid), refused if it
+is, or contains, an input, or if memix did not make it and it holds one of these outputs.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from memix.cli_text import plain_doc
-from memix.errors import InputError
+from memix.errors import InputError, MemixError
 from memix.evaluation.jobs import (
     EvalSettings,
     JobStore,
@@ -26,10 +32,24 @@ from memix.evaluation.jobs import (
     safe_name,
     weights_fingerprint,
 )
+from memix.run_folder import RunFolder
 
 __all__ = ["add_eval_parser", "eval_main", "run_eval"]
 
 TASKS = ("pose", "depth", "recon")
+
+
+EVAL_OUTPUTS = (
+    "settings.json",
+    "jobs",
+    "report.md",
+    "table.csv",
+    "table.json",
+    "ate_vs_frames.png",
+    "trajectories.png",
+    "depth_vs_horizon.png",
+    "write_counts.png",
+)
 
 
 def _frames(text: str) -> tuple[int, ...]:
@@ -192,9 +212,7 @@ def run_eval(
 ) -> dict[str, Any]:
     """Python entry point of ``memix eval`` (see module docstring); returns the table."""
     import memix
-    from memix.evaluation.report import write_report
     from memix.evaluation.scoring import ScoringSettings
-    from memix.evaluation.worker import execute
 
     say = log or (lambda msg: print(msg, file=sys.stderr))
     from memix.evaluation.runner import (
@@ -238,8 +256,69 @@ def run_eval(
     weights, note = resolve_backbone_weights(backbone, config, weights)
     labels = _policy_labels(policies)
     policy_fps = [policy_fingerprint(memix.load_policy(p)) for p in policies]
+    folder = RunFolder(out, "eval", outputs=EVAL_OUTPUTS)
+    inputs = {f"--stream {s}": s for s in streams}
+    inputs.update({f"--policy {p}": p for p in policies if Path(p).is_file()})
+    inputs["--weights"] = weights
+    folder.check_inputs(inputs)
+    folder.check_owned()
     _check_backbone(backbone, policies, config, weights, device, threads, streamer_options)
     check_out_dir(out)
+    with folder.lock(), _write_errors_said(out):
+        folder.claim(inputs)
+        table = _evaluate(
+            out, tasks, policies, streams, frames, labels, policy_fps, backbone, config,
+            weights, stride, workers, ray_address, score, title, plots, device, threads,
+            streamer_options, say, note, progress,
+        )  # fmt: skip
+        folder.set_state("complete")
+    return table
+
+
+@contextlib.contextmanager
+def _write_errors_said(out: str | Path) -> Iterator[None]:
+    """Turn an ``OSError`` while writing (full disk, read-only folder) into one message: the
+    job results stored so far are kept and the same command continues from them."""
+    try:
+        yield
+    except OSError as exc:
+        if isinstance(exc, MemixError):
+            raise
+        raise InputError(
+            f"--out {out}: cannot write ({exc.strerror or exc}); the job results stored so far "
+            f"are kept in {Path(out) / 'jobs'}; fix the cause (free disk space, make the folder "
+            "writable) and rerun the same command to continue"
+        ) from None
+
+
+def _evaluate(
+    out: str | Path,
+    tasks: tuple[str, ...],
+    policies: list[str],
+    streams: list[str],
+    frames: tuple[int, ...],
+    labels: list[str],
+    policy_fps: list[str],
+    backbone: str,
+    config: str | None,
+    weights: str | None,
+    stride: int,
+    workers: int,
+    ray_address: str | None,
+    score: dict[str, Any],
+    title: str,
+    plots: bool,
+    device: str,
+    threads: int | None,
+    streamer_options: dict[str, Any] | None,
+    say: Any,
+    note: str | None,
+    progress: bool,
+) -> dict[str, Any]:
+    """The jobs, report and plots of :func:`run_eval`, run while ``--out`` is locked."""
+    from memix.evaluation.report import write_report
+    from memix.evaluation.worker import execute
+
     stream_labels = _unique([safe_name(s) for s in streams], "stream")
     settings = EvalSettings(
         backbone,

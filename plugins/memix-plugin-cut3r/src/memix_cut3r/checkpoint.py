@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from memix.filemode import match_umask
 
 from .errors import CheckpointError, existing_file, non_finite_tensors, not_safetensors
 from .model.config import NAMED_CONFIGS, Cut3rConfig
@@ -245,6 +244,9 @@ def convert(
     (the DPT head's ``scratch.layer_rn.*``) are stored as separate copies. The output is
     written atomically. Returns ``(config, number of tensors)``.
     """
+    from memix.atomic import atomic_path
+    from memix.errors import InputError
+    from memix.run_folder import check_replaceable_file, is_safetensors
     from safetensors.torch import save_file
 
     dst = Path(dst)
@@ -252,6 +254,12 @@ def convert(
         raise CheckpointError(f"{dst}: is a folder; give the output .safetensors file name")
     if not dst.parent.is_dir():
         raise CheckpointError(f"{dst}: the folder {dst.parent} does not exist")
+    try:  # never replace the source, nor a file that is not a safetensors file
+        check_replaceable_file(
+            dst, "OUT", is_kind=is_safetensors, kind="a safetensors file", inputs={"IN": src}
+        )
+    except InputError as exc:
+        raise CheckpointError(str(exc)) from None
     sd, args = read_official(src)
     cfg = infer_config(sd, args, config)
     model_sd = expected_state(cfg)
@@ -275,16 +283,11 @@ def convert(
     _, problems = float32_state(flat)  # what loading would refuse: NaN / inf, float32 overflow
     if problems:
         raise CheckpointError(f"{src}: " + "; ".join(problems))
-    tmp = dst.with_name(f".{dst.name}.tmp")
-    try:
-        save_file(flat, str(tmp), metadata=meta)
-        match_umask(tmp)  # safetensors writes 0600; results get what open() would give
-        os.replace(tmp, dst)
-    except BaseException as e:
-        tmp.unlink(missing_ok=True)
-        if isinstance(e, Exception):
-            raise CheckpointError(f"{dst}: cannot write: {e}") from e
-        raise
+    try:  # temp file + os.replace, with the usual file mode (memix.atomic)
+        with atomic_path(dst) as tmp:
+            save_file(flat, str(tmp), metadata=meta)
+    except Exception as e:
+        raise CheckpointError(f"{dst}: cannot write: {e}") from e
     return cfg, len(flat)
 
 

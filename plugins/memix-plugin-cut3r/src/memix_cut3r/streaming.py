@@ -23,7 +23,6 @@ from typing import Any, Literal
 import numpy as np
 import torch
 from memix.adapter import FramePrediction
-from memix.filemode import match_umask
 
 from .errors import CheckpointError, CheckpointNotFoundError
 from .model import Cut3rModel, Cut3rState
@@ -167,7 +166,7 @@ class Cut3rStreamer:
                 out[f"model.{f}"] = getattr(self._rs, f).detach().cpu().contiguous().clone()
             out["model.frames"] = torch.tensor(self._rs.frames, dtype=torch.int64)
         if self.handle is not None:
-            for k, v in self.handle.adapter.stream_state_tensors(self.model).items():
+            for k, v in self.handle.snapshot_state()["adapter"].items():
                 out[f"adapter.{k}"] = v
             for k, v in self.handle.session.state_tensors().items():
                 out[f"policy.{k}"] = v.contiguous()
@@ -181,7 +180,7 @@ class Cut3rStreamer:
         a state tensor of another shape or dtype, NaN / inf, a bad frame counter, unfit policy
         state — before anything is restored: a refused snapshot leaves the streamer as it was.
         """
-        clock = {} if self.handle is None else self.handle.adapter.stream_state_tensors(self.model)
+        clock = {} if self.handle is None else self.handle.snapshot_state()["adapter"]
         started = check_stream_snapshot(
             self.model, tensors, has_policy=self.handle is not None, clock=clock
         )
@@ -198,13 +197,14 @@ class Cut3rStreamer:
             except (KeyError, ValueError) as e:  # the session checks before it changes
                 text = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
                 raise CheckpointError(f"the snapshot's policy state does not fit: {text}") from None
-            self.handle.adapter.load_stream_state_tensors(
-                self.model, {k[8:]: v for k, v in tensors.items() if k.startswith("adapter.")}
-            )
+            adapter = {k[8:]: v for k, v in tensors.items() if k.startswith("adapter.")}
+            for seam in self.handle._stateful_seams():
+                seam.restore_state(adapter)
         self._rs = rs
 
     def save_state(self, path: str | os.PathLike) -> None:
         """Write :meth:`state_tensors` to a safetensors file (atomically)."""
+        from memix.atomic import atomic_path
         from safetensors.torch import save_file
 
         path = Path(path)
@@ -215,14 +215,8 @@ class Cut3rStreamer:
             if self.handle is None
             else str(getattr(self.handle.policy, "name", "") or ""),
         }
-        tmp = path.with_name(f".{path.name}.tmp")
-        try:
+        with atomic_path(path) as tmp:  # temp file + os.replace, the usual file mode
             save_file(self.state_tensors(), str(tmp), metadata=meta)
-            match_umask(tmp)  # safetensors writes 0600; the usual 0666 & ~umask instead
-            os.replace(tmp, path)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
 
     def load_state(self, path: str | os.PathLike) -> None:
         """Restore a snapshot written by :meth:`save_state`.
