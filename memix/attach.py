@@ -17,7 +17,7 @@ from __future__ import annotations
 import weakref
 from typing import TYPE_CHECKING, Any
 
-from memix.adapter import ADAPTER_API_VERSION, BackboneAdapter
+from memix.adapter import SUPPORTED_ADAPTER_API_VERSIONS, BackboneAdapter
 from memix.errors import MemixError
 
 if TYPE_CHECKING:
@@ -72,6 +72,33 @@ class AttachHandle:
     def last_step(self) -> Any:
         """Shortcut for ``session.last_step``."""
         return self.session.last_step
+
+    def snapshot_state(self) -> dict[str, dict[str, Any]]:
+        """The attachment's per-stream state by snapshot namespace (:mod:`memix.snapshots`):
+        ``session`` (the update session) and ``adapter`` (what the adapter's seams keep, e.g.
+        a stream clock: every seam that implements ``snapshot_state()``)."""
+        adapter: dict[str, Any] = {}
+        for seam in self._stateful_seams():
+            for k, v in seam.snapshot_state().items():
+                if k in adapter:
+                    raise AttachError(f"two seams of {self.adapter.name!r} snapshot {k!r}")
+                adapter[k] = v
+        return {"session": self.session.state_tensors(), "adapter": adapter}
+
+    def restore_state(self, parts: dict[str, dict[str, Any]], device: Any = None) -> None:
+        """Restore :meth:`snapshot_state`: the namespaces present in ``parts`` (the session
+        checks its entries before it changes anything; each seam gets the ``adapter`` entries
+        it snapshotted)."""
+        if "session" in parts:
+            self.session.load_state_tensors(parts["session"], device=device)
+        adapter = parts.get("adapter", {})
+        for seam in self._stateful_seams():
+            mine = {k: adapter[k] for k in seam.snapshot_state() if k in adapter}
+            if mine:
+                seam.restore_state(mine)
+
+    def _stateful_seams(self) -> list[Any]:
+        return [r for r in self._removables if callable(getattr(r, "snapshot_state", None))]
 
     def detach(self) -> None:
         """Remove every seam (reverse install order); idempotent."""
@@ -193,15 +220,22 @@ def attach(
         )
     resolved = _resolve_policy(policy, registries)
     ad = _resolve_adapter(model, adapter, registries)
-    if getattr(ad, "api_version", None) != ADAPTER_API_VERSION:
+    version = getattr(ad, "api_version", None)
+    if version not in SUPPORTED_ADAPTER_API_VERSIONS:
         raise AttachError(
-            f"adapter {ad.name!r} implements adapter API v{ad.api_version}, this memix "
-            f"supports v{ADAPTER_API_VERSION}"
+            f"adapter {ad.name!r} implements adapter API v{version}, this memix supports "
+            f"{', '.join(f'v{v}' for v in SUPPORTED_ADAPTER_API_VERSIONS)}"
         )
     from memix.session import UpdateSession
+    from memix.slots import check_slots, token_state_slot
 
     spec = ad.state_spec(model)
-    session = UpdateSession(resolved, spec, components, registries, record)
+    slots = (
+        check_slots(ad.state_slots(model), spec, ad.name)
+        if version >= 2
+        else (token_state_slot(spec),)
+    )
+    session = UpdateSession(resolved, spec, components, registries, record, slots=slots)
     removables = list(ad.install(model, session))
     handle = AttachHandle(model, ad, session, resolved, removables)
     _ATTACHED[model] = handle

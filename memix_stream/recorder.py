@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import contextvars
 import io
 import os
 import tempfile
+from collections.abc import Callable
 from typing import Any, BinaryIO
 
 import numpy as np
 
 from memix_stream import profile, ros2
-from memix_stream.imaging import image_format
+from memix_stream.imaging import exif_orientation_problem, image_format
 from memix_stream.messages import (
     CalibrationMsg,
     CompressedMsg,
@@ -181,11 +183,14 @@ class Recorder:
             try:
                 with Image.open(io.BytesIO(data)) as im:
                     w, h = im.size
+                    problem = exif_orientation_problem(im)
             except Exception as exc:  # Pillow raises assorted errors on a damaged header
                 raise ValueError(
                     f"image at t={t}: the {fmt} bytes are not a readable image "
                     f"({type(exc).__name__})"
                 ) from None
+            if problem is not None:
+                raise ValueError(f"image at t={t}: {problem}")
             msg = ros2.encode_compressed(CompressedMsg(t, fid, fmt, data))
             topic = profile.RGB_COMPRESSED_TOPIC
             return (topic, "sensor_msgs/msg/CompressedImage", msg), w, h, "compressed"
@@ -293,6 +298,12 @@ class Recorder:
         topic, schema, msg = self._pose_msg(t, pose)
         self._put(topic, schema, t, msg)
 
+    frame_listener: contextvars.ContextVar[Callable[[], None] | None] = contextvars.ContextVar(
+        "memix_stream_frame_listener", default=None
+    )
+    """Called (no arguments) after every frame :meth:`add_frame` writes, by any recorder in
+    this context: how ``memix stream convert`` shows progress without touching converters."""
+
     def add_frame(
         self,
         timestamp_ns: int,
@@ -329,6 +340,9 @@ class Recorder:
         for topic, schema, data in msgs:
             self._put(topic, schema, t, data)
         self._n += 1
+        listener = Recorder.frame_listener.get()
+        if listener is not None:
+            listener()
 
     def add(self, frame: Any) -> None:
         """Append a :class:`memix_stream.Frame` (its timestamp, image, depth, intrinsics, pose)."""

@@ -6,16 +6,23 @@ jobs already stored under ``<out>/jobs`` with the same settings fingerprint, run
 result atomically as it arrives, then write ``report.md``, ``table.csv``, ``table.json`` and the
 plots from every stored result. An interrupted eval therefore resumes without recomputing
 finished jobs. Each ``--policy`` and ``--stream`` is given once.
+
+``--out`` is a memix run folder (:mod:`memix.run_folder`): marked by ``.memix-run.json``,
+locked for the whole eval (a second eval into it is refused, naming the pid), refused if it
+is, or contains, an input, or if memix did not make it and it holds one of these outputs.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from memix.errors import InputError
+from memix.cli_text import plain_doc
+from memix.errors import InputError, MemixError
 from memix.evaluation.jobs import (
     EvalSettings,
     JobStore,
@@ -25,10 +32,24 @@ from memix.evaluation.jobs import (
     safe_name,
     weights_fingerprint,
 )
+from memix.run_folder import RunFolder
 
 __all__ = ["add_eval_parser", "eval_main", "run_eval"]
 
 TASKS = ("pose", "depth", "recon")
+
+
+EVAL_OUTPUTS = (
+    "settings.json",
+    "jobs",
+    "report.md",
+    "table.csv",
+    "table.json",
+    "ate_vs_frames.png",
+    "trajectories.png",
+    "depth_vs_horizon.png",
+    "write_counts.png",
+)
 
 
 def _frames(text: str) -> tuple[int, ...]:
@@ -72,16 +93,16 @@ def _recon_crop(text: str) -> int | None:
 
 
 def add_eval_parser(subparsers: Any) -> None:
+    from memix.evaluation.runner import add_backbone_arguments
+
     p = subparsers.add_parser(
         "eval",
         help="evaluate policies on streams (pose / depth / recon) and write a report",
-        description=__doc__,
+        description=plain_doc(__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("task", choices=[*TASKS, "all"], help="which protocol(s) to score")
-    p.add_argument("--backbone", default="toy", help="registered backbone name (default: toy)")
-    p.add_argument("--config", default=None, help="backbone configuration name")
-    p.add_argument("--weights", default=None, help="weights file for the backbone")
+    add_backbone_arguments(p)
     p.add_argument(
         "--policy",
         action="append",
@@ -94,7 +115,13 @@ def add_eval_parser(subparsers: Any) -> None:
         required=True,
         help="stream .mcap file (repeat for more; each once)",
     )
-    p.add_argument("--frames", type=_frames, default=(100,), help="horizons N, e.g. 100,300,500")
+    p.add_argument(
+        "--frames",
+        type=_frames,
+        default=None,
+        help="horizons N, e.g. 100,300,500: each task scores the first N frames of its stream "
+        "(default: the whole of the shortest stream)",
+    )
     p.add_argument("--stride", type=int, default=1, help="use every k-th frame (default 1)")
     p.add_argument("--out", required=True, help="output folder (jobs/, report, plots)")
     p.add_argument(
@@ -144,13 +171,6 @@ def add_eval_parser(subparsers: Any) -> None:
     )
     p.add_argument("--device", default="cpu", help="torch device for every job")
     p.add_argument(
-        "--threads",
-        type=int,
-        default=1,
-        help="torch threads per job (default 1: CPU numbers are then identical whatever "
-        "--workers / --ray, since float reductions depend on the thread count)",
-    )
-    p.add_argument(
         "--gt-crop",
         default="auto",
         choices=["auto", "center", "resize", "none"],
@@ -160,6 +180,11 @@ def add_eval_parser(subparsers: Any) -> None:
     )
     p.add_argument("--title", default="memix evaluation", help="report title")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no progress bars (they are also off when stderr is not a terminal)",
+    )
     p.set_defaults(func=eval_main)
 
 
@@ -168,7 +193,7 @@ def run_eval(
     tasks: tuple[str, ...],
     policies: list[str],
     streams: list[str],
-    frames: tuple[int, ...],
+    frames: tuple[int, ...] | None = None,
     out: str | Path,
     backbone: str = "toy",
     config: str | None = None,
@@ -183,12 +208,11 @@ def run_eval(
     threads: int | None = 1,
     streamer_options: dict[str, Any] | None = None,
     log: Any = None,
+    progress: bool = True,
 ) -> dict[str, Any]:
     """Python entry point of ``memix eval`` (see module docstring); returns the table."""
     import memix
-    from memix.evaluation.report import write_report
     from memix.evaluation.scoring import ScoringSettings
-    from memix.evaluation.worker import execute
 
     say = log or (lambda msg: print(msg, file=sys.stderr))
     from memix.evaluation.runner import (
@@ -196,7 +220,7 @@ def run_eval(
         check_out_dir,
         check_stream_file,
         check_stride_frames,
-        random_weights_note,
+        resolve_backbone_weights,
         stream_length,
     )
 
@@ -212,18 +236,89 @@ def run_eval(
     score = ScoringSettings(**(scoring or {})).to_dict()
     check_stride_frames(stride, None)
     check_device(device)
+    lengths = []
     for s in streams:
         check_stream_file(s)
-        have = stream_length(s, stride=stride)
+        lengths.append(stream_length(s, stride=stride))
+    if frames is None:  # the default horizon: the whole of the shortest stream
+        frames = (min(lengths),)
+        if frames[0] < 2:
+            raise InputError(
+                f"--stream {streams[lengths.index(frames[0])]}: {frames[0]} frame(s) at stride "
+                f"{stride}; pose scoring needs ≥ 2 (Sim(3) alignment)"
+            )
+    for s, have in zip(streams, lengths):
         if have < frames[-1]:
             raise InputError(
                 f"--stream {s}: {have} frames at stride {stride}, but --frames asks for "
                 f"{frames[-1]}; pass smaller --frames or a longer stream"
             )
+    weights, note = resolve_backbone_weights(backbone, config, weights)
     labels = _policy_labels(policies)
     policy_fps = [policy_fingerprint(memix.load_policy(p)) for p in policies]
+    folder = RunFolder(out, "eval", outputs=EVAL_OUTPUTS)
+    inputs = {f"--stream {s}": s for s in streams}
+    inputs.update({f"--policy {p}": p for p in policies if Path(p).is_file()})
+    inputs["--weights"] = weights
+    folder.check_inputs(inputs)
+    folder.check_owned()
     _check_backbone(backbone, policies, config, weights, device, threads, streamer_options)
     check_out_dir(out)
+    with folder.lock(), _write_errors_said(out):
+        folder.claim(inputs)
+        table = _evaluate(
+            out, tasks, policies, streams, frames, labels, policy_fps, backbone, config,
+            weights, stride, workers, ray_address, score, title, plots, device, threads,
+            streamer_options, say, note, progress,
+        )  # fmt: skip
+        folder.set_state("complete")
+    return table
+
+
+@contextlib.contextmanager
+def _write_errors_said(out: str | Path) -> Iterator[None]:
+    """Turn an ``OSError`` while writing (full disk, read-only folder) into one message: the
+    job results stored so far are kept and the same command continues from them."""
+    try:
+        yield
+    except OSError as exc:
+        if isinstance(exc, MemixError):
+            raise
+        raise InputError(
+            f"--out {out}: cannot write ({exc.strerror or exc}); the job results stored so far "
+            f"are kept in {Path(out) / 'jobs'}; fix the cause (free disk space, make the folder "
+            "writable) and rerun the same command to continue"
+        ) from None
+
+
+def _evaluate(
+    out: str | Path,
+    tasks: tuple[str, ...],
+    policies: list[str],
+    streams: list[str],
+    frames: tuple[int, ...],
+    labels: list[str],
+    policy_fps: list[str],
+    backbone: str,
+    config: str | None,
+    weights: str | None,
+    stride: int,
+    workers: int,
+    ray_address: str | None,
+    score: dict[str, Any],
+    title: str,
+    plots: bool,
+    device: str,
+    threads: int | None,
+    streamer_options: dict[str, Any] | None,
+    say: Any,
+    note: str | None,
+    progress: bool,
+) -> dict[str, Any]:
+    """The jobs, report and plots of :func:`run_eval`, run while ``--out`` is locked."""
+    from memix.evaluation.report import write_report
+    from memix.evaluation.worker import execute
+
     stream_labels = _unique([safe_name(s) for s in streams], "stream")
     settings = EvalSettings(
         backbone,
@@ -237,7 +332,6 @@ def run_eval(
     )
     store = JobStore(out, settings)
     store.bind()
-    note = random_weights_note(backbone, config, weights)
     if note:  # after every check, so a refusal stays one message
         say(note)
     task_list = [
@@ -262,6 +356,7 @@ def run_eval(
         workers=workers,
         ray_address=ray_address,
         progress=say,
+        bars=progress,
     )
     say(f"{n_run} task(s) run, {len(task_list) - n_run} already complete")
     wanted = {
@@ -348,6 +443,9 @@ def _policy_labels(policies: list[str]) -> list[str]:
 
 
 def eval_main(args: argparse.Namespace) -> int:
+    from memix.extras import require
+
+    require("eval", "memix eval")
     from memix.evaluation.runner import parse_options
 
     tasks = TASKS if args.task == "all" else (args.task,)
@@ -379,5 +477,6 @@ def eval_main(args: argparse.Namespace) -> int:
         device=args.device,
         threads=args.threads,
         streamer_options=parse_options(args.streamer_opt),
+        progress=not args.no_progress,
     )
     return 0 if table else 1

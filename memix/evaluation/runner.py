@@ -226,7 +226,10 @@ class PolicyRun:
         self.session.reset()
 
     def step(self, image: np.ndarray) -> Any:
-        """Run one frame; returns the adapter's :class:`~memix.adapter.FramePrediction`."""
+        """Run one frame; returns the adapter's :class:`~memix.adapter.FramePrediction`.
+
+        A frame the backbone cannot take raises :class:`~memix.errors.FrameSizeError`; callers
+        name the frame with :func:`memix.frame_checks.at_frame`."""
         import torch
 
         with torch.inference_mode():
@@ -244,39 +247,24 @@ class PolicyRun:
         return rec.mask.detach().cpu().numpy().reshape(-1, rec.mask.shape[-1])[0].astype(bool)
 
     def snapshot_tensors(self) -> dict[str, Any]:
-        """Everything needed to continue this stream bit-identically (see module docstring).
+        """Everything needed to continue this stream bit-identically, in the one snapshot
+        layout of :mod:`memix.snapshots`: the streamer's state under ``model.``, the
+        attachment's (update session, adapter seams such as CUT3R's stream clock) under
+        ``session.`` and ``adapter.``, and the format version."""
+        from memix.snapshots import compose
 
-        Adapters that keep per-stream bookkeeping of their own (e.g. CUT3R's frame clock) may
-        expose ``stream_state_tensors(model)`` / ``load_stream_state_tensors(model, tensors)``;
-        it is saved under ``adapter.``.
-        """
-        out = {
-            f"model.{k}": v.detach().cpu().contiguous()
-            for k, v in self.streamer.state_tensors().items()
-        }
-        out.update(
-            {f"session.{k}": v.contiguous() for k, v in self.session.state_tensors().items()}
-        )
-        extra = getattr(self.adapter, "stream_state_tensors", None)
-        if callable(extra):
-            out.update(
-                {
-                    f"adapter.{k}": v.detach().cpu().contiguous()
-                    for k, v in extra(self.model).items()
-                }
-            )
-        return out
+        return compose({"model": self.streamer.state_tensors(), **self.handle.snapshot_state()})
 
-    def load_snapshot_tensors(self, tensors: dict[str, Any]) -> None:
-        """Restore :meth:`snapshot_tensors`."""
-        model = {k[6:]: v for k, v in tensors.items() if k.startswith("model.")}
-        session = {k[8:]: v for k, v in tensors.items() if k.startswith("session.")}
-        adapter = {k[8:]: v for k, v in tensors.items() if k.startswith("adapter.")}
-        self.streamer.load_state_tensors(model)
-        self.session.load_state_tensors(session)
-        load_extra = getattr(self.adapter, "load_stream_state_tensors", None)
-        if adapter and callable(load_extra):
-            load_extra(self.model, adapter)
+    def load_snapshot_tensors(
+        self, tensors: dict[str, Any], source: str | os.PathLike[str] = "snapshot"
+    ) -> None:
+        """Restore :meth:`snapshot_tensors`; another format version or an entry outside the
+        layout is an :class:`InputError` naming ``source``."""
+        from memix.snapshots import split
+
+        parts = split(tensors, source)
+        self.streamer.load_state_tensors(parts["model"])
+        self.handle.restore_state(parts)
 
     def close(self) -> None:
         """Detach the policy (the model is left as it was)."""
@@ -306,7 +294,78 @@ def parse_options(items: list[str] | None, flag: str = "--streamer-opt") -> dict
     return out
 
 
-def random_weights_note(backbone: str, config: str | None, weights: str | None) -> str | None:
+DEFAULT_BACKBONE = "cut3r"
+"""``--backbone`` of ``memix run / eval / bench`` when not given: CUT3R, which then loads its
+shipped trained weights ``cut3r-synth-tiny`` (see :func:`resolve_backbone_weights`)."""
+
+DEFAULT_THREADS = 1
+"""``--threads`` of ``memix run / eval / bench / demo``: one torch thread. The tiny shipped
+model runs about 4× faster single-threaded than with torch's default on a 2-core machine, and
+CPU numbers do not then depend on the machine's core count."""
+
+THREADS_HELP = (
+    "torch threads (default 1: small models run fastest single-threaded and CPU numbers do not "
+    "depend on the core count; raise it for the full-size CUT3R configurations)"
+)
+
+
+def add_backbone_arguments(p: Any) -> None:
+    """``--backbone``, ``--config``, ``--weights``, ``--threads`` with the shared defaults."""
+    p.add_argument(
+        "--backbone",
+        default=DEFAULT_BACKBONE,
+        help=f"registered backbone name (default: {DEFAULT_BACKBONE}; `memix plugins` lists them)",
+    )
+    p.add_argument(
+        "--config",
+        default=None,
+        help="backbone configuration name; given without --weights the model has seeded "
+        "random weights",
+    )
+    p.add_argument(
+        "--weights",
+        default=None,
+        help="weights file or shipped name (default: the backbone's shipped weights, for "
+        "cut3r: cut3r-synth-tiny, configuration implied)",
+    )
+    p.add_argument("--threads", type=int, default=DEFAULT_THREADS, help=THREADS_HELP)
+
+
+def _adapter(backbone: str) -> Any:
+    import memix
+
+    cls = memix.get_registries().backbones.get(backbone)
+    return cls() if isinstance(cls, type) else cls
+
+
+def resolve_backbone_weights(
+    backbone: str, config: str | None, weights: str | None
+) -> tuple[str | None, str | None]:
+    """``(weights path, note)`` for ``memix run / eval / bench / check``.
+
+    A shipped weights name (the adapter's ``named_weights``) becomes its file. Without
+    ``weights`` and ``config`` the adapter's ``default_weights`` are used (CUT3R: the trained
+    ``cut3r-synth-tiny``); without weights otherwise the model has seeded random weights and
+    the note says so. The note (or None) is for stderr.
+    """
+    adapter = _adapter(backbone)
+    resolve = getattr(adapter, "resolve_weights", lambda w: w)
+    if weights is not None:
+        return resolve(weights), None
+    default = getattr(adapter, "default_weights", None)
+    if config is None and default:
+        return resolve(default), (
+            f"note: no --weights given: backbone {backbone!r} uses its shipped trained weights "
+            f"{default!r} (pass --weights FILE for others)"
+        )
+    return None, random_weights_note(
+        backbone, config, None, tuple(getattr(adapter, "named_weights", dict)())
+    )
+
+
+def random_weights_note(
+    backbone: str, config: str | None, weights: str | None, named: tuple[str, ...] = ()
+) -> str | None:
     """The stderr note for ``memix run`` / ``eval`` without ``--weights``, else None.
 
     Without weights an adapter builds seeded random weights (for tests and speed checks), so
@@ -319,6 +378,7 @@ def random_weights_note(backbone: str, config: str | None, weights: str | None) 
     what = f"configuration {config!r}" if config else "its default configuration"
     return (
         f"note: no --weights given: backbone {backbone!r} runs {what} with seeded random "
-        "weights, so its predictions are not a reconstruction (pass --weights FILE; "
-        "`memix plugins` lists the backbones)"
+        "weights, so its predictions are not a reconstruction (pass --weights FILE"
+        + "".join(f" or --weights {n}" for n in named)
+        + "; `memix plugins` lists the backbones)"
     )

@@ -5,6 +5,7 @@ never a resumed run that silently continues from broken state."""
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from pathlib import Path
 
@@ -14,6 +15,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from memix.errors import InputError
+from memix.evaluation.resume_state import sha256_of
 from memix.snapshots import bool_problem, count_problem, float_problem, non_finite_keys
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -102,10 +104,15 @@ def test_resume_refuses_a_damaged_snapshot_naming_file_and_tensor(
     kw = dict(backbone="toy", policy="ttt3r_memix", stream=str(stream), out=tmp_path / "run")
     kw.update(frames=6, snapshot_every=2, threads=1, progress=False, points_per_frame=10)
     run_stream(stop_after=3, **kw)
-    snap = tmp_path / "run" / ".work" / "snapshot.safetensors"
+    work = tmp_path / "run" / ".work"
+    snap = work / "snapshot_00000002.safetensors"
     sd = load_file(str(snap))
     tamper(sd)
     save_file(sd, str(snap))
+    # committed as if a faulty writer had produced it (else the checksum refuses it first)
+    prog = json.loads((work / "progress.json").read_text())
+    prog["snapshot_sha256"] = sha256_of(snap)
+    (work / "progress.json").write_text(json.dumps(prog))
     with pytest.raises(InputError) as exc:
         run_stream(resume=True, **kw)
     text = str(exc.value)
@@ -113,3 +120,56 @@ def test_resume_refuses_a_damaged_snapshot_naming_file_and_tensor(
     assert "rerun with --restart instead of --resume" in text
     run_stream(restart=True, **kw)  # what the message says works
     assert (tmp_path / "run" / "run.json").is_file()
+
+
+def test_one_namespaced_layout_with_a_format_version() -> None:
+    from memix.snapshots import SNAPSHOT_VERSION, VERSION_KEY, compose, split
+
+    snap = compose({"model": {"state": torch.ones(2)}, "session": {"frame_index": torch.tensor(3)}})
+    assert set(snap) == {VERSION_KEY, "model.state", "session.frame_index"}
+    assert int(snap[VERSION_KEY]) == SNAPSHOT_VERSION
+    parts = split(snap, "s.safetensors")
+    assert parts["model"]["state"].tolist() == [1.0, 1.0] and parts["adapter"] == {}
+    with pytest.raises(ValueError, match="namespace 'gates' is not one of"):
+        compose({"gates": {}})
+    with pytest.raises(InputError, match=r"s\.safetensors: entry 'policy\.x' is outside"):
+        split({**snap, "policy.x": torch.ones(1)}, "s.safetensors")
+
+
+@pytest.mark.parametrize(
+    ("version", "said"), [(None, "has no format version"), (7, "has format version 7")]
+)
+def test_a_snapshot_of_another_format_version_is_refused(version, said) -> None:
+    from memix.snapshots import VERSION_KEY, check_version, compose
+
+    snap = compose({"model": {"state": torch.ones(2)}})
+    if version is None:
+        del snap[VERSION_KEY]
+    else:
+        snap[VERSION_KEY] = torch.tensor(version)
+    with pytest.raises(InputError, match=rf"old\.safetensors: the snapshot {said}.*reads snapshot"):
+        check_version(snap, "old.safetensors")
+
+
+def test_the_cut3r_stream_clock_belongs_to_the_attachment() -> None:
+    """The clock was kept by the adapter in a dict keyed by id(model): two attachments of the
+    same adapter object to models that reuse an id shared it."""
+    import memix
+
+    if "cut3r" not in memix.get_registries().backbones.names():
+        pytest.skip("memix-plugin-cut3r not installed")
+    adapter_cls = memix.get_registries().backbones.get("cut3r")
+    adapter = adapter_cls()
+    assert not hasattr(adapter, "_clocks")
+    model = adapter.build("cut3r-mini", None)
+    handle = memix.attach(model, "cut3r", adapter=adapter)
+    try:
+        clock = handle.snapshot_state()["adapter"]
+        assert set(clock) == {"pending_first", "prev_reset"} and bool(clock["pending_first"])
+        flags = {"pending_first": torch.tensor(False), "prev_reset": torch.tensor(True)}
+        handle.restore_state({"adapter": flags})
+        assert not bool(handle.snapshot_state()["adapter"]["pending_first"])
+        assert adapter.stream_state_tensors(model)["pending_first"].item() is False
+    finally:
+        handle.detach()
+    assert adapter.stream_state_tensors(model) == {}

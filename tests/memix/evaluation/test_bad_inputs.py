@@ -137,12 +137,8 @@ def _partial(stream: Path, out: Path, **kw) -> dict:
     ("damage", "fragment"),
     [
         ("progress", "progress.json: unreadable (Expecting"),
-        ("snapshot", ".work: the partial run cannot be resumed (SafetensorError"),
-        (
-            "segment",
-            ".work: the partial run cannot be resumed (ValueError: segment file(s) "
-            "seg_00000000.npz missing)",
-        ),
+        ("snapshot", "snapshot_00000003.safetensors: snapshot file changed since it was committed"),
+        ("segment", "seg_00000000.npz: segment file missing"),
     ],
 )
 def test_resume_refuses_a_damaged_partial_run(damage, fragment, streams, tmp_path) -> None:
@@ -151,7 +147,7 @@ def test_resume_refuses_a_damaged_partial_run(damage, fragment, streams, tmp_pat
     if damage == "progress":
         (work / "progress.json").write_text("{half")
     elif damage == "snapshot":
-        (work / "snapshot.safetensors").write_bytes(b"\x08" + bytes(20))
+        (work / "snapshot_00000003.safetensors").write_bytes(b"\x08" + bytes(20))
     else:
         (work / "seg_00000000.npz").unlink()
     with pytest.raises(InputError, match="rerun with --restart instead of --resume") as exc:
@@ -188,7 +184,7 @@ def test_interrupt_while_writing_outputs_leaves_no_partial_file(
 
     monkeypatch.setattr(ply, "write_ply", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        _partial(streams[0], out)
+        _partial(streams[0], out, restart=True)
     monkeypatch.setattr(ply, "write_ply", real)
     assert not (out / "run.json").exists()
     assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
@@ -221,7 +217,7 @@ def test_a_run_failing_mid_stream_leaves_no_empty_folder(
     if fail_at == 1:
         assert not out.exists()
     else:  # frames 0..2 were snapshotted: --resume can continue
-        assert sorted(p.name for p in out.iterdir()) == [".work"]
+        assert sorted(p.name for p in out.iterdir()) == [".memix-run.json", ".work"]
         assert (out / ".work" / "progress.json").exists()
 
 
@@ -316,11 +312,13 @@ def test_ground_truth_poses_must_be_rigid_and_non_finite_ones_count_as_missing()
 
 
 def test_eval_refuses_damaged_output_folder(streams, tmp_path, capsys) -> None:
+    from memix.run_folder import RunFolder
+
     out = tmp_path / "out"
-    out.mkdir()
+    RunFolder(out, "eval", outputs=()).claim()  # an eval folder whose settings got damaged
     (out / "settings.json").write_text("{")
-    argv = ["eval", "pose", "--policy", "cut3r", "--stream", str(streams[0]), "--frames", "4",
-            "--out", str(out), "--no-plots"]  # fmt: skip
+    argv = ["eval", "pose", "--backbone", "toy", "--policy", "cut3r", "--stream", str(streams[0]),
+            "--frames", "4", "--out", str(out), "--no-plots"]  # fmt: skip
     rc, err = _cli(capsys, argv)
     assert rc == 2
     assert f"{out / 'settings.json'}: unreadable (Expecting" in err
@@ -340,8 +338,8 @@ def test_eval_refuses_damaged_output_folder(streams, tmp_path, capsys) -> None:
     ],
 )
 def test_eval_refuses_bad_options(extra, fragment, streams, tmp_path, capsys) -> None:
-    argv = ["eval", "pose", "--policy", "cut3r", "--stream", str(streams[0]), "--frames", "4",
-            "--out", str(tmp_path / "o"), *extra]  # fmt: skip
+    argv = ["eval", "pose", "--backbone", "toy", "--policy", "cut3r", "--stream", str(streams[0]),
+            "--frames", "4", "--out", str(tmp_path / "o"), *extra]  # fmt: skip
     rc, err = _cli(capsys, argv)
     assert rc == 2 and fragment in err, err
 
@@ -357,14 +355,15 @@ def test_eval_recon_crop_flag(extra, expected, monkeypatch) -> None:
 
     seen: dict = {}
     monkeypatch.setattr(eval_cmd, "run_eval", lambda **kw: seen.update(kw) or {"pose": {}})
-    argv = ["eval", "recon", "--policy", "cut3r", "--stream", "s.mcap", "--out", "o", *extra]
+    argv = ["eval", "recon", "--backbone", "toy", "--policy", "cut3r", "--stream", "s.mcap",
+            "--out", "o", *extra]  # fmt: skip
     assert main(argv) == 0
     assert seen["scoring"]["recon_crop"] == expected
 
 
 def test_eval_recon_crop_flag_refuses_a_non_integer(capsys) -> None:
-    argv = ["eval", "recon", "--policy", "cut3r", "--stream", "s.mcap", "--out", "o",
-            "--recon-crop", "2.5"]  # fmt: skip
+    argv = ["eval", "recon", "--backbone", "toy", "--policy", "cut3r", "--stream", "s.mcap",
+            "--out", "o", "--recon-crop", "2.5"]  # fmt: skip
     with pytest.raises(SystemExit) as exc:  # an argparse usage error
         main(argv)
     assert exc.value.code == 2
@@ -377,7 +376,7 @@ def test_eval_recon_crop_flag_refuses_a_non_integer(capsys) -> None:
 @pytest.mark.parametrize(
     ("extra", "fragment"),
     [
-        (["--size", "64"], "--size '64': expected WIDTHxHEIGHT in pixels, e.g. 64x48"),
+        (["--size", "64"], "--size '64': expected WIDTHxHEIGHT in pixels, width first, e.g. 64x48"),
         (["--bases", "cut4r"], "no policy file or preset named 'cut4r'. Did you mean 'cut3r'?"),
         (["--fps-frames", "0"], "--fps-frames must be ≥ 1, got 0"),
         (["--stream", "/nonexistent/s.mcap"], "--stream /nonexistent/s.mcap: no such file"),
@@ -385,7 +384,7 @@ def test_eval_recon_crop_flag_refuses_a_non_integer(capsys) -> None:
     ],
 )
 def test_bench_refuses_bad_options_before_measuring(extra, fragment, capsys) -> None:
-    rc, err = _cli(capsys, ["bench", "--frames", "100", *extra])
+    rc, err = _cli(capsys, ["bench", "--backbone", "toy", "--frames", "100", *extra])
     assert rc == 2 and fragment in err, err
 
 
@@ -408,7 +407,7 @@ def test_eval_recomputes_a_policy_whose_file_changed(streams, tmp_path) -> None:
     first = json.loads(job.read_text())
     run_eval(policies=[str(policy)], log=said.append, **kw)
     assert said[-2] == "0 task(s) run, 1 already complete"  # unchanged: reused
-    policy.write_text("selector: {name: bottom_k, params: {k: 30}}\n")
+    policy.write_text("selector: {name: bottom_k, params: {k: 10}}\n")
     run_eval(policies=[str(policy)], log=said.append, **kw)
     second = json.loads(job.read_text())
     assert said[-2] == "1 task(s) run, 0 already complete"  # edited: recomputed
@@ -480,7 +479,7 @@ def test_eval_on_ray_without_ray_installed_is_one_message(streams, tmp_path, cap
     import sys
 
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` now raises ImportError
-    argv = ["eval", "pose", "--policy", "cut3r", "--stream", str(streams[0]), "--frames", "4",
-            "--out", str(tmp_path), "--ray", "local", "--no-plots"]  # fmt: skip
+    argv = ["eval", "pose", "--backbone", "toy", "--policy", "cut3r", "--stream", str(streams[0]),
+            "--frames", "4", "--out", str(tmp_path), "--ray", "local", "--no-plots"]  # fmt: skip
     rc, err = _cli(capsys, argv)
     assert rc == 2 and "--ray needs the 'ray' extra: pip install 'memix[ray]'" in err

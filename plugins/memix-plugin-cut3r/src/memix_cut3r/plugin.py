@@ -10,7 +10,8 @@ held-out synthetic stream) and the CLI commands::
 
 A bad file or argument raises a :class:`memix.errors.MemixError` (``CheckpointError`` is one),
 which ``memix.cli.main`` prints as ``memix: error: …`` on stderr with exit status 2, so stdout
-(``info --json``) only ever holds results. ``parity`` exits 1 when a fixture fails.
+(``info --json``) only ever holds results. ``parity`` exits 1 when a fixture fails, ``info``
+when the file has problems (what loading would refuse).
 """
 
 from __future__ import annotations
@@ -32,7 +33,9 @@ def register_demos(register) -> None:
 
 @hookimpl
 def register_commands(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("cut3r", help="CUT3R checkpoints: convert and inspect")
+    p = subparsers.add_parser(
+        "cut3r", help="CUT3R checkpoints: convert, inspect, replay the parity fixtures (parity)"
+    )
     sub = p.add_subparsers(dest="cut3r_command", metavar="SUBCOMMAND", required=True)
     c = sub.add_parser(
         "convert",
@@ -61,6 +64,12 @@ def register_commands(subparsers: argparse._SubParsersAction) -> None:
         "repository)",
     )
     q.add_argument("--only", default=None, help="run only fixtures whose name contains this")
+    q.add_argument(
+        "--in-process",
+        action="store_true",
+        help="replay in this process instead of one child process per fixture (the peak "
+        "memory printed is then the process's peak so far)",
+    )
     q.set_defaults(func=_cmd_parity)
 
 
@@ -80,9 +89,10 @@ def _cmd_info(args: argparse.Namespace) -> int:
     from .checkpoint import info
 
     d = info(args.file)
+    failed = 1 if d.get("problems") else 0  # what loading (memix run) would refuse
     if args.json:
         print(json.dumps(d, indent=1))
-        return 0
+        return failed
     print(f"file: {d['file']}")
     print(f"format: {d['format']}")
     print(f"configuration: {d.get('config_name') or '(custom)'}")
@@ -93,11 +103,13 @@ def _cmd_info(args: argparse.Namespace) -> int:
         print("problems:")
         for p in d["problems"]:
             print(f"  {p}")
-    return 0
+    return failed
 
 
 def _cmd_parity(args: argparse.Namespace) -> int:
-    """Replay fixtures; exit 1 if any fails. No fixture found is an :class:`InputError`."""
+    """Replay fixtures, one child process each (bounded memory); print each one's result,
+    wall time and peak resident memory. Exit 1 if any fails; no fixture found is an
+    :class:`InputError`."""
     from pathlib import Path
 
     from memix.errors import InputError
@@ -109,15 +121,21 @@ def _cmd_parity(args: argparse.Namespace) -> int:
     if not paths:
         only = f" whose name contains {args.only!r}" if args.only else ""
         raise InputError(f"cut3r parity: no fixture{only} under {root}")
+    from .oracle_replay import replay_measured
+
     failed = 0
+    total = 0.0
     for p in paths:
-        fx = oracle.load_fixture(p)
-        cmp = oracle.compare(fx, oracle.run_fixture(fx))
-        worst = max(cmp.worst.values(), default=0.0)
-        status = "PASS" if cmp.passed else "FAIL"
-        print(f"{status}  {fx.name:<32} {cmp.statistic} worst {worst:.3g} (rtol {cmp.rtol:g})")
-        for line in cmp.failures[:10]:
+        m = replay_measured(p, in_process=args.in_process)
+        status = "PASS" if m.passed else "FAIL"
+        total += m.seconds
+        print(
+            f"{status}  {m.name:<32} {m.statistic} worst {m.worst:.3g} (rtol {m.rtol:g})  "
+            f"{m.seconds:.1f} s  peak {m.peak_bytes / 2**30:.2f} GiB",
+            flush=True,
+        )
+        for line in m.failures[:10]:
             print(f"      {line}")
-        failed += not cmp.passed
-    print(f"{len(paths) - failed}/{len(paths)} fixtures pass")
+        failed += not m.passed
+    print(f"{len(paths) - failed}/{len(paths)} fixtures pass ({total:.1f} s)")
     return 1 if failed else 0

@@ -39,7 +39,8 @@ class Cut3rStreamer:
         policy: None → the model as is; else a memix policy (preset name, path, YAML, or
             ``UpdatePolicy``), attached through ``adapter`` for the streamer's lifetime
             (:meth:`close` detaches it).
-        adapter: the :class:`~memix_cut3r.adapter.Cut3rAdapter` to attach with.
+        adapter: the :class:`~memix_cut3r.adapter.Cut3rAdapter` to attach with (default: the
+            backbone registered as ``cut3r``).
         size: preprocessing size (224 or 512 rule; default from the model's head).
         crop: centre-crop (True, official demo / pose eval) or resize (False, depth eval).
         world_points: ``"cross"`` → ``pts3d_world`` is the cross head's
@@ -82,11 +83,9 @@ class Cut3rStreamer:
         if policy is not None:
             import memix
 
-            from .adapter import Cut3rAdapter
-
-            self.handle = memix.attach(
-                model, policy, adapter=adapter or Cut3rAdapter(), record=record
-            )
+            # the hook file is found by its registered name: the streamer sits below the
+            # adapter (which imports it) and never imports it back
+            self.handle = memix.attach(model, policy, adapter=adapter or "cut3r", record=record)
         self._rs: Cut3rState | None = None
 
     # ------------------------------------------------------------------ StreamingBackbone
@@ -101,11 +100,16 @@ class Cut3rStreamer:
         return 0 if self._rs is None else self._rs.frames
 
     def reset(self) -> None:
-        """Forget the stream: the next frame is a first frame (state and policy memory reset)."""
-        self._rs = None
+        """Forget the stream: the next frame is a first frame.
+
+        The state and the policy's per-stream memory are reset before this returns (not at the
+        next frame), so an override queued now (``session.override_next_frame``, what an RL
+        environment's first action does) applies to the stream's first frame."""
+        self._start()
 
     def _start(self) -> None:
-        self._rs = self.model.initial_state(1, self.device)  # resets the session via the seam
+        with torch.no_grad():
+            self._rs = self.model.initial_state(1, self.device)  # resets the session (seam)
 
     def step(
         self, image: Any, *, update: bool = True, reset_after: bool = False
@@ -162,7 +166,7 @@ class Cut3rStreamer:
                 out[f"model.{f}"] = getattr(self._rs, f).detach().cpu().contiguous().clone()
             out["model.frames"] = torch.tensor(self._rs.frames, dtype=torch.int64)
         if self.handle is not None:
-            for k, v in self.handle.adapter.stream_state_tensors(self.model).items():
+            for k, v in self.handle.snapshot_state()["adapter"].items():
                 out[f"adapter.{k}"] = v
             for k, v in self.handle.session.state_tensors().items():
                 out[f"policy.{k}"] = v.contiguous()
@@ -176,7 +180,7 @@ class Cut3rStreamer:
         a state tensor of another shape or dtype, NaN / inf, a bad frame counter, unfit policy
         state — before anything is restored: a refused snapshot leaves the streamer as it was.
         """
-        clock = {} if self.handle is None else self.handle.adapter.stream_state_tensors(self.model)
+        clock = {} if self.handle is None else self.handle.snapshot_state()["adapter"]
         started = check_stream_snapshot(
             self.model, tensors, has_policy=self.handle is not None, clock=clock
         )
@@ -193,13 +197,14 @@ class Cut3rStreamer:
             except (KeyError, ValueError) as e:  # the session checks before it changes
                 text = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
                 raise CheckpointError(f"the snapshot's policy state does not fit: {text}") from None
-            self.handle.adapter.load_stream_state_tensors(
-                self.model, {k[8:]: v for k, v in tensors.items() if k.startswith("adapter.")}
-            )
+            adapter = {k[8:]: v for k, v in tensors.items() if k.startswith("adapter.")}
+            for seam in self.handle._stateful_seams():
+                seam.restore_state(adapter)
         self._rs = rs
 
     def save_state(self, path: str | os.PathLike) -> None:
         """Write :meth:`state_tensors` to a safetensors file (atomically)."""
+        from memix.atomic import atomic_path
         from safetensors.torch import save_file
 
         path = Path(path)
@@ -210,13 +215,8 @@ class Cut3rStreamer:
             if self.handle is None
             else str(getattr(self.handle.policy, "name", "") or ""),
         }
-        tmp = path.with_name(f".{path.name}.tmp")
-        try:
+        with atomic_path(path) as tmp:  # temp file + os.replace, the usual file mode
             save_file(self.state_tensors(), str(tmp), metadata=meta)
-            os.replace(tmp, path)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
 
     def load_state(self, path: str | os.PathLike) -> None:
         """Restore a snapshot written by :meth:`save_state`.

@@ -1,7 +1,9 @@
-"""memix plugin ``stream``: the ``memix stream {convert,info,synth}`` commands.
+"""The ``stream {convert,info,synth}`` commands: :func:`add_commands` adds them to a parser.
 
-Registration imports only argparse; each command imports what it needs when it runs (never
-torch).
+memix registers them as ``memix stream …`` from its thin plugin module
+:mod:`memix.stream_plugin`; this module imports nothing of memix (the stream library is the
+lowest layer). Adding the commands imports only argparse; each command imports what it needs
+when it runs (never torch).
 """
 
 from __future__ import annotations
@@ -9,16 +11,16 @@ from __future__ import annotations
 import argparse
 import sys
 
-import memix
-
-hookimpl = getattr(memix, "hookimpl", None)
-if hookimpl is None:  # pragma: no cover - memix always exports it
-    import pluggy
-
-    hookimpl = pluggy.HookimplMarker("memix")
-
 DATASETS = ("tum", "7scenes", "kitti", "scannet", "images")
 TOPIC_ROLES = ("image", "depth", "calibration", "pose")
+
+
+def _check_out(out: str, inputs: dict[str, str]) -> None:
+    """Refuse an output that is an input, a folder, or an existing file that is not an MCAP
+    file (:mod:`memix.run_folder`); the CLI prints the error in one line."""
+    from memix.run_folder import check_replaceable_file, is_mcap
+
+    check_replaceable_file(out, "OUT", is_kind=is_mcap, kind="an MCAP file", inputs=inputs)
 
 
 def _convert(args: argparse.Namespace) -> int:
@@ -32,12 +34,22 @@ def _convert(args: argparse.Namespace) -> int:
     }
     if args.fps is not None:
         opts["fps"] = args.fps
+    _check_out(args.out, {"SRC": args.src})
+    from memix.progress import progress_bar
+    from memix_stream.recorder import Recorder
+
+    bar = progress_bar(desc=f"convert {args.dataset}", enabled=not args.no_progress)
+    token = Recorder.frame_listener.set(lambda: bar.update(1))
     try:
         strict = getattr(args, "strict", False)
         log = convert_dataset(args.dataset, args.src, args.out, strict=strict, **opts)
     except (StreamError, ValueError, OSError) as exc:
+        bar.close()
         print(f"memix stream convert: {exc}", file=sys.stderr)
         return 1
+    finally:
+        Recorder.frame_listener.reset(token)
+    bar.close()
     for message in log.warnings:
         print(f"memix stream convert: warning: {message}", file=sys.stderr)
     for line in log.summary():
@@ -54,12 +66,14 @@ def _info(args: argparse.Namespace) -> int:
 
     topics = {f"{role}_topic": getattr(args, f"{role}_topic") for role in TOPIC_ROLES}
     try:
-        d = describe(args.file, **topics)
-    except StreamError as exc:
-        print(f"memix stream info: {exc}", file=sys.stderr)
-        return 1
+        d = describe(args.file, check=args.check, **topics)
+    except StreamError as exc:  # the CLI's one error form: "memix: error: …", exit 2
+        print(f"memix: error: {exc}", file=sys.stderr)
+        return 2
     print(json.dumps(d, indent=2) if args.json else format_text(d))
-    return 0 if d.get("stream") is not None else 2
+    if d.get("stream") is None:
+        return 2
+    return 1 if d["check"] is not None and not d["check"]["ok"] else 0
 
 
 def _synth(args: argparse.Namespace) -> int:
@@ -67,6 +81,7 @@ def _synth(args: argparse.Namespace) -> int:
 
     from memix_stream import synth
 
+    _check_out(args.out, {})
     t0 = time.perf_counter()
     try:
         n = synth.write(
@@ -110,6 +125,11 @@ def _add_convert_dataset(datasets: argparse._SubParsersAction, name: str) -> Non
     )
     d.add_argument(
         "--strict", action="store_true", help="fail on any warning (for scripted conversions)"
+    )
+    d.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no progress bar (it is also off when stderr is not a terminal)",
     )
     if name == "kitti":
         d.add_argument("--sequence", help="gathered / depth selection: drive; odometry: NN")
@@ -162,6 +182,13 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     )
     i.add_argument("file")
     i.add_argument("--json", action="store_true", help="print JSON")
+    i.add_argument(
+        "--no-check",
+        dest="check",
+        action="store_false",
+        help="read only the index; skip decompressing every chunk to verify its CRC (by default "
+        "damaged chunks are reported and the exit status is 1)",
+    )
     for role in TOPIC_ROLES:
         i.add_argument(
             f"--{role}-topic",
@@ -170,20 +197,27 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
         )
     i.set_defaults(func=_info)
 
-    s = sub.add_parser("synth", help="render a procedural scene with exact depth and poses")
-    s.add_argument("out", help="output .mcap")
-    s.add_argument("--frames", type=int, required=True)
-    s.add_argument("--width", type=int, default=64)
-    s.add_argument("--height", type=int, default=48)
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--fps", type=float, default=30.0)
+    s = sub.add_parser(
+        "synth",
+        help="render a procedural scene with exact depth and poses",
+        description="Render a procedural room (walls, boxes, spheres; one scene per seed) seen "
+        "by a moving camera, with exact depth, camera-to-world poses and intrinsics, into a "
+        "memix stream.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    s.add_argument("out", help="output .mcap (written atomically)")
+    s.add_argument("--frames", type=int, required=True, help="number of frames (required)")
+    s.add_argument("--width", type=int, default=64, help="image width in pixels")
+    s.add_argument("--height", type=int, default=48, help="image height in pixels")
+    s.add_argument("--seed", type=int, default=0, help="scene and trajectory seed")
+    s.add_argument("--fps", type=float, default=30.0, help="frame rate of the timestamps")
     s.add_argument(
         "--revisits", action="store_true", help="closed-loop trajectory, viewpoints repeat"
     )
-    s.add_argument("--image-format", choices=("raw", "png", "jpeg"), default="raw")
+    s.add_argument(
+        "--image-format",
+        choices=("raw", "png", "jpeg"),
+        default="raw",
+        help="how images are stored (raw: lossless, png: lossless compressed, jpeg: lossy)",
+    )
     s.set_defaults(func=_synth)
-
-
-@hookimpl
-def register_commands(subparsers: argparse._SubParsersAction) -> None:
-    add_commands(subparsers)
