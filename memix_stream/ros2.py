@@ -9,9 +9,13 @@ mcap-ros2-support parse.
 
 from __future__ import annotations
 
+import functools
 import struct
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
+from mcap_ros2._dynamic import serialize_dynamic
 
 from memix_stream.errors import DecodeError
 from memix_stream.messages import (
@@ -83,104 +87,96 @@ def schema_kind(name: str) -> str | None:
 
 
 # ------------------------------------------------------------------------------------ encode
+#
+# Encoding goes through mcap-ros2-support's own serializer (built from the schema texts above),
+# so the bytes written here are exactly what that package and Foxglove read back.
 
 
-class _Enc:
-    __slots__ = ("b",)
+@functools.cache
+def _encoder(schema_name: str) -> Callable[[dict[str, Any]], bytes]:
+    return serialize_dynamic(schema_name, SCHEMAS[schema_name])[schema_name]
 
-    def __init__(self) -> None:
-        self.b = bytearray(b"\x00\x01\x00\x00")  # CDR little-endian
 
-    def _align(self, n: int) -> None:
-        pad = (-(len(self.b) - 4)) % n
-        if pad:
-            self.b += b"\x00" * pad
+def encode(schema_name: str, msg: dict[str, Any]) -> bytes:
+    """CDR (little-endian) payload of ``msg`` (a dict of the ROS 2 fields) for a schema in
+    :data:`SCHEMAS` (``pkg/msg/Type``); raises KeyError for any other schema name."""
+    return _encoder(schema_name)(msg)
 
-    def u8(self, v: int) -> None:
-        self.b.append(v)
 
-    def u32(self, v: int) -> None:
-        self._align(4)
-        self.b += struct.pack("<I", v)
-
-    def i32(self, v: int) -> None:
-        self._align(4)
-        self.b += struct.pack("<i", v)
-
-    def string(self, s: str) -> None:
-        raw = s.encode("utf-8")
-        self.u32(len(raw) + 1)
-        self.b += raw + b"\x00"
-
-    def octets(self, data: bytes | memoryview) -> None:
-        self.u32(len(data))
-        self.b += data
-
-    def f64s(self, values: np.ndarray, *, sized: bool) -> None:
-        arr = np.ascontiguousarray(values, dtype="<f8").ravel()
-        if sized:
-            self.u32(arr.size)
-        if arr.size:
-            self._align(8)
-            self.b += arr.tobytes()
-
-    def header(self, stamp_ns: int, frame_id: str) -> None:
-        sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
-        if not -(2**31) <= sec < 2**31:
-            raise ValueError(f"timestamp {stamp_ns} ns does not fit a ROS 2 Time (int32 seconds)")
-        self.i32(sec)
-        self.u32(nsec)
-        self.string(frame_id)
+def _header(stamp_ns: int, frame_id: str) -> dict[str, Any]:
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    if not -(2**31) <= sec < 2**31:
+        raise ValueError(f"timestamp {stamp_ns} ns does not fit a ROS 2 Time (int32 seconds)")
+    return {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": frame_id}
 
 
 def encode_image(m: ImageMsg) -> bytes:
-    e = _Enc()
-    e.header(m.stamp_ns, m.frame_id)
-    e.u32(m.height)
-    e.u32(m.width)
-    e.string(m.encoding)
-    e.u8(1 if m.is_bigendian else 0)
-    e.u32(m.step)
-    e.octets(m.data)
-    return bytes(e.b)
+    return encode(
+        "sensor_msgs/msg/Image",
+        {
+            "header": _header(m.stamp_ns, m.frame_id),
+            "height": m.height,
+            "width": m.width,
+            "encoding": m.encoding,
+            "is_bigendian": 1 if m.is_bigendian else 0,
+            "step": m.step,
+            "data": bytes(m.data),
+        },
+    )
 
 
 def encode_compressed(m: CompressedMsg) -> bytes:
-    e = _Enc()
-    e.header(m.stamp_ns, m.frame_id)
-    e.string(m.format)
-    e.octets(m.data)
-    return bytes(e.b)
+    return encode(
+        "sensor_msgs/msg/CompressedImage",
+        {"header": _header(m.stamp_ns, m.frame_id), "format": m.format, "data": bytes(m.data)},
+    )
+
+
+def _f64s(values: Any, n: int | None, field: str) -> list[float]:
+    a = np.asarray(values, dtype=np.float64).ravel()
+    if n is not None and a.size != n:
+        raise ValueError(f"CameraInfo field {field} needs {n} values, got {a.size}")
+    return a.tolist()
 
 
 def encode_calibration(m: CalibrationMsg) -> bytes:
-    e = _Enc()
-    e.header(m.stamp_ns, m.frame_id)
-    e.u32(m.height)
-    e.u32(m.width)
-    e.string(m.distortion_model)
-    e.f64s(m.d, sized=True)
-    for arr, n in ((m.k, 9), (m.r, 9), (m.p, 12)):
-        a = np.asarray(arr, dtype=np.float64).ravel()
-        if a.size != n:
-            raise ValueError(f"CameraInfo field needs {n} values, got {a.size}")
-        e.f64s(a, sized=False)
-    e.u32(0)  # binning_x
-    e.u32(0)  # binning_y
-    for _ in range(4):  # roi x_offset, y_offset, height, width
-        e.u32(0)
-    e.u8(0)  # roi.do_rectify
-    return bytes(e.b)
+    """CameraInfo with zero binning and an empty region of interest."""
+    return encode(
+        "sensor_msgs/msg/CameraInfo",
+        {
+            "header": _header(m.stamp_ns, m.frame_id),
+            "height": m.height,
+            "width": m.width,
+            "distortion_model": m.distortion_model,
+            "d": _f64s(m.d, None, "d"),
+            "k": _f64s(m.k, 9, "k"),
+            "r": _f64s(m.r, 9, "r"),
+            "p": _f64s(m.p, 12, "p"),
+            "binning_x": 0,
+            "binning_y": 0,
+            "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False},
+        },
+    )
 
 
 def encode_transforms(ts: list[TransformMsg]) -> bytes:
-    e = _Enc()
-    e.u32(len(ts))
-    for t in ts:
-        e.header(t.stamp_ns, t.parent)
-        e.string(t.child)
-        e.f64s(np.array([*t.translation, *t.rotation], dtype=np.float64), sized=False)
-    return bytes(e.b)
+    """TFMessage of ``parent → child`` transforms (rotation as x, y, z, w)."""
+    return encode(
+        "tf2_msgs/msg/TFMessage",
+        {
+            "transforms": [
+                {
+                    "header": _header(t.stamp_ns, t.parent),
+                    "child_frame_id": t.child,
+                    "transform": {
+                        "translation": dict(zip("xyz", map(float, t.translation))),
+                        "rotation": dict(zip("xyzw", map(float, t.rotation))),
+                    },
+                }
+                for t in ts
+            ]
+        },
+    )
 
 
 # ------------------------------------------------------------------------------------ decode
