@@ -4,8 +4,9 @@ The core (policies, plugins, the update engine, streams, ``memix run / bench / c
 streaming) needs only the packages in ``pyproject.toml``'s ``dependencies``. Scoring and plots
 (``memix eval``, ``memix run``'s pose output, ``memix demo``) need ``memix[eval]`` (scipy,
 matplotlib); ``memix eval --ray`` needs ``memix[ray]``; reading Foxglove protobuf recordings
-needs ``memix[foxglove]``. :func:`require` turns a missing package into one line naming the
-extra to install.
+needs ``memix[foxglove]``; writing streams (``memix stream convert / synth``, whose poses become
+quaternions through scipy) needs ``memix[convert]``. :func:`require` turns a missing package
+into one line naming the extra to install.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ __all__ = ["EXTRAS", "require"]
 
 EXTRAS: dict[str, tuple[str, ...]] = {
     "eval": ("scipy", "matplotlib"),
+    "convert": ("scipy",),
     "ray": ("ray",),
     "foxglove": ("mcap_protobuf", "foxglove_schemas_protobuf"),
 }

@@ -34,6 +34,9 @@ def _convert(args: argparse.Namespace) -> int:
     }
     if args.fps is not None:
         opts["fps"] = args.fps
+    from memix.extras import require
+
+    require("convert", "memix stream convert")  # scipy: poses become quaternions
     _check_out(args.out, {"SRC": args.src})
     from memix.progress import progress_bar
     from memix_stream.recorder import Recorder
@@ -79,8 +82,10 @@ def _info(args: argparse.Namespace) -> int:
 def _synth(args: argparse.Namespace) -> int:
     import time
 
+    from memix.extras import require
     from memix_stream import synth
 
+    require("convert", "memix stream synth")  # scipy: poses become quaternions
     _check_out(args.out, {})
     t0 = time.perf_counter()
     try:

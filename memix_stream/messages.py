@@ -72,7 +72,12 @@ class TransformMsg:
 
 
 def quat_to_matrix(q: np.ndarray | tuple[float, ...]) -> np.ndarray:
-    """Rotation matrix [3, 3] float64 of quaternion ``q = (x, y, z, w)`` (normalised first)."""
+    """Rotation matrix [3, 3] float64 of quaternion ``q = (x, y, z, w)`` (normalised first).
+
+    This closed form stays in the core on purpose: every stream read (``memix run``) needs it and
+    scipy is an optional extra. It agrees with ``scipy.spatial.transform.Rotation.from_quat`` to
+    ~1e-16 (tests/memix_stream/test_rotations.py checks it).
+    """
     x, y, z, w = (float(v) for v in q)
     n = x * x + y * y + z * z + w * w
     if not np.isfinite(n) or n < 1e-12:
@@ -91,46 +96,21 @@ def quat_to_matrix(q: np.ndarray | tuple[float, ...]) -> np.ndarray:
 def matrix_to_quat(r: np.ndarray) -> np.ndarray:
     """Unit quaternion (x, y, z, w), w ≥ 0, of the rotation nearest to ``r`` [3, 3].
 
-    Uses the eigenvector method (Bar-Itzhack), so a slightly non-orthonormal matrix from a text
-    file maps to its nearest rotation.
+    Computed by ``scipy.spatial.transform.Rotation.from_matrix`` (which maps a slightly
+    non-orthonormal matrix from a text file to its nearest rotation) in canonical form. Needs
+    scipy (``pip install 'memix[convert]'``); without it raises :class:`ImportError` saying so.
     """
+    try:
+        from scipy.spatial.transform import Rotation
+    except ImportError:
+        raise ImportError(
+            "writing a camera pose as a quaternion needs scipy (not installed): "
+            "pip install 'memix[convert]'"
+        ) from None
     m = np.asarray(r, dtype=np.float64)
-    k = (
-        np.array(
-            [
-                [
-                    m[0, 0] - m[1, 1] - m[2, 2],
-                    m[1, 0] + m[0, 1],
-                    m[2, 0] + m[0, 2],
-                    m[2, 1] - m[1, 2],
-                ],
-                [
-                    m[1, 0] + m[0, 1],
-                    m[1, 1] - m[0, 0] - m[2, 2],
-                    m[2, 1] + m[1, 2],
-                    m[0, 2] - m[2, 0],
-                ],
-                [
-                    m[2, 0] + m[0, 2],
-                    m[2, 1] + m[1, 2],
-                    m[2, 2] - m[0, 0] - m[1, 1],
-                    m[1, 0] - m[0, 1],
-                ],
-                [
-                    m[2, 1] - m[1, 2],
-                    m[0, 2] - m[2, 0],
-                    m[1, 0] - m[0, 1],
-                    m[0, 0] + m[1, 1] + m[2, 2],
-                ],
-            ]
-        )
-        / 3.0
-    )
-    vals, vecs = np.linalg.eigh(k)
-    q = vecs[:, int(np.argmax(vals))]
-    if q[3] < 0:
-        q = -q
-    return q / np.linalg.norm(q)
+    if m.shape != (3, 3) or not np.isfinite(m).all():
+        raise ValueError(f"rotation must be a finite [3, 3] matrix, got shape {m.shape}")
+    return Rotation.from_matrix(m).as_quat(canonical=True)
 
 
 def pose_matrix(translation: tuple[float, ...], rotation: tuple[float, ...]) -> np.ndarray:
