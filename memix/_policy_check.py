@@ -8,6 +8,7 @@ against the component's own ``Params`` model.
 from __future__ import annotations
 
 import difflib
+import inspect
 import json
 import typing
 from collections.abc import Iterable, Sequence
@@ -231,32 +232,41 @@ def component_issues(
     return issues, resolved
 
 
+def _class_flag(cls: Any, name: str) -> bool | None:
+    """A component class's boolean class attribute ``name``, or None if it has none."""
+    value = inspect.getattr_static(cls, name, None)
+    return value if isinstance(value, bool) else None
+
+
 def combination_issues(
     data: Any, resolved: dict[str, tuple[Any, BaseModel | None]], root: yaml.Node | None
 ) -> list[PolicyIssue]:
     """Components that validate alone but cannot run together (checked in phase 2).
 
     One rule today: a score whose params read the decoded image tokens (``tokens: decoded``,
-    Y_t) cannot drive the ``per_layer`` writer, whose decisions happen inside the decoder,
-    before Y_t exists; a selector that ignores scores (``random_k``, ``all``, ``none``) makes
-    the pair harmless. :class:`memix.session.UpdateSession` refuses the same pair for explicit
-    components.
+    Y_t) cannot drive a writer that blends inside the decoder (class attribute
+    ``layer_seams`` True, e.g. ``per_layer``), before Y_t exists; a selector that ignores scores
+    (``needs_scores`` False: ``random_k``, ``all``, ``none``) makes the pair harmless. Only
+    classes are at hand here, so a flag that is not a class-level bool is left to the
+    protocol check at build time (:mod:`memix.contract`). :class:`memix.session.UpdateSession`
+    refuses the same pair for explicit components.
     """
     writer, score, selector = (resolved.get(f) for f in ("writer", "score", "selector"))
-    if writer is None or score is None or getattr(writer[0], "mode", None) != "per_layer":
+    if writer is None or score is None or _class_flag(writer[0], "layer_seams") is not True:
         return []
-    if selector is not None and not getattr(selector[0], "needs_scores", True):
+    if selector is not None and _class_flag(selector[0], "needs_scores") is False:
         return []
     if getattr(score[1], "tokens", None) != "decoded":
         return []
     name = data["score"]["name"]
+    wname = data["writer"]["name"]
     return [
         issue_at(
             root,
             ("score", "params", "tokens"),
             f"score {name!r}: tokens 'decoded' (Y_t) cannot be used with writer "
-            f"{data['writer']['name']!r}: Y_t exists only after the whole decoder ran, and "
-            "per_layer decides inside it. Valid values with writer per_layer: image; or use "
+            f"{wname!r}: Y_t exists only after the whole decoder ran, and {wname} decides "
+            f"inside it. Valid values with writer {wname}: image; or use "
             "writer single, or a selector that ignores scores (random_k, all, none).",
         )
     ]

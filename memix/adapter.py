@@ -11,14 +11,16 @@ Per frame, an attached adapter drives the engine in this order::
     engine.attention(layer, q, k, scale, ...)      # per state-decoder layer, only if
                                                    #   engine.needs_attention
     x_out = engine.layer(layer, x_in, x_out)       # per state-decoder layer, only if
-                                                   #   engine.writer == "per_layer"
+                                                   #   engine.needs_layers
     new_state = engine.commit(prev_state, cand)    # once, at the backbone's commit point
 
-and hands ``new_state`` back to the model in place of the candidate state. With the
-``single`` writer ``commit`` returns ``G ⊙ Ŝ_t + (1 − G) ⊙ S_{t−1}`` with tokens where G = 0
-copied bit-exactly from ``S_{t−1}``; with ``per_layer`` the blending already happened inside
-the layers and ``commit`` returns the candidate unchanged (it still records diagnostics).
-The backbone's own masks (CUT3R: ``img_mask & update``, ``reset``) apply after ``commit``.
+and hands ``new_state`` back to the model in place of the candidate state. Which of these
+points blend, and what, is the policy's writer's choice (:class:`memix.protocols.Writer`):
+``single`` blends ``G ⊙ Ŝ_t + (1 − G) ⊙ S_{t−1}`` at ``commit`` (G = 0 tokens copied bit-exactly
+from ``S_{t−1}``), ``per_layer`` inside every layer, returning the candidate unchanged at
+``commit`` (which still records diagnostics). The backbone's own masks (CUT3R:
+``img_mask & update``, ``reset``) apply after ``commit``. The engine's full contract is
+:class:`memix.protocols.UpdateEngine` (re-exported here).
 
 Shapes: B batch, S state tokens, D state width, N image tokens, E encoder width,
 H heads, K attention keys (image-stream tokens, including any prefix tokens such as CUT3R's
@@ -29,7 +31,9 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar, Literal, Protocol
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol
+
+from memix.protocols import UpdateEngine
 
 if TYPE_CHECKING:
     import torch
@@ -86,69 +90,6 @@ class FrameTokens:
     image_tokens: Lazy
     decoded_tokens: Lazy
     encoder_tokens: Lazy
-
-
-class UpdateEngine(Protocol):
-    """The core side of the contract, implemented by :class:`memix.session.UpdateSession`."""
-
-    needs_attention: bool
-    """True when a component of the policy needs state→image cross-attention statistics.
-    When False the adapter must capture nothing."""
-
-    writer: Literal["single", "per_layer"]
-    """Where the blend happens; adapters install layer seams only for ``per_layer``."""
-
-    def begin_frame(self, tokens: FrameTokens) -> None:
-        """Start a frame. Called once per frame before the first state-decoder layer."""
-
-    def attention(
-        self,
-        layer: int,
-        q: torch.Tensor,
-        k: torch.Tensor,
-        scale: float,
-    ) -> None:
-        """Report one state-stream cross-attention.
-
-        Args:
-            layer: 0-based state-decoder layer index.
-            q: queries after any positional rotation, [B, H, S, d_h].
-            k: keys after any positional rotation, [B, H, K, d_h]; the first
-                ``StateSpec.num_prefix_keys`` keys are prefix (non-image) tokens.
-            scale: the softmax scale the model uses (usually d_h ** -0.5).
-
-        The engine reduces the logits ``scale · q kᵀ`` on the fly; the adapter keeps nothing.
-        """
-
-    def layer(
-        self, layer: int, layer_input: torch.Tensor, layer_output: torch.Tensor
-    ) -> torch.Tensor:
-        """Per-layer write-back (only when ``writer == "per_layer"``).
-
-        Args:
-            layer: 0-based state-decoder layer index.
-            layer_input: the state entering the layer, [B, S, D].
-            layer_output: the state leaving it, [B, S, D]. For the last layer the adapter
-                passes the output *after* the backbone's final state norm (CUT3R:
-                ``dec_norm_state``), so the candidate Ŝ_t is what gets blended.
-
-        Returns:
-            The blended state, to be used by the model in place of ``layer_output``.
-        """
-        ...
-
-    def commit(self, prev_state: torch.Tensor, candidate: torch.Tensor) -> torch.Tensor:
-        """Frame-level write-back at the backbone's commit point.
-
-        Args:
-            prev_state: S_{t−1}, [B, S, D].
-            candidate: Ŝ_t, [B, S, D].
-
-        Returns:
-            The state to hand back to the model in place of ``candidate``, [B, S, D],
-            same dtype and device; ``candidate`` and ``prev_state`` are not mutated.
-        """
-        ...
 
 
 class Removable(Protocol):
@@ -221,7 +162,7 @@ class BackboneAdapter:
         """Install the seams on this model *instance* and return their handles.
 
         Must install attention capture only if ``engine.needs_attention`` and layer seams only
-        if ``engine.writer == "per_layer"``. Must not edit the model's class or source, and
+        if ``engine.needs_layers``. Must not edit the model's class or source, and
         must leave the model exactly as it was once every handle is removed.
         """
         raise NotImplementedError

@@ -45,7 +45,7 @@ class _ProbeEngine:
     """An UpdateEngine that asks for every seam, records calls and changes nothing."""
 
     needs_attention = True
-    writer = "per_layer"
+    needs_layers = True
 
     def __init__(self, spec: Any) -> None:
         self.spec = spec

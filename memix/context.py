@@ -169,3 +169,4 @@ class FrameState:
     attention_calls: int = 0
     attention_shapes: list[tuple[tuple[int, ...], tuple[int, ...]]] = field(default_factory=list)
     layer_records: list[StepRecord] = field(default_factory=list)
+    layer_calls: int = 0

@@ -80,6 +80,12 @@ class PolicyError(MemixError, ValueError):
         super().__init__(message)
 
 
+class ContractError(MemixError, TypeError):
+    """A component or adapter that does not implement its kind's protocol
+    (:mod:`memix.protocols`): the message names the member, the component and the plugin
+    that registered it."""
+
+
 class InputError(MemixError, ValueError):
     """A bad input given to a command or an entry point: an option value, a stream, an output
     folder, a weights file, a resume that does not match. The message names the option, file or

@@ -1,6 +1,6 @@
 """Reversible seams on a model *instance* (never its class, never library globals).
 
-Three tools for adapters (design.md §3.8):
+Tools for adapters (the hook-file guide: docs/hook-file.md):
 
 * :func:`patch_method` — wrap one bound method on the instance: the wrapper receives the
   original bound method, keeps its name/signature/docstring (``functools.update_wrapper``),
@@ -12,6 +12,8 @@ Three tools for adapters (design.md §3.8):
   the given modules run (entered in a forward pre-hook, exited in an ``always_call=True``
   forward hook) and reports ``(q, k, scale)`` of every
   ``torch.nn.functional.scaled_dot_product_attention`` call inside them.
+* :func:`install_layer_seams` — the per-layer write-back seams of a state decoder, with the
+  last layer blended after the final state norm (shared by the toy and CUT3R hook files).
 """
 
 from __future__ import annotations
@@ -28,14 +30,15 @@ from torch.overrides import TorchFunctionMode
 from memix.errors import MemixError
 
 __all__ = [
+    "LayerSeams",
     "MethodPatch",
     "PatchError",
     "SDPACapture",
     "add_forward_hook",
     "add_forward_pre_hook",
     "capture_sdpa",
+    "install_layer_seams",
     "patch_method",
-    "remove_all",
 ]
 
 _MARK = "__memix_seam__"
@@ -206,7 +209,71 @@ def capture_sdpa(modules: Sequence[nn.Module], callback: SDPACallback) -> SDPACa
     return SDPACapture(handles)
 
 
-def remove_all(handles: Sequence[Any]) -> None:
-    """Remove handles in reverse order of installation."""
-    for h in reversed(list(handles)):
-        h.remove()
+class LayerSeams:
+    """Handle for :func:`install_layer_seams`; ``remove()`` removes every hook it installed."""
+
+    def __init__(self, handles: list[torch.utils.hooks.RemovableHandle]) -> None:
+        self._handles = handles
+
+    def remove(self) -> None:
+        for h in reversed(self._handles):
+            h.remove()
+        self._handles = []
+
+
+def _first(output: Any) -> Tensor:
+    return output[0]
+
+
+def _replace_first(output: Any, state: Tensor) -> Any:
+    return (state, *output[1:])
+
+
+def install_layer_seams(
+    engine: Any,
+    blocks: Sequence[nn.Module],
+    final_norm: nn.Module,
+    *,
+    state_of: Callable[[Any], Tensor] = _first,
+    with_state: Callable[[Any, Tensor], Any] = _replace_first,
+) -> LayerSeams:
+    """Drive ``engine.layer`` from the state-decoder ``blocks`` with the last-layer norm rule.
+
+    For every block but the last, a forward hook calls ``engine.layer(i, input, output)`` (the
+    block's first positional input is the state entering it, ``state_of(output)`` the state
+    leaving it) and puts the result back with ``with_state(output, blended)``. The last layer
+    is blended **after** ``final_norm`` (the backbone's final state norm, CUT3R's
+    ``dec_norm_state``): a pre-hook on the last block keeps its input, and a forward hook on
+    ``final_norm`` returns ``engine.layer(L − 1, last_input, final_norm(output))``, so the
+    candidate of the last blend is the normed state. A ``final_norm`` call without a preceding
+    last block (none in a frame) passes through. Defaults suit blocks returning
+    ``(state, other, ...)`` tuples.
+    """
+    last = len(blocks) - 1
+    pending: list[Tensor] = []
+    handles: list[torch.utils.hooks.RemovableHandle] = []
+
+    def make(index: int) -> Callable[..., Any]:
+        def post(module: nn.Module, args: Any, output: Any) -> Any:
+            return with_state(output, engine.layer(index, args[0], state_of(output)))
+
+        return post
+
+    def last_pre(module: nn.Module, args: Any) -> None:
+        pending[:] = [args[0]]
+
+    def norm_post(module: nn.Module, args: Any, output: Tensor) -> Tensor:
+        if not pending:
+            return output
+        return engine.layer(last, pending.pop(), output)
+
+    try:
+        for i, blk in enumerate(blocks[:-1]):
+            handles.append(blk.register_forward_hook(make(i)))
+        handles.append(blocks[last].register_forward_pre_hook(last_pre))
+        handles.append(final_norm.register_forward_hook(norm_post))
+    except Exception:
+        for h in reversed(handles):
+            h.remove()
+        raise
+    return LayerSeams(handles)

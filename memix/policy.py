@@ -33,11 +33,13 @@ from memix._policy_sources import (
     refuse_path,
 )
 from memix._policy_yaml import PolicyIssue
+from memix.contract import check_component
 from memix.errors import MemixError, PolicyError
 from memix.registry import Registries, get_registries
 
 if TYPE_CHECKING:
     from memix.adapter import StateSpec
+    from memix.protocols import Gate, Partition, Score, Selector, Writer
 
 __all__ = [
     "ComponentRef",
@@ -387,13 +389,19 @@ def parse_overrides(items: list[str], *, flag: str = "--set") -> dict[str, Any]:
 
 @dataclass
 class Components:
-    """The instantiated components of a policy for one :class:`StateSpec`."""
+    """The instantiated components of a policy for one :class:`StateSpec`, each implementing
+    its kind's protocol (:mod:`memix.protocols`)."""
 
-    score: Any
-    partition: Any
-    selector: Any
-    gate: Any
-    writer: Any
+    score: Score
+    partition: Partition
+    selector: Selector
+    gate: Gate
+    writer: Writer
+
+    def check(self, num_tokens: int | None = None) -> None:
+        """Raise :class:`~memix.errors.ContractError` if a component misses its protocol."""
+        for kind in ("score", "partition", "selector", "gate", "writer"):
+            check_component(kind, getattr(self, kind), num_tokens=num_tokens)
 
 
 def build_components(
@@ -406,19 +414,22 @@ def build_components(
             spec (e.g. ``grid`` on a state without a grid), naming the field.
     """
     resolved = _check_components(policy, "<policy>", None, registries)
+    regs = registries or get_registries()
     built: dict[str, Any] = {}
     for field, (cls, params) in resolved.items():
+        name = getattr(policy, field).name
         try:
-            built[field] = cls(params, spec)
+            built[field] = obj = cls(params, spec)
         except (ValueError, MemixError) as exc:
             if isinstance(exc, PolicyError):
                 raise
-            name = getattr(policy, field).name
             raise PolicyError(
                 f"<policy>: {field}: {field} {name!r} cannot be used with this backbone's "
                 f"state ({spec}): {exc}",
                 source="<policy>",
             ) from exc
+        plugin = getattr(regs, check.COMPONENT_FIELDS[field]).origin(name)
+        check_component(field, obj, name=name, plugin=plugin, num_tokens=spec.num_tokens)
     _check_anchor(policy, built)
     return Components(**built)
 

@@ -37,12 +37,11 @@ KNOWN_STATISTICS = frozenset({LOGIT_MEAN, LOGIT_HEAD_MEAN_PER_KEY})
 
 
 def statistics_needed(component: Any) -> frozenset[str]:
-    """The statistics a component needs: none unless ``needs_attention``; then its declared
-    ``attention_statistics``, or all known ones when it declares none."""
-    if not getattr(component, "needs_attention", False):
+    """The statistics a score or gate needs: none unless ``needs_attention``, else its declared
+    ``attention_statistics`` (:mod:`memix.protocols`)."""
+    if not component.needs_attention:
         return frozenset()
-    declared = getattr(component, "attention_statistics", None)
-    return frozenset(declared) if declared is not None else KNOWN_STATISTICS
+    return frozenset(component.attention_statistics)
 
 
 def _key_means(k: Tensor, weights: Tensor) -> Tensor:

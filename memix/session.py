@@ -5,14 +5,16 @@ Per frame the adapter calls ``begin_frame`` → (``attention`` per layer) → (`
 applies ``S_t = G ⊙ Ŝ_t + (1 − G) ⊙ S_{t−1}`` (:func:`memix.rule.blend`; G = 0 tokens are copied
 bit-exactly from the previous state).
 
-Where the blend sits:
+Where the blend sits is the writer's decision (:class:`memix.protocols.Writer`): at every
+layer seam the session asks ``writer.layer_blend`` and at the commit ``writer.commit_blend``
+for the pair ``(previous, candidate)`` to blend, computes G for that pair and blends; ``None``
+passes the model's tensor through. The built-in ``single`` writer blends only at the commit (on
+the candidate the adapter passes, CUT3R: after the final state norm, against S_{t−1});
+``per_layer`` blends each layer's output with its input (for the last layer the output after the
+final state norm) and passes the commit through (:mod:`memix.builtins.writers`).
 
-* ``single`` writer: in :meth:`UpdateSession.commit`, on the candidate Ŝ_t the adapter passes
-  (CUT3R: ``dec_norm_state(S^L)``, i.e. after the final state norm), against S_{t−1}.
-* ``per_layer`` writer: in :meth:`UpdateSession.layer`, once per state-decoder layer, between
-  that layer's input and output. For the last layer the adapter passes the output *after* the
-  final state norm, so the last blend is ``G ⊙ LN_s(S^L) + (1 − G) ⊙ S^{L−1}`` (S^{L−1} being the
-  already blended input of the last layer). ``commit`` returns the candidate unchanged.
+The session calls only members its components' protocols declare (:mod:`memix.protocols`); it
+checks explicitly given components against them when built.
 
 Attention statistics are reduced on the fly, one layer at a time (:mod:`memix.reductions`):
 nothing larger than one layer's q and k is ever touched, and nothing at all is computed when no
@@ -28,13 +30,16 @@ from torch import Tensor
 
 from memix import rule
 from memix.context import AttentionStats, FrameState, LazyTensor, UpdateContext
+from memix.contract import check_component
 from memix.errors import InputError, PolicyError
+from memix.protocols import WriteFrame
 from memix.records import Diagnostics, StepRecord
 from memix.reductions import AttentionAccumulator, statistics_needed
 from memix.snapshots import session_snapshot_problems
 
 if TYPE_CHECKING:
     from memix.adapter import FrameTokens, StateSpec
+    from memix.policy import Components
 
 __all__ = ["Diagnostics", "StepRecord", "UpdateSession"]  # records re-exported for convenience
 
@@ -46,9 +51,8 @@ class UpdateSession:
         policy: a :class:`memix.policy.UpdatePolicy` (reads ``first_frame`` and ``seed``); may
             be None when ``components`` is given (then ``first_frame="full"``, ``seed=0``).
         spec: the backbone's :class:`~memix.adapter.StateSpec`.
-        components: an object with ``score, partition, selector, gate, writer`` instances
-            (:class:`memix.policy.Components`); built from ``policy`` with
-            :func:`memix.policy.build_components` when None.
+        components: a :class:`memix.policy.Components` (each checked against its protocol);
+            built from ``policy`` with :func:`memix.policy.build_components` when None.
         registries: registries for building components (default: the process-wide ones).
         record: keep per-frame masks and gates in :attr:`diagnostics`.
         first_frame: override the policy's first-frame rule (``"full"`` or ``"masked"``).
@@ -56,7 +60,8 @@ class UpdateSession:
 
     Attributes:
         needs_attention: True iff a component that will run needs cross-attention statistics.
-        writer: ``"single"`` or ``"per_layer"``.
+        needs_layers: True iff the writer blends inside the state decoder (layer seams needed).
+        writer: the policy's :class:`~memix.protocols.Writer`.
         last_step: the :class:`StepRecord` of the last committed frame (None before any).
     """
 
@@ -64,7 +69,7 @@ class UpdateSession:
         self,
         policy: Any,
         spec: StateSpec,
-        components: Any = None,
+        components: Components | None = None,
         registries: Any = None,
         record: bool = False,
         *,
@@ -80,7 +85,10 @@ class UpdateSession:
                 from memix.registry import get_registries
 
                 registries = get_registries()
-            components = build_components(policy, spec, registries)
+            components = build_components(policy, spec, registries)  # checks the protocols
+        else:
+            for kind in ("score", "partition", "selector", "gate", "writer"):
+                check_component(kind, getattr(components, kind), num_tokens=spec.num_tokens)
         self.policy = policy
         self.spec = spec
         self.components = components
@@ -95,10 +103,8 @@ class UpdateSession:
                 f"first_frame must be 'full' or 'masked', got {self.first_frame_rule!r}"
             )
         self.seed = int(seed if seed is not None else getattr(policy, "seed", 0) or 0)
-        mode = getattr(components.writer, "mode", None)
-        if mode not in ("single", "per_layer"):
-            raise ValueError(f"writer.mode must be 'single' or 'per_layer', got {mode!r}")
-        self.writer: Literal["single", "per_layer"] = mode
+        self.writer = components.writer
+        self.needs_layers: bool = bool(self.writer.layer_seams)
         self._patch_of_token: Tensor = self.partition.patch_of_token.to(torch.long)
         self._num_patches = int(self.partition.num_patches)
         self._identity_partition = rule.is_identity_partition(
@@ -112,26 +118,21 @@ class UpdateSession:
                 f"expected ({spec.num_tokens},)"
             )
         self._score_stats = (
-            statistics_needed(self.score)
-            if getattr(self.selector, "needs_scores", True)
-            else frozenset()
+            statistics_needed(self.score) if self.selector.needs_scores else frozenset()
         )
-        if (
-            self.writer == "per_layer"
-            and getattr(self.selector, "needs_scores", True)
-            and getattr(self.score, "needs_decoded_tokens", False)
-        ):
+        if self.needs_layers and self.selector.needs_scores and self.score.needs_decoded_tokens:
             raise PolicyError(
                 f"score {type(self.score).__name__} reads the decoded image tokens Y_t, which "
-                "exist only after the whole decoder ran; the per_layer writer decides inside "
-                "the decoder, so use the score's tokens: image (X_t) with writer per_layer",
+                f"exist only after the whole decoder ran; the writer "
+                f"{type(self.writer).__name__} decides inside the decoder, so use the score's "
+                "tokens: image (X_t) with a layer writer",
                 source="<policy>",
             )
         self._gate_stats = statistics_needed(self.gate)
         self._stats = self._score_stats | self._gate_stats
         self.needs_attention: bool = bool(self._stats)
         self._attention = AttentionAccumulator(
-            self._stats, spec.num_tokens, keep_layers=self.writer == "per_layer"
+            self._stats, spec.num_tokens, keep_layers=self.needs_layers
         )
         self._generator = torch.Generator(device="cpu")
         self._frame: FrameState | None = None
@@ -193,7 +194,7 @@ class UpdateSession:
                 f"override mask must be a BoolTensor [S] or [B, S] with S = "
                 f"{self.spec.num_tokens}, got dtype {mask.dtype} shape {tuple(mask.shape)}"
             )
-        if k is not None and not getattr(self.selector, "supports_k", False):
+        if k is not None and not self.selector.supports_k:
             raise ValueError(
                 f"override_next_frame(k=...) needs a k-selector (bottom_k, top_k, random_k); "
                 f"this policy's selector is {type(self.selector).__name__}"
@@ -214,9 +215,7 @@ class UpdateSession:
                 and self.first_frame_rule == "masked"
                 and self._override_mask is None
             )
-            gate_on_first = bool(self._gate_stats) and getattr(
-                self.gate, "attention_on_first_frame", True
-            )
+            gate_on_first = bool(self._gate_stats) and self.gate.attention_on_first_frame
             active = score_on_first or gate_on_first
         self._frame = FrameState(
             tokens=tokens,
@@ -316,7 +315,7 @@ class UpdateSession:
             mask = torch.ones(b, s, dtype=torch.bool, device=device)
         else:
             p = self._num_patches
-            if getattr(self.selector, "needs_scores", True):
+            if self.selector.needs_scores:
                 scores = self.score(ctx)
                 if tuple(scores.shape) != (b, s):
                     raise ValueError(
@@ -363,52 +362,90 @@ class UpdateSession:
             layer=ctx.layer,
         )
 
-    def layer(self, layer: int, layer_input: Tensor, layer_output: Tensor) -> Tensor:
-        """Per-layer write-back (``per_layer`` writer); identity for ``single``.
+    def _write_frame(self, fr: FrameState) -> WriteFrame:
+        return WriteFrame(
+            frame_index=self._frame_index,
+            first_frame=fr.first,
+            num_layers=self.spec.num_layers,
+            layer_blends=len(fr.layer_records),
+        )
 
-        Returns ``G ⊙ layer_output + (1 − G) ⊙ layer_input`` with G recomputed from this
-        layer's tensors and attention (see the module doc for the last layer's norm)."""
+    def layer(self, layer: int, layer_input: Tensor, layer_output: Tensor) -> Tensor:
+        """Per-layer write-back: the blend of the pair ``writer.layer_blend`` returns, with G
+        recomputed from this layer's tensors and attention; ``layer_output`` itself when the
+        writer passes (always, for a writer without ``layer_seams``)."""
         fr = self._require_frame("layer")
-        if self.writer != "per_layer":
+        if not self.needs_layers:
             return layer_output
-        self._check_state(f"layer({layer}) input", layer_input)
-        self._check_state(f"layer({layer}) output", layer_output, like=layer_input)
+        fr.layer_calls += 1
+        pair = self.writer.layer_blend(layer, layer_input, layer_output, self._write_frame(fr))
+        if pair is None:
+            return layer_output
+        prev, cand = pair
+        self._check_state(f"layer({layer}) previous", prev)
+        self._check_state(f"layer({layer}) candidate", cand, like=prev)
         stats = self._attention.per_layer.get(layer)
-        ctx = self._context(fr, layer_input, layer_output, stats, layer)
+        ctx = self._context(fr, prev, cand, stats, layer)
         rec = self._decide(fr, ctx)
         fr.layer_records.append(rec)
-        return rule.blend(layer_input, layer_output, rec.gate, self._scratch_like(layer_input))
+        return rule.blend(prev, cand, rec.gate, self._scratch_like(prev))
+
+    def _layers_record(self, fr: FrameState, candidate: Tensor) -> tuple[StepRecord, Tensor]:
+        """The frame's record when only layer blends happened (or none at all: a full write)."""
+        if not fr.layer_records:
+            b, s = candidate.shape[:2]
+            ones = torch.ones(b, s, dtype=torch.bool, device=candidate.device)
+            rec = StepRecord(
+                first_frame=fr.first,
+                scores=None,
+                mask=ones,
+                gate=ones.to(candidate.dtype),
+                frame=self._frame_index,
+                layers=[],
+            )
+            return rec, ones
+        last = fr.layer_records[-1]
+        any_mask = torch.stack([r.mask for r in fr.layer_records]).any(dim=0)
+        written = torch.stack([r.gate != 0 for r in fr.layer_records]).any(dim=0)
+        rec = StepRecord(
+            first_frame=fr.first,
+            scores=last.scores,
+            mask=any_mask,
+            gate=last.gate,
+            frame=self._frame_index,
+            layers=list(fr.layer_records),
+        )
+        return rec, written
 
     def commit(self, prev_state: Tensor, candidate: Tensor) -> Tensor:
-        """Frame-level write-back; see the module doc. Ends the frame."""
+        """Frame-level write-back (the blend of the pair ``writer.commit_blend`` returns, or the
+        candidate unchanged); records the frame's diagnostics and ends the frame."""
         fr = self._require_frame("commit")
         self._check_state("commit prev_state", prev_state)
         self._check_state("commit candidate", candidate, like=prev_state)
-        if self.writer == "per_layer":
-            if not fr.layer_records:
-                raise RuntimeError(
-                    "per_layer writer: the adapter called commit() without any layer() call "
-                    f"this frame (frame {self._frame_index}); it must install layer seams when "
-                    "engine.writer == 'per_layer'"
-                )
-            last = fr.layer_records[-1]
-            any_mask = torch.stack([r.mask for r in fr.layer_records]).any(dim=0)
-            written = torch.stack([r.gate != 0 for r in fr.layer_records]).any(dim=0)
-            rec = StepRecord(
-                first_frame=fr.first,
-                scores=last.scores,
-                mask=any_mask,
-                gate=last.gate,
-                frame=self._frame_index,
-                layers=list(fr.layer_records),
+        if self.needs_layers and fr.layer_calls == 0:
+            raise RuntimeError(
+                f"writer {type(self.writer).__name__} blends inside the state decoder, but the "
+                f"adapter called commit() without any layer() call this frame (frame "
+                f"{self._frame_index}); it must install layer seams when engine.needs_layers"
             )
+        pair = self.writer.commit_blend(prev_state, candidate, self._write_frame(fr))
+        if pair is None:
+            rec, written = self._layers_record(fr, candidate)
             out = candidate
         else:
-            ctx = self._context(fr, prev_state, candidate, self._attention.frame_stats(), None)
+            prev, cand = pair
+            self._check_state("commit previous (from the writer)", prev, like=prev_state)
+            self._check_state("commit candidate (from the writer)", cand, like=prev_state)
+            ctx = self._context(fr, prev, cand, self._attention.frame_stats(), None)
             rec = self._decide(fr, ctx)
-            out = rule.blend(prev_state, candidate, rec.gate, self._scratch_like(prev_state))
+            out = rule.blend(prev, cand, rec.gate, self._scratch_like(prev))
             written = rec.gate
-        rec.layer_calls = len(fr.layer_records)
+            if fr.layer_records:
+                layer_rec, layer_written = self._layers_record(fr, candidate)
+                written = layer_written | (rec.gate != 0)
+                rec.layers = layer_rec.layers
+        rec.layer_calls = fr.layer_calls
         rec.attention_calls = fr.attention_calls
         rec.attention_shapes = fr.attention_shapes
         self._diagnostics.add_frame(rec, written, keep=self.record)

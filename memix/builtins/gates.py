@@ -31,6 +31,8 @@ class NoGate:
 
     Params = EmptyParams
     needs_attention: ClassVar[bool] = False
+    attention_statistics: ClassVar[frozenset[str]] = frozenset()
+    attention_on_first_frame: ClassVar[bool] = True
 
     def __init__(self, params: EmptyParams, spec: StateSpec) -> None:
         self.params = params

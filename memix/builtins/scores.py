@@ -56,6 +56,7 @@ class DotScore:
 
     Params = _FeatureParams
     needs_attention: ClassVar[bool] = False
+    attention_statistics: ClassVar[frozenset[str]] = frozenset()
 
     def __init__(self, params: _FeatureParams, spec: StateSpec) -> None:
         self.params = params
@@ -81,6 +82,7 @@ class CosScore:
 
     Params = _FeatureParams
     needs_attention: ClassVar[bool] = False
+    attention_statistics: ClassVar[frozenset[str]] = frozenset()
 
     def __init__(self, params: _FeatureParams, spec: StateSpec) -> None:
         self.params = params
@@ -116,6 +118,7 @@ class AttnScore:
     Params = AttnParams
     needs_attention: ClassVar[bool] = True
     attention_statistics: ClassVar[frozenset[str]] = frozenset({"logit_mean"})
+    needs_decoded_tokens: ClassVar[bool] = False
 
     def __init__(self, params: AttnParams, spec: StateSpec) -> None:
         self.params = params

@@ -7,8 +7,9 @@ It is also the worked example of an adapter built only from :mod:`memix.patching
   returned candidate (the heads never read the state, so committing here is the same as at the
   model's own commit, which then applies ``img_mask & update`` and ``reset`` on top);
 * SDPA capture on every ``dec_blocks_state[l].cross_attn`` (only if ``engine.needs_attention``);
-* forward hooks on ``dec_blocks_state[l]`` and ``dec_norm_state`` (only for ``per_layer``): the
-  last layer is blended after the final state norm.
+* layer seams (only when ``engine.needs_layers``): :func:`memix.patching.install_layer_seams`
+  on ``dec_blocks_state`` and ``dec_norm_state``, so the last layer is blended after the final
+  state norm.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from memix.adapter import (
     UpdateEngine,
 )
 from memix.errors import InputError
-from memix.patching import add_forward_hook, add_forward_pre_hook, capture_sdpa, patch_method
+from memix.patching import capture_sdpa, install_layer_seams, patch_method
 from memix.snapshots import count_problem, float_problem
 from memix.testing.toy import CONFIGS, ToyRecurrentModel, ToyStreamState
 from memix.weights_io import read_state_dict
@@ -45,7 +46,6 @@ class _Seat:
     def __init__(self) -> None:
         self.first_frame: bool | None = None
         self.dec: tuple[Tensor, ...] | None = None
-        self.last_layer_input: Tensor | None = None
 
 
 class ToyAdapter(BackboneAdapter):
@@ -120,34 +120,13 @@ class ToyAdapter(BackboneAdapter):
                         lambda i, q, k, scale: engine.attention(i, q, k, scale),
                     )
                 )
-            if engine.writer == "per_layer":
-                last = len(blocks) - 1
-                for i, blk in enumerate(blocks[:-1]):
-                    handles.append(add_forward_hook(blk, self._layer_hook(engine, i)))
-
-                def last_pre(module: nn.Module, args: Any) -> None:
-                    seat.last_layer_input = args[0]
-
-                def norm_post(module: nn.Module, args: Any, output: Tensor) -> Tensor:
-                    x_in, seat.last_layer_input = seat.last_layer_input, None
-                    if x_in is None:
-                        raise RuntimeError("toy adapter: dec_norm_state ran without last layer")
-                    return engine.layer(last, x_in, output)
-
-                handles.append(add_forward_pre_hook(blocks[-1], last_pre))
-                handles.append(add_forward_hook(model.dec_norm_state, norm_post))
+            if engine.needs_layers:
+                handles.append(install_layer_seams(engine, blocks, model.dec_norm_state))
         except Exception:
             for h in reversed(handles):
                 h.remove()
             raise
         return handles
-
-    @staticmethod
-    def _layer_hook(engine: UpdateEngine, index: int) -> Any:
-        def hook(module: nn.Module, args: Any, output: tuple[Tensor, Tensor]) -> Any:
-            return engine.layer(index, args[0], output[0]), output[1]
-
-        return hook
 
     # ---- construction and streaming ---------------------------------------------------
     def configs(self) -> Sequence[str]:

@@ -109,7 +109,7 @@ class ReconstructionEnv(StreamReplayEnv):
         self.streamer = adapter.streamer(self.model)
         self.num_tokens = int(self.session.spec.num_tokens)
         self.num_patches = int(self.session.partition.num_patches)
-        self.supports_k = bool(getattr(self.session.selector, "supports_k", False))
+        self.supports_k = bool(self.session.selector.supports_k)
         if action_mode == "k" and not self.supports_k:
             raise ValueError(f"action_mode 'k' needs a k-selector policy; {policy!r} has none")
         self.action_mode = action_mode

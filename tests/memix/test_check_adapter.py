@@ -36,7 +36,7 @@ class LeakyAdapter(_Base):
 
     def install(self, model, engine):
         handles = list(super().install(model, engine))
-        if engine.writer == "per_layer":
+        if engine.needs_layers:
             handles.pop()
         return handles
 
@@ -49,7 +49,7 @@ class LayerlessAdapter(_Base):
 
         class Proxy:
             needs_attention = engine.needs_attention
-            writer = "single"
+            needs_layers = False
 
             def __getattr__(self, name):
                 return getattr(engine, name)

@@ -353,7 +353,7 @@ def test_build_components(regs):
     assert type(built.partition).__name__ == "ContiguousPartition"
     assert type(built.selector).__name__ == "BottomKSelector"
     assert type(built.gate).__name__ == "Ttt3rGate"
-    assert type(built.writer).__name__ == "PerLayerWriter" and built.writer.mode == "per_layer"
+    assert type(built.writer).__name__ == "PerLayerWriter" and built.writer.layer_seams
     grid = load_policy("partition: {name: grid, params: {block: [1, 2]}}", registries=regs)
     with pytest.raises(PolicyError, match="partition: partition 'grid' cannot be used with"):
         build_components(grid, StateSpec(num_tokens=12, dim=8, num_layers=2), regs)

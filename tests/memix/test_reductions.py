@@ -73,14 +73,17 @@ def test_accumulator_means_over_layers_and_keeps_per_layer() -> None:
         AttentionAccumulator(frozenset({"probs"}), 5, keep_layers=False)
 
 
-def test_statistics_needed() -> None:
-    class Plain:
-        needs_attention = True
+def test_statistics_needed_reads_only_the_declared_members() -> None:
+    class Off:
+        needs_attention = False
+        attention_statistics = frozenset()
 
     class Narrow:
         needs_attention = True
         attention_statistics = frozenset({"logit_mean"})
 
-    assert statistics_needed(object()) == frozenset()
-    assert statistics_needed(Plain()) == {"logit_mean", "logit_head_mean_per_key"}
+    assert statistics_needed(Off()) == frozenset()
     assert statistics_needed(Narrow()) == {"logit_mean"}
+    # no defaults: a component without the protocol's members is not guessed at
+    with pytest.raises(AttributeError):
+        statistics_needed(object())

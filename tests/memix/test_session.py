@@ -163,7 +163,7 @@ def test_needs_attention_follows_components() -> None:
     assert UpdateSession(load_policy("ttt3r_memix_attn"), SPEC).needs_attention
     # attn score with a selector that reads no scores needs nothing
     assert not UpdateSession(_policy(score="attn", selector="all"), SPEC).needs_attention
-    assert UpdateSession(load_policy("ttt3r_memix_per_layer"), SPEC).writer == "per_layer"
+    assert UpdateSession(load_policy("ttt3r_memix_per_layer"), SPEC).needs_layers
 
 
 def test_attention_skipped_on_first_frames_when_unused() -> None:

@@ -18,7 +18,7 @@ class RecordingEngine:
 
     def __init__(self, needs_attention: bool, writer: Literal["single", "per_layer"]) -> None:
         self.needs_attention = needs_attention
-        self.writer = writer
+        self.needs_layers = writer == "per_layer"
         self.calls: list[tuple[Any, ...]] = []
         self.frames: list[FrameTokens] = []
         self.freeze = False

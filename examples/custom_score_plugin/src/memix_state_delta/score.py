@@ -21,6 +21,8 @@ class StateDeltaScore:
         """Order of the vector norm (2 = Euclidean, 1 = sum of absolute values)."""
 
     needs_attention: ClassVar[bool] = False
+    attention_statistics: ClassVar[frozenset[str]] = frozenset()
+    needs_decoded_tokens: ClassVar[bool] = False
 
     def __init__(self, params: Params, spec: StateSpec) -> None:
         self.p = params.p

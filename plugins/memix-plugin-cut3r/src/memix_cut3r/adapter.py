@@ -14,9 +14,10 @@ source. Seams, all on the instance and all removable:
 * **attention capture** (only if ``engine.needs_attention``): every
   ``scaled_dot_product_attention`` call inside ``dec_blocks_state[i].cross_attn`` reports its
   post-RoPE q [B, H, S, d_h], k [B, H, 1+N, d_h] (pose key first) and scale.
-* **layer seams** (only for the ``per_layer`` writer): a forward hook on
-  ``dec_blocks_state[i]`` blends its output with its input; for the last layer the blend is
-  applied to the output of ``dec_norm_state`` (the candidate), against the last layer's input.
+* **layer seams** (only if ``engine.needs_layers``, i.e. the writer blends inside the
+  decoder): :func:`memix.patching.install_layer_seams` on ``dec_blocks_state`` — each layer's
+  output goes through ``engine.layer`` with its input; for the last layer the output of
+  ``dec_norm_state`` (the candidate) does, against the last layer's input.
 
 First frames: frame 0 of a stream, and (``reset_starts_stream=True``, the TTT3R/TTSA3R rule)
 the frame after a frame whose ``reset`` flag was set. MeMix's code ignores resets in its
@@ -52,17 +53,6 @@ class _StreamClock:
     def load_state_tensors(self, t: dict[str, torch.Tensor]) -> None:
         self.pending_first = bool(t["pending_first"].item())
         self.prev_reset = bool(t["prev_reset"].item())
-
-
-class _Hook:
-    """Wrap a torch RemovableHandle (or several) as a :class:`Removable`."""
-
-    def __init__(self, *handles: Any) -> None:
-        self._handles = handles
-
-    def remove(self) -> None:
-        for h in reversed(self._handles):
-            h.remove()
 
 
 class _ClockSeam:
@@ -125,7 +115,7 @@ class Cut3rAdapter(BackboneAdapter):
 
     # ------------------------------------------------------------------ seams
     def install(self, model: nn.Module, engine: UpdateEngine) -> Sequence[Removable]:
-        from memix.patching import capture_sdpa, patch_method
+        from memix.patching import capture_sdpa, install_layer_seams, patch_method
 
         if not self.matches(model):
             raise TypeError(f"Cut3rAdapter cannot attach to a {type(model).__name__}")
@@ -190,45 +180,13 @@ class Cut3rAdapter(BackboneAdapter):
                         lambda i, q, k, scale: engine.attention(i, q, k, scale),
                     )
                 )
-            if engine.writer == "per_layer":
-                removables.extend(self._install_layer_seams(model, blocks, engine))
+            if engine.needs_layers:
+                removables.append(install_layer_seams(engine, blocks, model.dec_norm_state))
         except Exception:
             for r in reversed(removables):
                 r.remove()
             raise
         return removables
-
-    @staticmethod
-    def _install_layer_seams(
-        model: nn.Module, blocks: list[nn.Module], engine: UpdateEngine
-    ) -> list[Removable]:
-        last = len(blocks) - 1
-        inputs: dict[int, torch.Tensor] = {}
-        out: list[Removable] = []
-
-        def make(i: int) -> tuple[Any, Any]:
-            def pre(_m: nn.Module, args: tuple) -> None:
-                inputs[i] = args[0]
-
-            def post(_m: nn.Module, args: tuple, output: Any) -> Any:
-                if i == last:
-                    return None  # blended after dec_norm_state
-                x_out, y = output
-                return engine.layer(i, inputs.pop(i), x_out), y
-
-            return pre, post
-
-        for i, blk in enumerate(blocks):
-            pre, post = make(i)
-            out.append(_Hook(blk.register_forward_pre_hook(pre), blk.register_forward_hook(post)))
-
-        def norm_post(_m: nn.Module, args: tuple, output: torch.Tensor) -> torch.Tensor:
-            if last not in inputs:
-                return output
-            return engine.layer(last, inputs.pop(last), output)
-
-        out.append(_Hook(model.dec_norm_state.register_forward_hook(norm_post)))
-        return out
 
     # ------------------------------------------------------------------ snapshots
     def stream_state_tensors(self, model: nn.Module) -> dict[str, torch.Tensor]:

@@ -124,7 +124,7 @@ class LatentMemAdapter(BackboneAdapter):
                     handles.append(
                         block.cross_attn.register_forward_pre_hook(hook, with_kwargs=True)
                     )
-                if engine.writer == "per_layer":
+                if engine.needs_layers:
                     handles.append(block.register_forward_hook(self._layer_hook(engine, i)))
         except Exception:
             for h in reversed(handles):
