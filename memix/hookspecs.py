@@ -34,9 +34,10 @@ Rules that hold for every hook below:
 * **Arguments.** Implementations may accept a subset of the documented arguments. New
   arguments are only ever added (specs evolve additively), so accept only what you use.
 
-The ``register`` callback has the signature of :class:`RegisterFn`. Component classes must
-follow ``docs/architecture.md`` for their kind: a nested ``Params`` pydantic model
-(``extra="forbid"``) and ``__init__(self, params, spec: StateSpec)``.
+The ``register`` callback has the signature of :class:`RegisterFn`. What a registered class
+must provide is written once, in :mod:`memix.protocols` (one protocol per kind); a component
+is checked against it when built, and a missing or mistyped member is an error naming the
+member and the plugin.
 """
 
 from __future__ import annotations
@@ -76,7 +77,9 @@ class RegisterFn(Protocol):
 
 @hookspec
 def register_backbones(register: RegisterFn) -> None:
-    """Register backbone adapters (:class:`memix.adapter.BackboneAdapter` subclasses).
+    """Register backbone adapters: :class:`memix.adapter.BackboneAdapter` subclasses
+    implementing :class:`memix.protocols.Backbone` (their constructor's keyword arguments are
+    the hook-file options a run spec's ``backbone.adapter`` sets).
 
     Call ``register("name", "package.module:AdapterClass")`` once per backbone. The name is
     what ``--backbone`` and policy files use; it should equal the adapter's ``name``.
@@ -87,9 +90,7 @@ def register_backbones(register: RegisterFn) -> None:
 
 @hookspec
 def register_scores(register: RegisterFn) -> None:
-    """Register score components: ``__call__(ctx: ScoreContext) -> Tensor[B, S]``.
-
-    Higher scores mean better aligned. The class sets ``needs_attention: bool``.
+    """Register score components: classes implementing :class:`memix.protocols.Score`.
 
     .. versionadded:: 0.1
     """
@@ -97,7 +98,7 @@ def register_scores(register: RegisterFn) -> None:
 
 @hookspec
 def register_partitions(register: RegisterFn) -> None:
-    """Register partitions: ``__init__`` sets ``patch_of_token: LongTensor[S]`` and ``num_patches``.
+    """Register partitions: classes implementing :class:`memix.protocols.Partition`.
 
     .. versionadded:: 0.1
     """
@@ -105,9 +106,7 @@ def register_partitions(register: RegisterFn) -> None:
 
 @hookspec
 def register_selectors(register: RegisterFn) -> None:
-    """Register selectors: ``__call__(patch_scores: Tensor[B, P], generator) -> BoolTensor[B, P]``.
-
-    True means "write this patch". Randomness must come only from the passed generator.
+    """Register selectors: classes implementing :class:`memix.protocols.Selector`.
 
     .. versionadded:: 0.1
     """
@@ -115,10 +114,7 @@ def register_selectors(register: RegisterFn) -> None:
 
 @hookspec
 def register_gates(register: RegisterFn) -> None:
-    """Register gates: ``__call__(ctx: GateContext) -> Tensor[B, S] | None`` (None = all ones).
-
-    The class sets ``needs_attention`` and implements ``reset()``, ``state_tensors()`` and
-    ``load_state_tensors()`` for its per-stream memory.
+    """Register gates: classes implementing :class:`memix.protocols.Gate`.
 
     .. versionadded:: 0.1
     """
@@ -126,9 +122,23 @@ def register_gates(register: RegisterFn) -> None:
 
 @hookspec
 def register_writers(register: RegisterFn) -> None:
-    """Register write-back modes; the class sets ``mode: Literal["single", "per_layer"]``.
+    """Register write-back modes: classes implementing :class:`memix.protocols.Writer`.
+
+    A writer decides at which adapter points (state-decoder layers, commit) the state is
+    blended and which pair; ``single`` and ``per_layer`` are ordinary implementations.
 
     .. versionadded:: 0.1
+    """
+
+
+@hookspec
+def register_run_specs(register: RegisterFn) -> None:
+    """Register run specs (:mod:`memix.run_spec`): ``register("name", "pkg.module:PATH")``
+    where the target is the path (``str`` or ``pathlib.Path``) of a spec YAML file.
+
+    ``memix run/eval/bench --spec NAME`` and the Reconstruction environment accept the name.
+
+    .. versionadded:: 0.2
     """
 
 

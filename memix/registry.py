@@ -11,7 +11,12 @@ partitions     register_partitions  a partition class
 selectors      register_selectors   a selector class
 gates          register_gates       a gate class
 writers        register_writers     a writer class
+demos          register_demos       a demo function
+run_specs      register_run_specs   the path of a run spec YAML file (memix.run_spec)
 =============  ===================  ================================================
+
+Components are checked against their kind's protocol (:mod:`memix.protocols`) when
+:func:`memix.policy.build_components` builds them; the error names the registering plugin.
 
 Targets are usually lazy ``"package.module:Attr"`` strings, imported on the first
 :meth:`Registry.get` and cached. Nothing here imports torch.
@@ -47,6 +52,7 @@ KINDS: dict[str, tuple[str, str]] = {
     "gates": ("gate", "register_gates"),
     "writers": ("writer", "register_writers"),
     "demos": ("demo", "register_demos"),
+    "run_specs": ("run spec", "register_run_specs"),
 }
 """Registry attribute name → (singular kind used in messages and policies, hook name)."""
 
@@ -246,6 +252,8 @@ class Registries:
     selectors: Registry[Any]
     gates: Registry[Any]
     writers: Registry[Any]
+    demos: Registry[Any]
+    run_specs: Registry[Any]
 
     def __init__(self) -> None:
         for attr, (singular, _) in KINDS.items():

@@ -33,6 +33,7 @@ from typing import Any
 
 from memix.errors import InputError
 from memix.evaluation.procmem import peak_rss_bytes, reset_peak_rss
+from memix.evaluation.spec_args import add_spec_arguments, resolve_spec_arguments
 
 __all__ = ["add_bench_parser", "bench_main", "measure"]
 
@@ -47,7 +48,9 @@ def add_bench_parser(subparsers: Any) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--backbone", default="toy", help="registered backbone name (default: toy)")
+    p.add_argument(
+        "--backbone", default=None, help="registered backbone name (default: --spec's, else toy)"
+    )
     p.add_argument("--config", default=None, help="backbone configuration name")
     p.add_argument("--weights", default=None, help="weights file")
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
@@ -72,6 +75,7 @@ def add_bench_parser(subparsers: Any) -> None:
     p.add_argument("--growth-policy", default="ttt3r_memix", help="policy of the memory run")
     p.add_argument("--skip-table", action="store_true", help="only the memory-vs-length run")
     p.add_argument("--json", default=None, help="also write the results to this JSON file")
+    add_spec_arguments(p)  # the spec's backbone and stream; bench chooses its own policies
     p.add_argument("--child", default=None, help=argparse.SUPPRESS)
     p.set_defaults(func=bench_main)
 
@@ -162,6 +166,8 @@ def measure(
     checkpoints: tuple[int, ...] = (),
     threads: int | None = None,
     streamer_options: dict[str, Any] | None = None,
+    backbone_options: dict[str, Any] | None = None,
+    adapter_options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Stream ``warmup + frames`` frames with ``policy``; fps and peak memory (this process)."""
     import torch
@@ -176,6 +182,8 @@ def measure(
         device=device,
         threads=threads,
         streamer_options=streamer_options,
+        backbone_options=backbone_options,
+        adapter_options=adapter_options,
     )
     cuda = device.startswith("cuda")
     run.reset()
@@ -230,6 +238,8 @@ def _child(
         "checkpoints": list(checkpoints),
         "threads": args.threads,
         "streamer_options": parse_options(args.streamer_opt),
+        "backbone_options": args.backbone_options,
+        "adapter_options": args.adapter_options,
     }
     cmd = [sys.executable, "-m", "memix.cli", "bench", "--child", json.dumps(spec)]
     env = dict(os.environ)
@@ -264,6 +274,7 @@ def bench_main(args: argparse.Namespace) -> int:
         res = measure(spec.pop("backbone"), spec.pop("policy"), **spec)
         print(json.dumps(res))
         return 0
+    resolve_spec_arguments(args, default_backbone="toy")
     _check_args(args)
     results: dict[str, Any] = {
         "backbone": args.backbone,

@@ -25,6 +25,7 @@ from memix.evaluation.jobs import (
     safe_name,
     weights_fingerprint,
 )
+from memix.evaluation.spec_args import add_spec_arguments, resolve_spec_arguments
 
 __all__ = ["add_eval_parser", "eval_main", "run_eval"]
 
@@ -79,21 +80,24 @@ def add_eval_parser(subparsers: Any) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("task", choices=[*TASKS, "all"], help="which protocol(s) to score")
-    p.add_argument("--backbone", default="toy", help="registered backbone name (default: toy)")
+    p.add_argument(
+        "--backbone", default=None, help="registered backbone name (default: --spec's, else toy)"
+    )
     p.add_argument("--config", default=None, help="backbone configuration name")
     p.add_argument("--weights", default=None, help="weights file for the backbone")
     p.add_argument(
         "--policy",
         action="append",
-        required=True,
-        help="preset name or YAML file (repeat for more; each once)",
+        default=None,
+        help="preset name or YAML file (repeat for more; each once; default: --spec's)",
     )
     p.add_argument(
         "--stream",
         action="append",
-        required=True,
-        help="stream .mcap file (repeat for more; each once)",
+        default=None,
+        help="stream .mcap file (repeat for more; each once; default: --spec's)",
     )
+    add_spec_arguments(p)
     p.add_argument("--frames", type=_frames, default=(100,), help="horizons N, e.g. 100,300,500")
     p.add_argument("--stride", type=int, default=1, help="use every k-th frame (default 1)")
     p.add_argument("--out", required=True, help="output folder (jobs/, report, plots)")
@@ -182,6 +186,8 @@ def run_eval(
     device: str = "cpu",
     threads: int | None = 1,
     streamer_options: dict[str, Any] | None = None,
+    backbone_options: dict[str, Any] | None = None,
+    adapter_options: dict[str, Any] | None = None,
     log: Any = None,
 ) -> dict[str, Any]:
     """Python entry point of ``memix eval`` (see module docstring); returns the table."""
@@ -222,7 +228,8 @@ def run_eval(
             )
     labels = _policy_labels(policies)
     policy_fps = [policy_fingerprint(memix.load_policy(p)) for p in policies]
-    _check_backbone(backbone, policies, config, weights, device, threads, streamer_options)
+    build = {"backbone_options": backbone_options, "adapter_options": adapter_options}
+    _check_backbone(backbone, policies, config, weights, device, threads, streamer_options, build)
     check_out_dir(out)
     stream_labels = _unique([safe_name(s) for s in streams], "stream")
     settings = EvalSettings(
@@ -234,6 +241,8 @@ def run_eval(
         score,
         dict(streamer_options or {}),
         weights_content=weights_fingerprint(weights),
+        backbone_options=dict(backbone_options or {}),
+        adapter_options=dict(adapter_options or {}),
     )
     store = JobStore(out, settings)
     store.bind()
@@ -285,6 +294,7 @@ def _check_backbone(
     device: str,
     threads: int | None,
     streamer_options: dict[str, Any] | None,
+    build: dict[str, Any] | None = None,
 ) -> None:
     """Build the backbone once and attach every policy, before ``--out`` is bound to these
     settings: a bad --backbone, --config, --weights, --streamer-opt or --threads (or a policy
@@ -301,6 +311,7 @@ def _check_backbone(
         device=device,
         threads=threads,
         streamer_options=streamer_options,
+        **(build or {}),
     )
     probe.close()
     for p in policies[1:]:
@@ -350,6 +361,10 @@ def _policy_labels(policies: list[str]) -> list[str]:
 def eval_main(args: argparse.Namespace) -> int:
     from memix.evaluation.runner import parse_options
 
+    resolve_spec_arguments(args, default_backbone="toy", policy_list=True, stream_list=True)
+    for flag in ("policy", "stream"):
+        if not getattr(args, flag):
+            raise InputError(f"--{flag} is required (or give --spec SPEC with a {flag})")
     tasks = TASKS if args.task == "all" else (args.task,)
     scoring = {
         "depth_align": args.depth_align,
@@ -379,5 +394,7 @@ def eval_main(args: argparse.Namespace) -> int:
         device=args.device,
         threads=args.threads,
         streamer_options=parse_options(args.streamer_opt),
+        backbone_options=args.backbone_options,
+        adapter_options=args.adapter_options,
     )
     return 0 if table else 1

@@ -55,9 +55,13 @@ class EvalSettings:
     weights_content: str | None = None
     """:func:`file_fingerprint` of the weights file (None without one): a retrained file at the
     same path is other settings, so its folder's old results are never reused."""
+    backbone_options: dict[str, Any] = field(default_factory=dict)
+    """Keyword arguments of the backbone's ``build`` (``--backbone-option``, a spec's)."""
+    adapter_options: dict[str, Any] = field(default_factory=dict)
+    """Keyword arguments of the hook-file class (``--backbone-option adapter.KEY=…``)."""
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        out = {
             "backbone": self.backbone,
             "config": self.config,
             "weights": self.weights,
@@ -67,6 +71,12 @@ class EvalSettings:
             "scoring": dict(self.scoring),
             "streamer_options": dict(self.streamer_options),
         }
+        # only when set, so evaluations without options keep their fingerprints (and resume)
+        if self.backbone_options:
+            out["backbone_options"] = dict(self.backbone_options)
+        if self.adapter_options:
+            out["adapter_options"] = dict(self.adapter_options)
+        return out
 
     def fingerprint(self) -> str:
         return json_fingerprint(self.to_dict())

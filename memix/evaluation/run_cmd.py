@@ -44,6 +44,7 @@ from memix.evaluation.runner import (
     check_stride_frames,
     random_weights_note,
 )
+from memix.evaluation.spec_args import add_spec_arguments, resolve_spec_arguments
 from memix.output_paths import check_given
 
 __all__ = ["add_run_parser", "run_main", "run_stream"]
@@ -56,11 +57,14 @@ def add_run_parser(subparsers: Any) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--backbone", required=True, help="registered backbone name (toy, cut3r, …)")
+    p.add_argument(
+        "--backbone", default=None, help="registered backbone name (toy, cut3r, …; or --spec)"
+    )
     p.add_argument("--config", default=None, help="backbone configuration name")
     p.add_argument("--weights", default=None, help="weights file")
-    p.add_argument("--policy", required=True, help="preset name or policy YAML file")
-    p.add_argument("--stream", required=True, help="input stream .mcap")
+    p.add_argument("--policy", default=None, help="preset name or policy YAML file (or --spec)")
+    p.add_argument("--stream", default=None, help="input stream .mcap (or --spec)")
+    add_spec_arguments(p)
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--frames", type=int, default=None, help="process at most N frames")
     p.add_argument("--stride", type=int, default=1, help="use every k-th frame")
@@ -129,6 +133,8 @@ def run_stream(
     device: str = "cpu",
     threads: int | None = None,
     streamer_options: dict[str, Any] | None = None,
+    backbone_options: dict[str, Any] | None = None,
+    adapter_options: dict[str, Any] | None = None,
     points_per_frame: int = 2000,
     max_points: int = 1_000_000,
     conf_quantile: float = 0.2,
@@ -174,6 +180,8 @@ def run_stream(
         device=device,
         threads=threads,
         streamer_options=streamer_options,
+        backbone_options=backbone_options,
+        adapter_options=adapter_options,
     )
     try:
         total = stream_length(stream, stride=stride, max_frames=frames)
@@ -202,6 +210,11 @@ def run_stream(
             "points_per_frame": points_per_frame,
             "conf_quantile": conf_quantile,
         }
+        # only when set, so runs without options keep their fingerprints (and resume)
+        if backbone_options:
+            settings["backbone_options"] = dict(backbone_options)
+        if adapter_options:
+            settings["adapter_options"] = dict(adapter_options)
         fp = json_fingerprint(settings)
         done_path = out / "run.json"
         if resume and done_path.exists() and not (work / "progress.json").exists():
@@ -388,6 +401,10 @@ def _remove_debris(out: Path, created: bool) -> None:
 def run_main(args: argparse.Namespace) -> int:
     from memix.evaluation.runner import parse_options
 
+    resolve_spec_arguments(args, default_backbone=None)
+    for flag in ("policy", "stream"):
+        if getattr(args, flag) is None:
+            raise InputError(f"--{flag} is required (or give --spec SPEC with a {flag})")
     summary = run_stream(
         backbone=args.backbone,
         policy=args.policy,
@@ -403,6 +420,8 @@ def run_main(args: argparse.Namespace) -> int:
         device=args.device,
         threads=args.threads,
         streamer_options=parse_options(args.streamer_opt),
+        backbone_options=args.backbone_options,
+        adapter_options=args.adapter_options,
         points_per_frame=args.points_per_frame,
         max_points=args.max_points,
         conf_quantile=args.conf_quantile,

@@ -170,6 +170,10 @@ class PolicyRun:
             busy CPU run far faster with 1 thread.
         streamer_options: keyword arguments for the adapter's ``streamer(model, **options)``
             (e.g. CUT3R's ``crop=False``, the official video-depth preprocessing).
+        backbone_options: keyword arguments for the adapter's ``build`` (a run spec's
+            ``backbone.options``, e.g. CUT3R's ``state_write_rule``).
+        adapter_options: keyword arguments of the hook-file class (a run spec's
+            ``backbone.adapter``, e.g. CUT3R's ``reset_starts_stream``).
     """
 
     def __init__(
@@ -182,6 +186,8 @@ class PolicyRun:
         device: str = "cpu",
         threads: int | None = None,
         streamer_options: dict[str, Any] | None = None,
+        backbone_options: dict[str, Any] | None = None,
+        adapter_options: dict[str, Any] | None = None,
     ) -> None:
         import memix
 
@@ -196,12 +202,32 @@ class PolicyRun:
         self.policy_spec = policy
         self.policy = memix.load_policy(policy)
         self.label = policy_label(self.policy, policy)
-        adapter_cls = memix.get_registries().backbones.get(backbone)
-        self.adapter = adapter_cls() if isinstance(adapter_cls, type) else adapter_cls
-        build_kw: dict[str, Any] = {}
+        from memix.run_spec import BackboneSpec, RunSpec
+
+        spec = RunSpec(
+            backbone=BackboneSpec(
+                name=backbone,
+                config=config,
+                weights=weights,
+                options=dict(backbone_options or {}),
+                adapter=dict(adapter_options or {}),
+            )
+        )
+        try:
+            self.adapter = spec.make_adapter()
+        except TypeError as exc:
+            raise InputError(f"backbone.adapter {spec.backbone.adapter}: {exc}") from exc
+        build_kw: dict[str, Any] = dict(spec.backbone.options)
         if device != "cpu":
             build_kw["device"] = device
-        self.model = self.adapter.build(config, weights, **build_kw)
+        try:
+            self.model = self.adapter.build(config, weights, **build_kw)
+        except TypeError as exc:  # an option the backbone's build() does not take
+            raise InputError(
+                f"backbone {backbone!r} refused the build options "
+                f"{sorted(spec.backbone.options)} (--backbone-option / a run spec's "
+                f"backbone.options): {exc}"
+            ) from exc
         self.model.eval()
         self.handle = memix.attach(self.model, self.policy, adapter=self.adapter)
         options = dict(streamer_options or {})
@@ -215,6 +241,21 @@ class PolicyRun:
             raise InputError(
                 f"--streamer-opt {given}: backbone {backbone!r} refused it: {exc}"
             ) from exc
+
+    @classmethod
+    def from_spec(cls, spec: Any, **kwargs: Any) -> PolicyRun:
+        """A run of a :class:`memix.run_spec.RunSpec` (its backbone and policy; the stream is
+        the caller's). ``kwargs``: ``device``, ``threads``, ``streamer_options``."""
+        b = spec.backbone
+        return cls(
+            b.name,
+            spec.policy_source(),
+            config=b.config,
+            weights=b.weights,
+            backbone_options=dict(b.options),
+            adapter_options=dict(b.adapter),
+            **kwargs,
+        )
 
     @property
     def session(self) -> Any:

@@ -48,6 +48,8 @@ def run_task(task: Task, frames: tuple[int, ...] | None = None) -> list[dict[str
         device=task.extra.get("device", "cpu"),
         threads=task.extra.get("threads"),
         streamer_options=s.streamer_options,
+        backbone_options=s.backbone_options,
+        adapter_options=s.adapter_options,
     )
     try:
         run.reset()

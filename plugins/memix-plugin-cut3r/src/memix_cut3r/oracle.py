@@ -3,9 +3,10 @@
 A fixture holds a tiny ``ARCroco3DStereo`` configuration, seeded random weights (rebuilt
 with the fixture root's ``make_weights.py``), the views fed to the official code, every
 output of every frame and the recurrent state around every frame; see the fixture
-README. :func:`run_fixture` replays the views through :class:`Cut3rModel` (with a memix
-policy attached when the fixture's policy is not plain ``cut3r``) and :func:`compare`
-applies the README's tolerance.
+README. :func:`run_fixture` replays the views through :class:`Cut3rModel` as the fixture's run
+spec says (:func:`fixture_run_spec`: the shipped spec of the official code path that made it
+sets the numerics options, the hook-file options and the policy) and :func:`compare` applies
+the README's tolerance.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from memix.errors import InputError
 
 from . import oracle_weights
 from .model import Cut3rConfig, Cut3rModel
@@ -35,30 +37,75 @@ OUTPUT_KEYS = (
 )
 
 
-def tree_behaviour(fx: Fixture) -> tuple[str, bool, str]:
-    """How our model and adapter must behave to reproduce the code path that made ``fx``.
+def fixture_spec_name(fx: Fixture) -> str:
+    """The shipped run spec (:mod:`memix_cut3r.specs`) whose numerics made ``fx``.
 
-    Returns ``(pose_query_after_reset, reset_starts_stream, state_write_rule)``:
+    Chosen from the official tree that ran the fixture, its entry point and its policy:
 
-    * CUT3R (any path) and MeMix: the retriever answers after a reset; resets do not restart
-      the policy (MeMix ignores them in its gates); state written where ``img_mask & update``.
-    * TTT3R: its streaming path (``forward_recurrent_lighter``) uses the pose token and a full
-      write on the frame after a reset; its batched ``_forward_impl`` treats only frame 0 so.
-    * TTSA3R: the retriever after a reset; its streaming ``forward_recurrent`` restarts the
-      gate after a reset (``_forward_impl`` only at frame 0); its state gate is not multiplied
-      by ``img_mask & update`` after the first frame.
+    * CUT3R (any path): ``official_cut3r``.
+    * TTT3R: its streaming path (``forward_recurrent_lighter``) ``official_ttt3r``, its
+      batched ``_forward_impl`` ``official_ttt3r_batched``.
+    * TTSA3R: streaming ``forward_recurrent`` ``official_ttsa3r``, else
+      ``official_ttsa3r_batched``.
+    * MeMix: ``official_memix`` (policy ``cut3r_memix``) or ``official_memix_ttt3r``
+      (``ttt3r_memix``).
+
+    Raises:
+        FixtureSpecError: no shipped spec reproduces the fixture's tree and policy.
     """
     tree = fx.tree_kind
     method = str(fx.config.get("entry_point", {}).get("model_method", ""))
-    streaming = "forward_recurrent" in method
+    policy = str(fx.config.get("policy", "cut3r"))
     if tree == "ttt3r":
-        lighter = "lighter" in method
-        return ("pose_token" if lighter else "retriever", lighter, "masked")
-    if tree == "ttsa3r":
-        return ("retriever", streaming, "ttsa3r")
-    if tree == "memix":
-        return ("retriever", False, "masked")
-    return ("retriever", True, "masked")
+        name = "official_ttt3r" if "lighter" in method else "official_ttt3r_batched"
+    elif tree == "ttsa3r":
+        streaming = "forward_recurrent" in method
+        name = "official_ttsa3r" if streaming else "official_ttsa3r_batched"
+    elif tree == "memix":
+        name = "official_memix_ttt3r" if policy.startswith("ttt3r") else "official_memix"
+    elif tree == "cut3r":
+        name = "official_cut3r"
+    else:
+        raise FixtureSpecError(
+            f"{fx.path}: official tree {tree!r} has no shipped run spec "
+            "(known trees: cut3r, ttt3r, ttsa3r, memix)"
+        )
+    return name
+
+
+class FixtureSpecError(InputError):
+    """A fixture whose official code path no shipped run spec reproduces."""
+
+
+def fixture_run_spec(fx: Fixture) -> Any:
+    """The :class:`memix.run_spec.RunSpec` the fixture is replayed from (numerics, hook-file
+    options and policy come from it alone; the fixture adds its tiny model configuration,
+    its weights and the policy's k / patch overrides for its state size).
+
+    Raises:
+        FixtureSpecError: no spec fits, or the spec's policy or encoder RoPE dtype disagrees
+            with what the fixture says ran.
+    """
+    from memix.run_spec import load_run_spec
+
+    from .specs import SPECS
+
+    name = fixture_spec_name(fx)
+    spec = load_run_spec(SPECS[name])
+    policy = str(fx.config.get("policy", "cut3r"))
+    if spec.policy != policy:
+        raise FixtureSpecError(
+            f"{fx.path}: policy {policy!r}, but run spec {name} (the {fx.tree_kind} tree's) "
+            f"runs {spec.policy!r}"
+        )
+    stated = fx.config.get("numerics", {}).get("encoder_rope_qk_dtype")
+    used = spec.backbone.options.get("encoder_rope_dtype")
+    if stated is not None and stated != used:
+        raise FixtureSpecError(
+            f"{fx.path}: numerics.encoder_rope_qk_dtype {stated!r}, but run spec {name} sets "
+            f"encoder_rope_dtype {used!r}"
+        )
+    return spec
 
 
 def default_oracle_dir() -> Path:
@@ -131,13 +178,10 @@ def _make_weights_module(root: Path):
 
 
 def fixture_model_config(fx: Fixture) -> Cut3rConfig:
-    """Our config for a fixture: its model_config plus the numerics of the tree that ran it."""
+    """Our config for a fixture: its model_config plus the build options of its run spec
+    (:func:`fixture_run_spec`)."""
     mc = dict(fx.config["model_config"])
-    dtype = fx.config.get("numerics", {}).get("encoder_rope_qk_dtype", "float16")
-    pose_after_reset, _, write_rule = tree_behaviour(fx)
-    mc["encoder_rope_dtype"] = dtype
-    mc["pose_query_after_reset"] = pose_after_reset
-    mc["state_write_rule"] = write_rule
+    mc.update(fixture_run_spec(fx).backbone.options)
     return Cut3rConfig.from_dict(mc)
 
 
@@ -312,23 +356,18 @@ def run_fixture(
             pose_query_after_reset=want.pose_query_after_reset,
             state_write_rule=want.state_write_rule,
         )
-    policy_name = fx.config.get("policy", "cut3r")
+    spec = fixture_run_spec(fx)
     if use_memix is None:
-        use_memix = policy_name != "cut3r"
+        use_memix = spec.policy != "cut3r"
     handle = None
     if use_memix:
         import memix
 
-        from .adapter import Cut3rAdapter
-
-        policy = memix.load_policy(policy_name)
+        policy = memix.load_policy(spec.policy_source())
         over = fixture_policy_overrides(fx)
         if over:
             policy = policy.override(over)
-        _, reset_starts_stream, _ = tree_behaviour(fx)
-        handle = memix.attach(
-            model, policy, adapter=Cut3rAdapter(reset_starts_stream=reset_starts_stream)
-        )
+        handle = memix.attach(model, policy, adapter=spec.make_adapter())
     captured: dict[str, torch.Tensor] = {}
     hook = model.dec_norm_state.register_forward_hook(
         lambda _m, _i, out: captured.__setitem__("state_new", out.detach().clone())

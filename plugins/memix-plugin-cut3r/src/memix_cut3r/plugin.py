@@ -1,8 +1,10 @@
 """memix plugin registration for CUT3R (entry point ``memix: cut3r``).
 
 Registers the backbone ``cut3r`` lazily (``"memix_cut3r.adapter:Cut3rAdapter"``; nothing
-heavy is imported), the ``cut3r`` demo of ``memix demo`` (the shipped tiny weights on a
-held-out synthetic stream) and the CLI commands::
+heavy is imported), the run specs reproducing the official repositories' numerics
+(``official_cut3r``, ``official_ttt3r[_batched]``, ``official_ttsa3r[_batched]``,
+``official_memix[_ttt3r]``; :mod:`memix_cut3r.specs`), the ``cut3r`` demo of ``memix demo``
+(the shipped tiny weights on a held-out synthetic stream) and the CLI commands::
 
     memix cut3r convert IN.pth OUT.safetensors   # official checkpoint → safetensors
     memix cut3r info FILE                         # configuration and tensor summary
@@ -28,6 +30,23 @@ def register_backbones(register) -> None:
 @hookimpl
 def register_demos(register) -> None:
     register("cut3r", "memix_cut3r.demo_entry:run")
+
+
+_SPECS = (
+    "official_cut3r",
+    "official_ttt3r",
+    "official_ttt3r_batched",
+    "official_ttsa3r",
+    "official_ttsa3r_batched",
+    "official_memix",
+    "official_memix_ttt3r",
+)
+
+
+@hookimpl
+def register_run_specs(register) -> None:
+    for name in _SPECS:
+        register(name, f"memix_cut3r.specs:{name.upper()}")
 
 
 @hookimpl
@@ -112,10 +131,20 @@ def _cmd_parity(args: argparse.Namespace) -> int:
     failed = 0
     for p in paths:
         fx = oracle.load_fixture(p)
+        try:
+            spec = oracle.fixture_spec_name(fx)
+            oracle.fixture_run_spec(fx)
+        except oracle.FixtureSpecError as exc:
+            print(f"FAIL  {fx.name:<32} {exc}")
+            failed += 1
+            continue
         cmp = oracle.compare(fx, oracle.run_fixture(fx))
         worst = max(cmp.worst.values(), default=0.0)
         status = "PASS" if cmp.passed else "FAIL"
-        print(f"{status}  {fx.name:<32} {cmp.statistic} worst {worst:.3g} (rtol {cmp.rtol:g})")
+        print(
+            f"{status}  {fx.name:<32} {cmp.statistic} worst {worst:.3g} (rtol {cmp.rtol:g}; "
+            f"run spec {spec})"
+        )
         for line in cmp.failures[:10]:
             print(f"      {line}")
         failed += not cmp.passed

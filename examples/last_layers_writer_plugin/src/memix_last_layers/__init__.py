@@ -1,0 +1,1 @@
+"""Example memix plugin adding the ``last_layers`` write-back mode."""
