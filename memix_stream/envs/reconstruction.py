@@ -54,6 +54,10 @@ class ReconstructionEnv(StreamReplayEnv):
         policy: a policy preset name, YAML path/text or ``UpdatePolicy``.
         config, weights: passed to the adapter's ``build`` (with ``build_options``).
         model: an already built model of that backbone (then nothing is built).
+        spec: a run spec (:mod:`memix.run_spec`: file, registered name, YAML text or
+            ``RunSpec``); when given, its backbone (name, config, weights, build and hook-file
+            options) is used and its policy unless ``policy`` is given; ``backbone``,
+            ``config``, ``weights`` and ``build_options`` must then be left out.
         action_mode: ``dict`` | ``mask`` | ``k`` | ``policy``.
         render_mode: None or ``rgb_array``.
         stream_options: for :class:`memix_stream.Stream`.
@@ -62,21 +66,54 @@ class ReconstructionEnv(StreamReplayEnv):
     def __init__(
         self,
         path: str | os.PathLike,
-        backbone: str = "toy",
-        policy: Any = "cut3r_memix",
+        backbone: str | None = None,
+        policy: Any = None,
         config: str | None = None,
         weights: str | None = None,
         action_mode: str = "dict",
         render_mode: str | None = None,
         model: Any = None,
         build_options: dict[str, Any] | None = None,
+        spec: Any = None,
         **stream_options: Any,
     ):
         if action_mode not in MODES:
             raise ValueError(f"action_mode must be one of {MODES}, got {action_mode!r}")
+        adapter_options: dict[str, Any] = {}
+        if spec is not None:
+            from memix.run_spec import load_run_spec
+
+            given = [
+                n
+                for n, v in (
+                    ("backbone", backbone),
+                    ("config", config),
+                    ("weights", weights),
+                    ("build_options", build_options),
+                )
+                if v is not None
+            ]
+            if given:
+                raise ValueError(f"give either spec or {', '.join(given)}, not both")
+            spec = load_run_spec(spec)
+            b = spec.backbone
+            backbone, config, weights = b.name, b.config, b.weights
+            build_options, adapter_options = dict(b.options), dict(b.adapter)
+            policy = spec.policy_source() if policy is None else policy
+        backbone = "toy" if backbone is None else backbone
+        policy = "cut3r_memix" if policy is None else policy
         super().__init__(path, render_mode=render_mode, **stream_options)
         try:
-            self._build(backbone, policy, config, weights, action_mode, model, build_options)
+            self._build(
+                backbone,
+                policy,
+                config,
+                weights,
+                action_mode,
+                model,
+                build_options,
+                adapter_options,
+            )
         except BaseException:  # a bad backbone, policy or mode leaves no file open and the
             handle = getattr(self, "handle", None)  # caller's model without our policy
             if handle is not None:
@@ -93,6 +130,7 @@ class ReconstructionEnv(StreamReplayEnv):
         action_mode: str,
         model: Any,
         build_options: dict[str, Any] | None,
+        adapter_options: dict[str, Any],
     ) -> None:
         import torch
 
@@ -100,7 +138,7 @@ class ReconstructionEnv(StreamReplayEnv):
         from memix.registry import get_registries
 
         self._torch = torch
-        adapter = get_registries().backbones.get(backbone)()
+        adapter = get_registries().backbones.get(backbone)(**adapter_options)
         if model is None:
             model = adapter.build(config, weights, **(build_options or {}))
         self.model = model
