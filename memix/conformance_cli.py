@@ -60,6 +60,9 @@ class _ProbeEngine:
             want = ", ".join("·" if e is None else str(e) for e in expect)
             self.problems.append(f"{what} has shape {list(shape)}, expected [{want}]")
 
+    def reset(self) -> None:
+        """Nothing per stream to forget."""
+
     def begin_frame(self, tokens: Any) -> None:
         d = self.spec.dim
         self.frames.append({"first": tokens.first_frame, "attention": 0, "layer": 0, "commit": 0})
