@@ -131,3 +131,23 @@ def test_options_merge_into_the_right_place() -> None:
         from memix.run_spec import parse_backbone_options
 
         parse_backbone_options(["novalue"])
+
+
+def test_the_reconstruction_environment_takes_the_spec(streams, tmp_path) -> None:
+    import gymnasium as gym
+
+    import memix_stream  # noqa: F401  (registers the environments)
+
+    spec = _spec(tmp_path, streams[0])
+    env = gym.make("memix/Reconstruction-v0", path=str(streams[0]), spec=str(spec))
+    try:
+        env.reset(seed=0)
+        inner = env.unwrapped
+        assert inner.session.policy.name == "ttt3r_memix"
+        from memix.testing.toy import CONFIGS
+
+        assert inner.model.config == CONFIGS["toy-tiny"]
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="give either spec or backbone"):
+        gym.make("memix/Reconstruction-v0", path=str(streams[0]), spec=str(spec), backbone="toy")
