@@ -1,8 +1,10 @@
 """The ``memix`` command line.
 
 Subcommands come from the ``register_commands`` hook: memix's own (``plugins``, ``policy``,
-``demo``) from :mod:`memix.builtins.commands`, others from installed plugins. A plugin whose
-``register_commands`` raises, or that takes a name already in use, is reported and skipped.
+``demo``) from :mod:`memix.builtins.commands`, others from installed plugins. memix's own
+plugins add their commands first, so a plugin that takes a core command's name (``run``) is
+reported and skipped, never the core command; so is a plugin whose ``register_commands``
+raises (``SystemExit`` included).
 
 Errors a user can cause (:class:`memix.errors.MemixError`: bad policy, unknown component,
 strict-mode plugin failure, ...) are printed as one message without a traceback; the exit
@@ -12,6 +14,7 @@ status is then 2.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import warnings
 from collections.abc import Sequence
@@ -59,7 +62,7 @@ class _GuardedSubparsers:
 
 def build_parser(pm: Any | None = None) -> argparse.ArgumentParser:
     """The top-level parser with every plugin's subcommands."""
-    from memix.plugins import get_plugin_manager
+    from memix.plugins import get_plugin_manager, is_interrupt
 
     pm = pm or get_plugin_manager()
     parser = argparse.ArgumentParser(
@@ -70,11 +73,14 @@ def build_parser(pm: Any | None = None) -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"memix {memix.__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     _command_origins.clear()
-    for impl in pm.hook.register_commands.get_hookimpls():
+    # memix's own commands first: a plugin adding `run` meets it taken and fails, not the core
+    for impl in pm.core_first(pm.hook.register_commands.get_hookimpls()):
         guarded = _GuardedSubparsers(subparsers, impl.plugin_name)
         try:
             impl.function(**({"subparsers": guarded} if "subparsers" in impl.argnames else {}))
-        except Exception as exc:
+        except BaseException as exc:  # sys.exit() in a plugin's hook must not end memix
+            if is_interrupt(exc):
+                raise
             pm.record_failure(impl.plugin_name, "hook register_commands", exc)
     return parser
 
@@ -82,7 +88,7 @@ def build_parser(pm: Any | None = None) -> argparse.ArgumentParser:
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
     from memix.plugins import MemixPluginWarning
 
-    if issubclass(category, MemixPluginWarning):
+    if issubclass(category, MemixPluginWarning) or category.__name__ == "StreamWarning":
         text = str(message).removeprefix("memix: ")
         print(f"memix: warning: {text}", file=sys.stderr)
     else:
@@ -103,13 +109,33 @@ def main(argv: Sequence[str] | None = None) -> int:
             if func is None:
                 parser.print_help()
                 return 0
-            return int(func(args) or 0)
+            status = int(func(args) or 0)
+            sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit
+            return status
         except MemixError as exc:
             print(f"memix: error: {exc}", file=sys.stderr)
             return EXIT_USAGE
         except KeyboardInterrupt:
             print("memix: interrupted", file=sys.stderr)
             return 130
+        except BrokenPipeError:
+            return _broken_pipe()
+
+
+EXIT_BROKEN_PIPE = 141
+"""128 + SIGPIPE: what a Unix tool killed by a closed pipe (``memix … | head``) exits with."""
+
+
+def _broken_pipe() -> int:
+    """The reader of stdout went away: stop quietly, as Unix tools do. stdout is pointed at
+    /dev/null so the interpreter's final flush does not fail a second time."""
+    import os
+
+    with contextlib.suppress(OSError, ValueError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    return EXIT_BROKEN_PIPE
 
 
 if __name__ == "__main__":  # pragma: no cover

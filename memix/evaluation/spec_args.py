@@ -18,7 +18,10 @@ __all__ = ["add_spec_arguments", "resolve_spec_arguments"]
 
 
 def add_spec_arguments(p: argparse.ArgumentParser) -> None:
-    """Add ``--spec`` and ``--backbone-option`` to a command's parser."""
+    """Add ``--spec`` and ``--backbone-option`` to a command's parser (after
+    :func:`~memix.evaluation.runner.add_backbone_arguments`: ``--backbone`` then defaults to
+    the spec's, else :data:`~memix.evaluation.runner.DEFAULT_BACKBONE`)."""
+    p.set_defaults(backbone=None)
     p.add_argument(
         "--spec",
         default=None,
@@ -40,7 +43,7 @@ def add_spec_arguments(p: argparse.ArgumentParser) -> None:
 def resolve_spec_arguments(
     args: argparse.Namespace,
     *,
-    default_backbone: str | None,
+    default_backbone: str | None = None,
     policy_list: bool = False,
     stream_list: bool = False,
 ) -> None:
@@ -54,9 +57,10 @@ def resolve_spec_arguments(
         InputError: ``--backbone-option`` not KEY=VALUE, or no backbone at all.
         RunSpecError: the spec (or the options merged into it) does not validate.
     """
-    from memix.evaluation.runner import parse_options
+    from memix.evaluation.runner import DEFAULT_BACKBONE, parse_options
     from memix.run_spec import BackboneSpec, RunSpec, load_run_spec
 
+    default_backbone = default_backbone or DEFAULT_BACKBONE
     options = parse_options(getattr(args, "backbone_option", None), flag="--backbone-option")
     spec = load_run_spec(args.spec) if getattr(args, "spec", None) else None
     if spec is None:

@@ -112,12 +112,6 @@ def test_eval_and_bench_take_the_spec(streams, tmp_path, capsys) -> None:
     assert rc == 2 and "build options ['colour']" in err, err
 
 
-def test_run_without_backbone_or_spec_is_refused(streams, tmp_path, capsys) -> None:
-    argv = ["run", "--policy", "cut3r", "--stream", str(streams[0]), "--out", str(tmp_path / "o")]
-    rc, err = _cli(capsys, argv)
-    assert rc == 2 and "--backbone is required (or give --spec SPEC)" in err
-
-
 def test_options_merge_into_the_right_place() -> None:
     spec = load_run_spec("official_memix")
     merged = spec.with_backbone_options(

@@ -20,7 +20,14 @@ import torch
 
 from .errors import CheckpointError, existing_file, non_finite_tensors, not_safetensors
 from .model.config import NAMED_CONFIGS, Cut3rConfig
-from .safetensors_io import check_state_dict, float32_state, load_safetensors, mmap_safetensors
+from .safetensors_io import (
+    check_state_dict,
+    dtype_kind_problems,
+    float32_state,
+    load_safetensors,
+    mmap_safetensors,
+    weight_problems,
+)
 
 __all__ = [
     "CheckpointError",
@@ -213,13 +220,18 @@ def config_name_of(cfg: Cut3rConfig) -> str | None:
 
 
 # ---------------------------------------------------------------- checks
-def expected_manifest(cfg: Cut3rConfig) -> dict[str, tuple[int, ...]]:
-    """Names and shapes of the state dict of ``cfg`` (built on the meta device)."""
+def expected_state(cfg: Cut3rConfig) -> dict[str, torch.Tensor]:
+    """The state dict of a model of ``cfg`` on the meta device (names, shapes, dtypes)."""
     from .model import Cut3rModel
 
     with torch.device("meta"):
         m = Cut3rModel(cfg)
-    return {k: tuple(v.shape) for k, v in m.state_dict().items()}
+    return m.state_dict()
+
+
+def expected_manifest(cfg: Cut3rConfig) -> dict[str, tuple[int, ...]]:
+    """Names and shapes of the state dict of ``cfg`` (built on the meta device)."""
+    return {k: tuple(v.shape) for k, v in expected_state(cfg).items()}
 
 
 # ---------------------------------------------------------------- conversion
@@ -232,6 +244,9 @@ def convert(
     (the DPT head's ``scratch.layer_rn.*``) are stored as separate copies. The output is
     written atomically. Returns ``(config, number of tensors)``.
     """
+    from memix.atomic import atomic_path
+    from memix.errors import InputError
+    from memix.run_folder import check_replaceable_file, is_safetensors
     from safetensors.torch import save_file
 
     dst = Path(dst)
@@ -239,9 +254,19 @@ def convert(
         raise CheckpointError(f"{dst}: is a folder; give the output .safetensors file name")
     if not dst.parent.is_dir():
         raise CheckpointError(f"{dst}: the folder {dst.parent} does not exist")
+    try:  # never replace the source, nor a file that is not a safetensors file
+        check_replaceable_file(
+            dst, "OUT", is_kind=is_safetensors, kind="a safetensors file", inputs={"IN": src}
+        )
+    except InputError as exc:
+        raise CheckpointError(str(exc)) from None
     sd, args = read_official(src)
     cfg = infer_config(sd, args, config)
-    check_state_dict(sd, expected_manifest(cfg), str(src))
+    model_sd = expected_state(cfg)
+    check_state_dict(sd, {k: tuple(v.shape) for k, v in model_sd.items()}, str(src))
+    kinds = dtype_kind_problems(sd, model_sd)  # what loading would refuse: never write it
+    if kinds:
+        raise CheckpointError(f"{src}: " + kinds[0])
     flat: dict[str, torch.Tensor] = {}
     seen: set[int] = set()
     for k, v in sd.items():
@@ -258,15 +283,11 @@ def convert(
     _, problems = float32_state(flat)  # what loading would refuse: NaN / inf, float32 overflow
     if problems:
         raise CheckpointError(f"{src}: " + "; ".join(problems))
-    tmp = dst.with_name(f".{dst.name}.tmp")
-    try:
-        save_file(flat, str(tmp), metadata=meta)
-        os.replace(tmp, dst)
-    except BaseException as e:
-        tmp.unlink(missing_ok=True)
-        if isinstance(e, Exception):
-            raise CheckpointError(f"{dst}: cannot write: {e}") from e
-        raise
+    try:  # temp file + os.replace, with the usual file mode (memix.atomic)
+        with atomic_path(dst) as tmp:
+            save_file(flat, str(tmp), metadata=meta)
+    except Exception as e:
+        raise CheckpointError(f"{dst}: cannot write: {e}") from e
     return cfg, len(flat)
 
 
@@ -322,16 +343,8 @@ def info(path: str | os.PathLike) -> dict[str, Any]:
         fmt = "official CUT3R checkpoint (pickle, read with weights_only=True)"
     shapes = {k: tuple(v.shape) for k, v in sd.items()}
     dtypes = sorted({str(v.dtype) for v in sd.values()})
-    problems: list[str] = []
-    try:
-        check_state_dict(
-            {k: torch.empty(s, device="meta") for k, s in shapes.items()},
-            expected_manifest(cfg),
-            str(path),
-        )
-    except CheckpointError as e:
-        problems = str(e).splitlines()[1:]
-    problems += float32_state(sd)[1]  # values loading would refuse (reads every tensor once)
+    # the checks loading runs (reads every tensor once for its values)
+    problems = weight_problems(sd, expected_state(cfg), str(path))
     n_el = 0
     for s in shapes.values():
         k = 1
