@@ -47,7 +47,7 @@ class _ProbeEngine:
     """An UpdateEngine that asks for every seam, records calls and changes nothing."""
 
     needs_attention = True
-    writer = "per_layer"
+    needs_layers = True
 
     def __init__(self, spec: Any) -> None:
         self.spec = spec
@@ -61,6 +61,9 @@ class _ProbeEngine:
         ):
             want = ", ".join("·" if e is None else str(e) for e in expect)
             self.problems.append(f"{what} has shape {list(shape)}, expected [{want}]")
+
+    def reset(self) -> None:
+        """Nothing per stream to forget."""
 
     def begin_frame(self, tokens: Any) -> None:
         d = self.spec.dim

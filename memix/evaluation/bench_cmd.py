@@ -39,6 +39,7 @@ from typing import Any
 from memix.cli_text import plain_doc
 from memix.errors import InputError
 from memix.evaluation.procmem import peak_rss_bytes, reset_peak_rss
+from memix.evaluation.spec_args import add_spec_arguments, resolve_spec_arguments
 
 __all__ = ["add_bench_parser", "bench_main", "measure"]
 
@@ -97,6 +98,7 @@ def add_bench_parser(subparsers: Any) -> None:
     p.add_argument("--growth-policy", default="ttt3r_memix", help="policy of the memory run")
     p.add_argument("--skip-table", action="store_true", help="only the memory-vs-length run")
     p.add_argument("--json", default=None, help="also write the results to this JSON file")
+    add_spec_arguments(p)  # the spec's backbone and stream; bench chooses its own policies
     p.add_argument(
         "--no-progress",
         action="store_true",
@@ -187,6 +189,8 @@ def measure(
     checkpoints: tuple[int, ...] = (),
     threads: int | None = None,
     streamer_options: dict[str, Any] | None = None,
+    backbone_options: dict[str, Any] | None = None,
+    adapter_options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Stream ``warmup + frames`` frames with ``policy``; fps and peak memory (this process)."""
     import torch
@@ -201,6 +205,8 @@ def measure(
         device=device,
         threads=threads,
         streamer_options=streamer_options,
+        backbone_options=backbone_options,
+        adapter_options=adapter_options,
     )
     cuda = device.startswith("cuda")
     run.reset()
@@ -255,6 +261,8 @@ def _child(
         "checkpoints": list(checkpoints),
         "threads": args.threads,
         "streamer_options": parse_options(args.streamer_opt),
+        "backbone_options": args.backbone_options,
+        "adapter_options": args.adapter_options,
     }
     cmd = [sys.executable, "-m", "memix.cli", "bench", "--child", json.dumps(spec)]
     env = dict(os.environ)
@@ -300,6 +308,7 @@ def bench_main(args: argparse.Namespace) -> int:
         res = measure(spec.pop("backbone"), spec.pop("policy"), **spec)
         print(json.dumps(res))
         return 0
+    resolve_spec_arguments(args)
     from memix.evaluation.runner import resolve_backbone_weights
 
     _check_args(args)

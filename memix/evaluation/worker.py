@@ -55,6 +55,8 @@ def run_task(
         device=task.extra.get("device", "cpu"),
         threads=task.extra.get("threads"),
         streamer_options=s.streamer_options,
+        backbone_options=s.backbone_options,
+        adapter_options=s.adapter_options,
     )
     try:
         run.reset()
