@@ -98,3 +98,22 @@ def test_info_reports_damage(tmp_path, capsys):
     d = json.loads(capsys.readouterr().out)
     assert d["indexed_from"] == "scan" and "truncated" in d["damage"]["reason"]
     assert 0 < d["stream"]["frames"] < 20
+
+
+def test_stream_writers_missing_scipy_name_the_convert_extra(tmp_path, monkeypatch, capsys):
+    from memix.cli import main
+
+    monkeypatch.setitem(sys.modules, "scipy", None)  # `import scipy` now fails
+    src = tmp_path / "src"
+    src.mkdir()
+    cases = [
+        (["stream", "synth", str(tmp_path / "s.mcap"), "--frames", "2"], "memix stream synth"),
+        (["stream", "convert", "tum", str(src), str(tmp_path / "t.mcap")], "memix stream convert"),
+    ]
+    for argv, command in cases:
+        assert main(argv) == 2, argv
+        assert capsys.readouterr().err == (
+            f"memix: error: {command} needs the 'convert' extra (scipy is not installed): "
+            "pip install 'memix[convert]'\n"
+        )
+    assert not list(tmp_path.glob("*.mcap"))
