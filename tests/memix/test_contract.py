@@ -35,8 +35,11 @@ def test_every_built_in_component_conforms() -> None:
 
 def test_the_session_implements_the_engine_protocol() -> None:
     session = UpdateSession(load_policy("ttt3r_memix_per_layer"), SPEC)
-    for name in inspect.get_annotations(protocols.UpdateEngine):
-        assert isinstance(getattr(session, name), bool), name
+    for name, annotation in inspect.get_annotations(protocols.UpdateEngine).items():
+        if annotation == "bool":
+            assert isinstance(getattr(session, name), bool), name
+        else:  # the v2 Literal member
+            assert getattr(session, name) in ("all", "selected"), name
     for name, fn in vars(protocols.UpdateEngine).items():
         if inspect.isfunction(fn) and not name.startswith("_"):
             assert callable(getattr(session, name)), name
