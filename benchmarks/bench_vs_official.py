@@ -105,9 +105,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench_vs_official: {e}", file=sys.stderr)
         return 2
     variant = args.variant or kind
-    if variant != "cut3r" and variant != kind:
+    if variant != kind and not (variant == "cut3r" and kind == "ttt3r"):
         print(
-            f"bench_vs_official: --variant {variant} needs a {variant} tree, {args.tree} is {kind}",
+            f"bench_vs_official: --variant {variant} needs a {variant} tree "
+            f"(a ttt3r tree also runs cut3r); {args.tree} is a {kind} tree",
             file=sys.stderr,
         )
         return 2

@@ -149,6 +149,9 @@ def main(argv: list[str] | None = None) -> int:
     official = official_tree.import_official(args.tree)
     kind = official_tree.tree_kind(args.tree)
     variant = args.variant or kind
+    if variant != kind and not (variant == "cut3r" and kind == "ttt3r"):
+        print(f"profile_cut3r: --variant {variant} needs a {variant} tree", file=sys.stderr)
+        return 2
     config, size = CONFIGS.get(args.config, (args.config, None))
     h, w = _parse_size(args.size) if args.size else (size or (224, 224))
     opts = VARIANTS[variant]
