@@ -47,7 +47,10 @@ def test_bit_identical_to_the_per_half_formula(shape, dtype):
     assert torch.equal(rope(t, pos, dtype), ref)  # second call: from the cache
     # a strided q view, as the fused qkv projection gives it
     qkv = torch.randn(B, N, 3, H, d, generator=g).transpose(1, 3)
-    assert torch.equal(rope(qkv[:, :, 0], pos, dtype), _reference(rope, qkv[:, :, 0], pos, dtype))
+    out = rope(qkv[:, :, 0], pos, dtype)
+    assert torch.equal(out, _reference(rope, qkv[:, :, 0], pos, dtype))
+    # contiguous as the formula's result: a later q·k matmul then sums in the same order
+    assert out.is_contiguous()
 
 
 def test_changed_positions_of_the_same_shape_are_not_answered_from_the_cache():

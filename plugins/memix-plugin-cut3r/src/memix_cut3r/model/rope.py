@@ -103,11 +103,12 @@ class RoPE2D(nn.Module):
     ) -> torch.Tensor:
         """Rotate ``tokens`` [B, H, N, d_h] by ``positions`` [B, N, 2] (row, col), int64.
 
-        Returns a tensor of the input dtype.
+        Returns a contiguous tensor of the input dtype.
         """
         if tokens.shape[-1] % 4:
             raise ValueError(f"RoPE2D needs a head width divisible by 4, got {tokens.shape[-1]}")
         in_dtype = tokens.dtype
-        t = tokens.to(dtype)
+        # contiguous like the per-half formula's result, so later matmuls sum in the same order
+        t = tokens.to(dtype).contiguous()
         cos, ssin = self.tables(positions, t.shape[-1], dtype)
         return (t * cos + self._swap_quarters(t) * ssin).to(in_dtype)
