@@ -85,8 +85,10 @@ class PartTimer:
             part = _part_of(name)
             if part is None:
                 continue
-            self._handles.append(mod.register_forward_pre_hook(self._pre))
-            self._handles.append(mod.register_forward_hook(self._post(part)))
+            # a ModuleList is never called itself: hook its blocks
+            for m in mod if isinstance(mod, torch.nn.ModuleList) else (mod,):
+                self._handles.append(m.register_forward_pre_hook(self._pre))
+                self._handles.append(m.register_forward_hook(self._post(part)))
         # the pose retriever is used through methods, not forward: time its blocks
         pr = model.pose_retriever
         for mod in (*pr.read_blocks, *pr.write_blocks, pr.proj_q):
