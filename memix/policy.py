@@ -33,11 +33,13 @@ from memix._policy_sources import (
     refuse_path,
 )
 from memix._policy_yaml import PolicyIssue
+from memix.contract import check_component
 from memix.errors import MemixError, PolicyError
 from memix.registry import Registries, get_registries
 
 if TYPE_CHECKING:
     from memix.adapter import StateSpec
+    from memix.protocols import Gate, Partition, Score, Selector, Writer
 
 __all__ = [
     "ComponentRef",
@@ -154,6 +156,13 @@ class UpdatePolicy(BaseModel):
     seed: int = Field(default=0, ge=0, le=2**64 - 1)
     """Seed of the generator given to selectors (``random_k``); reseeded on reset. 0 ≤ seed <
     2^64 (what ``torch.Generator.manual_seed`` accepts)."""
+    slots: dict[str, Literal["dense", "frozen", "with_state"]] = Field(default_factory=dict)
+    """Adapter API v2: the write rule of each state slot beyond the token state (CUT3R:
+    ``pose_memory``); unnamed slots are ``dense`` (:mod:`memix.slots`, docs/method.md §6.1)."""
+    prefix_read: Literal["all", "selected"] = "all"
+    """``selected``: the image stream's prefix queries (CUT3R: the pose token) attend only to
+    the state tokens this policy selects from S_{t−1} (MeMix's pose sparse read,
+    docs/method.md §6.2)."""
 
     @field_validator("name", "description")
     @classmethod
@@ -176,8 +185,14 @@ class UpdatePolicy(BaseModel):
     # ---- YAML ------------------------------------------------------------------------
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain data (what :meth:`to_yaml` writes)."""
-        return self.model_dump(mode="python")
+        """Plain data (what :meth:`to_yaml` writes); ``slots`` and ``prefix_read`` only when
+        they differ from their defaults, so policies without them dump as before."""
+        data = self.model_dump(mode="python")
+        if not data["slots"]:
+            del data["slots"]
+        if data["prefix_read"] == "all":
+            del data["prefix_read"]
+        return data
 
     def to_yaml(self) -> str:
         """YAML text that :func:`load_policy` reads back into an equal policy."""
@@ -414,13 +429,19 @@ def parse_overrides(items: list[str], *, flag: str = "--set") -> dict[str, Any]:
 
 @dataclass
 class Components:
-    """The instantiated components of a policy for one :class:`StateSpec`."""
+    """The instantiated components of a policy for one :class:`StateSpec`, each implementing
+    its kind's protocol (:mod:`memix.protocols`)."""
 
-    score: Any
-    partition: Any
-    selector: Any
-    gate: Any
-    writer: Any
+    score: Score
+    partition: Partition
+    selector: Selector
+    gate: Gate
+    writer: Writer
+
+    def check(self, num_tokens: int | None = None) -> None:
+        """Raise :class:`~memix.errors.ContractError` if a component misses its protocol."""
+        for kind in ("score", "partition", "selector", "gate", "writer"):
+            check_component(kind, getattr(self, kind), num_tokens=num_tokens)
 
 
 def build_components(
@@ -433,19 +454,22 @@ def build_components(
             spec (e.g. ``grid`` on a state without a grid), naming the field.
     """
     resolved = _check_components(policy, "<policy>", None, registries)
+    regs = registries or get_registries()
     built: dict[str, Any] = {}
     for field, (cls, params) in resolved.items():
+        name = getattr(policy, field).name
         try:
-            built[field] = cls(params, spec)
+            built[field] = obj = cls(params, spec)
         except (ValueError, MemixError) as exc:
             if isinstance(exc, PolicyError):
                 raise
-            name = getattr(policy, field).name
             raise PolicyError(
                 f"<policy>: {field}: {field} {name!r} cannot be used with this backbone's "
                 f"state ({spec}): {exc}",
                 source="<policy>",
             ) from exc
+        plugin = getattr(regs, check.COMPONENT_FIELDS[field]).origin(name)
+        check_component(field, obj, name=name, plugin=plugin, num_tokens=spec.num_tokens)
     _check_anchor(policy, built)
     _check_k(policy, built)
     return Components(**built)

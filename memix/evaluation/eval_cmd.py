@@ -32,6 +32,7 @@ from memix.evaluation.jobs import (
     safe_name,
     weights_fingerprint,
 )
+from memix.evaluation.spec_args import add_spec_arguments, resolve_spec_arguments
 from memix.run_folder import RunFolder
 
 __all__ = ["add_eval_parser", "eval_main", "run_eval"]
@@ -106,15 +107,16 @@ def add_eval_parser(subparsers: Any) -> None:
     p.add_argument(
         "--policy",
         action="append",
-        required=True,
-        help="preset name or YAML file (repeat for more; each once)",
+        default=None,
+        help="preset name or YAML file (repeat for more; each once; default: --spec's)",
     )
     p.add_argument(
         "--stream",
         action="append",
-        required=True,
-        help="stream .mcap file (repeat for more; each once)",
+        default=None,
+        help="stream .mcap file (repeat for more; each once; default: --spec's)",
     )
+    add_spec_arguments(p)
     p.add_argument(
         "--frames",
         type=_frames,
@@ -207,6 +209,8 @@ def run_eval(
     device: str = "cpu",
     threads: int | None = 1,
     streamer_options: dict[str, Any] | None = None,
+    backbone_options: dict[str, Any] | None = None,
+    adapter_options: dict[str, Any] | None = None,
     log: Any = None,
     progress: bool = True,
 ) -> dict[str, Any]:
@@ -262,14 +266,15 @@ def run_eval(
     inputs["--weights"] = weights
     folder.check_inputs(inputs)
     folder.check_owned()
-    _check_backbone(backbone, policies, config, weights, device, threads, streamer_options)
+    build = {"backbone_options": backbone_options, "adapter_options": adapter_options}
+    _check_backbone(backbone, policies, config, weights, device, threads, streamer_options, build)
     check_out_dir(out)
     with folder.lock(), _write_errors_said(out):
         folder.claim(inputs)
         table = _evaluate(
             out, tasks, policies, streams, frames, labels, policy_fps, backbone, config,
             weights, stride, workers, ray_address, score, title, plots, device, threads,
-            streamer_options, say, note, progress,
+            streamer_options, say, note, progress, build,
         )  # fmt: skip
         folder.set_state("complete")
     return table
@@ -314,6 +319,7 @@ def _evaluate(
     say: Any,
     note: str | None,
     progress: bool,
+    build: dict[str, Any],
 ) -> dict[str, Any]:
     """The jobs, report and plots of :func:`run_eval`, run while ``--out`` is locked."""
     from memix.evaluation.report import write_report
@@ -329,6 +335,8 @@ def _evaluate(
         score,
         dict(streamer_options or {}),
         weights_content=weights_fingerprint(weights),
+        backbone_options=dict(build["backbone_options"] or {}),
+        adapter_options=dict(build["adapter_options"] or {}),
     )
     store = JobStore(out, settings)
     store.bind()
@@ -380,6 +388,7 @@ def _check_backbone(
     device: str,
     threads: int | None,
     streamer_options: dict[str, Any] | None,
+    build: dict[str, Any] | None = None,
 ) -> None:
     """Build the backbone once and attach every policy, before ``--out`` is bound to these
     settings: a bad --backbone, --config, --weights, --streamer-opt or --threads (or a policy
@@ -396,6 +405,7 @@ def _check_backbone(
         device=device,
         threads=threads,
         streamer_options=streamer_options,
+        **(build or {}),
     )
     probe.close()
     for p in policies[1:]:
@@ -448,6 +458,10 @@ def eval_main(args: argparse.Namespace) -> int:
     require("eval", "memix eval")
     from memix.evaluation.runner import parse_options
 
+    resolve_spec_arguments(args, policy_list=True, stream_list=True)
+    for flag in ("policy", "stream"):
+        if not getattr(args, flag):
+            raise InputError(f"--{flag} is required (or give --spec SPEC with a {flag})")
     tasks = TASKS if args.task == "all" else (args.task,)
     scoring = {
         "depth_align": args.depth_align,
@@ -477,6 +491,8 @@ def eval_main(args: argparse.Namespace) -> int:
         device=args.device,
         threads=args.threads,
         streamer_options=parse_options(args.streamer_opt),
+        backbone_options=args.backbone_options,
+        adapter_options=args.adapter_options,
         progress=not args.no_progress,
     )
     return 0 if table else 1

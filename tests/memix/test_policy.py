@@ -238,7 +238,8 @@ def test_unknown_key(tmp_path, regs):
     src, err = _error(tmp_path, "version: 1\nselectr: {name: all}\n", regs)
     assert str(err) == (
         f"{src}:2:1: selectr: unknown key 'selectr'. Did you mean 'selector'? Valid keys: "
-        "description, first_frame, gate, name, partition, score, seed, selector, version, writer."
+        "description, first_frame, gate, name, partition, prefix_read, score, seed, selector, "
+        "slots, version, writer."
     )
     (issue,) = err.issues
     assert (issue.path, issue.line, issue.column) == (("selectr",), 2, 1)
@@ -353,7 +354,7 @@ def test_build_components(regs):
     assert type(built.partition).__name__ == "ContiguousPartition"
     assert type(built.selector).__name__ == "BottomKSelector"
     assert type(built.gate).__name__ == "Ttt3rGate"
-    assert type(built.writer).__name__ == "PerLayerWriter" and built.writer.mode == "per_layer"
+    assert type(built.writer).__name__ == "PerLayerWriter" and built.writer.layer_seams
     grid = load_policy("partition: {name: grid, params: {block: [1, 2]}}", registries=regs)
     with pytest.raises(PolicyError, match="partition: partition 'grid' cannot be used with"):
         build_components(grid, StateSpec(num_tokens=12, dim=8, num_layers=2), regs)

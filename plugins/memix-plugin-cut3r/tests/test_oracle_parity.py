@@ -5,16 +5,23 @@ the repository) and in ``data/oracle_extra`` here: three more, made the same way
 upstream code, for what the shared six leave out (TTSA3R, portrait frames, ``reset`` and
 ``update=False`` frames; see that folder's README). Models are shared between fixtures
 with the same architecture and weights (the numerics options are switched per fixture).
+
+Fixtures at the released model size (``*_full224linear`` and the like: about 3 GB each and
+minutes on two cores) carry the ``fullsize`` marker and run only with
+``MEMIX_FULLSIZE_PARITY=1`` (README: "Full-size parity"); ``memix cut3r parity`` replays
+them always.
 """
 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
 
 from memix_cut3r import oracle
+from memix_cut3r.oracle_replay import is_full_size
 
 EXTRA_DIR = Path(__file__).resolve().parent / "data" / "oracle_extra"
 FIXTURES = oracle.discover_fixtures() + oracle.discover_fixtures(EXTRA_DIR)
@@ -50,11 +57,24 @@ def test_fixtures_are_discovered():
     assert not extra & {p.name for p in shared}, "fixture names must be unique"
 
 
+RUN_FULL_SIZE = os.environ.get("MEMIX_FULLSIZE_PARITY") == "1"
+
+
+def _param(path: Path):
+    if not is_full_size(path):
+        return pytest.param(path, id=path.name)
+    skip = pytest.mark.skipif(
+        not RUN_FULL_SIZE,
+        reason=f"{path.name} has the released model size (~3 GB, minutes): run it with "
+        "MEMIX_FULLSIZE_PARITY=1 or `memix cut3r parity`",
+    )
+    return pytest.param(path, id=path.name, marks=[pytest.mark.fullsize, skip])
+
+
 @pytest.mark.parametrize(
     "path",
     # group fixtures of one architecture together so each model is built once
-    sorted(FIXTURES, key=lambda p: (p.name.split("_")[-1], p.name)),
-    ids=lambda p: p.name,
+    [_param(p) for p in sorted(FIXTURES, key=lambda p: (p.name.split("_")[-1], p.name))],
 )
 def test_parity(path):
     fx = oracle.load_fixture(path)
@@ -104,3 +124,41 @@ def test_frame_statistic_values_and_zero_reference_frames():
     assert oracle.frame_statistic(np.array([np.nan, 0.0]), x, "max") == float("inf")
     with pytest.raises(ValueError, match="unknown statistic"):
         oracle.frame_statistic(x, x, "mean")
+
+
+def test_sparse_read_and_k_nonpositive_fixtures_map_to_policy_options():
+    """A MeMix fixture with its pose sparse read on, or with k ≤ 0, is replayed (no refusal):
+    the read becomes ``prefix_read: selected``, and the MeMix tree's pose memory follows the
+    state (``with_state``: frozen when nothing is written)."""
+    fx = oracle.Fixture(
+        Path("memix_fixture"),
+        {
+            "topk": -1,
+            "num_patches": 56,
+            "state_size": 56,
+            "first_frame_masked": True,
+            "variant_setup": {"tree_kind": "memix", "mom_pose_sparse_read": True},
+        },
+        {},
+        {},
+        {},
+    )
+    over = oracle.fixture_policy_overrides(fx)
+    assert over["prefix_read"] == "selected"
+    assert over["slots.pose_memory"] == "with_state"
+    assert over["selector.params.k"] == 0 and over["first_frame"] == "masked"
+    fx.config.update(topk=708, num_patches=768)  # MeMix's defaults on a 56-token state: capped
+    over = oracle.fixture_policy_overrides(fx)
+    assert over["selector.params.k"] == 56 and "partition.params.num_patches" not in over
+
+
+def test_a_fixture_that_cannot_replay_is_a_failed_row_not_a_crash(tmp_path):
+    from memix_cut3r.oracle_replay import is_full_size, replay_measured
+
+    bad = tmp_path / "broken_fixture"
+    bad.mkdir()
+    (bad / "config.json").write_text(json.dumps({"tolerance": {"statistic": "max", "rtol": 1e-4}}))
+    m = replay_measured(bad, in_process=True)
+    assert not m.passed and m.error is not None
+    assert m.failures == [f"broken_fixture: {m.error}"] and m.seconds >= 0 and m.peak_bytes > 0
+    assert not is_full_size(bad)  # no weights manifest: not counted as full size

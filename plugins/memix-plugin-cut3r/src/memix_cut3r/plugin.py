@@ -1,8 +1,10 @@
 """memix plugin registration for CUT3R (entry point ``memix: cut3r``).
 
 Registers the backbone ``cut3r`` lazily (``"memix_cut3r.adapter:Cut3rAdapter"``; nothing
-heavy is imported), the ``cut3r`` demo of ``memix demo`` (the shipped tiny weights on a
-held-out synthetic stream) and the CLI commands::
+heavy is imported), the run specs reproducing the official repositories' numerics
+(``official_cut3r``, ``official_ttt3r[_batched]``, ``official_ttsa3r[_batched]``,
+``official_memix[_ttt3r]``; :mod:`memix_cut3r.specs`), the ``cut3r`` demo of ``memix demo``
+(the shipped tiny weights on a held-out synthetic stream) and the CLI commands::
 
     memix cut3r convert IN.pth OUT.safetensors   # official checkpoint → safetensors
     memix cut3r info FILE                         # configuration and tensor summary
@@ -29,6 +31,23 @@ def register_backbones(register) -> None:
 @hookimpl
 def register_demos(register) -> None:
     register("cut3r", "memix_cut3r.demo_entry:run")
+
+
+_SPECS = (
+    "official_cut3r",
+    "official_ttt3r",
+    "official_ttt3r_batched",
+    "official_ttsa3r",
+    "official_ttsa3r_batched",
+    "official_memix",
+    "official_memix_ttt3r",
+)
+
+
+@hookimpl
+def register_run_specs(register) -> None:
+    for name in _SPECS:
+        register(name, f"memix_cut3r.specs:{name.upper()}")
 
 
 @hookimpl
@@ -64,6 +83,12 @@ def register_commands(subparsers: argparse._SubParsersAction) -> None:
         "repository)",
     )
     q.add_argument("--only", default=None, help="run only fixtures whose name contains this")
+    q.add_argument(
+        "--in-process",
+        action="store_true",
+        help="replay in this process instead of one child process per fixture (the peak "
+        "memory printed is then the process's peak so far)",
+    )
     q.set_defaults(func=_cmd_parity)
 
 
@@ -101,7 +126,9 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_parity(args: argparse.Namespace) -> int:
-    """Replay fixtures; exit 1 if any fails. No fixture found is an :class:`InputError`."""
+    """Replay fixtures, one child process each (bounded memory); print each one's result,
+    wall time and peak resident memory. Exit 1 if any fails; no fixture found is an
+    :class:`InputError`."""
     from pathlib import Path
 
     from memix.errors import InputError
@@ -113,15 +140,29 @@ def _cmd_parity(args: argparse.Namespace) -> int:
     if not paths:
         only = f" whose name contains {args.only!r}" if args.only else ""
         raise InputError(f"cut3r parity: no fixture{only} under {root}")
+    from .oracle_replay import replay_measured
+
     failed = 0
+    total = 0.0
     for p in paths:
-        fx = oracle.load_fixture(p)
-        cmp = oracle.compare(fx, oracle.run_fixture(fx))
-        worst = max(cmp.worst.values(), default=0.0)
-        status = "PASS" if cmp.passed else "FAIL"
-        print(f"{status}  {fx.name:<32} {cmp.statistic} worst {worst:.3g} (rtol {cmp.rtol:g})")
-        for line in cmp.failures[:10]:
+        try:  # the run spec that replays it (numerics, hook-file options, policy)
+            fx = oracle.load_fixture(p)
+            spec = oracle.fixture_spec_name(fx)
+            oracle.fixture_run_spec(fx)
+        except oracle.FixtureSpecError as exc:
+            print(f"FAIL  {p.name:<32} {exc}", flush=True)
+            failed += 1
+            continue
+        m = replay_measured(p, in_process=args.in_process)
+        status = "PASS" if m.passed else "FAIL"
+        total += m.seconds
+        print(
+            f"{status}  {m.name:<32} {m.statistic} worst {m.worst:.3g} (rtol {m.rtol:g}; "
+            f"run spec {spec})  {m.seconds:.1f} s  peak {m.peak_bytes / 2**30:.2f} GiB",
+            flush=True,
+        )
+        for line in m.failures[:10]:
             print(f"      {line}")
-        failed += not cmp.passed
-    print(f"{len(paths) - failed}/{len(paths)} fixtures pass")
+        failed += not m.passed
+    print(f"{len(paths) - failed}/{len(paths)} fixtures pass ({total:.1f} s)")
     return 1 if failed else 0
