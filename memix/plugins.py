@@ -149,8 +149,10 @@ class MemixPluginManager(pluggy.PluginManager):
         *,
         distribution: str | None = None,
         version: str | None = None,
+        consequence: str = "the plugin was skipped",
     ) -> PluginFailure:
-        """Record a failure; warn, or raise :class:`PluginLoadError` in strict mode."""
+        """Record a failure; warn (saying ``consequence``: what became of the plugin), or raise
+        :class:`PluginLoadError` in strict mode."""
         record = self.records.get(name)
         if record is not None and distribution is None:
             distribution, version = record.distribution, record.version
@@ -162,7 +164,7 @@ class MemixPluginManager(pluggy.PluginManager):
                 "plugin with a warning instead)"
             ) from exc
         warnings.warn(
-            f"memix: {failure.describe()}; the plugin was skipped. Run `memix plugins` for "
+            f"memix: {failure.describe()}; {consequence}. Run `memix plugins` for "
             f"details; set {STRICT_ENV}=1 to make this fatal.",
             MemixPluginWarning,
             stacklevel=3,

@@ -319,7 +319,13 @@ class Registries:
                             raise  # a plugin's own double registration: its bug, its failure
                         error = _resolve_clash(pm, _reg, exc, name, target, _plugin)
                         regs.errors.append(RegistrationError(_plugin, _hook, error))
-                        pm.record_failure(_plugin, f"hook {_hook}", error)
+                        pm.record_failure(
+                            _plugin,
+                            f"hook {_hook}",
+                            error,
+                            consequence=f"its {_reg.kind} {name!r} stays reachable "
+                            f"as {namespaced(_plugin, name)!r}; its other registrations stand",
+                        )
 
                 kwargs: dict[str, Callable[..., None]] = {"register": register}
                 try:

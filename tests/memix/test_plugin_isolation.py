@@ -46,6 +46,9 @@ def test_a_plugin_cannot_shadow_a_builtin_name():
         regs = Registries.from_plugin_manager(pm)
     assert sorted(str(w.message).split("'")[1] for w in warned) == ["shadow", "shadow"]
     assert any("'dot' is memix's own" in str(w.message) for w in warned)
+    # the warning says what became of the plugin: not skipped, its component renamed
+    assert all("was skipped" not in str(w.message) for w in warned)
+    assert any("score 'dot' stays reachable as 'shadow:dot'" in str(w.message) for w in warned)
     assert regs.scores.origin("dot") == "builtins"
     assert regs.backbones.origin("toy") == "builtins"
     assert regs.scores.get("dot").__name__ == "DotScore"
