@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from torch import Tensor
 
-    from memix.adapter import FrameTokens, StateSpec
+    from memix.adapter_types import FrameTokens, StateSpec
     from memix.records import StepRecord
 
 __all__ = [

@@ -47,7 +47,7 @@ if TYPE_CHECKING:
     from pydantic import BaseModel
     from torch import Tensor, nn
 
-    from memix.adapter import FrameTokens, Removable, StateSpec, StreamingBackbone
+    from memix.adapter_types import FrameTokens, Removable, StateSpec, StreamingBackbone
     from memix.context import UpdateContext
 
 __all__ = [

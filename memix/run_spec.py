@@ -125,7 +125,7 @@ class RunSpec(BaseModel):
 
 def parse_backbone_options(items: list[str] | None) -> dict[str, Any]:
     """``--backbone-option KEY=VALUE`` items → a mapping (values parsed as YAML scalars)."""
-    from memix.evaluation.runner import parse_options
+    from memix.options import parse_options
 
     return parse_options(items, flag="--backbone-option")
 

@@ -31,7 +31,7 @@ from memix.errors import PolicyError
 if TYPE_CHECKING:
     from torch import Tensor
 
-    from memix.adapter import StateSpec
+    from memix.adapter_types import StateSpec
     from memix.records import StepRecord
 
 SlotRule = Literal["dense", "frozen", "with_state"]

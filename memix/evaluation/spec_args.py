@@ -57,7 +57,8 @@ def resolve_spec_arguments(
         InputError: ``--backbone-option`` not KEY=VALUE, or no backbone at all.
         RunSpecError: the spec (or the options merged into it) does not validate.
     """
-    from memix.evaluation.runner import DEFAULT_BACKBONE, parse_options
+    from memix.evaluation.runner import DEFAULT_BACKBONE
+    from memix.options import parse_options
     from memix.run_spec import BackboneSpec, RunSpec, load_run_spec
 
     default_backbone = default_backbone or DEFAULT_BACKBONE

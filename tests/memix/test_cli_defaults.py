@@ -36,11 +36,14 @@ def test_help_has_no_restructuredtext(command, capsys):
 
 def test_one_backbone_and_thread_default_for_run_eval_bench():
     from memix.cli import build_parser
+    from memix.evaluation.spec_args import resolve_spec_arguments
 
     parser = build_parser()
     common = ["--policy", "cut3r", "--stream", "s.mcap", "--out", "o"]
     for argv in (["run", *common], ["eval", "pose", *common], ["bench"]):
         args = parser.parse_args(argv)
+        assert args.backbone is None  # not given: a --spec may name it, else the default
+        resolve_spec_arguments(args)
         assert (args.backbone, args.config, args.weights, args.threads) == ("cut3r", None, None, 1)
     assert parser.parse_args(["check", "toy"]).threads == 1
     assert parser.parse_args(["demo"]).threads == 1
