@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from torch import Tensor
 
-    from memix.adapter import FrameTokens, StateSpec
+    from memix.adapter_types import FrameTokens, StateSpec
     from memix.records import StepRecord
 
 __all__ = [
@@ -169,3 +169,4 @@ class FrameState:
     attention_calls: int = 0
     attention_shapes: list[tuple[tuple[int, ...], tuple[int, ...]]] = field(default_factory=list)
     layer_records: list[StepRecord] = field(default_factory=list)
+    layer_calls: int = 0

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from memix.errors import InputError, InputFileNotFoundError
+from memix.options import parse_options
 from memix.output_paths import check_out_dir, check_out_file
 
 __all__ = [
@@ -170,6 +171,10 @@ class PolicyRun:
             busy CPU run far faster with 1 thread.
         streamer_options: keyword arguments for the adapter's ``streamer(model, **options)``
             (e.g. CUT3R's ``crop=False``, the official video-depth preprocessing).
+        backbone_options: keyword arguments for the adapter's ``build`` (a run spec's
+            ``backbone.options``, e.g. CUT3R's ``state_write_rule``).
+        adapter_options: keyword arguments of the hook-file class (a run spec's
+            ``backbone.adapter``, e.g. CUT3R's ``reset_starts_stream``).
     """
 
     def __init__(
@@ -182,6 +187,8 @@ class PolicyRun:
         device: str = "cpu",
         threads: int | None = None,
         streamer_options: dict[str, Any] | None = None,
+        backbone_options: dict[str, Any] | None = None,
+        adapter_options: dict[str, Any] | None = None,
     ) -> None:
         import memix
 
@@ -196,12 +203,32 @@ class PolicyRun:
         self.policy_spec = policy
         self.policy = memix.load_policy(policy)
         self.label = policy_label(self.policy, policy)
-        adapter_cls = memix.get_registries().backbones.get(backbone)
-        self.adapter = adapter_cls() if isinstance(adapter_cls, type) else adapter_cls
-        build_kw: dict[str, Any] = {}
+        from memix.run_spec import BackboneSpec, RunSpec
+
+        spec = RunSpec(
+            backbone=BackboneSpec(
+                name=backbone,
+                config=config,
+                weights=weights,
+                options=dict(backbone_options or {}),
+                adapter=dict(adapter_options or {}),
+            )
+        )
+        try:
+            self.adapter = spec.make_adapter()
+        except TypeError as exc:
+            raise InputError(f"backbone.adapter {spec.backbone.adapter}: {exc}") from exc
+        build_kw: dict[str, Any] = dict(spec.backbone.options)
         if device != "cpu":
             build_kw["device"] = device
-        self.model = self.adapter.build(config, weights, **build_kw)
+        try:
+            self.model = self.adapter.build(config, weights, **build_kw)
+        except TypeError as exc:  # an option the backbone's build() does not take
+            raise InputError(
+                f"backbone {backbone!r} refused the build options "
+                f"{sorted(spec.backbone.options)} (--backbone-option / a run spec's "
+                f"backbone.options): {exc}"
+            ) from exc
         self.model.eval()
         self.handle = memix.attach(self.model, self.policy, adapter=self.adapter)
         options = dict(streamer_options or {})
@@ -215,6 +242,21 @@ class PolicyRun:
             raise InputError(
                 f"--streamer-opt {given}: backbone {backbone!r} refused it: {exc}"
             ) from exc
+
+    @classmethod
+    def from_spec(cls, spec: Any, **kwargs: Any) -> PolicyRun:
+        """A run of a :class:`memix.run_spec.RunSpec` (its backbone and policy; the stream is
+        the caller's). ``kwargs``: ``device``, ``threads``, ``streamer_options``."""
+        b = spec.backbone
+        return cls(
+            b.name,
+            spec.policy_source(),
+            config=b.config,
+            weights=b.weights,
+            backbone_options=dict(b.options),
+            adapter_options=dict(b.adapter),
+            **kwargs,
+        )
 
     @property
     def session(self) -> Any:
@@ -269,29 +311,6 @@ class PolicyRun:
     def close(self) -> None:
         """Detach the policy (the model is left as it was)."""
         self.handle.detach()
-
-
-def parse_options(items: list[str] | None, flag: str = "--streamer-opt") -> dict[str, Any]:
-    """``["crop=false", "size=512"]`` → ``{"crop": False, "size": 512}`` (values parsed as YAML,
-    within the policy reader's limits on depth and alias expansion).
-
-    Raises:
-        InputError: not ``KEY=VALUE``, or the value is not (bounded) YAML.
-    """
-    import yaml
-
-    from memix._policy_yaml import load_value, shown_item, value_problem
-
-    out: dict[str, Any] = {}
-    for item in items or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise InputError(f"{flag} {shown_item(item)}: expected KEY=VALUE, e.g. crop=false")
-        try:
-            out[key.strip()] = load_value(value)
-        except yaml.YAMLError as exc:
-            raise InputError(f"{flag} {shown_item(item)}: the value {value_problem(exc)}") from exc
-    return out
 
 
 DEFAULT_BACKBONE = "cut3r"
