@@ -194,3 +194,19 @@ def test_no_import_circles():
 def test_the_circle_check_finds_a_circle():
     graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
     assert import_cycles(graph) == [["a", "b", "c"]]
+
+
+@pytest.mark.parametrize("layer", ["memix_stream", "latentmem", "memix_cut3r.model"])
+def test_no_import_statement_reaches_upwards(layer):
+    """Function-level imports run only when a command does, so the fresh-interpreter check
+    above misses them; the sources must not name a layer above either."""
+    packages, _, blocked = LAYERS[layer]
+    graph = import_graph()
+    upward = sorted(
+        f"{mod} -> {dep}"
+        for mod, deps in graph.items()
+        if any(mod == p or mod.startswith(p + ".") for p in packages)
+        for dep in deps
+        if any(dep == b or dep.startswith(b + ".") for b in blocked)
+    )
+    assert not upward, f"{layer} imports upwards: " + "; ".join(upward)

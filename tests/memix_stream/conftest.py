@@ -8,7 +8,7 @@ from PIL import Image
 from scipy.spatial.transform import Rotation
 
 import memix_stream as ms
-from memix_stream import cli as stream_cli
+from memix import stream_cli
 from memix_stream import synth
 
 

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 import memix_stream as ms
-from memix_stream import cli as stream_cli
+from memix import stream_cli
 
 
 def _run(argv: list[str]) -> int:

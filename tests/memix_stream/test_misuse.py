@@ -13,7 +13,7 @@ import pytest
 from PIL import Image
 
 import memix_stream as ms
-from memix_stream import cli as stream_cli
+from memix import stream_cli
 from memix_stream import synth
 from memix_stream.convert import ConvertError, convert
 

@@ -1,9 +1,9 @@
-"""The ``stream {convert,info,synth}`` commands: :func:`add_commands` adds them to a parser.
+"""The ``memix stream {convert,info,synth}`` commands: :func:`add_commands` adds them to a parser.
 
-memix registers them as ``memix stream …`` from its thin plugin module
-:mod:`memix.stream_plugin`; this module imports nothing of memix (the stream library is the
-lowest layer). Adding the commands imports only argparse; each command imports what it needs
-when it runs (never torch).
+They live in the core, above the stream library: they use memix's output-folder rules
+(:mod:`memix.run_folder`), extras check and progress bars around :mod:`memix_stream`, which
+imports nothing of memix. :mod:`memix.stream_plugin` registers them. Adding the commands imports
+only argparse; each command imports what it needs when it runs (never torch).
 """
 
 from __future__ import annotations
