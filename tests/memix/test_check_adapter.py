@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from memix.testing import ToyAdapter, check_adapter, random_frames
@@ -68,7 +70,9 @@ class LayerlessAdapter(_Base):
 def test_broken_adapters_fail_the_right_checks() -> None:
     leaky = _results(LeakyAdapter())
     assert not leaky["detach_restores_model"].passed
-    assert "_forward_hooks differ" in leaky["detach_restores_model"].detail
+    # the layer seams are one removable (pre-hook on the last layer, forward hooks): leaking
+    # it leaves hooks of either kind behind
+    assert re.search(r"_forward(_pre)?_hooks differ", leaky["detach_restores_model"].detail)
     layerless = _results(LayerlessAdapter())
     assert not layerless["per_layer_write_back"].passed
     assert not layerless["no_capture_when_not_needed"].passed
