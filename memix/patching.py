@@ -30,10 +30,9 @@ from torch.overrides import TorchFunctionMode
 from memix.errors import MemixError
 
 __all__ = [
-    "LayerSeams",
+    "HookGroup",
     "MethodPatch",
     "PatchError",
-    "SDPACapture",
     "add_forward_hook",
     "add_forward_pre_hook",
     "capture_sdpa",
@@ -161,8 +160,9 @@ class _SDPAMode(TorchFunctionMode):
         return func(*args, **kwargs)
 
 
-class SDPACapture:
-    """Handle for :func:`capture_sdpa`; ``remove()`` removes every hook it installed."""
+class HookGroup:
+    """Handle for the hooks one seam installed (:func:`capture_sdpa`,
+    :func:`install_layer_seams`); ``remove()`` removes them all, newest first."""
 
     def __init__(self, handles: list[torch.utils.hooks.RemovableHandle]) -> None:
         self._handles = handles
@@ -173,7 +173,7 @@ class SDPACapture:
         self._handles = []
 
 
-def capture_sdpa(modules: Sequence[nn.Module], callback: SDPACallback) -> SDPACapture:
+def capture_sdpa(modules: Sequence[nn.Module], callback: SDPACallback) -> HookGroup:
     """Report ``(q, k, scale)`` of every SDPA call made while one of ``modules`` runs.
 
     The mode is entered in a forward pre-hook of each module and exited in its forward hook
@@ -206,19 +206,7 @@ def capture_sdpa(modules: Sequence[nn.Module], callback: SDPACallback) -> SDPACa
         for h in handles:
             h.remove()
         raise
-    return SDPACapture(handles)
-
-
-class LayerSeams:
-    """Handle for :func:`install_layer_seams`; ``remove()`` removes every hook it installed."""
-
-    def __init__(self, handles: list[torch.utils.hooks.RemovableHandle]) -> None:
-        self._handles = handles
-
-    def remove(self) -> None:
-        for h in reversed(self._handles):
-            h.remove()
-        self._handles = []
+    return HookGroup(handles)
 
 
 def _first(output: Any) -> Tensor:
@@ -236,7 +224,7 @@ def install_layer_seams(
     *,
     state_of: Callable[[Any], Tensor] = _first,
     with_state: Callable[[Any, Tensor], Any] = _replace_first,
-) -> LayerSeams:
+) -> HookGroup:
     """Drive ``engine.layer`` from the state-decoder ``blocks`` with the last-layer norm rule.
 
     For every block but the last, a forward hook calls ``engine.layer(i, input, output)`` (the
@@ -276,4 +264,4 @@ def install_layer_seams(
         for h in reversed(handles):
             h.remove()
         raise
-    return LayerSeams(handles)
+    return HookGroup(handles)
