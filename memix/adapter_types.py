@@ -100,7 +100,14 @@ class FramePrediction:
 
 
 class StreamingBackbone(Protocol):
-    """A backbone that consumes frames one at a time with O(1) memory in stream length."""
+    """A backbone that consumes frames one at a time with O(1) memory in stream length.
+
+    It is the ``model`` piece of a snapshot (:mod:`memix.snapshots`, the
+    :class:`~memix.snapshots.Snapshottable` pair): ``snapshot_state`` / ``restore_state``
+    carry the backbone's recurrent stream state only. An attached policy's state (the update
+    session, the hook file's seams) is the attachment's
+    (:meth:`memix.attach.AttachHandle.snapshot_pieces`); the streamer never reads or resets
+    the session."""
 
     def reset(self) -> None:
         """Forget the stream: the next frame is a first frame."""
@@ -109,9 +116,12 @@ class StreamingBackbone(Protocol):
         """Run one frame; ``image`` is [H, W, 3] uint8 RGB (numpy), preprocessed by the backbone."""
         ...
 
-    def state_tensors(self) -> dict[str, torch.Tensor]:
-        """The recurrent state (including policy state) as named tensors for safetensors."""
+    def snapshot_state(self) -> dict[str, torch.Tensor]:
+        """The recurrent stream state as named CPU tensors (copies), keys within the
+        ``model`` namespace."""
         ...
 
-    def load_state_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
-        """Restore a snapshot from :meth:`state_tensors`; the run continues bit-identically."""
+    def restore_state(self, tensors: dict[str, torch.Tensor]) -> None:
+        """Restore :meth:`snapshot_state`; the stream continues bit-identically. Every entry is
+        checked first: an unknown or missing entry, another shape or dtype, NaN / inf raise
+        (``KeyError`` / ``ValueError``) before anything changes."""

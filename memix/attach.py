@@ -73,32 +73,16 @@ class AttachHandle:
         """Shortcut for ``session.last_step``."""
         return self.session.last_step
 
-    def snapshot_state(self) -> dict[str, dict[str, Any]]:
-        """The attachment's per-stream state by snapshot namespace (:mod:`memix.snapshots`):
-        ``session`` (the update session) and ``adapter`` (what the adapter's seams keep, e.g.
-        a stream clock: every seam that implements ``snapshot_state()``)."""
-        adapter: dict[str, Any] = {}
-        for seam in self._stateful_seams():
-            for k, v in seam.snapshot_state().items():
-                if k in adapter:
-                    raise AttachError(f"two seams of {self.adapter.name!r} snapshot {k!r}")
-                adapter[k] = v
-        return {"session": self.session.state_tensors(), "adapter": adapter}
-
-    def restore_state(self, parts: dict[str, dict[str, Any]], device: Any = None) -> None:
-        """Restore :meth:`snapshot_state`: the namespaces present in ``parts`` (the session
-        checks its entries before it changes anything; each seam gets the ``adapter`` entries
-        it snapshotted)."""
-        if "session" in parts:
-            self.session.load_state_tensors(parts["session"], device=device)
-        adapter = parts.get("adapter", {})
-        for seam in self._stateful_seams():
-            mine = {k: adapter[k] for k in seam.snapshot_state() if k in adapter}
-            if mine:
-                seam.restore_state(mine)
-
-    def _stateful_seams(self) -> list[Any]:
-        return [r for r in self._removables if callable(getattr(r, "snapshot_state", None))]
+    def snapshot_pieces(self) -> dict[str, Any]:
+        """The attachment's stateful pieces by snapshot namespace (:mod:`memix.snapshots`):
+        ``adapter`` (every seam of the hook file that is a
+        :class:`~memix.snapshots.Snapshottable`, e.g. CUT3R's stream clock, as one piece) and
+        ``session`` (the update session). A driver adds its streamer as ``model`` and hands
+        them to :func:`memix.snapshots.take` / :func:`memix.snapshots.restore`."""
+        return {
+            "adapter": _SeamStates(self.adapter.name, self._removables),
+            "session": self.session,
+        }
 
     def detach(self) -> None:
         """Remove every seam (reverse install order); idempotent."""
@@ -125,6 +109,42 @@ class AttachHandle:
         state = "attached" if self.attached else "detached"
         name = getattr(self.policy, "name", None) or "policy"
         return f"<AttachHandle {self.adapter.name}:{name} {state}>"
+
+
+class _SeamStates:
+    """The ``adapter`` namespace of a snapshot: the union of the entries of every seam that is
+    a :class:`~memix.snapshots.Snapshottable` (each seam gets back the keys it gave)."""
+
+    def __init__(self, adapter: str, removables: list[Any]) -> None:
+        from memix.snapshots import Snapshottable
+
+        self.adapter = adapter
+        self.seams = [r for r in removables if isinstance(r, Snapshottable)]
+
+    def snapshot_state(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for seam in self.seams:
+            for k, v in seam.snapshot_state().items():
+                if k in out:
+                    raise AttachError(f"two seams of {self.adapter!r} snapshot {k!r}")
+                out[k] = v
+        return out
+
+    def restore_state(self, tensors: dict[str, Any]) -> None:
+        """Each seam gets its own entries; an entry no seam snapshots, or a seam's entry that
+        is missing, is a ``KeyError`` (before any seam changes)."""
+        own = [set(seam.snapshot_state()) for seam in self.seams]
+        known = set().union(*own)
+        missing = sorted(known - set(tensors))
+        extra = sorted(set(tensors) - known)
+        if missing or extra:
+            raise KeyError(
+                f"hook file {self.adapter!r} keeps {sorted(known) or 'no state'}; the snapshot "
+                + (f"lacks {missing}" if missing else f"has unknown entries {extra}")
+            )
+        for seam, keys in zip(self.seams, own):
+            if keys:
+                seam.restore_state({k: tensors[k] for k in keys})
 
 
 def get_handle(model: Any) -> AttachHandle | None:
@@ -176,6 +196,18 @@ def _resolve_adapter(model: Any, adapter: Any, registries: Any) -> BackboneAdapt
         f"attach: no registered backbone adapter matches a {type(model).__name__}; tried "
         f"{tried or 'none'}. Pass adapter=... explicitly or install the backbone's plugin."
     )
+
+
+def _device_of(model: Any) -> Any:
+    """The device of the model's first parameter or buffer (None for a model without)."""
+    import torch
+
+    if not isinstance(model, torch.nn.Module):
+        return None
+    for tensors in (model.parameters(), model.buffers()):
+        for t in tensors:
+            return t.device
+    return None
 
 
 def attach(
@@ -236,6 +268,7 @@ def attach(
         else (token_state_slot(spec),)
     )
     session = UpdateSession(resolved, spec, components, registries, record, slots=slots)
+    session.device = _device_of(model)
     removables = list(ad.install(model, session))
     handle = AttachHandle(model, ad, session, resolved, removables)
     _ATTACHED[model] = handle

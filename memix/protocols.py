@@ -21,8 +21,8 @@ Rules common to the five component kinds:
   layer writers): no Python loop or allocation per token or per patch, no ``.item()`` /
   host synchronisation on the hot path, no global RNG (randomness comes only from the
   ``generator`` passed to a selector), no in-place change of any tensor it is given.
-* **Per-stream memory** lives only in gates (``reset`` / ``state_tensors`` /
-  ``load_state_tensors``); scores, partitions, selectors and writers are stateless across
+* **Per-stream memory** lives only in gates (``reset`` / ``snapshot_state`` /
+  ``restore_state``); scores, partitions, selectors and writers are stateless across
   frames.
 
 Shapes: B batch, S state tokens (``spec.num_tokens``), D state width, P patches
@@ -140,12 +140,12 @@ class Gate(Protocol):
         """Forget the per-stream memory (a new stream starts). Called by the session's
         ``reset``."""
 
-    def state_tensors(self) -> dict[str, Tensor]:
+    def snapshot_state(self) -> dict[str, Tensor]:
         """The per-stream memory as named tensors (``{}`` when stateless)."""
         ...
 
-    def load_state_tensors(self, tensors: dict[str, Tensor]) -> None:
-        """Restore :meth:`state_tensors`; check every entry before changing anything and raise
+    def restore_state(self, tensors: dict[str, Tensor]) -> None:
+        """Restore :meth:`snapshot_state`; check every entry before changing anything and raise
         :class:`memix.errors.InputError` naming a bad one."""
 
 

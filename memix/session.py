@@ -32,12 +32,12 @@ from torch import Tensor
 from memix import prefix_read, rule
 from memix.context import AttentionStats, FrameState, LazyTensor, UpdateContext
 from memix.contract import check_component
-from memix.errors import InputError, PolicyError
+from memix.errors import PolicyError
 from memix.protocols import WriteFrame
 from memix.records import Diagnostics, StepRecord
 from memix.reductions import AttentionAccumulator, statistics_needed
+from memix.session_state import SessionState
 from memix.slots import SlotRules, StateSlot
-from memix.snapshots import session_snapshot_problems
 
 if TYPE_CHECKING:
     from memix.adapter import FrameTokens, StateSpec
@@ -46,7 +46,7 @@ if TYPE_CHECKING:
 __all__ = ["Diagnostics", "StepRecord", "UpdateSession"]  # records re-exported for convenience
 
 
-class UpdateSession:
+class UpdateSession(SessionState):
     """The :class:`~memix.adapter.UpdateEngine` for one policy on one backbone instance.
 
     Args:
@@ -150,68 +150,8 @@ class UpdateSession:
         self._override_k: int | None = None
         self.last_step: StepRecord | None = None
         self._diagnostics = Diagnostics(write_counts=torch.zeros(spec.num_tokens, dtype=torch.long))
+        self.device: torch.device | None = None
         self.reset()
-
-    # ------------------------------------------------------------------ stream control
-    def reset(self) -> None:
-        """New stream: forget gate memory, frame counter, pending override; reseed the generator.
-
-        Diagnostics are kept (see :meth:`reset_diagnostics`)."""
-        self._generator.manual_seed(self.seed)
-        self._frame_index = 0
-        self._frame = None
-        self._override_mask = None
-        self._override_k = None
-        self.last_step = None
-        self.gate.reset()
-
-    def reset_diagnostics(self) -> None:
-        """Zero the write counts and drop recorded masks/gates."""
-        self._diagnostics = Diagnostics(
-            write_counts=torch.zeros(self.spec.num_tokens, dtype=torch.long)
-        )
-
-    @property
-    def diagnostics(self) -> Diagnostics:
-        """Write counts (on the CPU) and, with ``record=True``, per-frame masks and gates."""
-        d = self._diagnostics
-        d.write_counts = d.write_counts.cpu()
-        return d
-
-    @property
-    def frame_index(self) -> int:
-        """Frames committed since the last reset."""
-        return self._frame_index
-
-    def override_next_frame(self, mask: Tensor | None = None, k: int | None = None) -> None:
-        """Decide the next frame's mask from outside (RL environments).
-
-        Args:
-            mask: BoolTensor [S] or [B, S] of tokens to write (True = write); replaces the
-                score/partition/selector and the first-frame rule for that frame. The gate still
-                multiplies in.
-            k: a patch count replacing the selector's k for that frame (k-selectors only).
-
-        Applies to every decision of the next frame (each layer for ``per_layer``), then lapses.
-        """
-        if mask is not None and k is not None:
-            raise ValueError("override_next_frame: give either mask or k, not both")
-        if mask is not None and (
-            mask.dtype != torch.bool or mask.shape[-1] != self.spec.num_tokens or mask.dim() > 2
-        ):
-            raise ValueError(
-                f"override mask must be a BoolTensor [S] or [B, S] with S = "
-                f"{self.spec.num_tokens}, got dtype {mask.dtype} shape {tuple(mask.shape)}"
-            )
-        if k is not None and not self.selector.supports_k:
-            raise ValueError(
-                f"override_next_frame(k=...) needs a k-selector (bottom_k, top_k, random_k); "
-                f"this policy's selector is {type(self.selector).__name__}"
-            )
-        if k is not None and (isinstance(k, bool) or not isinstance(k, int)):
-            raise TypeError(f"override k must be an int, got {k!r}")
-        self._override_mask = mask
-        self._override_k = k
 
     # ------------------------------------------------------------------ UpdateEngine
     def begin_frame(self, tokens: FrameTokens) -> None:
@@ -478,59 +418,3 @@ class UpdateSession:
         if self._read_cache is None or self._read_cache[0] is not fr:
             self._read_cache = (fr, prefix_read.read_mask(self, fr))
         return self._read_cache[1]
-
-    # ------------------------------------------------------------------ snapshots
-    def state_tensors(self) -> dict[str, Tensor]:
-        """Per-stream policy state as named CPU tensors (safetensors-ready).
-
-        Keys: ``frame_index``, ``generator`` (CPU generator state), ``write_counts``,
-        ``diagnostic_frames``, and ``gate.<name>`` for the gate's memory. Restoring them with
-        :meth:`load_state_tensors` continues the run bit-identically (recorded masks/gates and
-        a pending :meth:`override_next_frame` are not included)."""
-        out: dict[str, Tensor] = {
-            "frame_index": torch.tensor(self._frame_index, dtype=torch.int64),
-            "generator": self._generator.get_state().clone(),
-            "write_counts": self._diagnostics.write_counts.detach().cpu().clone(),
-            "diagnostic_frames": torch.tensor(self._diagnostics.frames, dtype=torch.int64),
-        }
-        for name, value in self.gate.state_tensors().items():
-            out[f"gate.{name}"] = value.detach().cpu().clone().contiguous()
-        return out
-
-    def load_state_tensors(self, tensors: dict[str, Tensor], device: Any = None) -> None:
-        """Restore :meth:`state_tensors`. Gate memory is moved to ``device`` if given.
-
-        Everything is checked before anything changes: a missing or unknown entry is a
-        ``KeyError``; a ``write_counts`` of another length, a count or frame index that is
-        not an integer ≥ 0, a generator state that is not a valid one, or gate memory
-        holding NaN / inf is an :class:`~memix.errors.InputError` (a ``ValueError``) naming
-        the entry and what is valid."""
-        required = {"frame_index", "generator", "write_counts", "diagnostic_frames"}
-        missing = required - set(tensors)
-        if missing:
-            raise KeyError(
-                f"session snapshot lacks {sorted(missing)}; expected the keys of "
-                "UpdateSession.state_tensors()"
-            )
-        extra = {k for k in tensors if k not in required and not k.startswith("gate.")}
-        if extra:
-            raise KeyError(f"session snapshot has unknown entries {sorted(extra)}")
-        found = session_snapshot_problems(tensors, self.spec.num_tokens, self._generator)
-        if found:
-            raise InputError("session snapshot: " + "; ".join(found))
-        gate_state = {
-            k[len("gate.") :]: (v.clone() if device is None else v.to(device).clone())
-            for k, v in tensors.items()
-            if k.startswith("gate.")
-        }
-        self.gate.load_state_tensors(gate_state)  # the gate checks its entries first, too
-        counts = tensors["write_counts"]
-        self._frame = None
-        self._override_mask = None
-        self._override_k = None
-        self._frame_index = int(tensors["frame_index"].item())
-        self._generator.set_state(tensors["generator"].cpu().clone())  # checked: cannot fail
-        self._diagnostics = Diagnostics(
-            write_counts=counts.to(torch.long).clone(),
-            frames=int(tensors["diagnostic_frames"].item()),
-        )

@@ -1,20 +1,34 @@
-"""Checks for the tensors of a stream snapshot (what a streamer's and an update session's
-``state_tensors()`` return, and ``memix run --resume`` reads back from
-``.work/snapshot.safetensors``).
+"""The one snapshot format of a stream, and the only module that composes and splits it.
 
-A snapshot is a file: it can be damaged, edited, or written by another version. Each check
-returns a problem text (None when the tensor is fine) so that a loader can list every problem
-in one error of its own type and refuse the snapshot *before* changing any state: a tensor of
-the wrong dtype would otherwise fail deep inside torch on the next frame, a NaN would spread
-through the run, a fractional count or a negative frame index would be silently accepted.
-:func:`restore_snapshot` is the resume entry point: it names the snapshot file in its error.
+A snapshot is one flat dict of CPU tensors (safetensors-ready) in one key layout,
+``<namespace>.<key>``:
+
+* ``model``: the backbone's recurrent stream state, from the streamer
+  (:class:`memix.adapter.StreamingBackbone`);
+* ``adapter``: the hook file's per-stream bookkeeping, owned by its seams of the attachment
+  (e.g. CUT3R's stream clock);
+* ``session``: the update session (frame index, generator, write counts, ``gate.*`` gate
+  memory);
+* ``run``: the driver's own (``memix run``'s ``run.frames_done``, an environment's episode
+  position and random generator);
+* ``format``: ``format.version`` (:data:`SNAPSHOT_VERSION`) and, for every namespace composed,
+  ``format.entries.<namespace>`` (its number of entries), so that a missing or truncated
+  namespace is told apart from an empty one.
+
+Every stateful piece contributes through one method pair, :class:`Snapshottable`
+(``snapshot_state()`` / ``restore_state(tensors)``), with keys *within* its namespace; the
+pieces never see each other's entries. :func:`take` composes the pieces' states,
+:func:`restore` checks a snapshot (version, layout, every namespace present, NaN / inf) and
+restores each piece, putting back what it had when a later piece refuses its entries: a
+refused snapshot changes nothing. Problem texts of the ``*_problem`` helpers let a piece list
+every unfit entry in one error before it changes any state.
 """
 
 from __future__ import annotations
 
 import os
 from collections.abc import Mapping
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import torch
 from torch import Tensor
@@ -32,30 +46,38 @@ __all__ = [
     "count_problem",
     "float_problem",
     "non_finite_keys",
+    "restore",
     "restore_snapshot",
-    "session_snapshot_problems",
     "split",
+    "take",
 ]
 
-SNAPSHOT_VERSION = 1
-"""The snapshot format version; a snapshot of another version is refused (:func:`check_version`)."""
+SNAPSHOT_VERSION = 2
+"""The snapshot format version; a snapshot of another version is refused (:func:`check_version`).
+Version 2: the streamers' entries hold the backbone state only (no ``policy.*``) and every
+composed namespace is declared in ``format.entries.<namespace>``."""
 
 VERSION_KEY = "format.version"
 """The entry holding :data:`SNAPSHOT_VERSION` (an int64 scalar) in a composed snapshot."""
 
+ENTRIES_PREFIX = "format.entries."
+"""``format.entries.<namespace>``: the number of entries a composed namespace holds."""
+
 NAMESPACES = ("format", "model", "adapter", "session", "run")
-"""The one key layout: ``<namespace>.<key>``. ``model``: the backbone's recurrent stream state
-(the streamer's); ``adapter``: the hook file's per-stream bookkeeping (e.g. CUT3R's stream
-clock, owned by its seam); ``session``: the update session (frame index, RNG, write counts,
-``session.gate.*`` gate memory); ``run``: the driver's own (``run.frames_done``)."""
+"""The one key layout: ``<namespace>.<key>`` (see the module docstring)."""
+
+RESTART_HINT = "rerun with --restart (or start the stream afresh)"
 
 
+@runtime_checkable
 class Snapshottable(Protocol):
     """A stateful piece of a stream: what it returns restores it bit-identically.
 
-    ``snapshot_state()`` returns CPU tensors keyed *within* the piece's namespace;
-    ``restore_state(tensors)`` checks every entry first and raises (``KeyError`` /
-    ``ValueError``) without changing anything if one does not fit."""
+    ``snapshot_state()`` returns CPU tensors keyed *within* the piece's namespace (copies: a
+    later frame never changes a snapshot taken earlier). ``restore_state(tensors)`` checks
+    every entry first and raises (``KeyError`` / ``ValueError``, e.g.
+    :class:`~memix.errors.InputError`) naming the entry without changing anything if one does
+    not fit; afterwards the piece continues exactly as the one that was snapshotted."""
 
     def snapshot_state(self) -> dict[str, Tensor]: ...
 
@@ -64,25 +86,46 @@ class Snapshottable(Protocol):
 
 def compose(parts: Mapping[str, Mapping[str, Tensor]]) -> dict[str, Tensor]:
     """One snapshot from the pieces' tensors by namespace (:data:`NAMESPACES`), with
-    :data:`VERSION_KEY` added; every tensor contiguous on the CPU."""
+    :data:`VERSION_KEY` and ``format.entries.<namespace>`` added; every tensor contiguous on
+    the CPU."""
     out: dict[str, Tensor] = {VERSION_KEY: torch.tensor(SNAPSHOT_VERSION, dtype=torch.int64)}
     for ns, tensors in parts.items():
         if ns not in NAMESPACES or ns == "format":
             raise ValueError(f"snapshot namespace {ns!r} is not one of {NAMESPACES[1:]}")
+        out[ENTRIES_PREFIX + ns] = torch.tensor(len(tensors), dtype=torch.int64)
         for k, v in tensors.items():
             out[f"{ns}.{k}"] = v.detach().cpu().contiguous()
     return out
 
 
-def split(tensors: Mapping[str, Tensor], source: str | os.PathLike[str]) -> dict[str, dict]:
+def take(pieces: Mapping[str, Snapshottable]) -> dict[str, Tensor]:
+    """The snapshot of ``pieces`` (``{namespace: piece}``): :func:`compose` of each piece's
+    ``snapshot_state()``."""
+    return compose({ns: piece.snapshot_state() for ns, piece in pieces.items()})
+
+
+def split(
+    tensors: Mapping[str, Tensor],
+    source: str | os.PathLike[str],
+    require: tuple[str, ...] = (),
+) -> dict[str, dict]:
     """The inverse of :func:`compose` after :func:`check_version`: ``{namespace: {key: t}}``
-    (every namespace present, maybe empty). An entry outside the layout is an
-    :class:`InputError` naming ``source``."""
+    (every namespace of the layout present, maybe empty).
+
+    Raises :class:`InputError` naming ``source`` for an entry outside the layout, a namespace
+    of ``require`` the snapshot does not declare (``format.entries.<namespace>``), or a
+    declared namespace holding another number of entries than declared."""
     check_version(tensors, source)
     out: dict[str, dict] = {ns: {} for ns in NAMESPACES if ns != "format"}
+    declared: dict[str, int] = {}
     for key, v in tensors.items():
         ns, dot, rest = key.partition(".")
         if key == VERSION_KEY:
+            continue
+        if key.startswith(ENTRIES_PREFIX) and key[len(ENTRIES_PREFIX) :] in out:
+            if not isinstance(v, Tensor) or v.dim() != 0 or v.is_floating_point():
+                raise InputError(f"{source}: {key} is not an integer scalar; {RESTART_HINT}")
+            declared[key[len(ENTRIES_PREFIX) :]] = int(v)
             continue
         if not dot or ns not in out:
             raise InputError(
@@ -90,6 +133,18 @@ def split(tensors: Mapping[str, Tensor], source: str | os.PathLike[str]) -> dict
                 f"(<namespace>.<key>, namespaces {', '.join(NAMESPACES)})"
             )
         out[ns][rest] = v
+    missing = [ns for ns in require if ns not in declared]
+    if missing:
+        raise InputError(
+            f"{source}: the snapshot lacks the namespace(s) {', '.join(missing)} "
+            f"(it declares {', '.join(sorted(declared)) or 'none'}); {RESTART_HINT}"
+        )
+    for ns, n in declared.items():
+        if len(out[ns]) != n:
+            raise InputError(
+                f"{source}: namespace {ns!r} holds {len(out[ns])} entries, the snapshot "
+                f"declares {n} (truncated or edited); {RESTART_HINT}"
+            )
     return out
 
 
@@ -104,7 +159,7 @@ def check_version(tensors: Mapping[str, Any], source: str | os.PathLike[str]) ->
         what = "has no format version" if v is None else f"has format version {found or v!r}"
         raise InputError(
             f"{source}: the snapshot {what}; this memix reads snapshot format "
-            f"{SNAPSHOT_VERSION} (written by another memix version: rerun with --restart)"
+            f"{SNAPSHOT_VERSION} (written by another memix version: {RESTART_HINT})"
         )
 
 
@@ -157,53 +212,19 @@ def non_finite_keys(tensors: Mapping[str, Any]) -> list[str]:
     ]
 
 
-def session_snapshot_problems(
-    tensors: Mapping[str, Tensor], num_tokens: int, generator: torch.Generator
-) -> list[str]:
-    """What is unfit in an :class:`~memix.session.UpdateSession` snapshot (its keys already
-    checked) for a state of ``num_tokens`` tokens and a CPU ``generator`` like the live one;
-    empty when it can be restored."""
-    problems = [
-        count_problem(k, tensors[k], scalar=True) for k in ("frame_index", "diagnostic_frames")
-    ]
-    counts = tensors["write_counts"]
-    if counts.shape != (num_tokens,):
-        problems.append(
-            f"write_counts has shape {tuple(counts.shape)}, expected "
-            f"({num_tokens},): the snapshot is from another backbone size"
-        )
-    else:
-        problems.append(count_problem("write_counts", counts, scalar=False))
-    gen, want = tensors["generator"], generator.get_state()
-    if gen.dtype != torch.uint8 or gen.shape != want.shape:
-        problems.append(
-            f"generator is {_name(gen.dtype)} {tuple(gen.shape)}; "
-            f"expected the CPU generator state, uint8 {tuple(want.shape)}"
-        )
-    else:
-        try:
-            torch.Generator(device="cpu").set_state(gen.cpu())
-        except RuntimeError as e:
-            problems.append(f"generator is not a valid CPU generator state ({e})")
-    gate = {k: v for k, v in tensors.items() if k.startswith("gate.")}
-    problems += [f"{k} holds NaN or inf values" for k in non_finite_keys(gate)]
-    return [p for p in problems if p]
-
-
-class _Restorable(Protocol):
-    def load_snapshot_tensors(self, tensors: dict[str, Any], source: Any = ...) -> None: ...
-
-
-def restore_snapshot(
-    run: _Restorable, tensors: dict[str, Any], source: str | os.PathLike[str]
+def restore(
+    pieces: Mapping[str, Snapshottable],
+    tensors: Mapping[str, Any],
+    source: str | os.PathLike[str] = "snapshot",
 ) -> None:
-    """Check ``tensors`` (read from the snapshot file ``source``) and restore them into ``run``.
+    """Restore the snapshot ``tensors`` (read from ``source``) into ``pieces``
+    (``{namespace: piece}``, the same namespaces :func:`take` was given).
 
-    Raises :class:`~memix.errors.InputError` naming ``source`` and the tensor: for NaN / inf
-    values anywhere, and for whatever the streamer or the update session refuses (a missing
-    entry, a wrong shape or dtype, a fractional count, a negative frame index) — they check
-    before they change any state.
-    """
+    Refused with one :class:`~memix.errors.InputError` naming ``source`` — before any piece
+    changes — for another format version, an entry outside the layout, a missing namespace,
+    NaN / inf values anywhere, and whatever a piece refuses (a missing entry, a wrong shape or
+    dtype, a fractional count): the pieces restored before the refusing one get back the state
+    they had."""
     check_version(tensors, source)
     bad = non_finite_keys(tensors)
     if bad:
@@ -212,8 +233,33 @@ def restore_snapshot(
             f"{source}: tensor(s) {', '.join(bad[:5])}{more} hold NaN or inf values; the run "
             "diverged or the snapshot is damaged"
         )
-    try:
-        run.load_snapshot_tensors(tensors, source)
-    except (KeyError, ValueError) as e:  # MemixErrors of the loaders are ValueErrors
-        text = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
-        raise InputError(f"{source}: {text}") from None
+    parts = split(tensors, source, require=tuple(pieces))
+    homeless = [ns for ns, entries in parts.items() if entries and ns not in (*pieces, "run")]
+    if homeless:
+        raise InputError(
+            f"{source}: the snapshot holds {' and '.join(homeless)} state this stream has no "
+            f"place for (it restores {', '.join(pieces)}: was a policy attached when it was "
+            "taken and none is now?)"
+        )
+    backups = {ns: piece.snapshot_state() for ns, piece in pieces.items()}
+    done: list[str] = []
+    for ns, piece in pieces.items():
+        try:
+            piece.restore_state(dict(parts[ns]))
+        except (KeyError, ValueError) as e:  # MemixErrors of the pieces are ValueErrors
+            for back in done:  # the refusing piece checked before it changed anything
+                pieces[back].restore_state(backups[back])
+            text = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
+            raise InputError(f"{source}: {ns}: {text}") from None
+        done.append(ns)
+
+
+class _HasPieces(Protocol):
+    def snapshot_pieces(self) -> dict[str, Snapshottable]: ...
+
+
+def restore_snapshot(
+    run: _HasPieces, tensors: dict[str, Any], source: str | os.PathLike[str]
+) -> None:
+    """:func:`restore` into ``run.snapshot_pieces()`` (``memix run --resume``)."""
+    restore(run.snapshot_pieces(), tensors, source)

@@ -43,10 +43,10 @@ class NoGate:
     def reset(self) -> None:
         """Nothing to forget."""
 
-    def state_tensors(self) -> dict[str, Tensor]:
+    def snapshot_state(self) -> dict[str, Tensor]:
         return {}
 
-    def load_state_tensors(self, tensors: dict[str, Tensor]) -> None:
+    def restore_state(self, tensors: dict[str, Tensor]) -> None:
         _expect_keys("none", tensors, set())
 
 
@@ -109,10 +109,10 @@ class Ttt3rGate:
     def reset(self) -> None:
         """Nothing to forget."""
 
-    def state_tensors(self) -> dict[str, Tensor]:
+    def snapshot_state(self) -> dict[str, Tensor]:
         return {}
 
-    def load_state_tensors(self, tensors: dict[str, Tensor]) -> None:
+    def restore_state(self, tensors: dict[str, Tensor]) -> None:
         _expect_keys("ttt3r", tensors, set())
 
 
@@ -201,7 +201,7 @@ class Ttsa3rGate:
         sigma = torch.sigmoid((alpha * delta[:, None, :]).amax(dim=-1))
         return tau * sigma
 
-    def state_tensors(self) -> dict[str, Tensor]:
+    def snapshot_state(self) -> dict[str, Tensor]:
         """Memory as named tensors: ``prev_feat``, ``cur_feat``, ``cur_frame``, ``cand.<key>``."""
         import torch
 
@@ -216,8 +216,8 @@ class Ttsa3rGate:
             out[f"cand.{key}"] = value
         return out
 
-    def load_state_tensors(self, tensors: dict[str, Tensor]) -> None:
-        """Restore :meth:`state_tensors` (missing entries mean "no memory"). An unknown entry is
+    def restore_state(self, tensors: dict[str, Tensor]) -> None:
+        """Restore :meth:`snapshot_state` (missing entries mean "no memory"). An unknown entry is
         a ``KeyError``; a ``cand.`` key that is no layer index, a ``cur_frame`` that is no
         integer ≥ 0 or non-floating features an :class:`~memix.errors.InputError`."""
         from memix.errors import InputError

@@ -18,9 +18,9 @@ Action (``action_mode``):
 * An action outside the action space is refused with a ``ValueError`` naming the entry and
   what is valid (a mask value other than 0/1 — 2, −1, NaN —, a mask of another length, a mode
   or k out of range, an unknown dict key); nothing runs and the episode can go on.
-* Every action is honoured, the episode's first included: the backbone's streamer resets the
-  session when ``reset()`` returns, so the override queued by the first ``step`` applies to the
-  first frame (a backbone whose streamer drops an override is reported, not ignored).
+* Every action is honoured, the episode's first included: ``reset()`` resets the streamer and
+  the update session before it returns, so the override queued by the first ``step`` applies
+  to the first frame (a backbone that drops an override is reported, not ignored).
 
 Seeding: ``reset(seed=s)`` seeds gymnasium's ``np_random`` and, from it, the session's
 generator (the only source of randomness of memix components, e.g. ``random_k``) for that
@@ -40,6 +40,13 @@ direction error)`` in radians of the predicted pose against the ground-truth pos
 the episode's first frame (none when that frame has no pose: the predictions are relative to
 it); else 0. ``info`` holds ``abs_rel`` / ``rot_err_rad`` /
 ``trans_dir_err_rad``, ``reward_kind``, ``tokens_written`` and the replay info.
+
+Snapshots: ``snapshot()`` returns the episode's state in the one layout of
+:mod:`memix.snapshots` (the streamer under ``model``, the hook file's seams under ``adapter``,
+the update session under ``session``, the episode itself — frame position, ``np_random``, the
+observed scores, the first pose, the seeding flag — under ``run``); ``restore(snapshot)`` on an
+environment of the same stream, backbone and policy continues that episode bit-identically
+(same observations, rewards and infos) and returns the current observation and info.
 """
 
 from __future__ import annotations
@@ -52,6 +59,7 @@ import numpy as np
 from gymnasium import spaces
 
 from memix.envs.actions import binary_mask, discrete_value
+from memix.envs.episode_state import EpisodeState
 from memix.envs.rewards import abs_rel_median, pose_errors
 from memix.errors import FrameSizeError
 from memix.frame_checks import at_frame
@@ -155,7 +163,7 @@ class ReconstructionEnv(StreamReplayEnv):
         self.streamer = adapter.streamer(self.model)
         self.num_tokens = int(self.session.spec.num_tokens)
         self.num_patches = int(self.session.partition.num_patches)
-        self.supports_k = bool(getattr(self.session.selector, "supports_k", False))
+        self.supports_k = bool(self.session.selector.supports_k)
         if action_mode == "k" and not self.supports_k:
             raise ValueError(f"action_mode 'k' needs a k-selector policy; {policy!r} has none")
         self.action_mode = action_mode
@@ -196,8 +204,42 @@ class ReconstructionEnv(StreamReplayEnv):
             self._seeded = True
         if self._seeded:  # one generator seed per episode, drawn from the seeded np_random
             self.session.seed = int(self.np_random.integers(0, 2**63 - 1))
-        self.streamer.reset()  # the session is reset (and reseeded) before reset() returns
+        self.streamer.reset()
+        self.session.reset()  # reseeded before reset() returns: the first action applies
         return result
+
+    # ------------------------------------------------------------------ snapshots
+    def snapshot_pieces(self) -> dict[str, Any]:
+        """The episode's stateful pieces by snapshot namespace (:mod:`memix.snapshots`)."""
+        return {
+            "model": self.streamer,
+            **self.handle.snapshot_pieces(),
+            "run": EpisodeState(self),
+        }
+
+    def snapshot(self) -> dict[str, Any]:
+        """The state of the running episode as one snapshot (CPU tensors, safetensors-ready);
+        :meth:`restore` continues it. Needs a started episode (``reset()`` first)."""
+        if self._frame is None:
+            raise RuntimeError("ReconstructionEnv: call reset() before snapshot()")
+        from memix.snapshots import take
+
+        return take(self.snapshot_pieces())
+
+    def restore(
+        self, snapshot: Mapping[str, Any], source: str | os.PathLike = "snapshot"
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Continue the episode of :meth:`snapshot` (taken on an environment of the same
+        stream, backbone and policy); returns the observation and info of its current frame.
+
+        A snapshot of another format version, with a missing namespace, or that does not fit
+        this environment is a :class:`~memix.errors.InputError` naming ``source``, raised
+        before anything changes."""
+        from memix.snapshots import restore
+
+        restore(self.snapshot_pieces(), snapshot, source)
+        assert self._frame is not None
+        return self._obs(self._frame), self._info(self._frame)
 
     def _apply(self, action: Any) -> np.ndarray | None:
         """Validate ``action`` and queue its override; returns the queued mask, if any."""

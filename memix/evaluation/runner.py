@@ -5,9 +5,10 @@
 ``memix_stream.open``. Both ``memix run`` and ``memix eval`` build on them; torch is imported
 here, so this module is only imported inside command functions and worker processes.
 
-Snapshots (:meth:`PolicyRun.snapshot_tensors`) hold the streamer's recurrent state under
-``model.`` and the update session's per-stream state (frame counter, generator, write counts,
-gate memory) under ``session.``, so a restored run continues bit-identically.
+Snapshots (:meth:`PolicyRun.snapshot_tensors`, the one layout of :mod:`memix.snapshots`) hold
+the streamer's recurrent state under ``model.``, the hook file's seams' under ``adapter.`` and
+the update session's per-stream state (frame counter, generator, write counts, gate memory)
+under ``session.``, so a restored run continues bit-identically.
 """
 
 from __future__ import annotations
@@ -288,25 +289,28 @@ class PolicyRun:
             return None
         return rec.mask.detach().cpu().numpy().reshape(-1, rec.mask.shape[-1])[0].astype(bool)
 
+    def snapshot_pieces(self) -> dict[str, Any]:
+        """The run's stateful pieces by snapshot namespace: the streamer (``model``) and the
+        attachment's (``adapter``, ``session``)."""
+        return {"model": self.streamer, **self.handle.snapshot_pieces()}
+
     def snapshot_tensors(self) -> dict[str, Any]:
         """Everything needed to continue this stream bit-identically, in the one snapshot
-        layout of :mod:`memix.snapshots`: the streamer's state under ``model.``, the
-        attachment's (update session, adapter seams such as CUT3R's stream clock) under
-        ``session.`` and ``adapter.``, and the format version."""
-        from memix.snapshots import compose
+        layout of :mod:`memix.snapshots` (:func:`~memix.snapshots.take` of
+        :meth:`snapshot_pieces`)."""
+        from memix.snapshots import take
 
-        return compose({"model": self.streamer.state_tensors(), **self.handle.snapshot_state()})
+        return take(self.snapshot_pieces())
 
     def load_snapshot_tensors(
         self, tensors: dict[str, Any], source: str | os.PathLike[str] = "snapshot"
     ) -> None:
-        """Restore :meth:`snapshot_tensors`; another format version or an entry outside the
-        layout is an :class:`InputError` naming ``source``."""
-        from memix.snapshots import split
+        """Restore :meth:`snapshot_tensors` (:func:`memix.snapshots.restore`): another format
+        version, a missing namespace or an entry that does not fit is an :class:`InputError`
+        naming ``source``, raised before the run changes."""
+        from memix.snapshots import restore
 
-        parts = split(tensors, source)
-        self.streamer.load_state_tensors(parts["model"])
-        self.handle.restore_state(parts)
+        restore(self.snapshot_pieces(), tensors, source)
 
     def close(self) -> None:
         """Detach the policy (the model is left as it was)."""

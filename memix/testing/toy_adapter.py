@@ -159,8 +159,9 @@ class ToyStreamer:
 
     ``step`` takes an [H, W, 3] uint8 RGB image, resizes it (bilinear) to the model's input size
     and maps it to [−1, 1]. It runs under whatever grad mode the caller set and detaches the
-    carried state after each frame. If memix is attached to the model, ``state_tensors``
-    includes the session's policy state under ``policy.*``.
+    carried state after each frame. ``snapshot_state`` / ``restore_state`` are the ``model``
+    namespace of a snapshot (:mod:`memix.snapshots`): the carried state only; the attached
+    policy's state is the attachment's.
     """
 
     def __init__(self, model: ToyRecurrentModel) -> None:
@@ -168,16 +169,9 @@ class ToyStreamer:
         self.stream: ToyStreamState | None = None
 
     def reset(self) -> None:
+        """Forget the stream: the next frame is a first frame (the attachment's session is
+        reset by whoever drives the stream, e.g. ``PolicyRun.reset``)."""
         self.stream = None
-        session = self._session()
-        if session is not None:
-            session.reset()
-
-    def _session(self) -> Any:
-        from memix.attach import get_handle
-
-        handle = get_handle(self.model)
-        return None if handle is None else handle.session
 
     def preprocess(self, image: Any) -> tuple[Tensor, np.ndarray]:
         """uint8 [H, W, 3] → ([1, 3, h, w] float32 in [−1, 1], resized uint8 [h, w, 3])."""
@@ -221,7 +215,8 @@ class ToyStreamer:
             rgb=rgb,
         )
 
-    def state_tensors(self) -> dict[str, Tensor]:
+    def snapshot_state(self) -> dict[str, Tensor]:
+        """The carried state as CPU tensors (``{}`` before the first frame)."""
         out: dict[str, Tensor] = {}
         if self.stream is not None:
             s = self.stream
@@ -234,16 +229,13 @@ class ToyStreamer:
                     "frame": torch.tensor(s.frame, dtype=torch.int64),
                 }
             )
-        session = self._session()
-        if session is not None:
-            out.update({f"policy.{k}": v for k, v in session.state_tensors().items()})
-        return {k: v.detach().cpu().contiguous() for k, v in out.items()}
+        return {k: v.detach().cpu().clone().contiguous() for k, v in out.items()}
 
     def _check_snapshot(self, tensors: dict[str, Tensor]) -> None:
         """Every recurrent-state tensor must be there with this model's shape and dtype and
         finite values; ``frame`` must be an integer ≥ 0 (checked before anything changes)."""
         ref = self.model.init_stream(1)
-        needed = ("mem", "init_state_feat", "init_mem", "frame")
+        needed = ("state_feat", "mem", "init_state_feat", "init_mem", "frame")
         problems = [f"missing {k}" for k in needed if k not in tensors]
         for k in ("state_feat", "mem", "init_state_feat", "init_mem"):
             want = getattr(ref, k)
@@ -263,11 +255,15 @@ class ToyStreamer:
                 "toy streamer: the snapshot does not fit this model (" + "; ".join(found) + ")"
             )
 
-    def load_state_tensors(self, tensors: dict[str, Tensor]) -> None:
-        """Restore :meth:`state_tensors`; an unfit snapshot is an :class:`InputError` listing
-        every problem (shape, dtype, NaN / inf, a bad frame counter)."""
+    def restore_state(self, tensors: dict[str, Tensor]) -> None:
+        """Restore :meth:`snapshot_state`; an unfit snapshot is an :class:`InputError` listing
+        every problem (an unknown entry, shape, dtype, NaN / inf, a bad frame counter), raised
+        before anything changes."""
         device = next(self.model.parameters()).device
-        if "state_feat" in tensors:
+        extra = sorted(set(tensors) - {"state_feat", "mem", "init_state_feat", "init_mem", "frame"})
+        if extra:
+            raise InputError(f"toy streamer: unknown stream state entries {extra}")
+        if tensors:
             self._check_snapshot(tensors)
             self.stream = ToyStreamState(
                 state_feat=tensors["state_feat"].to(device).clone(),
@@ -278,7 +274,3 @@ class ToyStreamer:
             )
         else:
             self.stream = None
-        policy = {k[len("policy.") :]: v for k, v in tensors.items() if k.startswith("policy.")}
-        session = self._session()
-        if policy and session is not None:
-            session.load_state_tensors(policy, device=device)

@@ -155,15 +155,15 @@ def test_ttsa3r_batch_items_independent_and_reset_forgets() -> None:
 def test_gate_snapshot_round_trip() -> None:
     spec = StateSpec(num_tokens=4, dim=6, num_layers=1, num_prefix_keys=1)
     gate = Ttsa3rGate(Ttsa3rGate.Params(), spec)
-    assert gate.state_tensors() == {}
+    assert gate.snapshot_state() == {}
     gate._prev_cand[-1] = torch.ones(1, 4, 6)
     gate._cur_feat = torch.zeros(1, 3, 5)
     gate._cur_frame = 7
     other = Ttsa3rGate(Ttsa3rGate.Params(), spec)
-    other.load_state_tensors(gate.state_tensors())
+    other.restore_state(gate.snapshot_state())
     assert other._cur_frame == 7 and torch.equal(other._prev_cand[-1], gate._prev_cand[-1])
     with pytest.raises(KeyError, match="unexpected snapshot entries"):
-        other.load_state_tensors({"bogus": torch.zeros(1)})
+        other.restore_state({"bogus": torch.zeros(1)})
     assert NoGate(NoGate.Params(), spec)(None) is None
 
 
@@ -192,7 +192,7 @@ def test_gate_snapshot_entries_are_checked_before_they_are_used() -> None:
         ),
     ]:
         with pytest.raises(InputError, match=r"^ttsa3r gate: unfit snapshot entries: ") as exc:
-            gate.load_state_tensors(bad)
+            gate.restore_state(bad)
         assert message in str(exc.value)
-    gate.load_state_tensors({"cand.-1": torch.ones(1, 4, 6), "cand.0": torch.ones(1, 4, 6)})
+    gate.restore_state({"cand.-1": torch.ones(1, 4, 6), "cand.0": torch.ones(1, 4, 6)})
     assert sorted(gate._prev_cand) == [-1, 0]

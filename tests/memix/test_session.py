@@ -219,16 +219,16 @@ def test_snapshot_resume_is_bit_identical_random_k_and_ttsa3r() -> None:
     full, _ = run(a, frames, s0)
     b = UpdateSession(policy, SPEC)
     first, mid = run(b, frames[:3], s0)
-    snap = {k: v.clone() for k, v in b.state_tensors().items()}
+    snap = {k: v.clone() for k, v in b.snapshot_state().items()}
     assert any(k.startswith("gate.") for k in snap)
     c = UpdateSession(policy, SPEC)
-    c.load_state_tensors(snap)
+    c.restore_state(snap)
     rest, _ = run(c, frames[3:], mid)
     for x, y in zip(full, first + rest):
         assert torch.equal(_bits(x), _bits(y))
     assert torch.equal(c.diagnostics.write_counts, a.diagnostics.write_counts)
     with pytest.raises(KeyError, match="lacks"):
-        c.load_state_tensors({})
+        c.restore_state({})
 
 
 def test_errors_name_the_problem() -> None:
@@ -330,13 +330,13 @@ def test_an_unfit_session_snapshot_is_refused_before_anything_changes(key, make,
         for layer in range(2):  # q [B, H, S, d], k [B, H, 1 + N, d] (N = 3 image tokens)
             a.attention(layer, torch.randn(1, 2, 12, 3), torch.randn(1, 2, 4, 3), 0.5)
         a.commit(x, x + 1)
-    snap = a.state_tensors()
+    snap = a.snapshot_state()
     snap[key] = make(snap[key])
     b = UpdateSession(load_policy("ttsa3r_memix"), SPEC)
-    before = b.state_tensors()
+    before = b.snapshot_state()
     with pytest.raises(InputError) as exc:
-        b.load_state_tensors(snap)
+        b.restore_state(snap)
     assert str(exc.value).startswith("session snapshot: ") and message in str(exc.value)
-    after = b.state_tensors()
+    after = b.snapshot_state()
     assert after.keys() == before.keys()
     assert all(torch.equal(after[k], before[k]) for k in before)

@@ -126,7 +126,13 @@ def test_one_namespaced_layout_with_a_format_version() -> None:
     from memix.snapshots import SNAPSHOT_VERSION, VERSION_KEY, compose, split
 
     snap = compose({"model": {"state": torch.ones(2)}, "session": {"frame_index": torch.tensor(3)}})
-    assert set(snap) == {VERSION_KEY, "model.state", "session.frame_index"}
+    assert set(snap) == {
+        VERSION_KEY,
+        "format.entries.model",
+        "format.entries.session",
+        "model.state",
+        "session.frame_index",
+    }
     assert int(snap[VERSION_KEY]) == SNAPSHOT_VERSION
     parts = split(snap, "s.safetensors")
     assert parts["model"]["state"].tolist() == [1.0, 1.0] and parts["adapter"] == {}
@@ -164,12 +170,21 @@ def test_the_cut3r_stream_clock_belongs_to_the_attachment() -> None:
     model = adapter.build("cut3r-mini", None)
     handle = memix.attach(model, "cut3r", adapter=adapter)
     try:
-        clock = handle.snapshot_state()["adapter"]
+        seams = handle.snapshot_pieces()["adapter"]
+        clock = seams.snapshot_state()
         assert set(clock) == {"pending_first", "prev_reset"} and bool(clock["pending_first"])
         flags = {"pending_first": torch.tensor(False), "prev_reset": torch.tensor(True)}
-        handle.restore_state({"adapter": flags})
-        assert not bool(handle.snapshot_state()["adapter"]["pending_first"])
-        assert adapter.stream_state_tensors(model)["pending_first"].item() is False
+        seams.restore_state(flags)
+        assert not bool(handle.snapshot_pieces()["adapter"].snapshot_state()["pending_first"])
+        other = memix.attach(adapter.build("cut3r-mini", None), "cut3r", adapter=adapter)
+        try:  # a second attachment of the same adapter object has its own clock
+            assert bool(other.snapshot_pieces()["adapter"].snapshot_state()["pending_first"])
+        finally:
+            other.detach()
+        with pytest.raises(InputError, match="prev_reset is float32; expected bool"):
+            seams.restore_state({**flags, "prev_reset": torch.tensor(1.0)})
+        with pytest.raises(KeyError, match="lacks"):
+            seams.restore_state({"pending_first": torch.tensor(True)})
+        assert not bool(seams.snapshot_state()["pending_first"])  # refused: unchanged
     finally:
         handle.detach()
-    assert adapter.stream_state_tensors(model) == {}

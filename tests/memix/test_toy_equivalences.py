@@ -151,11 +151,11 @@ def test_snapshot_restore_is_bit_identical(preset, tmp_path) -> None:
         with torch.no_grad():
             head = [streamer.step(f) for f in FRAMES[:2]]
         path = tmp_path / "snap.safetensors"
-        save_file(streamer.state_tensors(), str(path))
+        save_file(streamer.snapshot_state(), str(path))
     other = _model()
     with memix.attach(other, preset):
         streamer = ADAPTER.streamer(other)
-        streamer.load_state_tensors(load_file(str(path)))
+        streamer.restore_state(load_file(str(path)))
         with torch.no_grad():
             tail = [streamer.step(f) for f in FRAMES[2:]]
     assert _same(full, head + tail)

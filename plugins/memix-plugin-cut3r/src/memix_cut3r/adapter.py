@@ -39,35 +39,52 @@ _MODEL_CLASSES = ("Cut3rModel", "ARCroco3DStereo")
 
 
 class _StreamClock:
-    """Per-attachment stream bookkeeping used to flag first frames (snapshot-able)."""
+    """Per-attachment stream bookkeeping used to flag first frames: ``pending_first`` (the
+    next frame starts a stream: set by the ``_init_state`` seam) and ``prev_reset`` (the last
+    frame carried the official ``reset`` flag). It is the ``adapter`` namespace of a snapshot
+    (:class:`memix.snapshots.Snapshottable`, through the attachment's seams), never keyed by
+    the model."""
+
+    KEYS = ("pending_first", "prev_reset")
 
     def __init__(self) -> None:
         self.pending_first = True
         self.prev_reset = False
 
-    def state_tensors(self) -> dict[str, torch.Tensor]:
+    def snapshot_state(self) -> dict[str, torch.Tensor]:
         return {
             "pending_first": torch.tensor(self.pending_first),
             "prev_reset": torch.tensor(self.prev_reset),
         }
 
-    def load_state_tensors(self, t: dict[str, torch.Tensor]) -> None:
-        self.pending_first = bool(t["pending_first"].item())
-        self.prev_reset = bool(t["prev_reset"].item())
+    def restore_state(self, tensors: dict[str, torch.Tensor]) -> None:
+        """Both flags as bool scalars; anything else is an :class:`~memix.errors.InputError`
+        (a missing one a ``KeyError``) before either changes."""
+        from memix.errors import InputError
+        from memix.snapshots import bool_problem
+
+        missing = [k for k in self.KEYS if k not in tensors]
+        if missing:
+            raise KeyError(f"the CUT3R stream clock lacks {', '.join(missing)}")
+        found = [p for p in (bool_problem(k, tensors[k]) for k in self.KEYS) if p]
+        if found:
+            raise InputError("CUT3R stream clock: " + "; ".join(found))
+        self.pending_first = bool(tensors["pending_first"].item())
+        self.prev_reset = bool(tensors["prev_reset"].item())
 
 
 class _ClockSeam:
     """Owns the stream clock of one attachment; its snapshot travels with the attachment
-    (:meth:`memix.attach.AttachHandle.snapshot_state`, namespace ``adapter``)."""
+    (:meth:`memix.attach.AttachHandle.snapshot_pieces`, namespace ``adapter``)."""
 
     def __init__(self, clock: _StreamClock) -> None:
         self.clock = clock
 
     def snapshot_state(self) -> dict[str, torch.Tensor]:
-        return self.clock.state_tensors()
+        return self.clock.snapshot_state()
 
     def restore_state(self, tensors: dict[str, torch.Tensor]) -> None:
-        self.clock.load_state_tensors(tensors)
+        self.clock.restore_state(tensors)
 
     def remove(self) -> None:
         pass  # the clock lives in the seam closures; nothing global to undo
@@ -217,24 +234,6 @@ class Cut3rAdapter(BackboneAdapter):
                 r.remove()
             raise
         return removables
-
-    # ------------------------------------------------------------------ snapshots
-    def stream_state_tensors(self, model: nn.Module) -> dict[str, torch.Tensor]:
-        """The stream clock of ``model``'s live attachment (empty if not attached); the
-        clock is owned by the attachment (``AttachHandle.snapshot_state()["adapter"]``)."""
-        from memix.attach import get_handle
-
-        handle = get_handle(model)
-        return {} if handle is None else handle.snapshot_state()["adapter"]
-
-    def load_stream_state_tensors(self, model: nn.Module, tensors: dict[str, torch.Tensor]) -> None:
-        """Restore :meth:`stream_state_tensors` into ``model``'s live attachment."""
-        from memix.attach import get_handle
-
-        handle = get_handle(model)
-        if handle is not None and tensors:
-            for seam in handle._stateful_seams():
-                seam.restore_state(tensors)
 
     # ------------------------------------------------------------------ construction
     def configs(self) -> Sequence[str]:

@@ -1,12 +1,12 @@
-"""Checks of a CUT3R stream snapshot (:meth:`Cut3rStreamer.state_tensors
-<memix_cut3r.streaming.Cut3rStreamer.state_tensors>`) against the model that is to continue it.
+"""Checks of a CUT3R stream state (:meth:`Cut3rStreamer.snapshot_state
+<memix_cut3r.streaming.Cut3rStreamer.snapshot_state>`, the ``model`` namespace of a snapshot)
+against the model that is to continue it.
 
 :func:`check_stream_snapshot` refuses, with one :class:`~memix_cut3r.errors.CheckpointError`
-listing every problem, a snapshot that is not a CUT3R stream snapshot (e.g. the toy
-backbone's), disagrees with the streamer on having a policy, lacks an entry, or holds a
-recurrent-state tensor of another shape or dtype, NaN / inf values, or a frame counter that is
-not an integer ≥ 0. Nothing is restored until it passes, so a refused snapshot leaves the
-streamer as it was.
+listing every problem, entries that are not a CUT3R stream state (e.g. the toy backbone's),
+lack an entry, or hold a recurrent-state tensor of another shape or dtype, NaN / inf values,
+or a frame counter that is not an integer ≥ 0. Nothing is restored until it passes, so a
+refused snapshot leaves the streamer as it was.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ STATE_FIELDS = (
     "use_pose_token",
     "after_reset",
 )
-"""The :class:`~memix_cut3r.model.Cut3rState` tensors, saved as ``model.<field>``."""
+"""The :class:`~memix_cut3r.model.Cut3rState` tensors, saved as ``model.<field>`` of a snapshot."""
 
 
 def _want_shapes(model: Cut3rModel, batch: int) -> dict[str, tuple[int, ...]]:
@@ -47,7 +47,7 @@ def _want_shapes(model: Cut3rModel, batch: int) -> dict[str, tuple[int, ...]]:
 
 def _started_problems(model: Cut3rModel, tensors: dict[str, torch.Tensor]) -> list[str | None]:
     """Problems of the recurrent state of a started stream (all entries present)."""
-    s = tensors["model.state_feat"]
+    s = tensors["state_feat"]
     want = (model.config.state_size, model.config.dec_embed_dim)
     if s.dim() != 3 or tuple(s.shape[1:]) != want:
         raise CheckpointError(
@@ -55,9 +55,9 @@ def _started_problems(model: Cut3rModel, tensors: dict[str, torch.Tensor]) -> li
         )
     shapes = _want_shapes(model, int(s.shape[0]))
     bad = [
-        f"model.{f}: snapshot {tuple(tensors[f'model.{f}'].shape)} vs this model {shape}"
+        f"{f}: snapshot {tuple(tensors[f].shape)} vs this model {shape}"
         for f, shape in shapes.items()
-        if tuple(tensors[f"model.{f}"].shape) != shape
+        if tuple(tensors[f].shape) != shape
     ]
     if bad:
         raise CheckpointError(
@@ -65,63 +65,41 @@ def _started_problems(model: Cut3rModel, tensors: dict[str, torch.Tensor]) -> li
         )
     dtype = model.pose_token.dtype
     problems: list[str | None] = [
-        float_problem(f"model.{f}", tensors[f"model.{f}"], dtype)
+        float_problem(f, tensors[f], dtype)
         for f in ("state_feat", "mem", "init_state_feat", "init_mem")
     ]
-    pos = tensors["model.state_pos"]
+    pos = tensors["state_pos"]
     ref = model.state_positions(int(s.shape[0]), torch.device("cpu"))
     if pos.dtype != ref.dtype:
-        problems.append(
-            f"model.state_pos is {pos.dtype}; expected {ref.dtype}".replace("torch.", "")
-        )
+        problems.append(f"state_pos is {pos.dtype}; expected {ref.dtype}".replace("torch.", ""))
     elif not torch.equal(pos.cpu(), ref):
-        problems.append("model.state_pos differs from this model's state positions")
-    problems += [
-        bool_problem(f"model.{f}", tensors[f"model.{f}"], None)
-        for f in ("use_pose_token", "after_reset")
-    ]
-    problems.append(count_problem("model.frames", tensors["model.frames"], scalar=True))
+        problems.append("state_pos differs from this model's state positions")
+    problems += [bool_problem(f, tensors[f], None) for f in ("use_pose_token", "after_reset")]
+    problems.append(count_problem("frames", tensors["frames"], scalar=True))
     return problems
 
 
-def check_stream_snapshot(
-    model: Cut3rModel,
-    tensors: dict[str, torch.Tensor],
-    *,
-    has_policy: bool,
-    clock: dict[str, torch.Tensor],
-) -> bool:
-    """Raise :class:`CheckpointError` unless ``tensors`` is a stream snapshot ``model`` (with
-    a policy attached iff ``has_policy``) can continue; returns whether the stream had started.
-
-    ``clock`` is the live attachment's stream clock (bool flags, from
-    ``AttachHandle.snapshot_state()["adapter"]``): the snapshot must hold each as a bool scalar
-    ``adapter.<name>``. The policy entries
-    (``policy.*``) are checked by the update session when restored."""
-    if "stream.started" not in tensors:
+def check_stream_snapshot(model: Cut3rModel, tensors: dict[str, torch.Tensor]) -> bool:
+    """Raise :class:`CheckpointError` unless ``tensors`` (the ``model`` entries of a snapshot)
+    are a CUT3R stream state ``model`` can continue; returns whether the stream had started."""
+    if "started" not in tensors:
         found = ", ".join(sorted(tensors)[:8]) or "no entries"
         raise CheckpointError(
-            f"not a CUT3R stream snapshot: 'stream.started' is missing (found {found}); "
-            "snapshots come from Cut3rStreamer.save_state / state_tensors"
+            f"not a CUT3R stream state: 'started' is missing (found {found}); snapshots come "
+            "from Cut3rStreamer.snapshot_state / save_state"
         )
-    snap_policy = any(k.startswith("policy.") for k in tensors)
-    if snap_policy != has_policy:
-        raise CheckpointError(
-            "snapshot and streamer disagree on the policy: the snapshot "
-            f"{'has' if snap_policy else 'has no'} policy state, the streamer "
-            f"{'has' if has_policy else 'has no'} policy"
-        )
-    problems: list[str | None] = [bool_problem("stream.started", tensors["stream.started"])]
-    started = problems[0] is None and bool(tensors["stream.started"].item())
-    needed = [f"model.{f}" for f in (*STATE_FIELDS, "frames")] if started else []
+    problems: list[str | None] = [bool_problem("started", tensors["started"])]
+    started = problems[0] is None and bool(tensors["started"].item())
+    needed = [*STATE_FIELDS, "frames"] if started else []
+    allowed = {"started", *needed}
     missing = [k for k in needed if k not in tensors]
-    clock_keys = [f"adapter.{k}" for k in clock]
-    missing += [k for k in clock_keys if k not in tensors]
     if missing:
         raise CheckpointError(f"the snapshot lacks {', '.join(missing)}")
+    extra = sorted(set(tensors) - allowed)
+    if extra:
+        raise CheckpointError(f"unknown CUT3R stream state entries {extra}")
     if started:
         problems += _started_problems(model, tensors)
-    problems += [bool_problem(k, tensors[k]) for k in clock_keys]
     found = [p for p in problems if p]
     if found:
         raise CheckpointError("the snapshot does not fit this streamer: " + "; ".join(found))

@@ -9,6 +9,10 @@ snapshots (safetensors) that resume bit-identically.
 ...     pred = stream.step(frame)              # memix.adapter.FramePrediction
 >>> for pred in stream.run(video_frames): ...  # or as a generator
 >>> stream.save_state("state.safetensors"); stream.load_state("state.safetensors")
+
+The streamer is the ``model`` piece of a snapshot (:mod:`memix.snapshots`): its
+``snapshot_state()`` holds the recurrent state only; ``save_state`` / ``load_state`` compose it
+with the attached policy's pieces when the streamer attached one.
 """
 
 from __future__ import annotations
@@ -157,73 +161,68 @@ class Cut3rStreamer:
         )
 
     # ------------------------------------------------------------------ snapshots
-    def state_tensors(self) -> dict[str, torch.Tensor]:
-        """Recurrent state (``model.*``), the adapter's stream clock (``adapter.*``) and the
-        policy state (``policy.*``) as CPU tensors."""
-        out: dict[str, torch.Tensor] = {"stream.started": torch.tensor(self._rs is not None)}
+    def snapshot_state(self) -> dict[str, torch.Tensor]:
+        """The backbone's recurrent stream state (the ``model`` namespace of a snapshot,
+        :mod:`memix.snapshots`) as CPU tensors: ``started`` and, once the stream started, the
+        :class:`~memix_cut3r.model.Cut3rState` fields and ``frames``. The attached policy's
+        state is not the streamer's: it is the attachment's (``session``, ``adapter``)."""
+        out: dict[str, torch.Tensor] = {"started": torch.tensor(self._rs is not None)}
         if self._rs is not None:
             for f in STATE_FIELDS:
-                out[f"model.{f}"] = getattr(self._rs, f).detach().cpu().contiguous().clone()
-            out["model.frames"] = torch.tensor(self._rs.frames, dtype=torch.int64)
-        if self.handle is not None:
-            for k, v in self.handle.snapshot_state()["adapter"].items():
-                out[f"adapter.{k}"] = v
-            for k, v in self.handle.session.state_tensors().items():
-                out[f"policy.{k}"] = v.contiguous()
+                out[f] = getattr(self._rs, f).detach().cpu().contiguous().clone()
+            out["frames"] = torch.tensor(self._rs.frames, dtype=torch.int64)
         return out
 
-    def load_state_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
-        """Restore :meth:`state_tensors`; the stream then continues bit-identically.
+    def restore_state(self, tensors: dict[str, torch.Tensor]) -> None:
+        """Restore :meth:`snapshot_state`; the stream then continues bit-identically.
 
         Raises :class:`CheckpointError` (a ``ValueError``) listing what does not fit — not a
-        CUT3R stream snapshot, policy state without a policy (or the reverse), a missing entry,
-        a state tensor of another shape or dtype, NaN / inf, a bad frame counter, unfit policy
-        state — before anything is restored: a refused snapshot leaves the streamer as it was.
-        """
-        clock = {} if self.handle is None else self.handle.snapshot_state()["adapter"]
-        started = check_stream_snapshot(
-            self.model, tensors, has_policy=self.handle is not None, clock=clock
-        )
+        CUT3R stream state, a missing entry, a state tensor of another shape or dtype, NaN /
+        inf, a bad frame counter — before anything is restored: a refused snapshot leaves the
+        streamer as it was."""
+        started = check_stream_snapshot(self.model, tensors)
         rs = None
         if started:
-            vals = {f: tensors[f"model.{f}"].to(self.device).clone() for f in STATE_FIELDS}
-            rs = Cut3rState(**vals, frames=int(tensors["model.frames"].item()))
-        if self.handle is not None:
-            try:
-                self.handle.session.load_state_tensors(
-                    {k[7:]: v for k, v in tensors.items() if k.startswith("policy.")},
-                    device=self.device,
-                )
-            except (KeyError, ValueError) as e:  # the session checks before it changes
-                text = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
-                raise CheckpointError(f"the snapshot's policy state does not fit: {text}") from None
-            adapter = {k[8:]: v for k, v in tensors.items() if k.startswith("adapter.")}
-            for seam in self.handle._stateful_seams():
-                seam.restore_state(adapter)
+            vals = {f: tensors[f].to(self.device).clone() for f in STATE_FIELDS}
+            rs = Cut3rState(**vals, frames=int(tensors["frames"].item()))
         self._rs = rs
 
+    def snapshot_pieces(self) -> dict[str, Any]:
+        """This stream's stateful pieces by snapshot namespace: ``model`` (the streamer) and,
+        with a policy, the attachment's (:meth:`memix.attach.AttachHandle.snapshot_pieces`)."""
+        pieces: dict[str, Any] = {"model": self}
+        if self.handle is not None:
+            pieces.update(self.handle.snapshot_pieces())
+        return pieces
+
     def save_state(self, path: str | os.PathLike) -> None:
-        """Write :meth:`state_tensors` to a safetensors file (atomically)."""
+        """Write the snapshot of :meth:`snapshot_pieces` (the one layout of
+        :mod:`memix.snapshots`) to a safetensors file (atomically)."""
         from memix.atomic import atomic_path
+        from memix.snapshots import take
         from safetensors.torch import save_file
 
         path = Path(path)
         meta = {
-            "format": "memix-cut3r-stream/1",
+            "format": "memix-snapshot",
             "cut3r_config": json.dumps(self.model.config.to_dict()),
             "policy": ""
             if self.handle is None
             else str(getattr(self.handle.policy, "name", "") or ""),
         }
         with atomic_path(path) as tmp:  # temp file + os.replace, the usual file mode
-            save_file(self.state_tensors(), str(tmp), metadata=meta)
+            save_file(take(self.snapshot_pieces()), str(tmp), metadata=meta)
 
     def load_state(self, path: str | os.PathLike) -> None:
-        """Restore a snapshot written by :meth:`save_state`.
+        """Restore a snapshot written by :meth:`save_state` (:func:`memix.snapshots.restore`:
+        nothing changes unless every piece accepts its entries).
 
         Raises :class:`~memix_cut3r.errors.CheckpointNotFoundError` (a ``FileNotFoundError``)
-        for a missing file, :class:`CheckpointError` naming the file for one that is unreadable
-        or does not fit this streamer (see :meth:`load_state_tensors`)."""
+        for a missing file, :class:`CheckpointError` naming the file for one that is unreadable,
+        of another snapshot format, or does not fit this streamer (see :meth:`restore_state`)
+        or its policy."""
+        from memix.errors import InputError
+        from memix.snapshots import restore
         from safetensors.torch import load_file
 
         path = Path(path)
@@ -234,9 +233,9 @@ class Cut3rStreamer:
         except Exception as e:
             raise CheckpointError(f"{path}: not a readable stream snapshot: {e}") from None
         try:
-            self.load_state_tensors(tensors)
-        except CheckpointError as e:
-            raise CheckpointError(f"{path}: {e}") from None
+            restore(self.snapshot_pieces(), tensors, path)
+        except InputError as e:
+            raise CheckpointError(str(e)) from None
 
     def close(self) -> None:
         """Detach the policy (if any); the model is left exactly as it was."""

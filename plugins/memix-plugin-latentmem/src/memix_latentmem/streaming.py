@@ -52,27 +52,19 @@ class LatentMemStreamer:
     """Frame-by-frame inference that carries LatentMem's memory (a ``StreamingBackbone``, B = 1).
 
     The model is functional, so the memory lives here: ``None`` until the first frame. ``step``
-    runs under the caller's grad mode and detaches the carried memory after each frame. If
-    memix is attached to the model, :meth:`reset` also resets the session and
-    :meth:`state_tensors` includes the session's policy state under ``policy.*``.
+    runs under the caller's grad mode and detaches the carried memory after each frame.
+    ``snapshot_state`` / ``restore_state`` are the ``model`` namespace of a snapshot
+    (:mod:`memix.snapshots`): the memory only; an attached policy's state is the attachment's,
+    and its session is reset by whoever drives the stream (e.g. ``PolicyRun.reset``).
     """
 
     def __init__(self, model: nn.Module) -> None:
         self.model = model
         self.memory: torch.Tensor | None = None
 
-    def _session(self) -> Any:
-        from memix.attach import get_handle
-
-        handle = get_handle(self.model)
-        return None if handle is None else handle.session
-
     def reset(self) -> None:
         """Forget the stream: the next frame starts from the initial latents."""
         self.memory = None
-        session = self._session()
-        if session is not None:
-            session.reset()
 
     def step(self, image: np.ndarray) -> FramePrediction:
         """Run one [H, W, 3] uint8 RGB frame; poses are camera-to-world (first camera = world)."""
@@ -100,20 +92,32 @@ class LatentMemStreamer:
             rgb=rgb,
         )
 
-    def state_tensors(self) -> dict[str, torch.Tensor]:
-        """``{"memory": [1, S, D]}`` (absent before the first frame) plus ``policy.*``."""
-        out = {} if self.memory is None else {"memory": self.memory}
-        session = self._session()
-        if session is not None:
-            out.update({f"policy.{k}": v for k, v in session.state_tensors().items()})
-        return {k: v.detach().cpu().clone().contiguous() for k, v in out.items()}
+    def snapshot_state(self) -> dict[str, torch.Tensor]:
+        """``{"memory": [1, S, D]}`` as a CPU copy (``{}`` before the first frame)."""
+        if self.memory is None:
+            return {}
+        return {"memory": self.memory.detach().cpu().clone().contiguous()}
 
-    def load_state_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
-        """Restore a snapshot of :meth:`state_tensors`; the run continues bit-identically."""
-        device = next(self.model.parameters()).device
+    def restore_state(self, tensors: dict[str, torch.Tensor]) -> None:
+        """Restore :meth:`snapshot_state`; the run continues bit-identically. An unknown
+        entry, or a memory of another shape or dtype or holding NaN / inf, is an
+        :class:`~memix.errors.InputError` raised before anything changes."""
+        from memix.errors import InputError
+        from memix.snapshots import float_problem
+
+        extra = sorted(set(tensors) - {"memory"})
+        if extra:
+            raise InputError(f"latentmem streamer: unknown stream state entries {extra}")
+        param = next(self.model.parameters())
         memory = tensors.get("memory")
-        self.memory = None if memory is None else memory.to(device).clone()
-        policy = {k[len("policy.") :]: v for k, v in tensors.items() if k.startswith("policy.")}
-        session = self._session()
-        if policy and session is not None:
-            session.load_state_tensors(policy, device=device)
+        if memory is not None:
+            cfg = self.model.config
+            want = (1, cfg.num_latents, cfg.width)
+            problem = (
+                f"memory: snapshot {tuple(memory.shape)} vs this model {want}"
+                if tuple(memory.shape) != want
+                else float_problem("memory", memory, param.dtype)
+            )
+            if problem:
+                raise InputError(f"latentmem streamer: {problem}")
+        self.memory = None if memory is None else memory.to(param.device).clone()
