@@ -146,16 +146,18 @@ def test_snapshot_restore_is_bit_identical(preset, tmp_path) -> None:
 
     model = _model()
     full, _, _ = _run(model, preset)
-    with memix.attach(model, preset):
+    from memix.snapshots import restore, take
+
+    with memix.attach(model, preset) as handle:
         streamer = ADAPTER.streamer(model)
         with torch.no_grad():
             head = [streamer.step(f) for f in FRAMES[:2]]
         path = tmp_path / "snap.safetensors"
-        save_file(streamer.snapshot_state(), str(path))
+        save_file(take({"model": streamer, **handle.snapshot_pieces()}), str(path))
     other = _model()
-    with memix.attach(other, preset):
+    with memix.attach(other, preset) as handle:
         streamer = ADAPTER.streamer(other)
-        streamer.restore_state(load_file(str(path)))
+        restore({"model": streamer, **handle.snapshot_pieces()}, load_file(str(path)), path)
         with torch.no_grad():
             tail = [streamer.step(f) for f in FRAMES[2:]]
     assert _same(full, head + tail)

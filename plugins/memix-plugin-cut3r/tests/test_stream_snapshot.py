@@ -9,6 +9,7 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 import torch
+from memix.snapshots import take
 from safetensors.torch import save_file
 
 from memix_cut3r.errors import CheckpointError
@@ -34,30 +35,37 @@ def _nan(t: torch.Tensor) -> torch.Tensor:
 
 
 CASES: list[tuple[str, Edit, str]] = [
-    ("f16", _put("model.state_feat", torch.Tensor.half), "model.state_feat is float16; this mod"),
-    ("f64", _put("model.mem", torch.Tensor.double), "model.mem is float64; this model's state"),
-    ("int", _put("model.init_state_feat", torch.Tensor.long), "model.init_state_feat is int64"),
-    ("nan", _put("model.state_feat", _nan), "model.state_feat holds NaN or inf values"),
-    ("frames<0", _put("model.frames", lambda t: -t), "model.frames is -1; expected an integer"),
-    ("frames float", _put("model.frames", torch.Tensor.float), "model.frames is float32"),
-    ("flag u8", _put("model.after_reset", torch.Tensor.byte), "model.after_reset is uint8"),
-    ("pos", _put("model.state_pos", lambda t: t + 1), "model.state_pos differs from this model"),
-    ("missing", lambda s: s.pop("model.mem"), "the snapshot lacks model.mem"),
-    ("clock", _put("adapter.prev_reset", torch.Tensor.float), "adapter.prev_reset is float32"),
+    ("f16", _put("model.state_feat", torch.Tensor.half), "model: the snapshot does not fit"),
+    ("f64", _put("model.mem", torch.Tensor.double), "mem is float64; this model's state"),
+    ("int", _put("model.init_state_feat", torch.Tensor.long), "init_state_feat is int64"),
+    ("nan", _put("model.state_feat", _nan), "tensor(s) model.state_feat hold NaN or inf"),
+    ("frames<0", _put("model.frames", lambda t: -t), "frames is -1; expected an integer"),
+    ("frames float", _put("model.frames", torch.Tensor.float), "frames is float32"),
+    ("flag u8", _put("model.after_reset", torch.Tensor.byte), "after_reset is uint8"),
+    ("pos", _put("model.state_pos", lambda t: t + 1), "state_pos differs from this model"),
+    ("missing", lambda s: s.pop("model.mem"), "namespace 'model' holds 8 entries, the snapshot"),
+    ("clock", _put("adapter.prev_reset", torch.Tensor.float), "adapter: CUT3R stream clock: prev"),
     (
         "counts",
-        _put("policy.write_counts", lambda t: t.float() + 0.5),
-        "the snapshot's policy state does not fit: session snapshot: write_counts is float32",
+        _put("session.write_counts", lambda t: t.float() + 0.5),
+        "session: session snapshot: write_counts is float32",
     ),
     (
         "frame index",
-        _put("policy.frame_index", lambda t: t - 100),
+        _put("session.frame_index", lambda t: t - 100),
         "session snapshot: frame_index is -99; expected an integer scalar ≥ 0",
     ),
     (
         "generator",
-        _put("policy.generator", lambda t: torch.zeros_like(t)),
+        _put("session.generator", lambda t: torch.zeros_like(t)),
         "generator is not a valid CPU generator state",
+    ),
+    ("version", _put("format.version", lambda t: t * 0 + 1), "has format version 1;"),
+    ("flat", lambda s: s.pop("format.version"), "has no format version;"),
+    (
+        "no session",
+        lambda s: [s.pop(k) for k in list(s) if k.startswith("session.") or k.endswith(".session")],
+        "lacks the namespace(s) session",
     ),
 ]
 
@@ -67,7 +75,7 @@ def snapshot(tiny_linear) -> dict[str, torch.Tensor]:
     """A snapshot after one frame (the second frame reads the memory: pose retriever)."""
     with Cut3rStreamer(tiny_linear, policy="ttt3r", size=64) as s:
         s.step(make_frames(1)[0])
-        return s.state_tensors()
+        return take(s.snapshot_pieces())
 
 
 @pytest.mark.parametrize(("case", "edit", "message"), CASES, ids=[c[0] for c in CASES])
@@ -100,9 +108,9 @@ def test_a_toy_backbone_snapshot_is_a_checkpoint_error(tiny_linear, tmp_path) ->
     st = toy.streamer(toy.build("toy-tiny"))
     st.step(np.zeros((16, 16, 3), np.uint8))
     path = tmp_path / "toy.safetensors"
-    save_file(st.state_tensors(), str(path))
+    save_file(take({"model": st}), str(path))
     with Cut3rStreamer(tiny_linear, size=64) as s, pytest.raises(CheckpointError) as exc:
         s.load_state(path)
     assert str(exc.value).startswith(
-        f"{path}: not a CUT3R stream snapshot: 'stream.started' is missing (found frame, "
+        f"{path}: model: not a CUT3R stream state: 'started' is missing (found frame, "
     )

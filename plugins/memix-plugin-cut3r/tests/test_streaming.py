@@ -11,6 +11,7 @@ import torch
 from memix.evaluation.procmem import peak_rss_bytes
 
 from memix_cut3r.adapter import Cut3rAdapter
+from memix_cut3r.stream_snapshot import STATE_FIELDS
 from memix_cut3r.streaming import Cut3rStreamer
 from memix_cut3r.testing import make_frames
 
@@ -76,15 +77,20 @@ def test_restore_refuses_a_mismatched_snapshot(tiny_linear, tiny_dpt, tmp_path):
     pytest.importorskip("memix.session")
     with Cut3rStreamer(tiny_linear, policy="ttt3r", size=64) as s:
         s.step(make_frames(1)[0])
-        snap = s.state_tensors()
-    with pytest.raises(ValueError, match="policy"), Cut3rStreamer(tiny_linear, size=64) as plain:
-        plain.load_state_tensors(snap)
-    broken = dict(snap, **{"model.state_feat": torch.zeros(1, 10, 96)})
+        s.save_state(tmp_path / "p.safetensors")
+        snap = s.snapshot_state()
+    assert set(snap) == {"started", *STATE_FIELDS, "frames"}  # the backbone state only
+    with (
+        pytest.raises(ValueError, match="holds adapter and session state this stream has no"),
+        Cut3rStreamer(tiny_linear, size=64) as plain,
+    ):
+        plain.load_state(tmp_path / "p.safetensors")
+    broken = dict(snap, state_feat=torch.zeros(1, 10, 96))
     with (
         pytest.raises(ValueError, match="snapshot state"),
         Cut3rStreamer(tiny_linear, policy="ttt3r", size=64) as s2,
     ):
-        s2.load_state_tensors(broken)
+        s2.restore_state(broken)
 
 
 def test_run_yields_the_same_predictions_as_step(tiny_linear):

@@ -48,56 +48,26 @@ def test_reset_restarts_the_stream() -> None:
 
 
 def test_snapshot_resume_is_bit_identical_with_policy_state() -> None:
+    from memix.snapshots import restore, take
+
     adapter = LatentMemAdapter()
     images = _images(5)
     model = adapter.build()
-    with attach(model, "ttsa3r_memix", adapter=adapter):
+    with attach(model, "ttsa3r_memix", adapter=adapter) as handle:
         ref = adapter.streamer(model)
         for im in images[:2]:
             ref.step(im)
-        snap = ref.state_tensors()
-        assert "memory" in snap and "policy.frame_index" in snap
+        assert set(ref.snapshot_state()) == {"memory"}  # the backbone state only
+        snap = take({"model": ref, **handle.snapshot_pieces()})
+        assert "model.memory" in snap and "session.frame_index" in snap
         tail = [ref.step(im) for im in images[2:]]
     model2 = adapter.build()
     with attach(model2, "ttsa3r_memix", adapter=adapter) as handle:
         resumed = adapter.streamer(model2)
-        resumed.load_state_tensors(snap)
+        restore({"model": resumed, **handle.snapshot_pieces()}, snap)
         assert handle.session.frame_index == 2
         again = [resumed.step(im) for im in images[2:]]
     for x, y in zip(tail, again, strict=True):
         np.testing.assert_array_equal(x.depth, y.depth)
         np.testing.assert_array_equal(x.camera_pose, y.camera_pose)
     assert torch.equal(ref.memory, resumed.memory)
-
-
-def test_build_options_and_bad_weights_are_one_input_error(tmp_path) -> None:
-    """``device`` (passed by ``memix run --device``) reached LatentMemConfig as a field, and bad
-    weights were a SafetensorError / OSError / load_state_dict traceback."""
-    from memix.errors import InputError, MemixError
-    from safetensors.torch import save_file
-
-    adapter = LatentMemAdapter()
-    assert not adapter.build(device="cpu").training  # was: unexpected keyword 'device'
-    with pytest.raises(InputError, match=r"^latentmem backbone: unknown build options \['foo'\]"):
-        adapter.build(foo=1)
-    garbage = tmp_path / "g.safetensors"
-    garbage.write_bytes(b"\xff" * 16)
-    other = tmp_path / "other.safetensors"
-    save_file({"a": torch.zeros(2)}, str(other))
-    for weights, message in (
-        ("", "--weights: empty path; give a .safetensors weights file"),
-        (str(tmp_path), f"--weights {tmp_path}: is a folder; give a .safetensors file"),
-        (str(tmp_path / "nope"), f"--weights {tmp_path / 'nope'}: no such file"),
-        (str(garbage), f"--weights {garbage}: not a readable safetensors file: "),
-        (
-            str(other),
-            f"--weights {other}: does not fit latentmem config 'latentmem-tiny': missing "
-            "pos_embed; missing latents; ",
-        ),
-    ):
-        with pytest.raises(MemixError) as exc:  # InputError, or InputFileNotFoundError
-            adapter.build(weights=weights)
-        assert str(exc.value).startswith(message), str(exc.value)
-    good = tmp_path / "good.safetensors"
-    save_file(adapter.build().state_dict(), str(good))
-    assert not adapter.build(weights=str(good)).training

@@ -74,15 +74,15 @@ def test_snapshot_of_another_toy_size_is_refused() -> None:
     adapter = ToyAdapter()
     small = adapter.streamer(adapter.build("toy-small"))
     small.step(np.zeros((16, 16, 3), np.uint8))
-    snap = small.state_tensors()
+    snap = small.snapshot_state()
     tiny = adapter.streamer(adapter.build("toy-tiny"))
     with pytest.raises(InputError) as exc:
-        tiny.load_state_tensors(snap)
+        tiny.restore_state(snap)
     text = str(exc.value)
     assert text.startswith("toy streamer: the snapshot does not fit this model (state_feat: ")
     del snap["mem"]
     with pytest.raises(InputError, match=r"\(missing mem; "):
-        tiny.load_state_tensors(snap)
+        tiny.restore_state(snap)
 
 
 @pytest.mark.parametrize(
@@ -102,11 +102,11 @@ def test_a_snapshot_of_another_dtype_or_with_nan_is_refused(key, make, message) 
     adapter = ToyAdapter()
     streamer = adapter.streamer(adapter.build("toy-tiny"))
     streamer.step(np.zeros((16, 16, 3), np.uint8))
-    snap = streamer.state_tensors()
+    snap = streamer.snapshot_state()
     snap[key] = make(snap[key])
     fresh = adapter.streamer(adapter.build("toy-tiny"))
     with pytest.raises(InputError) as exc:
-        fresh.load_state_tensors(snap)
+        fresh.restore_state(snap)
     assert str(exc.value).startswith("toy streamer: the snapshot does not fit this model (")
     assert message in str(exc.value)
     assert fresh.stream is None  # nothing was restored
