@@ -57,6 +57,7 @@ class EpisodeState:
 
         from memix.errors import InputError
         from memix.snapshots import bool_problem, count_problem
+        from memix_stream.errors import StreamError
 
         env = self.env
         missing = [k for k in self.KEYS if k not in tensors]
@@ -79,7 +80,7 @@ class EpisodeState:
             problems.append("first_pose must be float64 (4, 4)")
         frames = t["frames"]
         n = len(env.stream)
-        if not problems and (
+        if not any(problems) and (
             frames.dim() != 1
             or len(frames) == 0
             or int(frames.max()) >= n
@@ -96,9 +97,18 @@ class EpisodeState:
         found = [p for p in problems if p]
         if found:
             raise InputError("environment episode state: " + "; ".join(found))
+        old = env._frames
         env._frames = frames.numpy().astype(np.int64)
+        try:  # the one step that reads the stream: nothing else has changed if it fails
+            current = env._load(int(t["pos"]))
+        except StreamError as e:
+            env._frames = old
+            raise InputError(f"environment episode state: the current frame: {e}") from None
+        except BaseException:
+            env._frames = old
+            raise
         env._pos = int(t["pos"])
-        env._frame = env._load(env._pos)
+        env._frame = current
         env._emitted = None
         env._done = bool(t["done"])
         env._ran_first = bool(t["ran_first"])
