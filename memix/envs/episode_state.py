@@ -4,12 +4,9 @@ seams and the update session."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from memix.envs.reconstruction import ReconstructionEnv
 
 __all__ = ["EpisodeState"]
 
@@ -22,7 +19,9 @@ class EpisodeState:
 
     KEYS = ("frames", "pos", "done", "ran_first", "scores", "seeded", "session_seed", "np_random")
 
-    def __init__(self, env: ReconstructionEnv) -> None:
+    def __init__(self, env: Any) -> None:
+        """``env``: the :class:`~memix.envs.reconstruction.ReconstructionEnv` (not imported:
+        it imports this module)."""
         self.env = env
 
     def snapshot_state(self) -> dict[str, Any]:
