@@ -252,7 +252,7 @@ def attach(
         )
     resolved = _resolve_policy(policy, registries)
     ad = _resolve_adapter(model, adapter, registries)
-    version = getattr(ad, "api_version", None)
+    version = ad.api_version
     if version not in SUPPORTED_ADAPTER_API_VERSIONS:
         raise AttachError(
             f"adapter {ad.name!r} implements adapter API v{version}, this memix supports "

@@ -48,6 +48,7 @@ class _ProbeEngine:
 
     needs_attention = True
     needs_layers = True
+    prefix_read = "all"
 
     def __init__(self, spec: Any) -> None:
         self.spec = spec
@@ -81,6 +82,12 @@ class _ProbeEngine:
     def layer(self, layer: int, layer_input: Any, layer_output: Any) -> Any:
         self.frames[-1]["layer"] += 1
         return layer_output
+
+    def commit_slot(self, name: str, prev: Any, candidate: Any) -> Any:
+        return candidate  # adapter API v2: every slot written densely
+
+    def prefix_read_mask(self) -> Any:
+        return None
 
     def commit(self, prev_state: Any, candidate: Any) -> Any:
         self.frames[-1]["commit"] += 1

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -25,6 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from memix import _policy_check as check
 from memix import _policy_yaml as pyaml
+from memix._policy_build import Components, check_selector_range
 from memix._policy_sources import (
     list_presets,
     looks_like_yaml,
@@ -39,7 +39,6 @@ from memix.registry import Registries, get_registries
 
 if TYPE_CHECKING:
     from memix.adapter import StateSpec
-    from memix.protocols import Gate, Partition, Score, Selector, Writer
 
 __all__ = [
     "ComponentRef",
@@ -427,23 +426,6 @@ def parse_overrides(items: list[str], *, flag: str = "--set") -> dict[str, Any]:
 # ---- building ------------------------------------------------------------------------
 
 
-@dataclass
-class Components:
-    """The instantiated components of a policy for one :class:`StateSpec`, each implementing
-    its kind's protocol (:mod:`memix.protocols`)."""
-
-    score: Score
-    partition: Partition
-    selector: Selector
-    gate: Gate
-    writer: Writer
-
-    def check(self, num_tokens: int | None = None) -> None:
-        """Raise :class:`~memix.errors.ContractError` if a component misses its protocol."""
-        for kind in ("score", "partition", "selector", "gate", "writer"):
-            check_component(kind, getattr(self, kind), num_tokens=num_tokens)
-
-
 def build_components(
     policy: UpdatePolicy, spec: StateSpec, registries: Registries | None = None
 ) -> Components:
@@ -470,44 +452,9 @@ def build_components(
             ) from exc
         plugin = getattr(regs, check.COMPONENT_FIELDS[field]).origin(name)
         check_component(field, obj, name=name, plugin=plugin, num_tokens=spec.num_tokens)
-    _check_anchor(policy, built)
-    _check_k(policy, built)
+    selector_params = resolved["selector"][1]
+    check_selector_range(policy.partition.name, selector_params, built["partition"])
     return Components(**built)
-
-
-def _check_anchor(policy: UpdatePolicy, built: dict[str, Any]) -> None:
-    """A selector ``anchor`` must name one of the partition's patches (else every frame fails)."""
-    anchor = getattr(getattr(built["selector"], "params", None), "anchor", None)
-    patches = getattr(built["partition"], "num_patches", None)
-    if isinstance(anchor, int) and isinstance(patches, int) and anchor >= patches:
-        raise PolicyError(
-            f"<policy>: selector.params.anchor: anchor {anchor} is out of range: partition "
-            f"{policy.partition.name!r} gives {patches} patches on this backbone (valid anchors "
-            f"0..{patches - 1})",
-            source="<policy>",
-        )
-
-
-def _check_k(policy: UpdatePolicy, built: dict[str, Any]) -> None:
-    """An int ``k`` (a patch count) must not exceed the patches the selector may write (the
-    partition's, less an anchor): a larger count used to mean "write all" silently, which is
-    plain CUT3R under a MeMix name. Fractions and ratios always fit."""
-    params = getattr(built["selector"], "params", None)
-    k = getattr(params, "k", None)
-    patches = getattr(built["partition"], "num_patches", None)
-    if not isinstance(k, int) or isinstance(k, bool) or not isinstance(patches, int):
-        return
-    anchor = getattr(params, "anchor", None)
-    eligible = patches - (anchor is not None)
-    if k > eligible:
-        without = f", less the anchor {anchor}" if anchor is not None else ""
-        raise PolicyError(
-            f"<policy>: selector.params.k: k {k} is out of range: partition "
-            f"{policy.partition.name!r} gives {patches} patches on this backbone{without} "
-            f"(valid int k 0..{eligible}; a fraction like 0.9 or a ratio like '708/768' "
-            "scales with the patches)",
-            source="<policy>",
-        )
 
 
 def policy_json_schema(registries: Registries | None = None) -> dict[str, Any]:

@@ -34,7 +34,7 @@ if TYPE_CHECKING:
 
 def mode_of(policy: Any, score: Any, selector: Any) -> str:
     """The policy's ``prefix_read`` (``"all"`` when it has none), checked to be feasible."""
-    mode = str(getattr(policy, "prefix_read", None) or "all")
+    mode = "all" if policy is None else str(policy.prefix_read or "all")
     if mode == "selected":
         check_readable_policy(score, selector)
     return mode
@@ -42,16 +42,16 @@ def mode_of(policy: Any, score: Any, selector: Any) -> str:
 
 def check_readable_policy(score: Any, selector: Any) -> None:
     """Refuse a policy whose selection cannot be made before the decoder runs."""
-    if not getattr(selector, "needs_scores", True):
+    if not selector.needs_scores:
         return
-    if getattr(score, "needs_decoded_tokens", False):
+    if score.needs_decoded_tokens:
         raise PolicyError(
             f"prefix_read: selected: score {type(score).__name__} reads the decoded image "
             "tokens Y_t, which exist only after the decoder ran; the read selection is made "
             "before it (use tokens: image)",
             source="<policy>",
         )
-    if getattr(score, "needs_attention", False):
+    if score.needs_attention:
         raise PolicyError(
             f"prefix_read: selected: score {type(score).__name__} needs this frame's "
             "cross-attention, which exists only inside the decoder; the read selection is "
@@ -72,7 +72,7 @@ def read_mask(session: Any, frame: Any) -> Tensor | None:
     else:
         selector = session.selector
         p = session._num_patches
-        if getattr(selector, "needs_scores", True):
+        if selector.needs_scores:
             ctx = session._context(frame, prev, prev, None, None)
             scores = session.score(ctx)
             patch = rule.patch_scores(

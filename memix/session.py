@@ -102,12 +102,14 @@ class UpdateSession(SessionState):
         self.selector = components.selector
         self.gate = components.gate
         self.record = record
-        self.first_frame_rule: str = first_frame or getattr(policy, "first_frame", None) or "full"
+        policy_first = None if policy is None else policy.first_frame
+        self.first_frame_rule: str = first_frame or policy_first or "full"
         if self.first_frame_rule not in ("full", "masked"):
             raise ValueError(
                 f"first_frame must be 'full' or 'masked', got {self.first_frame_rule!r}"
             )
-        self.seed = int(seed if seed is not None else getattr(policy, "seed", 0) or 0)
+        policy_seed = 0 if policy is None else policy.seed
+        self.seed = int(seed if seed is not None else policy_seed or 0)
         self.writer = components.writer
         self.needs_layers: bool = bool(self.writer.layer_seams)
         self._patch_of_token: Tensor = self.partition.patch_of_token.to(torch.long)

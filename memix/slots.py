@@ -122,7 +122,7 @@ class SlotRules:
     ) -> SlotRules:
         """The rules of ``policy.slots`` (none when absent) for ``slots`` (default: the token
         state of ``spec`` alone, as for a v1 adapter)."""
-        rules = getattr(policy, "slots", None) or {}
+        rules = (None if policy is None else policy.slots) or {}
         return cls(rules, slots or (token_state_slot(spec),))
 
     def rule(self, name: str) -> str:

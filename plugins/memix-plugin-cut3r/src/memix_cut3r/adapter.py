@@ -100,13 +100,14 @@ def _state_layout(model: nn.Module) -> tuple[int, str]:
 
 
 def _install_v2_seams(model: nn.Module, engine: UpdateEngine, prefix: int) -> list[Removable]:
-    """The adapter API v2 seams (:mod:`memix_cut3r.adapter_v2`); none for a v1 engine."""
+    """The adapter API v2 seams (:mod:`memix_cut3r.adapter_v2`): the pose memory slot (a model
+    with a pose retriever) and the prefix read (``engine.prefix_read == "selected"``)."""
     from .adapter_v2 import install_pose_memory_seam, install_prefix_read_seam
 
     out: list[Removable] = []
-    if callable(getattr(engine, "commit_slot", None)) and hasattr(model, "pose_retriever"):
+    if hasattr(model, "pose_retriever"):
         out.append(install_pose_memory_seam(model, engine))
-    if getattr(engine, "prefix_read", "all") == "selected":
+    if engine.prefix_read == "selected":
         if not prefix:
             raise TypeError("prefix_read: selected needs a model with a pose token")
         out.append(install_prefix_read_seam(list(model.dec_blocks), engine, prefix))
@@ -174,9 +175,7 @@ class Cut3rAdapter(BackboneAdapter):
         def init_state_seam(original: Any, *args: Any, **kwargs: Any) -> Any:
             clock.pending_first = True
             clock.prev_reset = False
-            reset = getattr(engine, "reset", None)
-            if callable(reset):
-                reset()
+            engine.reset()
             return original(*args, **kwargs)
 
         def rollout_seam(
