@@ -38,7 +38,7 @@ components that predate them (see ``docs/architecture.md``); the adapter API ver
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar, Literal, Protocol
 
@@ -291,7 +291,21 @@ class Backbone(Protocol):
         ...
 
     def streamer(self, model: nn.Module) -> StreamingBackbone:
-        """Frame-by-frame inference on ``model``."""
+        """Frame-by-frame inference on ``model`` (the ``model`` piece of a snapshot: its
+        ``snapshot_state`` / ``restore_state`` hold the backbone's stream state only)."""
+        ...
+
+    default_weights: ClassVar[str | None]
+    """The shipped weights name ``memix run / eval / bench / check`` use when neither weights
+    nor a configuration is given (None: seeded random weights)."""
+
+    def named_weights(self) -> Mapping[str, str]:
+        """Shipped weights by name → file path (may be empty)."""
+        ...
+
+    def resolve_weights(self, weights: str | None) -> str | None:
+        """``weights`` as a path: a name of :meth:`named_weights` becomes its file, anything
+        else is returned unchanged."""
         ...
 
 

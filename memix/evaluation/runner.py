@@ -372,17 +372,16 @@ def resolve_backbone_weights(
     the note says so. The note (or None) is for stderr.
     """
     adapter = _adapter(backbone)
-    resolve = getattr(adapter, "resolve_weights", lambda w: w)
     if weights is not None:
-        return resolve(weights), None
-    default = getattr(adapter, "default_weights", None)
+        return adapter.resolve_weights(weights), None
+    default = adapter.default_weights
     if config is None and default:
-        return resolve(default), (
+        return adapter.resolve_weights(default), (
             f"note: no --weights given: backbone {backbone!r} uses its shipped trained weights "
             f"{default!r} (pass --weights FILE for others)"
         )
     return None, random_weights_note(
-        backbone, config, None, tuple(getattr(adapter, "named_weights", dict)())
+        backbone, config, None, tuple(adapter.named_weights())
     )
 
 
