@@ -380,9 +380,7 @@ def resolve_backbone_weights(
             f"note: no --weights given: backbone {backbone!r} uses its shipped trained weights "
             f"{default!r} (pass --weights FILE for others)"
         )
-    return None, random_weights_note(
-        backbone, config, None, tuple(adapter.named_weights())
-    )
+    return None, random_weights_note(backbone, config, None, tuple(adapter.named_weights()))
 
 
 def random_weights_note(
