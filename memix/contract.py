@@ -130,6 +130,11 @@ def _extra_problems(kind: str, obj: Any, num_tokens: int | None) -> list[str]:
     return []
 
 
+RENAMED = {"snapshot_state": "state_tensors", "restore_state": "load_state_tensors"}
+"""Protocol methods that had another name: a component still using the old one is told so
+(the snapshot pair of :class:`memix.snapshots.Snapshottable`, snapshot format 2)."""
+
+
 def contract_problems(kind: str, obj: Any, num_tokens: int | None = None) -> list[str]:
     """Every way ``obj`` falls short of the protocol of ``kind`` (empty when it conforms)."""
     protocol = KINDS[kind]
@@ -149,7 +154,9 @@ def contract_problems(kind: str, obj: Any, num_tokens: int | None = None) -> lis
             method = getattr(obj, name, None)
         if method is None:
             params = ", ".join(p for p in declared.parameters if p != "self")
-            problems.append(f"missing method {name}({params})")
+            old = RENAMED.get(name)
+            hint = f" (formerly {old}: rename it)" if old and hasattr(obj, old) else ""
+            problems.append(f"missing method {name}({params}){hint}")
             continue
         found = _signature_problem(name, method, declared)
         if found:

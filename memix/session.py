@@ -16,6 +16,10 @@ final state norm) and passes the commit through (:mod:`memix.builtins.writers`).
 The session calls only members its components' protocols declare (:mod:`memix.protocols`); it
 checks explicitly given components against them when built.
 
+Stream control (``reset``, ``override_next_frame``, diagnostics) and the session's snapshot
+(``snapshot_state`` / ``restore_state``, its ``session`` namespace of :mod:`memix.snapshots`)
+are the :class:`~memix.session_state.SessionState` half, in :mod:`memix.session_state`.
+
 Attention statistics are reduced on the fly, one layer at a time (:mod:`memix.reductions`):
 nothing larger than one layer's q and k is ever touched, and nothing at all is computed when no
 component needs it (``needs_attention`` is False and adapters capture nothing).

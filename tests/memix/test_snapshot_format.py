@@ -119,3 +119,22 @@ def test_an_unfit_snapshot_is_refused_before_any_state_changes(
         assert "rerun with --restart" in text
     assert _same(target.snapshot_tensors(), before)  # nothing changed, nothing half-restored
     target.close()
+
+
+def test_a_gate_with_the_old_snapshot_names_is_told_to_rename_them() -> None:
+    from memix.builtins.gates import NoGate
+    from memix.contract import contract_problems
+
+    class OldGate(NoGate):
+        snapshot_state = None  # type: ignore[assignment]
+        restore_state = None  # type: ignore[assignment]
+
+        def state_tensors(self) -> dict:
+            return {}
+
+        def load_state_tensors(self, tensors: dict) -> None:
+            pass
+
+    problems = contract_problems("gate", OldGate(NoGate.Params(), None))
+    assert "missing method snapshot_state() (formerly state_tensors: rename it)" in problems
+    assert any(p.startswith("missing method restore_state(tensors) (formerly") for p in problems)
