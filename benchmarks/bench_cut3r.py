@@ -1,11 +1,12 @@
-"""Per-frame latency and peak memory of CUT3R under four update rules, as ratios to ``cut3r``.
+"""Per-frame latency and peak memory of CUT3R under six update rules, as ratios to ``cut3r``.
 
 The full ``cut3r-224-linear`` configuration (748 M parameters, random weights, float32, CPU)
-runs 224×224 frames. The four rules — ``cut3r``, ``cut3r_memix``, ``ttt3r``, ``ttt3r_memix``
-(memix presets, attached through the CUT3R hook file) — each get their own model instance
-sharing one set of weights and their own stream, and are stepped **interleaved**: every round
-runs one frame of each rule, each MeMix rule right next to its base rule (order
-``cut3r, cut3r_memix, ttt3r_memix, ttt3r``, reversed every other round), so machine load
+runs 224×224 frames. The rules — by default ``cut3r``, ``cut3r_memix``, ``ttt3r``,
+``ttt3r_memix``, ``ttsa3r``, ``ttsa3r_memix`` (memix presets, attached through the CUT3R hook
+file; ``--rules`` picks a subset) — each get their own model instance sharing one set of
+weights and their own stream, and are stepped **interleaved**: every round runs one frame of
+each rule, each MeMix rule right next to its base rule (order ``cut3r, cut3r_memix,
+ttt3r_memix, ttt3r, ttsa3r, ttsa3r_memix``, reversed every other round), so machine load
 affects all alike. A ratio is the median over rounds of the per-round ratio of the two
 frames (paired: slow drifts of the machine's load cancel).
 Per rule the script reports the median per-frame **CPU time of the computing thread**
@@ -16,12 +17,13 @@ pre-frame RSS (Linux ``VmHWM`` reset through ``/proc/self/clear_refs`` before ea
 transient working memory of one frame, the 3 GB of shared weights excluded), both as ratios
 to ``cut3r``; also each MeMix rule against its base rule.
 
-Targets: ``cut3r_memix``/``cut3r`` and ``ttt3r_memix``/``ttt3r`` ≤ 1.02 (latency and memory);
-``ttt3r``/``cut3r`` ≤ 1.10 (latency). The last line is ``memix_overhead: <worst MeMix/base
+Targets: every MeMix rule against its base (``cut3r_memix``/``cut3r``, ``ttt3r_memix``/``ttt3r``,
+``ttsa3r_memix``/``ttsa3r``) ≤ 1.02 (latency and memory); ``ttt3r``/``cut3r`` and
+``ttsa3r``/``cut3r`` ≤ 1.05 (latency). The last line is ``memix_overhead: <worst MeMix/base
 ratio>`` over latency and memory.
 
 Usage: ``python benchmarks/bench_cut3r.py [--rounds N] [--warmup W] [--threads T]
-[--config NAME] [--size PX]``
+[--config NAME] [--size PX] [--rules R,R,…]``
 """
 
 from __future__ import annotations
@@ -37,8 +39,11 @@ import torch
 
 from memix.evaluation.procmem import reset_peak_rss, status_kb
 
-RULES = ("cut3r", "cut3r_memix", "ttt3r", "ttt3r_memix")
-BASES = {"cut3r_memix": "cut3r", "ttt3r_memix": "ttt3r"}
+RULES = ("cut3r", "cut3r_memix", "ttt3r_memix", "ttt3r", "ttsa3r", "ttsa3r_memix")
+"""Every rule, in the interleaving order (each MeMix rule next to its base)."""
+BASES = {"cut3r_memix": "cut3r", "ttt3r_memix": "ttt3r", "ttsa3r_memix": "ttsa3r"}
+DENSE = ("ttt3r", "ttsa3r")
+"""Dense-gate rules held to ≤ 1.05× ``cut3r``."""
 
 
 def _shared_instances(n: int, config: str, seed: int):
@@ -70,7 +75,16 @@ def main(argv: list[str] | None = None) -> int:
         help="torch intra-op threads (1: ratios of thread CPU time; more: of wall time)",
     )
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--rules",
+        default=",".join(RULES),
+        help=f"comma-separated subset of {','.join(RULES)} (cut3r is always run)",
+    )
     args = ap.parse_args(argv)
+    rules = ("cut3r", *(r for r in RULES if r != "cut3r" and r in args.rules.split(",")))
+    unknown = sorted(set(args.rules.split(",")) - set(RULES))
+    if unknown:
+        ap.error(f"--rules: unknown rule(s) {', '.join(unknown)}; valid: {', '.join(RULES)}")
     if os.environ.get("MALLOC_MMAP_THRESHOLD_") is None and sys.platform.startswith("linux"):
         # a fixed mmap threshold makes glibc return freed blocks to the OS at once, so the
         # per-frame peak RSS measures what the frame allocates (not what the allocator kept)
@@ -83,9 +97,9 @@ def main(argv: list[str] | None = None) -> int:
     from memix_cut3r.testing import make_frames
 
     t0 = time.perf_counter()
-    models = _shared_instances(len(RULES), args.config, args.seed)
+    models = _shared_instances(len(rules), args.config, args.seed)
     streams = {
-        rule: Cut3rStreamer(m, policy=rule, size=args.size) for rule, m in zip(RULES, models)
+        rule: Cut3rStreamer(m, policy=rule, size=args.size) for rule, m in zip(rules, models)
     }
     n_frames = args.warmup + args.rounds
     frames = make_frames(n_frames, h=args.size, w=args.size, seed=args.seed)
@@ -95,10 +109,10 @@ def main(argv: list[str] | None = None) -> int:
         f"setup {time.perf_counter() - t0:.1f} s"
     )
     peak_ok = reset_peak_rss()
-    times: dict[str, list[float]] = {r: [] for r in RULES}
-    walls: dict[str, list[float]] = {r: [] for r in RULES}
-    mems: dict[str, list[float]] = {r: [] for r in RULES}
-    pair_order = ("cut3r", "cut3r_memix", "ttt3r_memix", "ttt3r")
+    times: dict[str, list[float]] = {r: [] for r in rules}
+    walls: dict[str, list[float]] = {r: [] for r in rules}
+    mems: dict[str, list[float]] = {r: [] for r in rules}
+    pair_order = tuple(r for r in RULES if r in rules)
     for i in range(n_frames):
         order = pair_order if i % 2 == 0 else pair_order[::-1]
         for rule in order:
@@ -119,14 +133,14 @@ def main(argv: list[str] | None = None) -> int:
     def paired(a: str, b: str) -> float:
         return statistics.median(x / y for x, y in zip(times[a], times[b], strict=True))
 
-    med_t = {r: statistics.median(times[r]) for r in RULES}
-    median_t = {r: statistics.median(walls[r]) for r in RULES}
-    med_m = {r: statistics.median(mems[r]) for r in RULES}
+    med_t = {r: statistics.median(times[r]) for r in rules}
+    median_t = {r: statistics.median(walls[r]) for r in rules}
+    med_m = {r: statistics.median(mems[r]) for r in rules}
     print(
         f"{'rule':<13} {'cpu ms':>9} {'x cut3r':>8} {'wall ms':>10} {'x cut3r':>8} "
         f"{'frame MiB':>10} {'x cut3r':>8}"
     )
-    for r in RULES:
+    for r in pair_order:
         print(
             f"{r:<13} {1000 * med_t[r]:9.1f} {paired(r, 'cut3r'):8.3f} "
             f"{1000 * median_t[r]:10.1f} {median_t[r] / median_t['cut3r']:8.3f} "
@@ -135,13 +149,16 @@ def main(argv: list[str] | None = None) -> int:
 
     worst = 0.0
     for memix_rule, base in BASES.items():
+        if memix_rule not in rules or base not in rules:
+            continue
         lat = paired(memix_rule, base)
         mem = med_m[memix_rule] / med_m[base]
         worst = max(worst, lat, mem if np.isfinite(mem) else 0.0)
         print(
             f"{memix_rule} / {base}: latency {lat:.3f}x, frame memory {mem:.3f}x (target <= 1.02)"
         )
-    print(f"ttt3r / cut3r: latency {paired('ttt3r', 'cut3r'):.3f}x (target <= 1.10)")
+    for dense in (r for r in DENSE if r in rules):
+        print(f"{dense} / cut3r: latency {paired(dense, 'cut3r'):.3f}x (target <= 1.05)")
     print(f"memix_overhead: {worst:.3f}")
     return 0
 
