@@ -163,8 +163,10 @@ def test_snapshot_of_another_pose_memory_size_is_refused(tiny_linear, tmp_path) 
             s2.load_state(tmp_path / "snap.safetensors")
         text = str(exc.value)
         snap = tmp_path / "snap.safetensors"
-        assert text.startswith(f"{snap}: the snapshot was taken with another CUT3R configuration: ")
-        assert "model.mem: snapshot (1, 16, 192) vs this model (1, 8, 192)" in text
+        assert text.startswith(
+            f"{snap}: model: the snapshot was taken with another CUT3R configuration: "
+        )
+        assert "mem: snapshot (1, 16, 192) vs this model (1, 8, 192)" in text
         with pytest.raises(CheckpointError, match="no such stream snapshot file") as missing:
             s2.load_state(tmp_path / "absent.safetensors")
         assert isinstance(missing.value, FileNotFoundError)  # as safetensors raised before
