@@ -28,6 +28,17 @@ def _conv3(cin: int, cout: int, bias: bool = True) -> nn.Conv2d:
     return nn.Conv2d(cin, cout, kernel_size=3, stride=1, padding=1, bias=bias)
 
 
+def _token_grid(tokens: torch.Tensor, nh: int, nw: int) -> torch.Tensor:
+    """[B, nh·nw, C] tokens (row-major patches) as a [B, C, nh, nw] map in channels-last
+    memory: a fresh copy viewed through a permute, as the official code's concatenate +
+    rearrange makes it. The convolutions then keep channels-last all the way down the DPT
+    (the official numerics, and oneDNN's faster path at the released size); a strided view
+    of the sliced decoder tokens sends them down the NCHW path instead (up to 1e-4 apart
+    and about 1.2x slower at 512x384)."""
+    b, _, c = tokens.shape
+    return torch.cat([tokens], dim=-1).view(b, nh, nw, c).permute(0, 3, 1, 2)
+
+
 class Interpolate(nn.Module):
     """Bilinear ×``scale_factor`` resampling with ``align_corners=True``."""
 
@@ -86,7 +97,7 @@ class DPTOutputAdapter(nn.Module):
             _conv3(fd, fd // 2),
             Interpolate(2),
             _conv3(fd // 2, _LAST_DIM),
-            nn.ReLU(),
+            nn.ReLU(inplace=True),  # in place as upstream: one full-resolution map less
             nn.Conv2d(_LAST_DIM, num_channels, kernel_size=1),
         )
         self.act_postprocess = nn.ModuleList(
@@ -110,7 +121,7 @@ class DPTOutputAdapter(nn.Module):
     def forward(self, tokens: list[torch.Tensor], image_size: tuple[int, int]) -> torch.Tensor:
         H, W = image_size
         nh, nw = H // self.patch_size, W // self.patch_size
-        layers = [t.transpose(1, 2).reshape(t.shape[0], t.shape[2], nh, nw) for t in tokens]
+        layers = [_token_grid(t, nh, nw) for t in tokens]
         layers = [self.act_postprocess[i](x) for i, x in enumerate(layers)]
         layers = [self.scratch.layer_rn[i](x) for i, x in enumerate(layers)]
         s = self.scratch
