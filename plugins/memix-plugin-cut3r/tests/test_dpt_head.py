@@ -8,6 +8,7 @@ numerics (oneDNN picks another algorithm) and is slower (issue 29)."""
 from __future__ import annotations
 
 import torch
+
 from memix_cut3r.model.heads.dpt import DPTOutputAdapter, _token_grid
 
 
