@@ -46,6 +46,36 @@ DENSE = ("ttt3r", "ttsa3r")
 """Dense-gate rules held to ≤ 1.05× ``cut3r``."""
 
 
+ENGINE_CALLS = ("begin_frame", "attention", "layer", "commit", "commit_slot", "prefix_read_mask")
+"""The update session's methods the CUT3R hook file calls during a frame: all of memix's work."""
+
+
+def _time_engine_calls(session: object, clock) -> list[float]:
+    """Wrap the session's per-frame methods (instance attributes shadow the class's, and the
+    hook file looks them up at call time) so that the time spent in memix code is summed into
+    the returned one-element list; nested calls are counted once."""
+    total = [0.0]
+    depth = [0]
+
+    def wrap(fn):
+        def timed(*args, **kwargs):
+            depth[0] += 1
+            start = clock()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                depth[0] -= 1
+                if depth[0] == 0:
+                    total[0] += clock() - start
+
+        return timed
+
+    for name in ENGINE_CALLS:
+        if hasattr(session, name):
+            setattr(session, name, wrap(getattr(session, name)))
+    return total
+
+
 def _shared_instances(n: int, config: str, seed: int):
     """``n`` Cut3rModel instances sharing the parameters of one randomly initialised model."""
     from memix_cut3r.loading import build_model
@@ -101,6 +131,8 @@ def main(argv: list[str] | None = None) -> int:
     streams = {
         rule: Cut3rStreamer(m, policy=rule, size=args.size) for rule, m in zip(rules, models)
     }
+    clock = time.thread_time if args.threads == 1 else time.perf_counter
+    engine_time = {rule: _time_engine_calls(st.session, clock) for rule, st in streams.items()}
     n_frames = args.warmup + args.rounds
     frames = make_frames(n_frames, h=args.size, w=args.size, seed=args.seed)
     print(
@@ -109,6 +141,7 @@ def main(argv: list[str] | None = None) -> int:
         f"setup {time.perf_counter() - t0:.1f} s"
     )
     peak_ok = reset_peak_rss()
+    memix_times: dict[str, list[float]] = {r: [] for r in rules}
     times: dict[str, list[float]] = {r: [] for r in rules}
     walls: dict[str, list[float]] = {r: [] for r in rules}
     mems: dict[str, list[float]] = {r: [] for r in rules}
@@ -118,13 +151,16 @@ def main(argv: list[str] | None = None) -> int:
         for rule in order:
             rss0 = status_kb("VmRSS")
             reset_peak_rss()
+            e0 = engine_time[rule][0]
             t, c = time.perf_counter(), time.thread_time()
             pred = streams[rule].step(frames[i])
             dc, dt = time.thread_time() - c, time.perf_counter() - t
+            de = engine_time[rule][0] - e0
             extra = (status_kb("VmHWM") - rss0) / 1024 if peak_ok else float("nan")
             assert np.isfinite(pred.depth).all(), rule
             if i >= args.warmup:
                 times[rule].append(dc if args.threads == 1 else dt)
+                memix_times[rule].append(de)
                 walls[rule].append(dt)
                 mems[rule].append(extra)
     for s in streams.values():
@@ -147,6 +183,13 @@ def main(argv: list[str] | None = None) -> int:
             f"{med_m[r]:10.1f} {med_m[r] / med_m['cut3r']:8.3f}"
         )
 
+    print(
+        "memix code per frame (the session's calls from the hook file, timed inside the frame; "
+        "free of the frame-to-frame noise of the ratios above):"
+    )
+    for r in pair_order:
+        share = statistics.median(m / t for m, t in zip(memix_times[r], times[r], strict=True))
+        print(f"  {r:<13} {1000 * statistics.median(memix_times[r]):8.1f} ms  {100 * share:6.2f} %")
     worst = 0.0
     for memix_rule, base in BASES.items():
         if memix_rule not in rules or base not in rules:
