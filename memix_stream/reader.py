@@ -28,6 +28,7 @@ from memix_stream.errors import (
     UnsupportedEncodingError,
 )
 from memix_stream.imaging import color_array, depth_array
+from memix_stream.intrinsics import cdr_body_after_header, pinhole_matrix
 from memix_stream.mcap_io import Channel, McapFile
 from memix_stream.messages import CalibrationMsg, TransformMsg
 from memix_stream.topics import StreamTopics, detect
@@ -392,13 +393,13 @@ class Stream:
         if self._last_calib is not None and self._last_calib[0] == j:
             return self._last_calib[2]
         data = self._mf.read_message(self._ch["calibration"].id, j).data
-        body = _after_header(data) if self._calib_is_cdr else None
+        body = cdr_body_after_header(data) if self._calib_is_cdr else None
         if body is not None and self._last_calib is not None and self._last_calib[1] == body:
             k = self._last_calib[2]
         else:
             cal = self._dec["calibration"](data)
             assert isinstance(cal, CalibrationMsg)
-            k = _pinhole(cal.k)
+            k = pinhole_matrix(cal.k)
         self._last_calib = (j, body, k)
         return k
 
@@ -472,33 +473,6 @@ class Stream:
             i = int(near[0]) if len(near) else 0
         c = int(refs.chunk[i]) if i < len(refs) else -1
         return self._mf.index.chunks[c].offset if c >= 0 else int(refs.offset[i])
-
-
-def _pinhole(k: np.ndarray) -> np.ndarray | None:
-    """K [3, 3] of a calibration's row-major ``k``; None if uncalibrated (``fx = 0``, as an
-    all-zero ROS ``CameraInfo.k``). A K that is not finite, has ``fx`` or ``fy`` ≤ 0, or whose
-    last row is not ``0 0 1`` (a column-major K, say) is a :class:`DecodeError`: returned, it
-    would be wrong intrinsics."""
-    kk = np.asarray(k, dtype=np.float64).reshape(3, 3)
-    if kk[0, 0] == 0:
-        return None
-    last_row = np.abs(kk[2] - (0.0, 0.0, 1.0)).max() <= 1e-6  # float32-written K round-off
-    pinhole = kk[0, 0] > 0 and kk[1, 1] > 0 and bool(last_row)
-    if not (np.isfinite(kk).all() and pinhole):
-        raise DecodeError(
-            f"calibration K {kk.ravel().tolist()} is not a pinhole matrix (finite, row-major "
-            "[fx, s, cx, 0, fy, cy, 0, 0, 1] with fx, fy > 0; all zeros = uncalibrated)"
-        )
-    return kk
-
-
-def _after_header(data: bytes | memoryview) -> bytes | None:
-    """The bytes of a CDR message after its ``std_msgs/Header`` (None if not CDR-shaped)."""
-    if len(data) < 16 or data[0] != 0 or data[1] not in (0, 1):
-        return None
-    n = int.from_bytes(data[12:16], "little" if data[1] == 1 else "big")
-    end = 16 + n
-    return bytes(data[end:]) if end <= len(data) else None
 
 
 def open(path: str | os.PathLike, **options: object) -> Stream:
