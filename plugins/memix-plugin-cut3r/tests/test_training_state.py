@@ -4,6 +4,8 @@
   in training and in the plugin's model, and stay so after optimiser steps;
 * ``--blank-frames`` (data.blank_frames): whole frames after the first are blanked,
   reproducibly by (seed, step);
+* ``--init-only`` (train.select_init): a run starts from some of a file's weights (the
+  encoder of the shipped file into a network with four times its state tokens);
 * ckpt_pack.py: a checkpoint stored as git-sized parts resumes bit-identically;
 * state_dependence.py: the never-write figure on a hand-computed case.
 
@@ -97,6 +99,47 @@ def test_train_refuses_a_bad_blank_fraction(tr, tmp_path: Path, capsys) -> None:
     with pytest.raises(SystemExit):
         _train(tr, tmp_path / "r", "--steps", "2", "--blank-frames", "1.5")
     assert "--blank-frames must be in [0, 1), got 1.5" in capsys.readouterr().err
+
+
+def test_init_only_loads_the_selected_weights_and_keeps_the_rest_fresh(tr, tmp_path) -> None:
+    assert _train(tr, tmp_path / "a", "--steps", "3", "--keep-val-weights") == 0
+    weights = tmp_path / "a" / "weights_step3.safetensors"
+    saved = _ckpt(tmp_path / "a" / "ckpt.pt")["model"]
+    torch.manual_seed(1)
+    model, _ = tr["model_io"].build_model("micro")
+    fresh = {k: v.clone() for k, v in model.state_dict().items()}
+    only = ["enc_blocks.", "patch_embed."]
+    tr["train"].load_init(model, weights, only)
+    for k, v in model.state_dict().items():
+        want = saved[k] if any(k.startswith(p) for p in only) else fresh[k]
+        assert torch.equal(v, want), k
+    qkv = "dec_blocks.0.attn.qkv.weight"
+    assert not torch.equal(model.state_dict()[qkv], saved[qkv])
+    with pytest.raises(SystemExit, match=r"'nothing\.' selects no weight"):
+        tr["train"].load_init(model, weights, ["nothing."])
+
+
+def test_init_only_needs_init_and_a_run_starts_from_the_selection(tr, tmp_path, capsys) -> None:
+    assert _train(tr, tmp_path / "n", "--steps", "2", "--init-only", "enc_blocks.") == 2
+    assert "--init-only needs --init" in capsys.readouterr().err
+    assert _train(tr, tmp_path / "a", "--steps", "3", "--keep-val-weights") == 0
+    weights = str(tmp_path / "a" / "weights_step3.safetensors")
+    assert _train(tr, tmp_path / "b", "--steps", "2", "--init", weights,
+                  "--init-only", "enc_blocks.") == 0  # fmt: skip
+    assert "(enc_blocks. only)" in capsys.readouterr().out
+
+
+def test_the_shipped_encoder_fits_the_256_token_state_config(tr) -> None:
+    from memix_cut3r.named_weights import resolve_weights
+
+    shipped = Path(resolve_weights("cut3r-synth-tiny"))
+    with pytest.raises(SystemExit, match="other shapes"):
+        tr["train"].check_init(shipped, "tiny-encoder-s256")  # the whole file does not fit
+    encoder = ["enc_blocks.", "enc_norm.", "patch_embed."]
+    tr["train"].check_init(shipped, "tiny-encoder-s256", encoder)
+    with torch.device("meta"):
+        net, cfg = tr["model_io"].build_model("tiny-encoder-s256")
+    assert cfg["state_size"] == 256 and net.register_tokens.weight.shape[0] == 256
 
 
 def test_packed_checkpoint_resumes_bit_identically_and_holds_no_path_objects(

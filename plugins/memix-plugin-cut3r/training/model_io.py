@@ -68,6 +68,12 @@ CONFIGS["tiny-wide"] = {
     "dec_num_heads": 8,
     "state_dec_num_heads": 8,
 }
+CONFIGS["tiny-encoder-s256"] = {
+    # ~5.2 M parameters: tiny-encoder with four times the state tokens (S = 256), for the
+    # state-dependence experiments of issue #28 (docs/experiments/2026-12-24-state-dependent.md).
+    **CONFIGS["tiny-encoder"],
+    "state_size": 256,
+}
 CONFIGS["micro"] = {
     # ~0.6 M parameters: the same structure at toy widths, for the trainer's own tests.
     **CONFIGS["tiny"],

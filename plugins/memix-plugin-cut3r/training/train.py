@@ -114,8 +114,25 @@ def _read_init(path: Path) -> dict[str, torch.Tensor]:
     return torch.load(path, map_location="cpu", weights_only=False)["model"]
 
 
-def _check_init_fits(own: dict[str, torch.Tensor], state: dict[str, torch.Tensor], path) -> None:
-    missing = sorted(set(own) - set(state))
+def select_init(state: dict[str, torch.Tensor], prefixes: list[str] | None, path) -> dict:
+    """The entries of an ``--init`` file that ``--init-only`` keeps (all when ``prefixes`` is
+    None). A prefix that selects nothing is refused, naming it and the file's top-level names."""
+    if prefixes is None:
+        return state
+    kept = {k: v for k, v in state.items() if any(k.startswith(p) for p in prefixes)}
+    for p in prefixes:
+        if not any(k.startswith(p) for k in state):
+            tops = sorted({k.split(".")[0] for k in state})
+            raise SystemExit(
+                f"--init-only {p!r} selects no weight of {path}; its names start {tops}"
+            )
+    return kept
+
+
+def _check_init_fits(
+    own: dict[str, torch.Tensor], state: dict[str, torch.Tensor], path, partial: bool = False
+) -> None:
+    missing = [] if partial else sorted(set(own) - set(state))
     unexpected = sorted(set(state) - set(own))
     resized = sorted(k for k in set(own) & set(state) if own[k].shape != state[k].shape)
     if missing or unexpected or resized:
@@ -125,19 +142,21 @@ def _check_init_fits(own: dict[str, torch.Tensor], state: dict[str, torch.Tensor
         )
 
 
-def check_init(path: Path, config: str) -> None:
+def check_init(path: Path, config: str, only: list[str] | None = None) -> None:
     """Refuse (SystemExit naming the file) weights that do not fit ``config``, without
     computing anything (the network is built on the meta device): run before workers fork."""
     with torch.device("meta"):
         model, _ = build_model(config)
-    _check_init_fits(model.state_dict(), _read_init(path), path)
+    state = select_init(_read_init(path), only, path)
+    _check_init_fits(model.state_dict(), state, path, partial=only is not None)
 
 
-def load_init(model: torch.nn.Module, path: Path) -> None:
-    """Load model weights only from a ``.safetensors`` weights file or a ``ckpt.pt``."""
-    state = _read_init(path)
-    _check_init_fits(model.state_dict(), state, path)
-    model.load_state_dict(state)
+def load_init(model: torch.nn.Module, path: Path, only: list[str] | None = None) -> None:
+    """Load model weights only from a ``.safetensors`` weights file or a ``ckpt.pt``; with
+    ``only`` (name prefixes), just those weights, the rest keeping their seeded initialisation."""
+    state = select_init(_read_init(path), only, path)
+    _check_init_fits(model.state_dict(), state, path, partial=only is not None)
+    model.load_state_dict(state, strict=only is None)
 
 
 def save_ckpt(path: Path, model, opt, step: int, args) -> None:
@@ -164,8 +183,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.resume and not ckpt_path.exists():
         print(f"--resume: no checkpoint at {ckpt_path}", file=sys.stderr)
         return 2
+    if args.init_only is not None and args.init is None:
+        print("--init-only needs --init (the file whose weights it selects)", file=sys.stderr)
+        return 2
     if args.init is not None and not args.resume:
-        check_init(args.init, args.config)  # a clear error here, not in a forked worker
+        check_init(args.init, args.config, args.init_only)  # here, not in a forked worker
     args.out.mkdir(parents=True, exist_ok=True)
     cache = None
     if not args.fresh_scenes:  # loaded once, before the workers fork, so they share it
@@ -193,9 +215,10 @@ def _run(rep: Replicas, args, cache) -> int:
             print(f"resumed at step {start}", flush=True)
     else:
         if args.init is not None:
-            load_init(model, args.init)
+            load_init(model, args.init, args.init_only)
             if rep.is_main:
-                print(f"initialised from {args.init}", flush=True)
+                which = f" ({', '.join(args.init_only)} only)" if args.init_only else ""
+                print(f"initialised from {args.init}{which}", flush=True)
         if rep.is_main:
             for p in (args.out / "log.csv", args.out / "val.csv"):
                 p.unlink(missing_ok=True)

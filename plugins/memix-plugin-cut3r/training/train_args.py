@@ -115,6 +115,14 @@ def parse_args(argv: list[str] | None, description: str) -> argparse.Namespace:
         help="make the pose retriever's memory writes the identity and freeze them "
         "(pose_memory.py), so poses must come from the state (not in CUT3R)",
     )
+    ap.add_argument(
+        "--init-only",
+        type=lambda s: [p for p in s.split(",") if p],
+        default=None,
+        metavar="PREFIX[,PREFIX…]",
+        help="with --init, load only the weights whose names start with one of these "
+        "prefixes (e.g. 'enc_blocks.,enc_norm.,patch_embed.'); the rest start fresh",
+    )
     ap.add_argument("--config", default="tiny", help="architecture preset (see model_io.CONFIGS)")
     ap.add_argument("--log-every", type=int, default=20, help="steps between log.csv rows")
     ap.add_argument(
