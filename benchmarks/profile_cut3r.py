@@ -140,6 +140,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.tree is None:
         print(f"profile_cut3r: no --tree given; {official_tree.how_to_get()}", file=sys.stderr)
         return 2
+    try:
+        official = official_tree.import_official(args.tree)
+        kind = official_tree.tree_kind(args.tree)
+    except official_tree.OfficialTreeError as e:
+        print(f"profile_cut3r: {e}", file=sys.stderr)
+        return 2
     peak = matmul_peak_gflops(args.threads)
     print(f"# float32 matmul peak, {args.threads} thread(s): {peak:.1f} GFLOP/s")
 
@@ -148,8 +154,6 @@ def main(argv: list[str] | None = None) -> int:
 
     import memix
 
-    official = official_tree.import_official(args.tree)
-    kind = official_tree.tree_kind(args.tree)
     variant = args.variant or kind
     if variant != kind and not (variant == "cut3r" and kind == "ttt3r"):
         print(f"profile_cut3r: --variant {variant} needs a {variant} tree", file=sys.stderr)

@@ -1,5 +1,6 @@
-"""benchmarks/bench_vs_official.py: its refusals, and (where an upstream tree is present) a
-tiny side-by-side run whose outputs must agree with the official code bit for bit."""
+"""benchmarks/bench_vs_official.py and profile_cut3r.py: their refusals, and (where an
+upstream tree is present) a tiny side-by-side run whose outputs must agree with the official
+code bit for bit."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[3]
 BENCH = ROOT / "benchmarks" / "bench_vs_official.py"
+PROFILE = ROOT / "benchmarks" / "profile_cut3r.py"
 UPSTREAM = Path(os.environ.get("MEMIX_UPSTREAM_CUT3R", "/work/upstream/CUT3R+CUT3R"))
 
 
@@ -33,6 +35,19 @@ def test_a_folder_that_is_no_upstream_tree_is_refused_by_name(tmp_path):
     assert r.returncode == 2
     assert str(tmp_path) in r.stderr and "src/dust3r/model.py" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("script", [BENCH, PROFILE], ids=["bench_vs_official", "profile_cut3r"])
+def test_each_script_refuses_a_folder_that_is_no_tree_before_measuring(script, tmp_path):
+    r = subprocess.run(
+        [sys.executable, str(script), "--tree", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 2
+    assert str(tmp_path) in r.stderr and "src/dust3r/model.py" in r.stderr
+    assert "Traceback" not in r.stderr and "matmul peak" not in r.stdout
 
 
 def test_tiny_run_agrees_with_the_official_code():
