@@ -15,8 +15,14 @@ tolerance (p99.9 of |a − x| / (|x| + mean |x|) ≤ 5e-3); a mismatch exits wit
 
 Reported per frame (frame 0 is warm-up and excluded): median wall time, the **median of
 per-frame ratios** ours/official (paired: load drifts of a shared machine cancel), and the
-median per-frame peak RSS above the pre-frame RSS (``VmHWM`` reset before each frame; the
-shared weights excluded). The last line is ``ours_vs_official: <ratio>``.
+frame memory. Memory is measured after the timing, each model **alone** for
+``--memory-frames`` frames (ours first, then the official loop, both keeping their outputs as
+the official loop does): the median over frames 1.. of the frame's peak RSS (``VmHWM`` reset
+before the frame) above the RSS before that model's first frame, so the shared weights are
+excluded and whatever a loop still holds from its previous frame is counted. (Measured
+interleaved, the official frame would be credited with its loop freeing the previous frame's
+decoder outputs mid-frame: 29 MiB at 512×384.) The last line is
+``ours_vs_official: <ratio>``.
 
 Usage: ``python benchmarks/bench_vs_official.py --tree DIR [--variant cut3r|ttt3r|ttsa3r]
 [--config 224-linear|512-dpt|NAME] [--threads N] [--frames N] [--size HxW]``
@@ -25,6 +31,8 @@ Usage: ``python benchmarks/bench_vs_official.py --tree DIR [--variant cut3r|ttt3
 from __future__ import annotations
 
 import argparse
+import contextlib
+import gc
 import os
 import statistics
 import sys
@@ -62,6 +70,16 @@ def _views(n: int, h: int, w: int, seed: int) -> list[dict]:
     return views
 
 
+@contextlib.contextmanager
+def _peak_above(base_kb: int, into: list[float], enabled: bool):
+    """Append to ``into`` the peak RSS (MiB) of the ``with`` body above ``base_kb``."""
+    from memix.evaluation.procmem import reset_peak_rss, status_kb
+
+    reset_peak_rss()
+    yield
+    into.append((status_kb("VmHWM") - base_kb) / 1024 if enabled else float("nan"))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tree", type=Path, help="upstream source tree (CUT3R, TTT3R or TTSA3R)")
@@ -71,6 +89,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--frames", type=int, default=6, help="frames, the first one untimed")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--memory-frames",
+        type=int,
+        default=3,
+        help="frames each model runs alone for the memory figure (≥ 2; frame 0 is warm-up)",
+    )
     ap.add_argument(
         "--clock",
         default="cpu",
@@ -84,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.frames < 2:
         ap.error("--frames must be at least 2 (frame 0 is warm-up)")
+    if args.memory_frames < 2:
+        ap.error("--memory-frames must be at least 2 (frame 0 is warm-up)")
     if os.environ.get("MALLOC_MMAP_THRESHOLD_") is None and sys.platform.startswith("linux"):
         # glibc then returns freed blocks at once: the per-frame peak RSS is what a frame allocates
         env = dict(os.environ, MALLOC_MMAP_THRESHOLD_="65536")
@@ -145,33 +171,48 @@ def main(argv: list[str] | None = None) -> int:
     state = {"rs": None}
 
     def run_ours(view: dict) -> None:
-        rss0 = status_kb("VmRSS")
-        reset_peak_rss()
         t, c = time.perf_counter(), time.process_time()
         if state["rs"] is None:
             state["rs"] = ours.initial_state(1)
         res, state["rs"] = ours.forward_step(view, state["rs"])
         t_ours.append(time.process_time() - c)
         w_ours.append(time.perf_counter() - t)
-        m_ours.append((status_kb("VmHWM") - rss0) / 1024 if peak_ok else float("nan"))
         outs.append(res)
 
     def feed():
         for i, view in enumerate(views):
             if i % 2 == 0:
                 run_ours(view)
-            rss0 = status_kb("VmRSS")
-            reset_peak_rss()
             t, c = time.perf_counter(), time.process_time()
             yield view  # the official loop runs frame i until it asks for the next view
             t_theirs.append(time.process_time() - c)
             w_theirs.append(time.perf_counter() - t)
-            m_theirs.append((status_kb("VmHWM") - rss0) / 1024 if peak_ok else float("nan"))
             if i % 2 == 1:
                 run_ours(view)
 
     with torch.no_grad():
         ress, _ = official_tree.official_stream(theirs, kind, feed())
+
+        # memory: each model alone (see the module docstring), ours first
+        mem_views = _views(args.memory_frames, h, w, args.seed)
+        kept: list = []
+        base = status_kb("VmRSS")
+        rs = None
+        for view in mem_views:
+            with _peak_above(base, m_ours, peak_ok):
+                rs = ours.initial_state(1) if rs is None else rs
+                res, rs = ours.forward_step(view, rs)
+                kept.append(res)
+        del kept, res, rs
+        gc.collect()
+        base = status_kb("VmRSS")
+
+        def theirs_alone():
+            for view in mem_views:
+                with _peak_above(base, m_theirs, peak_ok):
+                    yield view  # the official loop runs the frame until it asks for the next
+
+        official_tree.official_stream(theirs, kind, theirs_alone())
     handle.detach()
 
     worst = 0.0
