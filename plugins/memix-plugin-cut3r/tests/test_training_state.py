@@ -117,6 +117,8 @@ def test_init_only_loads_the_selected_weights_and_keeps_the_rest_fresh(tr, tmp_p
     assert not torch.equal(model.state_dict()[qkv], saved[qkv])
     with pytest.raises(SystemExit, match=r"'nothing\.' selects no weight"):
         tr["train"].load_init(model, weights, ["nothing."])
+    with pytest.raises(SystemExit, match="no prefix given"):
+        tr["train"].load_init(model, weights, [])
 
 
 def test_init_only_needs_init_and_a_run_starts_from_the_selection(tr, tmp_path, capsys) -> None:

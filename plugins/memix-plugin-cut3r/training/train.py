@@ -119,6 +119,8 @@ def select_init(state: dict[str, torch.Tensor], prefixes: list[str] | None, path
     None). A prefix that selects nothing is refused, naming it and the file's top-level names."""
     if prefixes is None:
         return state
+    if not prefixes:
+        raise SystemExit("--init-only: no prefix given (e.g. 'enc_blocks.,enc_norm.')")
     kept = {k: v for k, v in state.items() if any(k.startswith(p) for p in prefixes)}
     for p in prefixes:
         if not any(k.startswith(p) for k in state):
