@@ -4,6 +4,8 @@
   in training and in the plugin's model, and stay so after optimiser steps;
 * ``--blank-frames`` (data.blank_frames): whole frames after the first are blanked,
   reproducibly by (seed, step);
+* ``--tbptt K`` (rollout.detach_every): no gradient crosses a K-frame boundary of the
+  state and memory, and K ≥ T is full back-propagation bit for bit;
 * ``--init-only`` (train.select_init): a run starts from some of a file's weights (the
   encoder of the shipped file into a network with four times its state tokens);
 * ckpt_pack.py: a checkpoint stored as git-sized parts resumes bit-identically;
@@ -24,7 +26,7 @@ import torch
 @pytest.fixture(scope="module")
 def tr(training_modules):
     return training_modules(
-        "train", "data", "model_io", "pose_memory", "ckpt_pack", "state_dependence"
+        "train", "data", "model_io", "pose_memory", "ckpt_pack", "state_dependence", "rollout"
     )
 
 
@@ -99,6 +101,41 @@ def test_train_refuses_a_bad_blank_fraction(tr, tmp_path: Path, capsys) -> None:
     with pytest.raises(SystemExit):
         _train(tr, tmp_path / "r", "--steps", "2", "--blank-frames", "1.5")
     assert "--blank-frames must be in [0, 1), got 1.5" in capsys.readouterr().err
+
+
+def _imgs_grad(tr, detach_every, frame: int) -> tuple[torch.Tensor, dict]:
+    torch.manual_seed(0)
+    net, cfg = tr["model_io"].build_model("micro")
+    h, w = cfg["img_size"]
+    imgs = torch.randn(1, 4, 3, h, w, requires_grad=True)
+    r = tr["rollout"].rollout(net, imgs, detach_every=detach_every)
+    (r.pose[:, frame].sum() + r.pts_world[:, frame].sum()).backward()
+    return imgs.grad, {k: p.grad.clone() for k, p in net.named_parameters() if p.grad is not None}
+
+
+def test_tbptt_cuts_the_gradient_through_the_state_at_its_boundaries(tr) -> None:
+    full, _ = _imgs_grad(tr, None, 3)
+    assert full[:, 0].abs().sum() > 0  # frame 3 reads frame 0 through the state
+    cut, _ = _imgs_grad(tr, 2, 3)  # detached after frames 1 and 3
+    assert torch.equal(cut[:, :2], torch.zeros_like(cut[:, :2]))
+    assert cut[:, 2].abs().sum() > 0 and cut[:, 3].abs().sum() > 0
+    # within a segment nothing changes: frame 1's gradient is the full one
+    assert torch.equal(_imgs_grad(tr, 2, 1)[0], _imgs_grad(tr, None, 1)[0])
+
+
+def test_tbptt_at_least_the_window_is_full_backpropagation_bit_for_bit(tr) -> None:
+    g_full, p_full = _imgs_grad(tr, None, 3)
+    g_long, p_long = _imgs_grad(tr, 4, 3)
+    assert torch.equal(g_full, g_long)
+    assert p_full.keys() == p_long.keys()
+    assert all(torch.equal(p_full[k], p_long[k]) for k in p_full)
+
+
+def test_tbptt_trains_and_refuses_a_bad_length(tr, tmp_path: Path, capsys) -> None:
+    assert _train(tr, tmp_path / "k", "--steps", "2", "--tbptt", "2") == 0
+    with pytest.raises(SystemExit):
+        _train(tr, tmp_path / "bad", "--steps", "2", "--tbptt", "0")
+    assert "--tbptt must be a number of frames >= 1, got 0" in capsys.readouterr().err
 
 
 def test_init_only_loads_the_selected_weights_and_keeps_the_rest_fresh(tr, tmp_path) -> None:

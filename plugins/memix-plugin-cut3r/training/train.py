@@ -286,7 +286,7 @@ def _train(args, model, cfg, opt, start: int, next_batch, rep: Replicas | None =
         terms = None
         if share > 0:
             gt = make_targets(b.depth[own], b.c2w[own], b.K)
-            r = rollout(model, imgs[own])
+            r = rollout(model, imgs[own], detach_every=args.tbptt)
             terms = cut3r_loss(
                 r.pts_self,
                 r.conf_self,

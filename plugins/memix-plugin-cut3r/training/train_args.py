@@ -116,6 +116,16 @@ def parse_args(argv: list[str] | None, description: str) -> argparse.Namespace:
         "(pose_memory.py), so poses must come from the state (not in CUT3R)",
     )
     ap.add_argument(
+        "--tbptt",
+        type=int,
+        default=None,
+        metavar="K",
+        help="truncated back-propagation through time: detach the state and pose memory "
+        "after every K-th frame of a window (the loss still covers the whole window), so "
+        "windows far longer than K frames train the state without a gradient through all "
+        "of them (issue #28; not in CUT3R)",
+    )
+    ap.add_argument(
         "--init-only",
         type=lambda s: [p for p in s.split(",") if p],
         default=None,
@@ -181,6 +191,8 @@ def parse_args(argv: list[str] | None, description: str) -> argparse.Namespace:
             "need 1 <= --min-frames <= --max-frames <= --seq-len, got "
             f"{args.min_frames}, {args.max_frames}, {args.seq_len}"
         )
+    if args.tbptt is not None and args.tbptt < 1:
+        ap.error(f"--tbptt must be a number of frames >= 1, got {args.tbptt}")
     if not 1 <= args.val_streams <= MAX_VAL_STREAMS:
         ap.error(f"--val-streams must be in 1..{MAX_VAL_STREAMS}, got {args.val_streams}")
 
