@@ -3,10 +3,11 @@
 Training uses the CUT3R rule (full state write each frame) with backpropagation through
 the whole sequence, or, with ``detach_every=K``, truncated back-propagation through time:
 the state and the pose memory are detached after every K-th frame, so no gradient crosses
-those boundaries while the loss still covers (and normalises over) the whole window. The encoder runs once over all B·T frames (like CUT3R's batched
-``_encode_views``) and the heads run once over all frames after the recurrent loop, which
-is equivalent to running them per frame because a frame's head output depends only on that
-frame's decoder output.
+those boundaries while the loss still covers (and normalises over) the whole window.
+
+The encoder runs once over all B·T frames (like CUT3R's batched ``_encode_views``) and the
+heads run once over all frames after the recurrent loop, which is equivalent to running them
+per frame because a frame's head output depends only on that frame's decoder output.
 
 Shapes: imgs ``[B, T, 3, H, W]`` in [-1, 1]; outputs ``[B, T, H, W, 3]`` points,
 ``[B, T, H, W]`` confidences, ``[B, T, 7]`` poses.
