@@ -431,7 +431,7 @@ def test_revalidate_scores_kept_checkpoints_like_training_and_resumes(
         reval([str(run), "--streams", "0"])
 
 
-PRESETS = ("tiny", "tiny-encoder", "tiny-fine", "tiny-wide", "micro")
+PRESETS = ("tiny", "tiny-encoder", "tiny-encoder-s256", "tiny-fine", "tiny-wide", "micro")
 STORED_BYTES = {"tiny-wide": 2}  # fits the 25 MB only as float16 (docs/experiments.md §2.15)
 
 
