@@ -125,18 +125,9 @@ def main(argv: list[str] | None = None) -> int:
     from memix.evaluation.procmem import reset_peak_rss, status_kb
 
     try:
-        official = official_tree.import_official(args.tree)
-        kind = official_tree.tree_kind(args.tree)
+        official, kind, variant = official_tree.open_tree(args.tree, args.variant)
     except official_tree.OfficialTreeError as e:
         print(f"bench_vs_official: {e}", file=sys.stderr)
-        return 2
-    variant = args.variant or kind
-    if variant != kind and not (variant == "cut3r" and kind == "ttt3r"):
-        print(
-            f"bench_vs_official: --variant {variant} needs a {variant} tree "
-            f"(a ttt3r tree also runs cut3r); {args.tree} is a {kind} tree",
-            file=sys.stderr,
-        )
         return 2
     config, size = CONFIGS.get(args.config, (args.config, None))
     h, w = _parse_size(args.size) if args.size else (size or (224, 224))

@@ -56,6 +56,20 @@ def tree_kind(tree: Path) -> str:
     return "cut3r"
 
 
+def open_tree(tree: Path, variant: str | None) -> tuple[types.ModuleType, str, str]:
+    """Import the tree's model and check that it runs ``variant`` (default: the tree's own).
+    Returns (module, tree kind, variant); raises :class:`OfficialTreeError` saying why not."""
+    official = import_official(tree)
+    kind = tree_kind(tree)
+    variant = variant or kind
+    if variant != kind and not (variant == "cut3r" and kind == "ttt3r"):
+        raise OfficialTreeError(
+            f"--variant {variant} needs a {variant} tree (a ttt3r tree also runs cut3r); "
+            f"{tree} is a {kind} tree"
+        )
+    return official, kind, variant
+
+
 def import_official(tree: Path) -> types.ModuleType:
     """Import ``dust3r.model`` from ``tree/src`` (once per process) and return it."""
     tree = Path(tree).expanduser().resolve()

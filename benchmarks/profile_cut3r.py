@@ -141,8 +141,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"profile_cut3r: no --tree given; {official_tree.how_to_get()}", file=sys.stderr)
         return 2
     try:
-        official = official_tree.import_official(args.tree)
-        kind = official_tree.tree_kind(args.tree)
+        official, kind, variant = official_tree.open_tree(args.tree, args.variant)
     except official_tree.OfficialTreeError as e:
         print(f"profile_cut3r: {e}", file=sys.stderr)
         return 2
@@ -154,10 +153,6 @@ def main(argv: list[str] | None = None) -> int:
 
     import memix
 
-    variant = args.variant or kind
-    if variant != kind and not (variant == "cut3r" and kind == "ttt3r"):
-        print(f"profile_cut3r: --variant {variant} needs a {variant} tree", file=sys.stderr)
-        return 2
     config, size = CONFIGS.get(args.config, (args.config, None))
     h, w = _parse_size(args.size) if args.size else (size or (224, 224))
     opts = VARIANTS[variant]
