@@ -257,18 +257,31 @@ STATE_MODEL = (
 CHECK_SEED, CHECK_FRAMES = 101, 100
 
 
-def _figure(tr, weights: Path | None):
+def _rows(tr, weights: Path | None):
     from memix_cut3r.demo import load_model
 
     sd = tr["state_dependence"]
     adapter, model = load_model(weights)
-    return sd.dependence(sd.measure(adapter, model, [CHECK_SEED], CHECK_FRAMES))
+    return sd.measure(adapter, model, [CHECK_SEED], CHECK_FRAMES)
+
+
+def _figure(tr, weights: Path | None):
+    return tr["state_dependence"].dependence(_rows(tr, weights))
 
 
 def test_the_shipped_model_fails_the_state_dependence_check(tr) -> None:
-    d = _figure(tr, None)
+    from memix_cut3r.demo import baselines, held_out_stream
+
+    sd = tr["state_dependence"]
+    rows = _rows(tr, None)
+    d = sd.dependence(rows)
     assert not d.meets_bar(), d
     assert d.figure == pytest.approx(0.059, abs=0.01)
+    base = baselines(held_out_stream(CHECK_FRAMES, CHECK_SEED))
+    assert rows[0][sd.BASELINE] == {
+        "ate": base["ate_identity_poses"],
+        "abs_rel": base["abs_rel_constant_depth"],
+    }
 
 
 @pytest.mark.skipif(

@@ -33,6 +33,8 @@ BAR = 0.15
 """The control must be at least this much worse (relative) on ATE or on Abs Rel."""
 STREAMED = "cut3r"
 NEVER_WRITE = "ttt3r_memix_no_update"
+BASELINE = "baseline"
+"""Row key of the trivial predictors: identity poses (ATE) and constant depth (Abs Rel)."""
 
 
 @dataclass(frozen=True)
@@ -74,18 +76,21 @@ def dependence(rows: list[dict[str, dict[str, float]]]) -> Dependence:
 
 
 def measure(adapter, model, seeds, frames: int) -> list[dict[str, dict[str, float]]]:
-    """One row per seed: ``{policy: score}`` for the streamed and the never-write policy."""
-    from memix_cut3r.demo import held_out_stream, run_policy, score
+    """One row per seed: ``{policy: score}`` for the streamed and the never-write policy,
+    plus ``BASELINE: {"ate": identity poses, "abs_rel": constant depth}`` (the trivial
+    predictors of ``memix_cut3r.demo.baselines``, to read both policies against)."""
+    from memix_cut3r.demo import baselines, held_out_stream, run_policy, score
 
     rows = []
     for seed in seeds:
         stream = held_out_stream(frames, seed)
-        rows.append(
-            {
-                pol: score(run_policy(adapter, model, pol, stream.rgb), stream)
-                for pol in (STREAMED, NEVER_WRITE)
-            }
-        )
+        row = {
+            pol: score(run_policy(adapter, model, pol, stream.rgb), stream)
+            for pol in (STREAMED, NEVER_WRITE)
+        }
+        b = baselines(stream)
+        row[BASELINE] = {"ate": b["ate_identity_poses"], "abs_rel": b["abs_rel_constant_depth"]}
+        rows.append(row)
     return rows
 
 
@@ -111,16 +116,29 @@ def main(argv: list[str] | None = None) -> int:
     except CheckpointError as exc:
         raise SystemExit(f"--weights: {exc}") from None
     rows = measure(adapter, model, a.seeds, a.frames)
-    print(f"| seed | ATE {STREAMED} | ATE never-write | Abs Rel {STREAMED} | Abs Rel never-write |")
-    print("|---|---|---|---|---|")
+    print(
+        f"| seed | ATE {STREAMED} | ATE never-write | ATE identity | Abs Rel {STREAMED} | "
+        "Abs Rel never-write | Abs Rel constant |"
+    )
+    print("|---|---|---|---|---|---|---|")
     for seed, r in zip(a.seeds, rows, strict=True):
-        s, n = r[STREAMED], r[NEVER_WRITE]
+        s, n, b = r[STREAMED], r[NEVER_WRITE], r[BASELINE]
         print(
-            f"| {seed} | {s['ate']:.4f} | {n['ate']:.4f} | {s['abs_rel']:.4f} | "
-            f"{n['abs_rel']:.4f} |"
+            f"| {seed} | {s['ate']:.4f} | {n['ate']:.4f} | {b['ate']:.4f} | {s['abs_rel']:.4f} | "
+            f"{n['abs_rel']:.4f} | {b['abs_rel']:.4f} |"
         )
     d = dependence(rows)
-    print(f"| mean | {d.ate[0]:.4f} | {d.ate[1]:.4f} | {d.abs_rel[0]:.4f} | {d.abs_rel[1]:.4f} |")
+    ate_b = float(np.mean([r[BASELINE]["ate"] for r in rows]))
+    rel_b = float(np.mean([r[BASELINE]["abs_rel"] for r in rows]))
+    print(
+        f"| mean | {d.ate[0]:.4f} | {d.ate[1]:.4f} | {ate_b:.4f} | {d.abs_rel[0]:.4f} | "
+        f"{d.abs_rel[1]:.4f} | {rel_b:.4f} |"
+    )
+    print(
+        f"against the baselines: ATE {STREAMED} {d.ate[0] / ate_b:.2f}x identity, never-write "
+        f"{d.ate[1] / ate_b:.2f}x; Abs Rel {STREAMED} {d.abs_rel[0] / rel_b:.2f}x constant, "
+        f"never-write {d.abs_rel[1] / rel_b:.2f}x"
+    )
     print(f"never-write vs {STREAMED}: ATE {d.ate_worse:+.1%}, Abs Rel {d.abs_rel_worse:+.1%}")
     print(f"bar (>= {BAR:+.0%} on either): {'met' if d.meets_bar() else 'not met'}")
     print(f"state_dependence: {d.figure:.3f}")
