@@ -12,8 +12,10 @@ the pose retriever's memory is written as usual). Both are scored like the long-
 experiment (``memix_cut3r.demo.score``: ATE after one Sim(3) per sequence, Abs Rel with
 one L1 depth scale per sequence). The figure is the control's mean over the scenes
 relative to ``cut3r``'s, minus one, for ATE and for Abs Rel: +0.15 means the control is
-15 % worse. Issue #28's bar: at least +0.15 on either, at 200 frames, on the held-out
-scenes :data:`HELD_OUT_SEEDS` (fixed before any state-dependent model was trained).
+15 % worse. The table also gives the trivial predictors (identity poses, constant depth)
+and each policy's ratio to them. Issue #28's bar: at least +0.15 on either, at 200 frames,
+on the held-out scenes :data:`HELD_OUT_SEEDS` (fixed before any state-dependent model was
+trained).
 
 The last line is the headline, ``state_dependence: X`` with X the larger of the two.
 """
