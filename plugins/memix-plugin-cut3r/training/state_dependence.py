@@ -63,17 +63,18 @@ class Dependence:
         return self.figure >= bar
 
 
+def mean_over(rows: list[dict[str, dict[str, float]]], row_key: str, metric: str) -> float:
+    """Mean of ``rows[i][row_key][metric]`` over the scenes."""
+    return float(np.mean([r[row_key][metric] for r in rows]))
+
+
 def dependence(rows: list[dict[str, dict[str, float]]]) -> Dependence:
     """Means over ``rows`` (one per scene: ``{policy: {"ate": …, "abs_rel": …}}``)."""
     if not rows:
         raise ValueError("no scenes to average")
-
-    def m(pol: str, key: str) -> float:
-        return float(np.mean([r[pol][key] for r in rows]))
-
     return Dependence(
-        ate=(m(STREAMED, "ate"), m(NEVER_WRITE, "ate")),
-        abs_rel=(m(STREAMED, "abs_rel"), m(NEVER_WRITE, "abs_rel")),
+        ate=(mean_over(rows, STREAMED, "ate"), mean_over(rows, NEVER_WRITE, "ate")),
+        abs_rel=(mean_over(rows, STREAMED, "abs_rel"), mean_over(rows, NEVER_WRITE, "abs_rel")),
     )
 
 
@@ -130,8 +131,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{n['abs_rel']:.4f} | {b['abs_rel']:.4f} |"
         )
     d = dependence(rows)
-    ate_b = float(np.mean([r[BASELINE]["ate"] for r in rows]))
-    rel_b = float(np.mean([r[BASELINE]["abs_rel"] for r in rows]))
+    ate_b, rel_b = mean_over(rows, BASELINE, "ate"), mean_over(rows, BASELINE, "abs_rel")
     print(
         f"| mean | {d.ate[0]:.4f} | {d.ate[1]:.4f} | {ate_b:.4f} | {d.abs_rel[0]:.4f} | "
         f"{d.abs_rel[1]:.4f} | {rel_b:.4f} |"
