@@ -234,6 +234,53 @@ def test_state_dependence_figure_on_a_hand_computed_case(tr) -> None:
         sd.dependence([])
 
 
+def _poses(centres: np.ndarray) -> np.ndarray:
+    poses = np.tile(np.eye(4), (len(centres), 1, 1))
+    poses[:, :3, 3] = centres
+    return poses
+
+
+def test_prefix_ates_realign_each_prefix_on_its_own_frames(tr) -> None:
+    sd = tr["state_dependence"]
+    ref = _poses(np.array([[t, 0.1 * t * t, 0.0] for t in range(6)]))
+    est = ref.copy()
+    est[4:, :3, 3] += [0.0, 0.0, 1.0]  # frames 4 and 5 leave the plane
+    got = sd.prefix_ates(est, ref, [3, 4, 6])
+    assert set(got) == {"ate@3", "ate@4", "ate@6"}
+    assert got["ate@3"] == pytest.approx(0.0, abs=1e-9)
+    assert got["ate@4"] == pytest.approx(0.0, abs=1e-9)
+    assert got["ate@6"] > 0.1
+    with pytest.raises(ValueError, match=r"prefix of 7 frames: must be in \[3, 6\]"):
+        sd.prefix_ates(est, ref, [7])
+
+
+def test_identity_pose_ate_is_the_rms_distance_from_the_centroid() -> None:
+    from memix_cut3r.demo import identity_pose_ate
+
+    # centres 0, 1, 2 on x: centroid 1, squared distances 1, 0, 1
+    assert identity_pose_ate(_poses(np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]]))) == (
+        pytest.approx(np.sqrt(2 / 3))
+    )
+
+
+def test_state_dependence_prefix_table_ends_at_the_whole_stream(tr, capsys) -> None:
+    sd = tr["state_dependence"]
+    assert sd.main(["--seeds", "9000", "--frames", "8", "--prefixes", "4", "8"]) == 0
+    out = capsys.readouterr().out
+    mean = next(line for line in out.splitlines() if line.startswith("| mean |"))
+    ate_streamed, ate_never, ate_identity = mean.split("|")[2:5]
+    whole = next(line for line in out.splitlines() if line.startswith("| 8 |"))
+    assert whole.split("|")[2:5] == [ate_streamed, ate_never, ate_identity]
+    assert any(line.startswith("| 4 |") for line in out.splitlines())
+    assert out.rstrip().splitlines()[-1].startswith("state_dependence: ")
+
+
+def test_state_dependence_refuses_prefixes_outside_the_stream(tr, capsys) -> None:
+    with pytest.raises(SystemExit):
+        tr["state_dependence"].main(["--seeds", "9000", "--frames", "8", "--prefixes", "9"])
+    assert "--prefixes must lie in [3, --frames = 8]" in capsys.readouterr().err
+
+
 def test_state_dependence_refuses_training_seeds(tr, capsys) -> None:
     with pytest.raises(SystemExit):
         tr["state_dependence"].main(["--seeds", "10001"])

@@ -3,7 +3,7 @@
 Usage::
 
     python plugins/memix-plugin-cut3r/training/state_dependence.py [--weights W] \
-        [--seeds 101 202 ...] [--frames 200]
+        [--seeds 101 202 ...] [--frames 200] [--prefixes 32 64 100 ...]
 
 Each held-out stream (``memix stream synth`` scenes, seeds < 10 000) runs twice through
 the plugin: with the ``cut3r`` policy (the state is written in full every frame) and with
@@ -17,12 +17,18 @@ and each policy's ratio to them. Issue #28's bar: at least +0.15 on either, at 2
 on the held-out scenes :data:`HELD_OUT_SEEDS` (fixed before any state-dependent model was
 trained).
 
+``--prefixes N …`` also scores the first N frames of each stream on their own (ATE with
+its own Sim(3) over those N poses, and the identity baseline of the same N): where along the
+stream the state starts to matter. Training on W-frame windows tends to open the gap only
+up to about W frames.
+
 The last line is the headline, ``state_dependence: X`` with X the larger of the two.
 """
 
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -78,23 +84,61 @@ def dependence(rows: list[dict[str, dict[str, float]]]) -> Dependence:
     )
 
 
-def measure(adapter, model, seeds, frames: int) -> list[dict[str, dict[str, float]]]:
+def prefix_key(n: int) -> str:
+    """Row metric name of the ATE over a stream's first ``n`` frames."""
+    return f"ate@{n}"
+
+
+def prefix_ates(est: np.ndarray, ref: np.ndarray, lengths: Sequence[int]) -> dict[str, float]:
+    """ATE (m) of the first n poses, Sim(3)-aligned on those n alone, for each n in
+    ``lengths`` (3 ≤ n ≤ T); ``est`` and ``ref`` [T, 4, 4] camera-to-world."""
+    from memix.metrics import evaluate_poses
+
+    for n in lengths:
+        if not 3 <= n <= len(ref):
+            raise ValueError(f"prefix of {n} frames: must be in [3, {len(ref)}]")
+    return {prefix_key(n): evaluate_poses(est[:n], ref[:n]).ate for n in lengths}
+
+
+def measure(
+    adapter, model, seeds, frames: int, prefixes: Sequence[int] = ()
+) -> list[dict[str, dict[str, float]]]:
     """One row per seed: ``{policy: score}`` for the streamed and the never-write policy,
     plus ``BASELINE: {"ate": identity poses, "abs_rel": constant depth}`` (the trivial
-    predictors of ``memix_cut3r.demo.baselines``, to read both policies against)."""
-    from memix_cut3r.demo import baselines, held_out_stream, run_policy, score
+    predictors of ``memix_cut3r.demo.baselines``, to read both policies against). With
+    ``prefixes``, each entry also holds ``prefix_key(n)``: the ATE over the first n frames
+    (:func:`prefix_ates`; for the baseline, identity poses over those n)."""
+    from memix_cut3r.demo import baselines, held_out_stream, identity_pose_ate, run_policy, score
 
     rows = []
     for seed in seeds:
         stream = held_out_stream(frames, seed)
-        row = {
-            pol: score(run_policy(adapter, model, pol, stream.rgb), stream)
-            for pol in (STREAMED, NEVER_WRITE)
-        }
+        row = {}
+        for pol in (STREAMED, NEVER_WRITE):
+            out = run_policy(adapter, model, pol, stream.rgb)
+            row[pol] = {**score(out, stream), **prefix_ates(out.poses, stream.poses, prefixes)}
         b = baselines(stream)
         row[BASELINE] = {"ate": b["ate_identity_poses"], "abs_rel": b["abs_rel_constant_depth"]}
+        row[BASELINE].update({prefix_key(n): identity_pose_ate(stream.poses[:n]) for n in prefixes})
         rows.append(row)
     return rows
+
+
+def prefix_table(rows: list[dict[str, dict[str, float]]], prefixes: Sequence[int]) -> str:
+    """Markdown table: per prefix, the mean ATE of both policies and of identity poses, their
+    ratios to identity, and the control's relative worsening."""
+    lines = [
+        f"| first N frames | ATE {STREAMED} | ATE never-write | ATE identity | "
+        f"{STREAMED} / identity | never-write / identity | never-write vs {STREAMED} |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for n in prefixes:
+        k = prefix_key(n)
+        s, c, b = (mean_over(rows, key, k) for key in (STREAMED, NEVER_WRITE, BASELINE))
+        lines.append(
+            f"| {n} | {s:.4f} | {c:.4f} | {b:.4f} | {s / b:.3f} | {c / b:.3f} | {c / s - 1:+.1%} |"
+        )
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -103,9 +147,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=list(HELD_OUT_SEEDS))
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument(
+        "--prefixes",
+        type=int,
+        nargs="+",
+        default=[],
+        metavar="N",
+        help="also score each stream's first N frames alone (3 <= N <= --frames)",
+    )
     a = ap.parse_args(argv)
     if a.frames < 2:
         ap.error(f"--frames must be at least 2, got {a.frames}")
+    if any(not 3 <= n <= a.frames for n in a.prefixes):
+        ap.error(f"--prefixes must lie in [3, --frames = {a.frames}], got {a.prefixes}")
     if any(seed >= 10_000 or seed < 0 for seed in a.seeds):
         ap.error(f"--seeds must be held-out scene seeds in [0, 10000), got {a.seeds}")
     import torch
@@ -118,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
         adapter, model = load_model(a.weights)
     except CheckpointError as exc:
         raise SystemExit(f"--weights: {exc}") from None
-    rows = measure(adapter, model, a.seeds, a.frames)
+    rows = measure(adapter, model, a.seeds, a.frames, a.prefixes)
     print(
         f"| seed | ATE {STREAMED} | ATE never-write | ATE identity | Abs Rel {STREAMED} | "
         "Abs Rel never-write | Abs Rel constant |"
@@ -142,6 +196,8 @@ def main(argv: list[str] | None = None) -> int:
         f"never-write {d.abs_rel[1] / rel_b:.2f}x"
     )
     print(f"never-write vs {STREAMED}: ATE {d.ate_worse:+.1%}, Abs Rel {d.abs_rel_worse:+.1%}")
+    if a.prefixes:
+        print(prefix_table(rows, a.prefixes))
     print(f"bar (>= {BAR:+.0%} on either): {'met' if d.meets_bar() else 'not met'}")
     print(f"state_dependence: {d.figure:.3f}")
     return 0

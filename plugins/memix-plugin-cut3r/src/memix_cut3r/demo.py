@@ -178,13 +178,19 @@ def baselines(stream: Stream) -> dict[str, float]:
     """
     from memix.metrics import evaluate_depth
 
-    c = stream.poses[:, :3, 3]
     return {
         "abs_rel_constant_depth": evaluate_depth(
             np.ones_like(stream.depth), stream.depth, "median"
         ).abs_rel,
-        "ate_identity_poses": float(np.sqrt(np.mean(np.sum((c - c.mean(0)) ** 2, axis=1)))),
+        "ate_identity_poses": identity_pose_ate(stream.poses),
     }
+
+
+def identity_pose_ate(poses: np.ndarray) -> float:
+    """ATE (m) of identity poses against ``poses`` [T, 4, 4] camera-to-world: the RMS
+    distance of the camera centres from their centroid (see :func:`baselines`)."""
+    c = poses[:, :3, 3]
+    return float(np.sqrt(np.mean(np.sum((c - c.mean(0)) ** 2, axis=1))))
 
 
 def format_table(rows: dict[str, dict[str, float]], base: dict[str, float] | None = None) -> str:
