@@ -19,8 +19,8 @@ trained).
 
 ``--prefixes N …`` also scores the first N frames of each stream on their own (ATE with
 its own Sim(3) over those N poses, and the identity baseline of the same N): where along the
-stream the state starts to matter. Training on W-frame windows tends to open the gap only
-up to about W frames.
+stream the state starts to matter (run ``L96``, trained on 48–96-frame windows, opened the
+gap only over about that many frames).
 
 The last line is the headline, ``state_dependence: X`` with X the larger of the two.
 """
