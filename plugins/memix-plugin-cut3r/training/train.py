@@ -30,12 +30,13 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import torch
-from data import blank_frames, build_cache, mask_patches, sample_batch
+from data import blank_frames, build_cache, mask_patches, sample_batch, to_batch
 from fresh import FreshBatches
 from model_io import build_model, save_weights
 from objective import cut3r_loss, make_targets
 from parallel import Replicas, cpu_count, launch
 from pose_memory import ablate_pose_memory
+from quat_scale import normalise_quaternion_output
 from rollout import rollout
 from train_args import parse_args
 from validation import VAL_FIELDS, val_streams, validate
@@ -54,6 +55,13 @@ LOG_FIELDS = [
     "world_err",
     "it_per_s",
 ]
+
+
+def quat_probe_images(source: str, frames: int = 8) -> torch.Tensor:
+    """The first validation stream's first ``frames`` frames as a [1, T, 3, H, W] batch: the
+    same input in every worker process, whatever the training data mode."""
+    s = val_streams(source, 1, frames)[0]
+    return to_batch(s.rgb[None], s.depth[None], s.c2w[None], s.K).imgs
 
 
 def lr_at(step: int, base: float, total: int, warmup: int) -> float:
@@ -228,6 +236,10 @@ def _run(rep: Replicas, args, cache) -> int:
         n = ablate_pose_memory(model)
         if rep.is_main:
             print(f"pose memory ablated: {n} write-block parameters zeroed/frozen", flush=True)
+    if args.rescale_quat and not args.resume:
+        factor = normalise_quaternion_output(model, quat_probe_images(args.data))
+        if rep.is_main:
+            print(f"quaternion outputs divided by {factor:g} (quat_scale.py)", flush=True)
     rep.barrier()  # no worker starts before rank 0 has reset the logs
 
     window_args = dict(

@@ -116,6 +116,13 @@ def parse_args(argv: list[str] | None, description: str) -> argparse.Namespace:
         "(pose_memory.py), so poses must come from the state (not in CUT3R)",
     )
     ap.add_argument(
+        "--rescale-quat",
+        action="store_true",
+        help="before the first step, divide the pose head's quaternion outputs by their "
+        "mean norm on the first batch (quat_scale.py): the same function, with the "
+        "rotation's step size restored (issue #28; not in CUT3R)",
+    )
+    ap.add_argument(
         "--tbptt",
         type=int,
         default=None,
