@@ -273,6 +273,27 @@ def test_state_dependence_prefix_table_ends_at_the_whole_stream(tr, capsys) -> N
     assert whole.split("|")[2:5] == [ate_streamed, ate_never, ate_identity]
     assert any(line.startswith("| 4 |") for line in out.splitlines())
     assert out.rstrip().splitlines()[-1].startswith("state_dependence: ")
+    assert any(line.startswith("rotation error relative to frame 0") for line in out.splitlines())
+
+
+def _poses_turning_about_z(degrees: list[float]) -> np.ndarray:
+    out = np.repeat(np.eye(4)[None], len(degrees), 0)
+    for i, d in enumerate(np.radians(degrees)):
+        out[i, :2, :2] = [[np.cos(d), -np.sin(d)], [np.sin(d), np.cos(d)]]
+        out[i, :3, 3] = [0.1 * i, 0.0, 0.2 * i]
+    return out
+
+
+def test_rotation_errors_are_relative_to_the_first_frame(tr) -> None:
+    errors = tr["state_dependence"].rotation_errors_deg
+    ref = _poses_turning_about_z([0.0, 10.0, 20.0])
+    identity = np.repeat(np.eye(4)[None], 3, 0)
+    assert errors(identity, ref) == pytest.approx(10.0)  # (0 + 10 + 20) / 3
+    assert errors(ref, ref) == pytest.approx(0.0, abs=1e-6)
+    moved = _poses_turning_about_z([35.0, 45.0, 55.0])  # another world frame: no error
+    assert errors(moved, ref) == pytest.approx(0.0, abs=1e-6)
+    half = _poses_turning_about_z([0.0, 5.0, 10.0])
+    assert errors(half, ref) == pytest.approx(5.0)
 
 
 def test_state_dependence_refuses_prefixes_outside_the_stream(tr, capsys) -> None:

@@ -22,6 +22,10 @@ its own Sim(3) over those N poses, and the identity baseline of the same N): whe
 stream the state starts to matter (run ``L96``, trained on 48–96-frame windows, opened the
 gap only over about that many frames).
 
+A line also gives each policy's mean rotation error relative to the first frame
+(:func:`rotation_errors_deg`): ATE scores camera centres only, and ``cut3r-synth-tiny``
+scores 0.25× identity at 32 frames while predicting almost no rotation.
+
 The last line is the headline, ``state_dependence: X`` with X the larger of the two.
 """
 
@@ -100,6 +104,23 @@ def prefix_ates(est: np.ndarray, ref: np.ndarray, lengths: Sequence[int]) -> dic
     return {prefix_key(n): evaluate_poses(est[:n], ref[:n]).ate for n in lengths}
 
 
+ROT = "rot"
+"""Row metric name of the mean rotation error relative to the first frame (degrees)."""
+
+
+def rotation_errors_deg(est: np.ndarray, ref: np.ndarray) -> float:
+    """Mean over frames of the angle (degrees) between the estimated and the true rotation
+    relative to the first frame, ``est`` and ``ref`` [T, 4, 4] camera-to-world. ATE aligns
+    and scores camera centres only, so a model that predicts no rotation at all can still
+    score well on it; this is the check that it does not (identity poses score the mean
+    true rotation)."""
+    r_est = np.swapaxes(est[:1, :3, :3], -1, -2) @ est[:, :3, :3]
+    r_ref = np.swapaxes(ref[:1, :3, :3], -1, -2) @ ref[:, :3, :3]
+    diff = np.swapaxes(r_est, -1, -2) @ r_ref
+    cos = (np.trace(diff, axis1=-2, axis2=-1) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).mean())
+
+
 def measure(
     adapter, model, seeds, frames: int, prefixes: Sequence[int] = ()
 ) -> list[dict[str, dict[str, float]]]:
@@ -117,8 +138,11 @@ def measure(
         for pol in (STREAMED, NEVER_WRITE):
             out = run_policy(adapter, model, pol, stream.rgb)
             row[pol] = {**score(out, stream), **prefix_ates(out.poses, stream.poses, prefixes)}
+            row[pol][ROT] = rotation_errors_deg(out.poses, stream.poses)
         b = baselines(stream)
         row[BASELINE] = {"ate": b["ate_identity_poses"], "abs_rel": b["abs_rel_constant_depth"]}
+        identity = np.repeat(np.eye(4)[None], len(stream.poses), 0)
+        row[BASELINE][ROT] = rotation_errors_deg(identity, stream.poses)
         row[BASELINE].update({prefix_key(n): identity_pose_ate(stream.poses[:n]) for n in prefixes})
         rows.append(row)
     return rows
@@ -196,6 +220,13 @@ def main(argv: list[str] | None = None) -> int:
         f"never-write {d.abs_rel[1] / rel_b:.2f}x"
     )
     print(f"never-write vs {STREAMED}: ATE {d.ate_worse:+.1%}, Abs Rel {d.abs_rel_worse:+.1%}")
+    rot = {k: mean_over(rows, k, ROT) for k in (STREAMED, NEVER_WRITE, BASELINE)}
+    print(
+        f"rotation error relative to frame 0 (mean over frames; not part of the bar): "
+        f"{STREAMED} {rot[STREAMED]:.2f} deg ({rot[STREAMED] / rot[BASELINE]:.2f}x identity), "
+        f"never-write {rot[NEVER_WRITE]:.2f} deg ({rot[NEVER_WRITE] / rot[BASELINE]:.2f}x), "
+        f"identity {rot[BASELINE]:.2f} deg"
+    )
     if a.prefixes:
         print(prefix_table(rows, a.prefixes))
     print(f"bar (>= {BAR:+.0%} on either): {'met' if d.meets_bar() else 'not met'}")
