@@ -2,7 +2,8 @@
 
 * quat_scale.py: rescaling the pose head's quaternion rows changes no output (the
   quaternion is normalised) and brings its raw norm to about 1; ``train.py
-  --rescale-quat`` applies it once, at the start of a run, never on ``--resume``;
+  --rescale-quat`` applies it once, at the start of a run, never on ``--resume``, and
+  holds the quaternion rows' norm fixed after every step;
 * pair_registration.py: its scale-free pose errors on hand-computed cases.
 """
 
@@ -48,6 +49,19 @@ def test_rescaling_the_quaternion_output_changes_no_output(tr) -> None:
         )
 
 
+def test_holding_the_quaternion_block_norm_changes_no_output(tr) -> None:
+    torch.manual_seed(1)
+    net, _ = tr["model_io"].build_model("micro")
+    h, w = net.cfg.img_size
+    imgs = torch.rand(1, 2, 3, h, w) * 2 - 1
+    before = tr["rollout"].rollout(net, imgs).pose
+    qs = tr["quat_scale"]
+    target = qs.quaternion_block_norm(net) / 3.0
+    qs.hold_quaternion_block_norm(net, target)
+    assert qs.quaternion_block_norm(net) == pytest.approx(target, rel=1e-6)
+    torch.testing.assert_close(tr["rollout"].rollout(net, imgs).pose, before)
+
+
 def test_rescale_refuses_a_non_positive_factor(tr) -> None:
     net, _ = tr["model_io"].build_model("micro")
     with pytest.raises(ValueError, match="factor must be > 0"):
@@ -69,12 +83,19 @@ def test_train_rescales_the_quaternion_once_and_not_on_resume(tr, tmp_path, caps
     out = tmp_path / "run"
     assert _train(tr, out, "--steps", "2", "--rescale-quat") == 0
     assert "quaternion outputs divided by" in capsys.readouterr().out
-    ck = torch.load(out / "ckpt.pt", map_location="cpu", weights_only=False)
-    assert ck["step"] == 2
-    assert _train(tr, out, "--steps", "4", "--rescale-quat", "--resume") == 0
-    said = capsys.readouterr().out
-    assert "resumed at step 2" in said
-    assert "quaternion outputs divided by" not in said
+    norms = []
+    for steps in ("2", "4"):
+        if steps == "4":
+            assert _train(tr, out, "--steps", "4", "--rescale-quat", "--resume") == 0
+            said = capsys.readouterr().out
+            assert "resumed at step 2" in said
+            assert "quaternion outputs divided by" not in said
+        ck = torch.load(out / "ckpt.pt", map_location="cpu", weights_only=False)
+        assert ck["step"] == int(steps)
+        net, _ = tr["model_io"].build_model("micro")
+        net.load_state_dict(ck["model"])
+        norms.append(tr["quat_scale"].quaternion_block_norm(net))
+    assert norms[1] == pytest.approx(norms[0], rel=1e-5)  # held through the steps and the resume
 
 
 def test_rotation_angle_and_relative_pose(tr) -> None:

@@ -9,8 +9,9 @@ rotation at all (it predicts under 0.5° where the camera turns by 120°, so its
 nothing but a forward drift).
 
 :func:`rescale_quaternion_output` divides the quaternion rows of the head's last layer by
-a factor. The normalised quaternion, and so every output of the network, is unchanged up
-to rounding; only the step size of the rotation is restored. It is an optimisation
+a factor, and :func:`hold_quaternion_block_norm` keeps their norm fixed from step to step.
+The normalised quaternion, and so every output of the network, is unchanged up to
+rounding; only the step size of the rotation is restored. It is an optimisation
 reparametrisation, not an architecture change: the file format and the plugin's model are
 untouched.
 """
@@ -66,3 +67,20 @@ def normalise_quaternion_output(model: nn.Module, imgs: torch.Tensor) -> float:
     factor = float(f"{measured:.2g}")
     rescale_quaternion_output(model, factor)
     return factor
+
+
+def quaternion_block_norm(model: nn.Module) -> float:
+    """Frobenius norm of the quaternion rows (weight and bias) of the pose head's last layer."""
+    fc = _last_layer(model)
+    with torch.no_grad():
+        return float(torch.cat([fc.weight[QUAT_ROWS].flatten(), fc.bias[QUAT_ROWS]]).norm())
+
+
+def hold_quaternion_block_norm(model: nn.Module, target: float) -> None:
+    """Scale the quaternion rows back to Frobenius norm ``target`` (in place).
+
+    Called after every optimiser step, this stops the raw quaternion from growing again
+    (it went from norm 1 to 4.5 in 250 steps at lr 5e-4 without it); the network's function
+    is unchanged, since only the direction of each raw quaternion is used.
+    """
+    rescale_quaternion_output(model, quaternion_block_norm(model) / target)

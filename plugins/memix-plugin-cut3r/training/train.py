@@ -36,7 +36,11 @@ from model_io import build_model, save_weights
 from objective import cut3r_loss, make_targets
 from parallel import Replicas, cpu_count, launch
 from pose_memory import ablate_pose_memory
-from quat_scale import normalise_quaternion_output
+from quat_scale import (
+    hold_quaternion_block_norm,
+    normalise_quaternion_output,
+    quaternion_block_norm,
+)
 from rollout import rollout
 from train_args import parse_args
 from validation import VAL_FIELDS, val_streams, validate
@@ -285,6 +289,7 @@ def _train(args, model, cfg, opt, start: int, next_batch, rep: Replicas | None =
     procs = f" on {rep.world} processes" if rep.world > 1 else ""
     say(f"config {args.config}: {n_params / 1e6:.2f} M params{procs}; {json.dumps(cfg)}")
 
+    quat_norm = quaternion_block_norm(model) if args.rescale_quat else None
     model.train()
     t_last, n_last, t0 = time.time(), 0, time.time()
     for step in range(start, args.steps):
@@ -322,6 +327,8 @@ def _train(args, model, cfg, opt, start: int, next_batch, rep: Replicas | None =
         rep.sum_grads_(params)
         torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
+        if quat_norm is not None:
+            hold_quaternion_block_norm(model, quat_norm)
         n_last += 1
         done = step + 1
         out_of_time = done % args.log_every == 0 and _budget_spent(args, rep)

@@ -119,8 +119,9 @@ def parse_args(argv: list[str] | None, description: str) -> argparse.Namespace:
         "--rescale-quat",
         action="store_true",
         help="before the first step, divide the pose head's quaternion outputs by their "
-        "mean norm on the first batch (quat_scale.py): the same function, with the "
-        "rotation's step size restored (issue #28; not in CUT3R)",
+        "mean norm on the first validation frames, and hold their weights' norm fixed "
+        "after every step (quat_scale.py): the same function, with the rotation's step "
+        "size restored (issue #28; not in CUT3R)",
     )
     ap.add_argument(
         "--tbptt",
