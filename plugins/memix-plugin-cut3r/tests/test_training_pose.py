@@ -96,6 +96,18 @@ def test_train_rescales_the_quaternion_once_and_not_on_resume(tr, tmp_path, caps
         net.load_state_dict(ck["model"])
         norms.append(tr["quat_scale"].quaternion_block_norm(net))
     assert norms[1] == pytest.approx(norms[0], rel=1e-5)  # held through the steps and the resume
+    assert float(f"{norms[0]:.3g}") == pytest.approx(norms[0], rel=1e-6)  # a 3-digit target
+
+
+def test_a_resumed_rescaled_run_is_bit_identical(tr, tmp_path) -> None:
+    straight, halves = tmp_path / "straight", tmp_path / "halves"
+    assert _train(tr, straight, "--steps", "4", "--rescale-quat") == 0
+    assert _train(tr, halves, "--steps", "2", "--rescale-quat") == 0
+    assert _train(tr, halves, "--steps", "4", "--rescale-quat", "--resume") == 0
+    a = torch.load(straight / "ckpt.pt", map_location="cpu", weights_only=False)["model"]
+    b = torch.load(halves / "ckpt.pt", map_location="cpu", weights_only=False)["model"]
+    assert a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a)
 
 
 def test_rotation_angle_and_relative_pose(tr) -> None:

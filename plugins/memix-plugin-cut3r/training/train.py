@@ -68,6 +68,14 @@ def quat_probe_images(source: str, frames: int = 8) -> torch.Tensor:
     return to_batch(s.rgb[None], s.depth[None], s.c2w[None], s.K).imgs
 
 
+def quat_block_target(model: torch.nn.Module) -> float:
+    """The norm ``--rescale-quat`` holds the quaternion rows at: their norm to three
+    significant digits. A run sets them to it exactly at its start, so a resumed run, whose
+    rows are within rounding of it, recomputes the same target: ``--resume`` stays
+    bit-identical."""
+    return float(f"{quaternion_block_norm(model):.3g}")
+
+
 def lr_at(step: int, base: float, total: int, warmup: int) -> float:
     if step < warmup:
         return base * (step + 1) / warmup
@@ -242,6 +250,7 @@ def _run(rep: Replicas, args, cache) -> int:
             print(f"pose memory ablated: {n} write-block parameters zeroed/frozen", flush=True)
     if args.rescale_quat and not args.resume:
         factor = normalise_quaternion_output(model, quat_probe_images(args.data))
+        hold_quaternion_block_norm(model, quat_block_target(model))
         if rep.is_main:
             print(f"quaternion outputs divided by {factor:g} (quat_scale.py)", flush=True)
     rep.barrier()  # no worker starts before rank 0 has reset the logs
@@ -289,7 +298,7 @@ def _train(args, model, cfg, opt, start: int, next_batch, rep: Replicas | None =
     procs = f" on {rep.world} processes" if rep.world > 1 else ""
     say(f"config {args.config}: {n_params / 1e6:.2f} M params{procs}; {json.dumps(cfg)}")
 
-    quat_norm = quaternion_block_norm(model) if args.rescale_quat else None
+    quat_norm = quat_block_target(model) if args.rescale_quat else None
     model.train()
     t_last, n_last, t0 = time.time(), 0, time.time()
     for step in range(start, args.steps):
