@@ -59,6 +59,28 @@ def test_ablated_pose_memory_is_written_as_the_identity(tr) -> None:
     assert tr["pose_memory"].pose_memory_is_ablated(net.state_dict())
 
 
+def test_scaling_the_pose_query_scales_the_read_blocks_only(tr) -> None:
+    torch.manual_seed(2)
+    net, _ = tr["model_io"].build_model("micro")
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    tr["pose_memory"].scale_pose_query(net, 0.25)
+    after = net.state_dict()
+    scaled = [
+        f"pose_retriever.read_blocks.{i}.{layer}.{p}"
+        for i in range(len(net.pose_retriever.read_blocks))
+        for layer in ("attn.proj", "cross_attn.proj", "mlp.fc2")
+        for p in ("weight", "bias")
+    ]
+    for k in before:
+        if k in scaled:
+            torch.testing.assert_close(after[k], before[k] * 0.25)
+        else:
+            assert torch.equal(after[k], before[k]), k
+    for bad in (0.0, 1.5):
+        with pytest.raises(ValueError, match="pose query scale must be in"):
+            tr["pose_memory"].scale_pose_query(net, bad)
+
+
 def test_training_with_ablated_pose_memory_keeps_it_ablated_in_the_plugin(
     tr, tmp_path: Path
 ) -> None:
@@ -101,6 +123,18 @@ def test_train_refuses_a_bad_blank_fraction(tr, tmp_path: Path, capsys) -> None:
     with pytest.raises(SystemExit):
         _train(tr, tmp_path / "r", "--steps", "2", "--blank-frames", "1.5")
     assert "--blank-frames must be in [0, 1), got 1.5" in capsys.readouterr().err
+
+
+def test_train_scales_the_pose_query_once_and_refuses_a_bad_scale(tr, tmp_path, capsys) -> None:
+    with pytest.raises(SystemExit):
+        _train(tr, tmp_path / "bad", "--steps", "2", "--pose-query-scale", "1.5")
+    assert "--pose-query-scale must be in (0, 1], got 1.5" in capsys.readouterr().err
+    out = tmp_path / "r"
+    assert _train(tr, out, "--steps", "2", "--pose-query-scale", "0.5") == 0
+    assert "pose query scaled by 0.5" in capsys.readouterr().out
+    args = ["--steps", "4", "--pose-query-scale", "0.5", "--resume", "--ckpt-every", "2"]
+    assert _train(tr, out, *args) == 0
+    assert "pose query scaled" not in capsys.readouterr().out
 
 
 def _imgs_grad(tr, detach_every, frame: int) -> tuple[torch.Tensor, dict]:

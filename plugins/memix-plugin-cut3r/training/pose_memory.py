@@ -50,3 +50,25 @@ def pose_memory_is_ablated(state: dict[str, torch.Tensor]) -> bool:
         and any(f".{n}." in k for n in _RESIDUAL_OUTPUTS)
     ]
     return bool(keys) and all(not state[k].any() for k in keys)
+
+
+def scale_pose_query(model: nn.Module, factor: float) -> None:
+    """Multiply the residual outputs of ``model.pose_retriever.read_blocks`` by ``factor``.
+
+    The retriever's answer (``inquire``) is the pose token the decoder starts from. In
+    ``cut3r-synth-tiny`` it has norm about 68 against 16 for an image token, and 98 % of it
+    is one direction shared by every frame, so the decoder's pre-norm blocks see an almost
+    constant pose token and add to it an almost constant update: what the frames show
+    barely reaches the pose (issue #28). Shrinking the read blocks' contributions shrinks
+    that constant (the read path only; the memory writes are untouched). This changes the
+    network's function, so it is a starting point for fine-tuning, applied once after
+    ``--init``, with ``factor`` in (0, 1].
+    """
+    if not 0 < factor <= 1:
+        raise ValueError(f"pose query scale must be in (0, 1], got {factor}")
+    with torch.no_grad():
+        for block in model.pose_retriever.read_blocks:
+            for name in _RESIDUAL_OUTPUTS:
+                layer = block.get_submodule(name)
+                layer.weight.mul_(factor)
+                layer.bias.mul_(factor)

@@ -35,7 +35,7 @@ from fresh import FreshBatches
 from model_io import build_model, save_weights
 from objective import cut3r_loss, make_targets
 from parallel import Replicas, cpu_count, launch
-from pose_memory import ablate_pose_memory
+from pose_memory import ablate_pose_memory, scale_pose_query
 from quat_scale import (
     hold_quaternion_block_norm,
     normalise_quaternion_output,
@@ -248,6 +248,10 @@ def _run(rep: Replicas, args, cache) -> int:
         n = ablate_pose_memory(model)
         if rep.is_main:
             print(f"pose memory ablated: {n} write-block parameters zeroed/frozen", flush=True)
+    if args.pose_query_scale is not None and not args.resume:
+        scale_pose_query(model, args.pose_query_scale)
+        if rep.is_main:
+            print(f"pose query scaled by {args.pose_query_scale:g} (pose_memory.py)", flush=True)
     if args.rescale_quat and not args.resume:
         factor = normalise_quaternion_output(model, quat_probe_images(args.data))
         hold_quaternion_block_norm(model, quat_block_target(model))

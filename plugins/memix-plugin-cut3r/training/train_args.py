@@ -116,6 +116,15 @@ def parse_args(argv: list[str] | None, description: str) -> argparse.Namespace:
         "(pose_memory.py), so poses must come from the state (not in CUT3R)",
     )
     ap.add_argument(
+        "--pose-query-scale",
+        type=float,
+        default=None,
+        metavar="C",
+        help="at the start of a run (not on --resume), multiply the pose retriever's read "
+        "blocks' residual outputs by C in (0, 1] (pose_memory.scale_pose_query): a smaller, "
+        "less constant pose token for the decoder (issue #28; not in CUT3R)",
+    )
+    ap.add_argument(
         "--rescale-quat",
         action="store_true",
         help="before the first step, divide the pose head's quaternion outputs by their "
@@ -199,6 +208,8 @@ def parse_args(argv: list[str] | None, description: str) -> argparse.Namespace:
             "need 1 <= --min-frames <= --max-frames <= --seq-len, got "
             f"{args.min_frames}, {args.max_frames}, {args.seq_len}"
         )
+    if args.pose_query_scale is not None and not 0 < args.pose_query_scale <= 1:
+        ap.error(f"--pose-query-scale must be in (0, 1], got {args.pose_query_scale}")
     if args.tbptt is not None and args.tbptt < 1:
         ap.error(f"--tbptt must be a number of frames >= 1, got {args.tbptt}")
     if not 1 <= args.val_streams <= MAX_VAL_STREAMS:
