@@ -15,11 +15,12 @@ world = first camera) is compared with the ground truth's, scale-free:
 * translation residual: ‖s·t̂ − t‖ / ‖t‖ at the best scale s ≥ 0 (0 is perfect, identity
   poses and any direction at 90° or more from the truth score 1).
 
-This isolates the base case of tracking through the state (the pose of a frame one step
-after the reference) from everything that makes long streams hard: with the pose retriever's
-memory ablated, the never-write control cannot know frame 0, so any gap between the two
-columns is the state's doing. The last line is ``pair_rotation_ratio: X``, ``cut3r``'s mean
-rotation error over the identity baseline's at the largest gap.
+This isolates the base case of tracking (the pose of a frame one step after the reference)
+from everything that makes long streams hard. The two runs differ only in whether frame 0
+is written into the state (the pose retriever's memory is written in both, unless the
+weights ablate it), so any gap between the two columns is the state's doing. The last
+line is ``pair_rotation_ratio: X``, ``cut3r``'s mean rotation error over the identity
+baseline's at the largest gap.
 """
 
 from __future__ import annotations

@@ -12,6 +12,9 @@ updates nor decays them). Then ``update_mem(mem, g, p) == mem`` exactly, in trai
 in the plugin's ``Cut3rModel`` with the exported weights: the memory stays at its learned
 initial value, the pose query depends on the current frame only, and the pose relative
 to the first frame can come only from the state.
+
+:func:`scale_pose_query` (``train.py --pose-query-scale``) shrinks the retriever's read
+path instead, so that the pose token it hands the decoder is no longer one large constant.
 """
 
 from __future__ import annotations

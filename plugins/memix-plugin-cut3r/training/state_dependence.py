@@ -221,10 +221,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(f"never-write vs {STREAMED}: ATE {d.ate_worse:+.1%}, Abs Rel {d.abs_rel_worse:+.1%}")
     rot = {k: mean_over(rows, k, ROT) for k in (STREAMED, NEVER_WRITE, BASELINE)}
+
+    def vs_identity(v: float) -> str:
+        return f"{v / rot[BASELINE]:.2f}x identity" if rot[BASELINE] > 0 else "camera never turns"
+
     print(
         f"rotation error relative to frame 0 (mean over frames; not part of the bar): "
-        f"{STREAMED} {rot[STREAMED]:.2f} deg ({rot[STREAMED] / rot[BASELINE]:.2f}x identity), "
-        f"never-write {rot[NEVER_WRITE]:.2f} deg ({rot[NEVER_WRITE] / rot[BASELINE]:.2f}x), "
+        f"{STREAMED} {rot[STREAMED]:.2f} deg ({vs_identity(rot[STREAMED])}), "
+        f"never-write {rot[NEVER_WRITE]:.2f} deg ({vs_identity(rot[NEVER_WRITE])}), "
         f"identity {rot[BASELINE]:.2f} deg"
     )
     if a.prefixes:
