@@ -379,10 +379,13 @@ def test_the_shipped_model_fails_the_state_dependence_check(tr) -> None:
     d = sd.dependence(rows)
     assert not d.meets_bar(), d
     assert d.figure == pytest.approx(0.059, abs=0.01)
-    base = baselines(held_out_stream(CHECK_FRAMES, CHECK_SEED))
+    stream = held_out_stream(CHECK_FRAMES, CHECK_SEED)
+    base = baselines(stream)
+    identity = np.repeat(np.eye(4)[None], len(stream.poses), 0)
     assert rows[0][sd.BASELINE] == {
         "ate": base["ate_identity_poses"],
         "abs_rel": base["abs_rel_constant_depth"],
+        sd.ROT: sd.rotation_errors_deg(identity, stream.poses),
     }
 
 
