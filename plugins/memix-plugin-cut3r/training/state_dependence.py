@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from pair_registration import rotation_angle_deg
 
 HELD_OUT_SEEDS = (101, 202, 303, 404, 505, 606, 707)
 """Held-out scenes of issue #28's bar and experiment, fixed on 2026-12-24 before training
@@ -117,8 +118,7 @@ def rotation_errors_deg(est: np.ndarray, ref: np.ndarray) -> float:
     r_est = np.swapaxes(est[:1, :3, :3], -1, -2) @ est[:, :3, :3]
     r_ref = np.swapaxes(ref[:1, :3, :3], -1, -2) @ ref[:, :3, :3]
     diff = np.swapaxes(r_est, -1, -2) @ r_ref
-    cos = (np.trace(diff, axis1=-2, axis2=-1) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).mean())
+    return float(np.mean([rotation_angle_deg(d) for d in diff]))
 
 
 def measure(
