@@ -6,6 +6,9 @@
   reproducibly by (seed, step);
 * ``--tbptt K`` (rollout.detach_every): no gradient crosses a K-frame boundary of the
   state and memory, and K ≥ T is full back-propagation bit for bit;
+* ``--freeze-encoder`` (encoder_freeze.py): the encoder keeps its initial weights bit for
+  bit through optimiser steps and a resume, while the rest trains;
+* ``--resume`` refuses options that would change the run (train_args.resume_mismatches);
 * ``--init-only`` (train.select_init): a run starts from some of a file's weights (the
   encoder of the shipped file into a network with four times its state tokens);
 * ckpt_pack.py: a checkpoint stored as git-sized parts resumes bit-identically;
@@ -26,7 +29,14 @@ import torch
 @pytest.fixture(scope="module")
 def tr(training_modules):
     return training_modules(
-        "train", "data", "model_io", "pose_memory", "ckpt_pack", "state_dependence", "rollout"
+        "train",
+        "data",
+        "model_io",
+        "pose_memory",
+        "encoder_freeze",
+        "ckpt_pack",
+        "state_dependence",
+        "rollout",
     )
 
 
@@ -103,6 +113,66 @@ def test_training_with_ablated_pose_memory_keeps_it_ablated_in_the_plugin(
     assert rs is not None
     assert torch.equal(rs.mem, rs.init_mem)
     assert not torch.equal(rs.state_feat, rs.init_state_feat)
+
+
+def test_a_frozen_encoder_keeps_its_weights_through_steps_and_a_resume(
+    tr, tmp_path: Path, capsys
+) -> None:
+    """``--freeze-encoder`` from a checkpoint: after 4 steps, the second 2 of them after a
+    resume, the encoder's tensors equal the initial ones exactly and have no AdamW moments,
+    every other trained layer has moved, and the split run equals an unbroken one."""
+    assert _train(tr, tmp_path / "base", "--steps", "2") == 0
+    init = tmp_path / "base" / "ckpt.pt"
+    start = _ckpt(init)["model"]
+    frozen = ("--init", str(init), "--freeze-encoder", "--steps", "4")
+    assert _train(tr, tmp_path / "whole", *frozen) == 0
+    assert "encoder frozen:" in capsys.readouterr().out
+    assert _train(tr, tmp_path / "split", *frozen, "--stop-after", "2") == 0
+    assert _train(tr, tmp_path / "split", *frozen, "--resume") == 0
+    whole, split = _ckpt(tmp_path / "whole/ckpt.pt"), _ckpt(tmp_path / "split/ckpt.pt")
+    prefixes = tr["encoder_freeze"].ENCODER_PREFIXES
+    encoder = [k for k in start if k.startswith(prefixes)]
+    assert encoder and any(k.startswith("enc_blocks.") for k in encoder)
+    for k in encoder:
+        assert torch.equal(split["model"][k], start[k]), k
+    moved = [k for k in start if k not in encoder and not torch.equal(whole["model"][k], start[k])]
+    assert any(k.startswith("dec_blocks") for k in moved), moved
+    for k, v in whole["model"].items():
+        assert torch.equal(v, split["model"][k]), k
+    names = [n for n, _ in tr["model_io"].build_model("micro")[0].named_parameters()]
+    with_moments = {names[i] for i in split["opt"]["state"]}
+    assert with_moments and not with_moments & set(encoder)
+
+
+def test_resume_refuses_options_that_change_the_run_and_names_them(
+    tr, tmp_path: Path, capsys
+) -> None:
+    """A resume that drops ``--freeze-encoder`` or changes ``--lr`` would silently train a
+    different run; it is refused with both options named. An option missing from an older
+    checkpoint counts at its default; the steps and the cadences may change."""
+    out = tmp_path / "r"
+    assert _train(tr, out, "--steps", "2", "--freeze-encoder") == 0
+    capsys.readouterr()
+    assert _train(tr, out, "--steps", "4", "--resume", "--lr", "1e-3") == 2
+    err = capsys.readouterr().err
+    assert "--freeze-encoder: checkpoint True, now False" in err
+    assert "--lr: checkpoint 0.0005, now 0.001" in err and "--init" in err
+    assert _ckpt(out / "ckpt.pt")["step"] == 2
+    ck = _ckpt(out / "ckpt.pt")
+    del ck["args"]["freeze_encoder"]  # a checkpoint from before the option existed
+    torch.save(ck, out / "ckpt.pt")
+    assert _train(tr, out, "--steps", "4", "--resume", "--freeze-encoder") == 2
+    assert "--freeze-encoder: checkpoint False, now True" in capsys.readouterr().err
+    assert _train(tr, out, "--steps", "4", "--resume", "--val-every", "1") == 0
+    assert _ckpt(out / "ckpt.pt")["step"] == 4
+    (out / "ckpt.pt").write_bytes(b"not a checkpoint")
+    assert _train(tr, out, "--steps", "6", "--resume") == 2
+    assert f"cannot read {out / 'ckpt.pt'} as a train.py checkpoint" in capsys.readouterr().err
+
+
+def test_freeze_encoder_refuses_a_model_without_an_encoder(tr) -> None:
+    with pytest.raises(ValueError, match="no parameter starts with"):
+        tr["encoder_freeze"].freeze_encoder(torch.nn.Linear(2, 2))
 
 
 def test_blank_frames_blanks_whole_later_frames_reproducibly(tr) -> None:

@@ -31,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import torch
 from data import blank_frames, build_cache, mask_patches, sample_batch, to_batch
+from encoder_freeze import freeze_encoder
 from fresh import FreshBatches
 from model_io import build_model, save_weights
 from objective import cut3r_loss, make_targets
@@ -42,7 +43,7 @@ from quat_scale import (
     quaternion_block_norm,
 )
 from rollout import rollout
-from train_args import parse_args
+from train_args import parse_args, resume_mismatches
 from validation import VAL_FIELDS, val_streams, validate
 
 LOG_FIELDS = [
@@ -205,6 +206,24 @@ def main(argv: list[str] | None = None) -> int:
     if args.resume and not ckpt_path.exists():
         print(f"--resume: no checkpoint at {ckpt_path}", file=sys.stderr)
         return 2
+    if args.resume:
+        try:
+            # mmap: only the recorded arguments are read here; the workers load the tensors
+            ck = torch.load(ckpt_path, map_location="cpu", weights_only=False, mmap=True)
+            saved = ck["args"]
+        except Exception as exc:  # a torn or foreign file: say which, not a pickle traceback
+            msg = f"--resume: cannot read {ckpt_path} as a train.py checkpoint ({exc})"
+            print(msg, file=sys.stderr)
+            return 2
+        if differ := resume_mismatches(saved, args):
+            print(
+                f"--resume: {ckpt_path} was trained with other options; a resumed run "
+                "continues the unbroken one only with the same: "
+                + "; ".join(differ)
+                + " (to change them, start a new run from it with --init)",
+                file=sys.stderr,
+            )
+            return 2
     if args.init_only is not None and args.init is None:
         print("--init-only needs --init (the file whose weights it selects)", file=sys.stderr)
         return 2
@@ -248,6 +267,10 @@ def _run(rep: Replicas, args, cache) -> int:
         n = ablate_pose_memory(model)
         if rep.is_main:
             print(f"pose memory ablated: {n} write-block parameters zeroed/frozen", flush=True)
+    if args.freeze_encoder:
+        n = freeze_encoder(model)
+        if rep.is_main:
+            print(f"encoder frozen: {n} parameters (encoder_freeze.py)", flush=True)
     if args.pose_query_scale is not None and not args.resume:
         scale_pose_query(model, args.pose_query_scale)
         if rep.is_main:

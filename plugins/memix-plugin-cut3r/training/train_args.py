@@ -10,10 +10,62 @@ from pathlib import Path
 from objective import NORM_MODES
 from validation import MAX_VAL_STREAMS
 
+RESUME_MUST_MATCH = (
+    "config",
+    "lr",
+    "warmup",
+    "weight_decay",
+    "seed",
+    "min_frames",
+    "max_frames",
+    "frames_per_batch",
+    "max_stride",
+    "data",
+    "num_seqs",
+    "seq_len",
+    "fresh_scenes",
+    "pose_weight",
+    "alpha",
+    "loss_in_log",
+    "log_depth_weight",
+    "norm",
+    "mask_patches",
+    "blank_frames",
+    "ablate_pose_memory",
+    "freeze_encoder",
+    "rescale_quat",
+    "tbptt",
+)
+"""Options a ``--resume`` must repeat: each changes the batches, the loss, the network or
+the optimiser of the steps still to run. Not in it: paths (a packed checkpoint may move),
+``--steps`` (a run may be extended), cadences of logs, validation and checkpoints, the
+process and thread counts (float rounding only), and the options that act only at a run's
+start (``--init``, ``--init-only``, ``--pose-query-scale``)."""
+
+
+def resume_mismatches(saved: dict, args: argparse.Namespace) -> list[str]:
+    """``"--flag: checkpoint X, now Y"`` for each :data:`RESUME_MUST_MATCH` option whose
+    value in ``args`` differs from ``saved`` (a checkpoint's recorded arguments). An option
+    missing from an older checkpoint is compared at its default, which that run used."""
+    parser = _parser("")
+    out = []
+    for key in RESUME_MUST_MATCH:
+        was, now = saved.get(key, parser.get_default(key)), getattr(args, key)
+        if was != now:
+            out.append(f"--{key.replace('_', '-')}: checkpoint {was!r}, now {now!r}")
+    return out
+
 
 def parse_args(argv: list[str] | None, description: str) -> argparse.Namespace:
     """``train.py``'s options, checked (``SystemExit(2)`` with the argparse message on a bad
     value). Sets ``started_at`` (``time.time()`` now), the start of ``--max-minutes``."""
+    ap = _parser(description)
+    args = ap.parse_args(argv)
+    _check(ap, args)
+    return args
+
+
+def _parser(description: str) -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=description)
     ap.add_argument(
         "--out", type=Path, required=True, help="run folder: logs, checkpoints, weights, curves"
@@ -116,6 +168,13 @@ def parse_args(argv: list[str] | None, description: str) -> argparse.Namespace:
         "(pose_memory.py), so poses must come from the state (not in CUT3R)",
     )
     ap.add_argument(
+        "--freeze-encoder",
+        action="store_true",
+        help="freeze the image encoder (patch_embed, enc_blocks, enc_norm; encoder_freeze.py) "
+        "on every call, --resume included: no gradient, no update, no decay; about 1.7x "
+        "faster steps on a CPU (CUT3R's later stages freeze it too; issue #28)",
+    )
+    ap.add_argument(
         "--pose-query-scale",
         type=float,
         default=None,
@@ -193,7 +252,10 @@ def parse_args(argv: list[str] | None, description: str) -> argparse.Namespace:
         "included): at the first logged step past it, checkpoint and exit; --resume continues "
         "with the same batches (the schedule still ends at --steps)",
     )
-    args = ap.parse_args(argv)
+    return ap
+
+
+def _check(ap: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     args.started_at = time.time()
     if args.max_minutes is not None and not (
         math.isfinite(args.max_minutes) and args.max_minutes > 0
@@ -219,4 +281,3 @@ def parse_args(argv: list[str] | None, description: str) -> argparse.Namespace:
         ap.error(f"--procs and --threads must be >= 1, got {args.procs} and {args.threads}")
     if args.procs > 1 and args.fresh_scenes:
         ap.error("--fresh-scenes renders on a second process of its own; use it with --procs 1")
-    return args
