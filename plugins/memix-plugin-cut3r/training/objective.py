@@ -21,7 +21,9 @@ Per sequence of T frames (B sequences in a batch):
     prediction divided by the same z_gt, so it is supervised in metres;
 * confidence-weighted regression (``ConfLoss(L21)``) for both point maps:
   ``mean(‖x̂ − x‖ · c − α · log c)`` with c ≥ 1 the head's confidence, α = 0.2;
-* pose loss: ``mean_t ‖t̂_t − t_t‖ + ‖q̂_t − q_t‖`` after the same normalisation.
+* pose loss: ``mean_t ‖t̂_t − t_t‖ + ‖q̂_t − q_t‖`` after the same normalisation;
+  optionally (not in CUT3R) a scale-free term on the direction of each frame-to-frame
+  step (``step_motion.py``).
 
 Shapes: points ``[B, T, H, W, 3]``, confidences ``[B, T, H, W]``, poses ``[B, T, 7]``
 ``(tx, ty, tz, qw, qx, qy, qz)``, c2w ``[B, T, 4, 4]``.
@@ -32,6 +34,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+from step_motion import step_direction_loss
 
 
 def reg_dense_depth(xyz: torch.Tensor, pos_z: bool) -> torch.Tensor:
@@ -186,6 +189,7 @@ class LossTerms:
     pose_q: torch.Tensor
     self_err: torch.Tensor  # mean normalised L2 error (no confidence), for logging
     world_err: torch.Tensor
+    pose_dir: torch.Tensor  # step_motion.step_direction_loss, logged whatever its weight
 
 
 def log_norm(x: torch.Tensor) -> torch.Tensor:
@@ -247,6 +251,7 @@ def cut3r_loss(
     loss_in_log: bool = False,
     log_depth_weight: float = 0.0,
     norm: str = "world-mean",
+    step_direction_weight: float = 0.0,
 ) -> LossTerms:
     """The objective of the module docstring. Returns the total and its terms (scalars).
 
@@ -254,7 +259,9 @@ def cut3r_loss(
     point maps after mapping each point x to x / ‖x‖ · log(1 + ‖x‖), which weights near
     points more than far ones. ``log_depth_weight`` (not in CUT3R) adds that weight times
     mean |log ẑ − log z| of the normalised self-view depths, a relative-error term.
-    ``norm`` picks the scale normalisation (:data:`NORM_MODES`).
+    ``norm`` picks the scale normalisation (:data:`NORM_MODES`). ``step_direction_weight``
+    (not in CUT3R) adds that weight times ``step_motion.step_direction_loss``, which is
+    computed and returned as ``pose_dir`` in any case (without a gradient at weight 0).
     """
     z_gt, z_pr = norm_factors(pred_self, conf_self, pred_world, conf_world, gt, norm)
     sg = z_gt[:, None, None, None, None]
@@ -272,6 +279,20 @@ def cut3r_loss(
         z_hat = (pred_self[..., 2] / sp[..., 0]).clamp_min(1e-4)
         z = (gt.pts_self[..., 2] / sg[..., 0]).clamp_min(1e-4)
         total = total + log_depth_weight * (z_hat.log() - z.log()).abs().mean()
+    rot_pr, rot_gt = quat_to_matrix(pred_pose[..., 3:]), quat_to_matrix(gt.rel_pose[..., 3:])
+    if step_direction_weight:
+        l_dir = step_direction_loss(pred_pose, rot_pr, gt.rel_pose, rot_gt, z_gt)
+        total = total + step_direction_weight * l_dir
+    else:
+        with torch.no_grad():
+            l_dir = step_direction_loss(pred_pose, rot_pr, gt.rel_pose, rot_gt, z_gt)
     return LossTerms(
-        total, l_self, l_world, l_t, l_q, d_self.mean().detach(), d_world.mean().detach()
+        total,
+        l_self,
+        l_world,
+        l_t,
+        l_q,
+        d_self.mean().detach(),
+        d_world.mean().detach(),
+        l_dir.detach(),
     )

@@ -59,6 +59,7 @@ LOG_FIELDS = [
     "self_err",
     "world_err",
     "it_per_s",
+    "pose_dir",
 ]
 
 
@@ -85,13 +86,39 @@ def lr_at(step: int, base: float, total: int, warmup: int) -> float:
 
 
 def append_csv(path: Path, fields: list[str], row: dict) -> None:
-    """Append ``row`` to the CSV at ``path``, writing the header first if the file is new."""
+    """Append ``row`` to the CSV at ``path``, writing the header first if the file is new.
+
+    A file written by an older ``train.py`` (a resumed run) whose header lacks some of
+    ``fields`` is first rewritten, atomically, with those columns added (empty in its old
+    rows), so every row stays under a header that names its values.
+    """
     new = not path.exists()
+    header = fields if new else _widen_header(path, fields)
     with path.open("a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields)
+        w = csv.DictWriter(f, fieldnames=header, restval="")
         if new:
             w.writeheader()
         w.writerow(row)
+
+
+def _widen_header(path: Path, fields: list[str]) -> list[str]:
+    """The header of the CSV at ``path``, with any of ``fields`` it lacks appended (the file
+    rewritten atomically to it if so)."""
+    with path.open(newline="") as f:
+        old = next(csv.reader(f), [])
+    missing = [k for k in fields if k not in old]
+    if not missing:
+        return old
+    header = old + missing
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    tmp = path.with_suffix(".tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=header, restval="")
+        w.writeheader()
+        w.writerows(rows)
+    os.replace(tmp, path)
+    return header
 
 
 def _logged_step(row: dict[str, str | None]) -> int | None:
@@ -352,6 +379,7 @@ def _train(args, model, cfg, opt, start: int, next_batch, rep: Replicas | None =
                 loss_in_log=args.loss_in_log,
                 log_depth_weight=args.log_depth_weight,
                 norm=args.norm,
+                step_direction_weight=args.step_direction_weight,
             )
         stats = _batch_stats(terms, share, rep)
         opt.zero_grad(set_to_none=True)
@@ -436,7 +464,16 @@ def _budget_spent(args, rep: Replicas) -> bool:
     return bool(rep.sum_(torch.tensor([float(spent)])).item() > 0)
 
 
-_STAT_TERMS = ("total", "self_pts", "world_pts", "pose_t", "pose_q", "self_err", "world_err")
+_STAT_TERMS = (
+    "total",
+    "self_pts",
+    "world_pts",
+    "pose_t",
+    "pose_q",
+    "self_err",
+    "world_err",
+    "pose_dir",
+)
 
 
 def _batch_stats(terms, share: float, rep: Replicas) -> dict[str, float]:

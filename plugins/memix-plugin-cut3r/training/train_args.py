@@ -28,6 +28,7 @@ RESUME_MUST_MATCH = (
     "alpha",
     "loss_in_log",
     "log_depth_weight",
+    "step_direction_weight",
     "norm",
     "mask_patches",
     "blank_frames",
@@ -139,6 +140,13 @@ def _parser(description: str) -> argparse.ArgumentParser:
         type=float,
         default=0.0,
         help="weight of an extra mean |log ẑ − log z| self-view depth term (not in CUT3R)",
+    )
+    ap.add_argument(
+        "--step-direction-weight",
+        type=float,
+        default=0.0,
+        help="weight of a scale-free term on the direction of each frame-to-frame step "
+        "(step_motion.py; not in CUT3R; issue #28)",
     )
     ap.add_argument(
         "--norm",
