@@ -151,8 +151,8 @@ def backproject(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     """depth [..., H, W], K [3, 3] → camera points [..., H, W, 3] (pixel centres at +0.5)."""
     h, w = depth.shape[-2:]
     v, u = torch.meshgrid(
-        torch.arange(h, dtype=depth.dtype) + 0.5,
-        torch.arange(w, dtype=depth.dtype) + 0.5,
+        torch.arange(h, dtype=depth.dtype, device=depth.device) + 0.5,
+        torch.arange(w, dtype=depth.dtype, device=depth.device) + 0.5,
         indexing="ij",
     )
     x = (u - K[0, 2]) / K[0, 0] * depth

@@ -54,8 +54,8 @@ def step_direction_loss(
     d = camera_steps(gt_pose, gt_rot)
     length = d.norm(dim=-1)
     w = (length / z_gt[:, None]).detach()
-    total_w = w.sum()
-    if float(total_w) <= 0:
-        return pred_pose.new_zeros(())
+    # all weights are 0 when no step moves: the clamped divisor then gives 0, with no host
+    # round trip (a sync per step on a GPU) to test for it
+    total_w = w.sum().clamp_min(torch.finfo(w.dtype).tiny)
     cos = (d_hat * d).sum(-1) / (d_hat.norm(dim=-1) * length).clamp_min(_EPS)
     return (w * (1 - cos)).sum() / total_w

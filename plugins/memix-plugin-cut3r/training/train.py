@@ -34,7 +34,7 @@ from data import blank_frames, build_cache, mask_patches, sample_batch, to_batch
 from encoder_freeze import freeze_encoder
 from fresh import FreshBatches
 from model_io import build_model, save_weights
-from objective import cut3r_loss, make_targets
+from objective import LossTerms, cut3r_loss, make_targets
 from parallel import Replicas, cpu_count, launch
 from pose_memory import ablate_pose_memory, scale_pose_query
 from quat_scale import (
@@ -269,6 +269,7 @@ def _run(rep: Replicas, args, cache) -> int:
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     model, cfg = build_model(args.config)
+    model.to(torch.device(args.device))  # before the optimiser: its state follows the params
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
     start = 0
     ckpt_path = args.out / "ckpt.pt"
@@ -303,7 +304,8 @@ def _run(rep: Replicas, args, cache) -> int:
         if rep.is_main:
             print(f"pose query scaled by {args.pose_query_scale:g} (pose_memory.py)", flush=True)
     if args.rescale_quat and not args.resume:
-        factor = normalise_quaternion_output(model, quat_probe_images(args.data))
+        probe = quat_probe_images(args.data).to(args.device)
+        factor = normalise_quaternion_output(model, probe)
         hold_quaternion_block_norm(model, quat_block_target(model))
         if rep.is_main:
             print(f"quaternion outputs divided by {factor:g} (quat_scale.py)", flush=True)
@@ -365,22 +367,7 @@ def _train(args, model, cfg, opt, start: int, next_batch, rep: Replicas | None =
         own, share = rep.share(imgs.shape[0])
         terms = None
         if share > 0:
-            gt = make_targets(b.depth[own], b.c2w[own], b.K)
-            r = rollout(model, imgs[own], detach_every=args.tbptt)
-            terms = cut3r_loss(
-                r.pts_self,
-                r.conf_self,
-                r.pts_world,
-                r.conf_world,
-                r.pose,
-                gt,
-                alpha=args.alpha,
-                pose_weight=args.pose_weight,
-                loss_in_log=args.loss_in_log,
-                log_depth_weight=args.log_depth_weight,
-                norm=args.norm,
-                step_direction_weight=args.step_direction_weight,
-            )
+            terms = window_terms(args, model, b, imgs, own)
         stats = _batch_stats(terms, share, rep)
         opt.zero_grad(set_to_none=True)
         if not math.isfinite(stats["loss"]):
@@ -453,6 +440,28 @@ def _train(args, model, cfg, opt, start: int, next_batch, rep: Replicas | None =
     )
     print(f"wrote {args.out / 'weights.safetensors'}", flush=True)
     return 0
+
+
+def window_terms(args, model: torch.nn.Module, b, imgs: torch.Tensor, own: slice) -> LossTerms:
+    """The loss terms of windows ``own`` of batch ``b`` (``imgs``: its images after any
+    masking), computed on the model's device: the batch, drawn on the CPU, is moved there."""
+    device = next(model.parameters()).device
+    gt = make_targets(b.depth[own].to(device), b.c2w[own].to(device), b.K.to(device))
+    r = rollout(model, imgs[own].to(device), detach_every=args.tbptt)
+    return cut3r_loss(
+        r.pts_self,
+        r.conf_self,
+        r.pts_world,
+        r.conf_world,
+        r.pose,
+        gt,
+        alpha=args.alpha,
+        pose_weight=args.pose_weight,
+        loss_in_log=args.loss_in_log,
+        log_depth_weight=args.log_depth_weight,
+        norm=args.norm,
+        step_direction_weight=args.step_direction_weight,
+    )
 
 
 def _budget_spent(args, rep: Replicas) -> bool:

@@ -7,6 +7,7 @@ import math
 import time
 from pathlib import Path
 
+import torch
 from objective import NORM_MODES
 from validation import MAX_VAL_STREAMS
 
@@ -81,6 +82,13 @@ def _parser(description: str) -> argparse.ArgumentParser:
         "--seed", type=int, default=0, help="initialisation and batch seed (batch = f(seed, step))"
     )
     ap.add_argument("--threads", type=int, default=2, help="CPU threads per process")
+    ap.add_argument(
+        "--device",
+        default="cpu",
+        help="torch device to train on: cpu (default), cuda or cuda:N (one process; batches "
+        "are drawn on the CPU, so a run sees the same batches on either; on cuda, --resume "
+        "continues the run but float results may differ in the last bits)",
+    )
     ap.add_argument(
         "--procs",
         type=int,
@@ -287,5 +295,32 @@ def _check(ap: argparse.ArgumentParser, args: argparse.Namespace) -> None:
 
     if args.procs < 1 or args.threads < 1:
         ap.error(f"--procs and --threads must be >= 1, got {args.procs} and {args.threads}")
+    _check_device(ap, args)
     if args.procs > 1 and args.fresh_scenes:
         ap.error("--fresh-scenes renders on a second process of its own; use it with --procs 1")
+
+
+def _check_device(ap: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse a ``--device`` torch cannot name, one that is not a CPU or CUDA device, more
+    than one process on a GPU (the workers of parallel.py share gradients over CPU memory),
+    and a CUDA device that this machine does not have."""
+    try:
+        dev = torch.device(args.device)
+    except (RuntimeError, ValueError):
+        ap.error(f"--device: {args.device!r} is not a torch device; use cpu, cuda or cuda:N")
+    if dev.type not in ("cpu", "cuda"):
+        ap.error(f"--device: {args.device!r} is a {dev.type} device; use cpu, cuda or cuda:N")
+    if dev.type == "cpu":
+        return
+    if args.procs > 1:
+        ap.error(f"--device {args.device} trains in one process; drop --procs {args.procs}")
+    if not torch.cuda.is_available():
+        ap.error(
+            f"--device {args.device}: torch sees no CUDA device here "
+            f"(torch {torch.__version__}, torch.cuda.is_available() is False); use --device cpu"
+        )
+    if dev.index is not None and dev.index >= torch.cuda.device_count():
+        ap.error(
+            f"--device {args.device}: this machine has {torch.cuda.device_count()} CUDA "
+            f"device(s), cuda:0 to cuda:{torch.cuda.device_count() - 1}"
+        )

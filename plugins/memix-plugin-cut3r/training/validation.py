@@ -41,16 +41,17 @@ def validate(model: torch.nn.Module, streams: list[SynthSequence]) -> dict[str, 
     the train/eval mode it was in.
     """
     was_training = model.training
+    device = next(model.parameters()).device
     model.eval()
     ar, at, arc, ati = [], [], [], []
     for s in streams:
         b = to_batch(s.rgb[None], s.depth[None], s.c2w[None], s.K)
-        r = rollout(model, b.imgs)
-        depth = r.pts_self[0, ..., 2].numpy()
+        r = rollout(model, b.imgs.to(device))
+        depth = r.pts_self[0, ..., 2].cpu().numpy()
         ar.append(abs_rel(depth, s.depth))
         arc.append(abs_rel(np.ones_like(s.depth), s.depth))
         gt_c = (np.linalg.inv(s.c2w[0]) @ s.c2w)[:, :3, 3]
-        at.append(ate(r.pose[0, :, :3].double().numpy(), gt_c))
+        at.append(ate(r.pose[0, :, :3].double().cpu().numpy(), gt_c))
         ati.append(ate(np.zeros_like(gt_c), gt_c))
     model.train(was_training)
     return {
