@@ -12,6 +12,10 @@ much the network's outputs depend on its recurrent state at all. Writes ``result
 ``ate_vs_length.png``, ``absrel_vs_length.png`` and ``per_frame_500.png`` (per-frame depth
 error and position error on the 500-frame streams).
 
+Each (length, seed) unit is saved when done (``results.partial.json``), so rerunning the
+same command continues a killed run; ``--restart`` discards it. Runs over disjoint
+``--seeds`` (one per core) combine with ``--merge DIR …`` (experiment_store.py).
+
 The scene seeds and lengths were fixed before any result was seen; nothing is tuned on them.
 """
 
@@ -24,6 +28,7 @@ import sys
 import time
 from pathlib import Path
 
+import experiment_store as store
 import numpy as np
 
 SEEDS = (101, 202, 303)
@@ -55,37 +60,57 @@ def _per_frame(out, stream) -> tuple[list[float], list[float]]:
     return ar.mean(1).tolist(), pe.tolist()
 
 
-def run(out_dir: Path, weights: str | None, policies, lengths, seeds, threads: int) -> dict:
+def _weights_path(weights: str | None) -> str:
+    """The file ``weights`` names (a path or a shipped name; None: the shipped default)."""
+    from memix_cut3r.named_weights import resolve_weights, shipped_weights
+
+    return resolve_weights(weights) or str(shipped_weights())
+
+
+def run(
+    out_dir: Path,
+    weights: str | None,
+    policies,
+    lengths,
+    seeds,
+    threads: int,
+    restart: bool = False,
+) -> dict:
+    """Run every (length, seed) unit not already in ``out_dir``'s partial file (each unit
+    written there when done: experiment_store.py), then write ``results.json``."""
     import torch
 
     from memix_cut3r.demo import baselines, held_out_stream, load_model, run_policy, score
 
+    path = _weights_path(weights)
+    if not os.path.isfile(path):
+        raise SystemExit(f"--weights: no file at {path}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    data = store.load_partial(out_dir, store.settings(path, policies, lengths), restart)
+    todo = [(n, s) for n in lengths for s in seeds if not store.unit_done(data, n, s)]
+    if len(todo) < len(lengths) * len(seeds):
+        done = len(lengths) * len(seeds) - len(todo)
+        print(f"resuming {out_dir / store.PARTIAL}: {done} of {done + len(todo)} units done")
     torch.set_num_threads(threads)
-    adapter, model = load_model(weights)
-    results, curves = [], {}
-    for n in lengths:
-        for seed in seeds:
-            stream = held_out_stream(n, seed)
-            base = baselines(stream)
-            for pol in policies:
-                t0 = time.time()
-                o = run_policy(adapter, model, pol, stream.rgb)
-                r = score(o, stream)
-                results.append({"frames": n, "seed": seed, "policy": pol, **r, **base})
-                if n == max(lengths):
-                    curves[f"{pol}/{seed}"] = _per_frame(o, stream)
-                print(
-                    f"{n:4d} frames seed {seed} {pol:13s} ATE {r['ate']:.4f} "
-                    f"AbsRel {r['abs_rel']:.4f} ({time.time() - t0:.0f}s)",
-                    flush=True,
-                )
-    return {
-        "results": results,
-        "curves": curves,
-        "policies": list(policies),
-        "lengths": list(lengths),
-        "seeds": list(seeds),
-    }
+    adapter, model = load_model(path)
+    for unit, (n, seed) in enumerate(todo, 1):
+        stream = held_out_stream(n, seed)
+        base = baselines(stream)
+        rows, curves = [], {}
+        for pol in policies:
+            t0 = time.time()
+            o = run_policy(adapter, model, pol, stream.rgb)
+            r = score(o, stream)
+            rows.append({"frames": n, "seed": seed, "policy": pol, **r, **base})
+            if n == max(lengths):
+                curves[f"{pol}/{seed}"] = list(_per_frame(o, stream))  # as JSON reads it
+            print(
+                f"[{unit}/{len(todo)}] {n:4d} frames seed {seed} {pol:13s} ATE {r['ate']:.4f} "
+                f"AbsRel {r['abs_rel']:.4f} ({time.time() - t0:.0f}s)",
+                flush=True,
+            )
+        store.add_unit(out_dir, data, n, seed, rows, curves)
+    return store.finish(out_dir, data, list(seeds))
 
 
 def summarise(data: dict) -> str:
@@ -191,16 +216,41 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", nargs="+", type=int, default=list(SEEDS))
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--replot", action="store_true", help="only re-read results.json and plot")
+    ap.add_argument(
+        "--restart",
+        action="store_true",
+        help=f"discard a partial run in --out ({store.PARTIAL}) instead of continuing it",
+    )
+    ap.add_argument(
+        "--merge",
+        nargs="+",
+        type=Path,
+        metavar="DIR",
+        help="write into --out the union of finished runs over disjoint seeds (each DIR's "
+        "results.json, same weights, policies and lengths), then summarise and plot",
+    )
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / "results.json"
-    if args.replot:
-        data = json.loads(path.read_text())
-    else:
-        data = run(args.out, args.weights, args.policies, args.lengths, args.seeds, args.threads)
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(data))
-        os.replace(tmp, path)
+    path = args.out / store.FINAL
+    try:
+        if args.replot:
+            data = json.loads(path.read_text())
+        elif args.merge:
+            data = store.merge(args.merge)
+            store.write_json(path, data)
+        else:
+            data = run(
+                args.out,
+                args.weights,
+                args.policies,
+                args.lengths,
+                args.seeds,
+                args.threads,
+                args.restart,
+            )
+    except store.StoreError as exc:
+        print(f"run_experiment: {exc}", file=sys.stderr)
+        return 2
     md = summarise(data)
     (args.out / "results.md").write_text(md + "\n")
     plot(data, args.out)
