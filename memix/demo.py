@@ -27,6 +27,8 @@ class DemoOptions:
         seed: seed of everything random in the demo (the synthetic stream included).
         threads: torch threads (``memix demo --threads``, default 1 as for run / eval / bench).
         progress: progress bars on stderr (off under ``--no-progress``; only on a terminal).
+        weights: the backbone's weights, a shipped name or a file (``memix demo --weights``);
+            ``None`` lets the demo choose. A demo that has no weights refuses any.
     """
 
     out_dir: Path
@@ -34,6 +36,7 @@ class DemoOptions:
     seed: int = 0
     threads: int = 1
     progress: bool = True
+    weights: str | None = None
 
 
 def demo_names() -> list[str]:

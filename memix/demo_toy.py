@@ -142,4 +142,11 @@ def main(
 
 def run_demo(options: DemoOptions) -> int:
     """The ``toy`` demo for ``memix demo`` (see :mod:`memix.demo`)."""
+    from memix.errors import MemixError
+
+    if getattr(options, "weights", None) is not None:
+        raise MemixError(
+            f"memix demo toy: --weights {options.weights}: the toy demo runs a seeded random "
+            "toy model and takes no weights (a backbone plugin's demo does, e.g. cut3r)"
+        )
     return main(frames=options.frames or 8, seed=options.seed, out_dir=options.out_dir)

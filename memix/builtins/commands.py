@@ -66,6 +66,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="no progress bars (they are also off when stderr is not a terminal)",
     )
+    d.add_argument(
+        "--weights",
+        metavar="NAME_OR_FILE",
+        help="the backbone's weights: a shipped name or a file (default: the demo's own; "
+        "demos without weights refuse it)",
+    )
     d.set_defaults(func=cmd_demo)
 
 
@@ -246,5 +252,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
         seed=args.seed,
         threads=args.threads,
         progress=not args.no_progress,
+        weights=args.weights,
     )
     return run_demo(args.name, options)

@@ -100,3 +100,48 @@ def test_demo_plots_do_not_switch_the_matplotlib_backend(tmp_path):
                         [np.ones((t, s))] * 2, [np.full(s, t)] * 2)  # fmt: skip
     assert [f.name for f in files] == list(PLOTS)
     assert matplotlib.get_backend() == before
+
+
+def _demo_scores(tmp_path, name: str, *extra: str) -> dict:
+    out = tmp_path / name
+    args = ["demo", "--frames", "4", "--out", str(out), "--no-progress", *extra]
+    assert main(args) == 0
+    return json.loads((out / "results.json").read_text())["scores"]
+
+
+def test_memix_demo_runs_the_weights_it_is_given(tmp_path, capsys):
+    from safetensors import safe_open
+    from safetensors.torch import load_file, save_file
+
+    from memix_cut3r.named_weights import shipped_weights
+
+    with safe_open(str(shipped_weights()), "pt") as f:
+        meta = f.metadata()
+    tensors = load_file(str(shipped_weights()))
+    key = next(k for k in sorted(tensors) if k.startswith("dec_blocks.0.") and "weight" in k)
+    tensors[key] = tensors[key] * 0.5
+    other = tmp_path / "other.safetensors"
+    save_file(tensors, str(other), metadata=meta)
+
+    default = _demo_scores(tmp_path, "default")
+    by_name = _demo_scores(tmp_path, "by_name", "--weights", "cut3r-synth-tiny")
+    by_file = _demo_scores(tmp_path, "by_file", "--weights", str(other))
+    for policy in RULES:
+        assert by_name[policy]["ate"] == default[policy]["ate"]
+        assert by_name[policy]["abs_rel"] == default[policy]["abs_rel"]
+        assert by_file[policy]["abs_rel"] != default[policy]["abs_rel"]
+
+
+def test_memix_demo_names_weights_it_cannot_find(tmp_path, capsys):
+    assert main(["demo", "--weights", "no-such-weights", "--out", str(tmp_path / "d")]) == 2
+    err = capsys.readouterr().err
+    assert "--weights no-such-weights: no such file, nor a shipped name" in err
+    assert "cut3r-synth-tiny" in err
+    assert not (tmp_path / "d").exists()
+
+
+def test_the_toy_demo_refuses_weights(tmp_path, capsys):
+    assert main(["demo", "toy", "--weights", "x.safetensors", "--out", str(tmp_path / "t")]) == 2
+    assert "the toy demo runs a seeded random toy model and takes no weights" in (
+        capsys.readouterr().err
+    )
