@@ -105,3 +105,23 @@ def test_the_environment_takes_the_shipped_weights_by_name(tmp_path):
         assert np.isfinite(obs["scores"]).all()
     finally:
         env.close()
+
+
+def test_the_state_dependent_weights_load_by_name():
+    """``cut3r-synth-state`` (issue #28): cut3r-synth-tiny's architecture, loadable by name,
+    with the pose retriever's memory writes zeroed (its memory never changes)."""
+    path = shipped_weights("cut3r-synth-state")
+    assert path.stat().st_size <= 25 * 2**20  # the issue's limit per file
+    assert config_from_file(path) == get_config("cut3r-synth-tiny")
+    by_name = Cut3rAdapter().build(weights="cut3r-synth-state").state_dict()
+    by_path = Cut3rAdapter().build(None, str(path)).state_dict()
+    assert all(torch.equal(v, by_path[k]) for k, v in by_name.items())
+    writes = [
+        k
+        for k in by_name
+        if k.startswith("pose_retriever.write_blocks.")
+        and any(f".{n}." in k for n in ("attn.proj", "cross_attn.proj", "mlp.fc2"))
+    ]
+    assert len(writes) >= 6 and all(not by_name[k].any() for k in writes)
+    tiny = Cut3rAdapter().build(weights="cut3r-synth-tiny").state_dict()
+    assert any(tiny[k].any() for k in writes)  # the default model's memory is written

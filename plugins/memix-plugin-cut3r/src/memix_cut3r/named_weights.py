@@ -6,6 +6,14 @@ on ``memix stream synth`` scenes (scene seeds ≥ 10 000) by
 ``plugins/memix-plugin-cut3r/training/train.py``. Its configuration is stored in the file's
 metadata and is also the named configuration ``cut3r-synth-tiny``.
 
+``cut3r-synth-state`` (``weights/cut3r-synth-state.safetensors``, issue #28) has the same
+architecture, fine-tuned from ``cut3r-synth-tiny`` with the pose retriever's memory ablated
+(its write blocks are zero, so its memory never changes) on windows of up to 96 frames:
+its poses come through the recurrent state, so state-update rules matter for it (the
+never-write control is 27 % worse on ATE at 200 frames on the held-out scenes). Its depth
+is slightly worse than ``cut3r-synth-tiny``'s, which stays the default. Model card:
+``weights/cut3r-synth-state.md``.
+
 A name is accepted wherever a weights path is: ``--weights cut3r-synth-tiny`` in ``memix run /
 eval / bench / check``, ``Cut3rAdapter().build(weights="cut3r-synth-tiny")``, the environments.
 """
@@ -17,7 +25,10 @@ from pathlib import Path
 
 __all__ = ["DEFAULT_WEIGHTS", "NAMED_WEIGHTS", "resolve_weights", "shipped_weights"]
 
-NAMED_WEIGHTS: dict[str, str] = {"cut3r-synth-tiny": "cut3r-synth-tiny.safetensors"}
+NAMED_WEIGHTS: dict[str, str] = {
+    "cut3r-synth-tiny": "cut3r-synth-tiny.safetensors",
+    "cut3r-synth-state": "cut3r-synth-state.safetensors",
+}
 """Weights name → file name under the package's ``weights/`` folder."""
 
 DEFAULT_WEIGHTS = "cut3r-synth-tiny"
