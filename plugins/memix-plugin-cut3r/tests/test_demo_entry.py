@@ -109,7 +109,7 @@ def _demo_scores(tmp_path, name: str, *extra: str) -> dict:
     return json.loads((out / "results.json").read_text())["scores"]
 
 
-def test_memix_demo_runs_the_weights_it_is_given(tmp_path, capsys):
+def test_memix_demo_runs_the_weights_it_is_given(tmp_path):
     from safetensors import safe_open
     from safetensors.torch import load_file, save_file
 

@@ -79,7 +79,7 @@ def test_a_killed_run_continues_where_it_stopped(tr, unbroken, tmp_path, monkeyp
     assert json.loads((tmp_path / "results.json").read_text())["seeds"] == [101, 202]
 
 
-def test_a_partial_run_of_other_settings_is_refused(tr, tmp_path, monkeypatch) -> None:
+def test_a_partial_run_of_other_settings_is_refused(tr, tmp_path) -> None:
     store = tr["experiment_store"]
     data = store.load_partial(tmp_path, {"weights_sha256": "ab", "policies": ["cut3r"]}, False)
     store.add_unit(tmp_path, data, 3, 101, [], {})

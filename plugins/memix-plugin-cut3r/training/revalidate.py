@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import torch
 from model_io import load_weights
-from train import append_csv
+from run_log import append_csv
 from validation import VAL_FIELDS, val_streams, validate
 
 _STEP_FILE = re.compile(r"weights_step(\d+)\.safetensors$")

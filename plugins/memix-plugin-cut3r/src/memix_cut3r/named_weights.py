@@ -15,7 +15,8 @@ is slightly worse than ``cut3r-synth-tiny``'s, which stays the default. Model ca
 ``weights/cut3r-synth-state.md``.
 
 A name is accepted wherever a weights path is: ``--weights cut3r-synth-tiny`` in ``memix run /
-eval / bench / check``, ``Cut3rAdapter().build(weights="cut3r-synth-tiny")``, the environments.
+eval / bench / check / demo``, ``Cut3rAdapter().build(weights="cut3r-synth-tiny")``, the
+environments.
 """
 
 from __future__ import annotations
